@@ -176,8 +176,23 @@ def test_bad_input(capsys: CapSys, attacked: dict[str, Path], tmp_path: Path) ->
     shutil.copytree(attacked["att"], bad)
     row = next(r for r in rows if r["category"] == "valid" and r["file"])
     text = (bad / row["file"]).read_text().splitlines()
-    x, y = next((x, y) for y, line in enumerate(text) for x, ch in enumerate(line) if ch == ".")
-    text[y] = text[y][:x] + "#" + text[y][x + 1 :]
+    # one more obstacle that keeps the map solvable (so only the digest check can catch it)
+    from gradband.errors import MapError
+    from gradband.maps import parse_rows
+
+    def tampered(x: int, y: int) -> list[str]:
+        return text[:y] + [text[y][:x] + "#" + text[y][x + 1 :]] + text[y + 1 :]
+
+    def solvable(rows: list[str]) -> bool:
+        try:
+            return parse_rows(rows).is_solvable()
+        except MapError:  # parse_rows refuses unsolvable maps
+            return False
+
+    x, y = next(
+        (x, y) for y, line in enumerate(text) for x, ch in enumerate(line) if ch == "." and solvable(tampered(x, y))
+    )  # fmt: skip
+    text = tampered(x, y)
     (bad / row["file"]).write_text("\n".join(text) + "\n")
     code, _, err = run(capsys, *base, "--examples", bad)
     assert_one_line_error(code, err, "differs from the example")

@@ -17,11 +17,12 @@ its loss is masked), so the returned agent meets the bar by construction. Traini
 maps are solved or a budget (updates, samples, seconds) ends; unsolved maps are reported.
 
 Deviations from A3C, each commented where it happens: synchronous updates; Adam instead of shared
-RMSProp; optional exploring starts.
+RMSProp (lazy on the lookup table's rows); optional exploring starts; a training horizon.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -36,6 +37,7 @@ from gradband.errors import ConfigError
 from gradband.evaluate import rollout
 from gradband.maps import GridMap
 from gradband.models import ActorCritic, ModelConfig
+from gradband.row_adam import RowAdam
 from gradband.vec_env import VecGridEnv
 
 
@@ -187,33 +189,35 @@ def actor_critic_loss(
     return loss, {"policy": policy_loss, "value": value_loss, "entropy": entropy}
 
 
-def clip_grad_norm_per_model(model: ActorCritic, max_norm: float) -> torch.Tensor:
+def clip_grad_norm_per_model(
+    model: ActorCritic,
+    max_norm: float,
+    table_rows: torch.Tensor | None = None,
+    table_grad: torch.Tensor | None = None,
+) -> torch.Tensor:
     """Clip the gradient of each stacked network to ``max_norm`` separately; returns the norms.
 
-    Dense gradients are (n_models, ...); the sparse gradient of the flat cell table (rows
-    ``m * H * W ...``) is attributed to networks by row.
+    Dense gradients are (n_models, ...) (the flat lookup table's, when it has one, rows
+    ``m * rows_per_model ...`` of network m); ``table_grad`` (U, hidden), the gradient of the
+    table rows ``table_rows`` (:meth:`ActorCritic.compact_rows`), is attributed to networks by
+    row and scaled in place.
     """
     sq = torch.zeros(model.n_models)
-    dense, sparse = [], []
-    for p in model.parameters():
-        if p.grad is None:
-            continue
-        if p.grad.is_sparse:
-            g = p.grad.coalesce()
-            owner = g.indices()[0] // (p.shape[0] // model.n_models)
-            sq.index_add_(0, owner, g.values().pow(2).sum(1))
-            sparse.append((p, g, owner))
-        else:
-            sq += p.grad.detach().pow(2).reshape(model.n_models, -1).sum(1)
-            dense.append(p)
+    dense = [p for p in model.parameters() if p.grad is not None]
+    for p in dense:
+        sq += p.grad.detach().pow(2).reshape(model.n_models, -1).sum(1)  # type: ignore[union-attr]
+    owner = None
+    if table_grad is not None:
+        if table_rows is None:
+            raise ConfigError("table_grad needs its table_rows")
+        owner = table_rows // model.rows_per_model
+        sq.index_add_(0, owner, table_grad.pow(2).sum(1))
     norms = sq.sqrt()
     scale = (max_norm / (norms + 1e-6)).clamp(max=1.0)
     for p in dense:
-        p.grad.mul_(scale.reshape((-1,) + (1,) * (p.dim() - 1)))  # type: ignore[union-attr]
-    for p, g, owner in sparse:
-        p.grad = torch.sparse_coo_tensor(
-            g.indices(), g.values() * scale[owner].unsqueeze(1), g.shape, check_invariants=False, is_coalesced=True
-        )
+        p.grad.view(model.n_models, -1).mul_(scale.unsqueeze(1))  # type: ignore[union-attr]
+    if table_grad is not None and owner is not None:
+        table_grad.mul_(scale[owner].unsqueeze(1))
     return norms
 
 
@@ -303,13 +307,12 @@ class BatchedTrainer:
         if self.config.episode_horizon is not None:
             train_env = train_env.with_(max_steps=self.config.episode_horizon)
         self.venv = VecGridEnv(self.slots, config=train_env, map_index=env_slot)
-        # The lookup table gets sparse gradients and a lazy SparseAdam (Adam on the rows a batch
-        # touched; deviation: moments of untouched rows are not decayed).
-        sparse = [p for n, p in self.model.named_parameters() if n == "emb"]
+        # The lookup table gets a lazy Adam on the rows each update touches (RowAdam, the
+        # update of torch.optim.SparseAdam; deviation from Adam: moments of untouched rows are
+        # not decayed); the other parameters a dense Adam.
         dense = [p for n, p in self.model.named_parameters() if n != "emb"]
-        self.optimizers: list[torch.optim.Optimizer] = [torch.optim.Adam(dense, lr=self.config.lr)]
-        if sparse:
-            self.optimizers.append(torch.optim.SparseAdam(sparse, lr=self.config.lr))
+        self.optimizer = torch.optim.Adam(dense, lr=self.config.lr, fused=True)
+        self.row_optimizer = RowAdam(self.model.emb, lr=self.config.lr) if self.model.rows_per_model else None
         self.gen = torch.Generator().manual_seed(self.config.seed + 1)
         self.rng = np.random.default_rng(self.config.seed + 2)
         self.slot_shortest = np.array([gm.shortest_path_length(self.env_config.connectivity) for gm in self.slots])
@@ -317,7 +320,11 @@ class BatchedTrainer:
             raise ConfigError("every training map must be solvable (destination reachable)")
         self.shortest = np.array([gm.shortest_path_length(self.env_config.connectivity) for gm in self.maps])
         # Exploring starts: the free cells from which the destination is reachable, per map.
-        self._reachable = [np.flatnonzero(gm.distance_field(self.env_config.connectivity).ravel() > 0) for gm in self.slots]
+        # Flat, concatenated over map slots: slot k's cells are _reach_cells[_reach_at[k]:][:_reach_n[k]].
+        reach = [np.flatnonzero(gm.distance_field(self.env_config.connectivity).ravel() > 0) for gm in self.slots]
+        self._reach_n = np.array([r.size for r in reach], dtype=np.int64)
+        self._reach_at = np.concatenate([[0], np.cumsum(self._reach_n)[:-1]]).astype(np.int64)
+        self._reach_cells = np.concatenate(reach).astype(np.int64) if reach else np.zeros(0, np.int64)
         m = len(self.maps)
         self.solved = np.zeros(m, dtype=np.bool_)
         self.solved_at = np.full(m, -1, dtype=np.int64)
@@ -337,10 +344,11 @@ class BatchedTrainer:
         if p <= 0.0 or not done.any():
             return
         pick = np.flatnonzero(done & (self.rng.random(done.size) < p))
-        for b in pick:
-            cells = self._reachable[self.venv.map_index[b]]
-            if cells.size:
-                self.venv.cell[b] = cells[self.rng.integers(cells.size)]
+        slot = self.venv.map_index[pick]
+        n = self._reach_n[slot]
+        pick, slot, n = pick[n > 0], slot[n > 0], n[n > 0]
+        r = np.minimum((self.rng.random(pick.size) * n).astype(np.int64), n - 1)
+        self.venv.cell[pick] = self._reach_cells[self._reach_at[slot] + r]
         self._obs = self.venv.observe()
 
     def collect(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -357,6 +365,8 @@ class BatchedTrainer:
         term = torch.empty(t_len, m, e, dtype=torch.bool)
         trunc = torch.empty(t_len, m, e, dtype=torch.bool)
         trunc_v = torch.zeros(t_len, m, e)
+        cut_at: list[NDArray[np.int64]] = []  # flat (t, env) positions of truncated steps
+        cut_obs: list[NDArray[np.int64]] = []
         with torch.no_grad():
             for t in range(t_len):
                 obs_buf[t] = self._obs
@@ -369,13 +379,18 @@ class BatchedTrainer:
                 trunc[t] = torch.from_numpy(res.truncated).reshape(m, e)
                 if res.truncated.any():
                     idx = np.flatnonzero(res.truncated)
-                    _, v = self.model.forward_indexed(
-                        torch.from_numpy(res.final_obs[idx]).to(torch.int64),
-                        torch.from_numpy(self.env_agent[idx]),
-                    )
-                    trunc_v[t].view(-1)[torch.from_numpy(idx)] = v
+                    cut_at.append(t * venv.num_envs + idx)
+                    cut_obs.append(res.final_obs[idx].astype(np.int64))
                 self._obs = res.obs
                 self._explore_starts(res.terminated | res.truncated)
+            if cut_at:
+                # Truncated episodes bootstrap from the value of the state they reached, all in
+                # one batched call (the weights do not change during the rollout).
+                at = np.concatenate(cut_at)
+                _, v = self.model.forward_indexed(
+                    torch.from_numpy(np.concatenate(cut_obs)), torch.from_numpy(self.env_agent[at % venv.num_envs])
+                )
+                trunc_v.view(-1)[torch.from_numpy(at)] = v
             _, boot = self.model(torch.from_numpy(self._obs).to(torch.int64).reshape(m, e, -1))
             returns = n_step_returns(rew, term, trunc, trunc_v, boot, cfg.gamma)
         obs_all = torch.from_numpy(obs_buf).reshape(t_len, m, e, -1).permute(1, 0, 2, 3).reshape(m, t_len * e, -1)
@@ -401,20 +416,21 @@ class BatchedTrainer:
         """
         cfg = self.config
         obs_all, actions, returns, rew = self.collect()
-        self.model.sparse_grad = True
-        try:
+        self.optimizer.zero_grad(set_to_none=True)
+        rows = table = None
+        with contextlib.ExitStack() as stack:
+            if self.row_optimizer is not None:
+                rows, table = stack.enter_context(self.model.compact_rows(obs_all))
             per_map, parts = self.loss(obs_all, actions, returns)
-        finally:
-            self.model.sparse_grad = False
-        # Summed over maps: every network gets its own map's gradient. Solved maps are masked
-        # (their weights were frozen when solved).
-        active = torch.from_numpy(~self.solved).to(per_map.dtype)
-        for opt in self.optimizers:
-            opt.zero_grad(set_to_none=True)
-        (per_map * active).sum().backward()
-        clip_grad_norm_per_model(self.model, cfg.max_grad_norm)
-        for opt in self.optimizers:
-            opt.step()
+            # Summed over maps: every network gets its own map's gradient. Solved maps are
+            # masked (their weights were frozen when solved).
+            active = torch.from_numpy(~self.solved).to(per_map.dtype)
+            (per_map * active).sum().backward()
+        table_grad = None if table is None else table.grad
+        clip_grad_norm_per_model(self.model, cfg.max_grad_norm, rows, table_grad)
+        self.optimizer.step()
+        if self.row_optimizer is not None and rows is not None and table_grad is not None:
+            self.row_optimizer.step(rows, table_grad)
         self.updates += 1
         self.samples += len(self.maps) * self.n_envs * cfg.n_steps
         with torch.no_grad():

@@ -718,7 +718,7 @@ _WARM = False
 def _warm_up() -> None:
     """One-time per-process initialisation, done before any defence's clock starts.
 
-    The first optimiser, backward pass and sparse Adam step of a process pay for lazy imports
+    The first optimiser step and backward pass of a process pay for lazy imports
     and kernel set-up (about 1 s here), which would otherwise be charged to whichever defence
     runs first in a comparison: two updates of each trainer on a throw-away 1 x 3 map.
     """

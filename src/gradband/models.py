@@ -20,9 +20,10 @@ H x W map:
   linear layer (smooth surfaces; a matmul instead of a gather).
 
 All lookup rows of a network live in one flat ``(n_models * rows, hidden)`` table ``emb``, and
-the first layer is one ``embedding_bag`` sum; ``model.sparse_grad = True`` makes its gradient
-sparse (only the rows a batch touched), which the batched trainer uses with
-``torch.optim.SparseAdam``.
+the first layer is one ``embedding_bag`` sum. For training, :meth:`ActorCritic.compact_rows`
+lets the first layer read a compact copy of only the rows a batch touches, so the table's
+gradient is a small dense ``(rows touched, hidden)`` block (the batched trainer's lazy row Adam,
+:mod:`gradband.row_adam`, updates those rows), never a gradient over the whole table.
 
 The choice was made by measuring wall time to "well trained" (``benchmarks/bench_encoding.py``,
 results in BENCHMARKS.md). The perceptive observation's blocked flags (A bits) index a learned
@@ -32,8 +33,10 @@ table of ``2**A`` rows (the first layer on their one-hot code), added to the pos
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import torch
 from torch import nn
@@ -77,6 +80,33 @@ class ModelConfig:
         return asdict(self)
 
 
+class _BagSum(torch.autograd.Function):
+    """``embedding_bag(index, table, mode="sum")`` with a cheaper backward.
+
+    The gradient with respect to ``table`` is one ``index_add_`` per column of ``index`` into a
+    zero gradient; on this project's CPU that was about 3 x faster than ``embedding_bag``'s
+    own dense backward (``python benchmarks/bench_table_grad.py``). The backward itself is not
+    differentiated again (double backpropagation of the gradient-regularised defence
+    differentiates with respect to the bag's *output*, which this does not affect).
+    """
+
+    @staticmethod
+    def forward(ctx: Any, table: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+        ctx.save_for_backward(index.t().contiguous())  # one contiguous column per lookup
+        ctx.rows = table.shape[0]
+        return nn.functional.embedding_bag(index, table, mode="sum")
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor, None]:
+        (columns,) = ctx.saved_tensors
+        grad = grad.contiguous()  # index_add_ is several times slower on a strided source
+        out = grad.new_zeros(ctx.rows, grad.shape[-1])
+        for col in columns:
+            out.index_add_(0, col, grad)
+        return out, None
+
+
 def _uniform(shape: tuple[int, ...], fan_in: int, gen: torch.Generator) -> torch.Tensor:
     bound = 1.0 / math.sqrt(fan_in)
     return (torch.rand(shape, generator=gen) * 2 - 1) * bound
@@ -96,7 +126,7 @@ class ActorCritic(nn.Module):
         self.n_models = n_models
         c, m, h = config, n_models, config.hidden
         gen = torch.Generator().manual_seed(seed)
-        self.sparse_grad = False
+        self._compact: tuple[torch.Tensor, torch.Tensor] | None = None
         # All lookup tables of one network (column rows, row rows, cell rows, flag-pattern rows)
         # are stacked in one (rows_per_model, hidden) block of the flat table ``emb``, so the
         # whole first layer is one ``embedding_bag`` (sum) over 1-4 indices per observation.
@@ -153,7 +183,8 @@ class ActorCritic(nn.Module):
             cols.append(base + off["cell"] + y * c.width + x)
         if "flags" in off:
             cols.append(base + off["flags"] + (obs[..., 2 : 2 + c.n_actions] * self.flag_weights).sum(-1))
-        return torch.stack(torch.broadcast_tensors(*cols), dim=-1)
+        shape = torch.broadcast_shapes(*(col.shape for col in cols))
+        return torch.stack([col.expand(shape) for col in cols], dim=-1)
 
     def code(self, obs: torch.Tensor, net: torch.Tensor) -> torch.Tensor:
         """The first layer's pre-activation (..., hidden): the learned code of the observation
@@ -163,8 +194,13 @@ class ActorCritic(nn.Module):
         z = self.b1.squeeze(1)[net].expand(*lead, c.hidden)
         if self.rows_per_model:
             idx = self._indices(obs, net)
-            bag = nn.functional.embedding_bag(
-                idx.reshape(-1, idx.shape[-1]), self.emb, mode="sum", sparse=self.sparse_grad
+            idx = idx.reshape(-1, idx.shape[-1])
+            table = self.emb
+            if self._compact is not None:
+                pos, table = self._compact
+                idx = pos[idx]
+            bag = _BagSum.apply(table, idx) if table.requires_grad and torch.is_grad_enabled() else (
+                nn.functional.embedding_bag(idx, table, mode="sum")
             )
             z = z + bag.reshape(*lead, c.hidden)
         if c.encoding == "fourier":
@@ -176,6 +212,33 @@ class ActorCritic(nn.Module):
             else:
                 z = z + torch.einsum("bf,bfh->bh", feats, self.w_fourier[net])
         return z
+
+    @contextmanager
+    def compact_rows(self, obs: torch.Tensor) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+        """Inside the block, the first layer reads only the rows of ``emb`` that ``obs`` touches.
+
+        ``obs`` (n_models, S, obs_dim), row m for network m, as :meth:`forward` takes them.
+        Yields ``(rows, table)``: the sorted (U,) indices into ``emb`` of the rows these
+        observations use, and a (U, hidden) leaf copy of them that requires grad. A forward
+        pass on these observations inside the block reads ``table`` (same numbers), so after
+        ``backward`` its ``.grad`` is the table's gradient on exactly those rows and ``emb``
+        gets none. Observations touching other rows raise a RuntimeError inside the block.
+        """
+        if not self.rows_per_model:
+            raise ConfigError("this network has no lookup table")
+        net = torch.arange(self.n_models, device=obs.device).unsqueeze(1)
+        idx = self._indices(obs, net).reshape(-1)
+        mark = torch.zeros(self.emb.shape[0], dtype=torch.bool)
+        mark[idx] = True
+        rows = mark.nonzero().squeeze(1)
+        pos = torch.full((self.emb.shape[0],), -1, dtype=torch.int64)
+        pos[rows] = torch.arange(rows.numel())
+        table = self.emb.detach()[rows].requires_grad_()
+        self._compact = (pos, table)
+        try:
+            yield rows, table
+        finally:
+            self._compact = None
 
     def _hidden(self, obs: torch.Tensor, net: torch.Tensor) -> torch.Tensor:
         """Hidden features (..., hidden); ``net`` (broadcast to obs[..., 0]) picks the network."""
