@@ -10,9 +10,10 @@ same run measures dense float32 matmul GFLOP/s (1 and 2 threads) and reports the
 trainer uses (FLOPs per sample counted from the network's shapes).
 
 Well trained: for each size and observation preset, one process per preset (so both cores are
-busy, as in a sweep) trains ``--maps`` random maps of density 0.1 until every map is well
-trained (greedy path <= 1.25 x BFS) or the budget ends; prints share trained and amortised wall
-seconds per map (job wall time / maps).
+busy, as in a sweep) trains ``--maps`` random maps of ``--density`` (0.1) until every map is well
+trained (greedy path <= 1.25 x BFS) or the budget ends; prints share trained, amortised wall
+seconds per map (job wall time / maps), the seconds until half and 90 % of the maps were well
+trained, and the maps that missed the bar.
 """
 
 from __future__ import annotations
@@ -90,7 +91,7 @@ def throughput(args: argparse.Namespace) -> dict[str, object]:
     return out
 
 
-def _well_trained_worker(args: tuple[int, str, int, float, int]) -> dict[str, object]:
+def _well_trained_worker(args: tuple[int, str, int, float, int, float]) -> dict[str, object]:
     import torch
 
     torch.set_num_threads(1)
@@ -98,14 +99,22 @@ def _well_trained_worker(args: tuple[int, str, int, float, int]) -> dict[str, ob
     from gradband.env import EnvConfig
     from gradband.maps import generate_maps
 
-    n, preset, m, budget, seed = args
-    maps = generate_maps(n, m, density=0.1, seed=seed)
+    n, preset, m, budget, seed, density = args
+    maps = generate_maps(n, m, density=density, seed=seed)
     t = time.perf_counter()
-    _, rep = train_agents(maps, EnvConfig(observation=preset), TrainConfig(max_seconds=budget, max_updates=10**9, seed=seed))  # type: ignore[arg-type]
+    marks: dict[str, float] = {}
+
+    def progress(rec: dict[str, float]) -> None:
+        for q in (0.5, 0.9):
+            if rec["charts/solved_share"] >= q:
+                marks.setdefault(f"s_to_{int(q * 100)}pct", round(rec["seconds"], 1))
+
+    _, rep = train_agents(maps, EnvConfig(observation=preset), TrainConfig(max_seconds=budget, max_updates=10**9, seed=seed), progress=progress)  # type: ignore[arg-type]
     wall = time.perf_counter() - t
-    return {"N": n, "preset": preset, "maps": m, "well_trained": int(rep.solved.sum()), "updates": rep.updates,
-            "samples_per_map": rep.samples // m, "wall_s": round(wall, 1), "s_per_map": round(wall / m, 2),
-            "budget_s": budget}  # fmt: skip
+    return {"N": n, "density": density, "preset": preset, "maps": m, "well_trained": int(rep.solved.sum()),
+            "updates": rep.updates, "samples_per_map": rep.samples // m, "wall_s": round(wall, 1),
+            "s_per_map": round(wall / m, 2), "budget_s": budget, **marks,
+            "missed": [i for i in range(m) if not rep.solved[i]]}  # fmt: skip
 
 
 def well_trained(args: argparse.Namespace) -> list[dict[str, object]]:
@@ -114,7 +123,8 @@ def well_trained(args: argparse.Namespace) -> list[dict[str, object]]:
     with ctx.Pool(2) as pool:
         for n in [int(s) for s in args.sizes.split(",")]:
             budget = args.budget if n < 70 else args.budget_large
-            rows += pool.map(_well_trained_worker, [(n, p, args.maps, budget, 0) for p in ("perceptive", "blind")])
+            jobs = [(n, p, args.maps, budget, 0, args.density) for p in ("perceptive", "blind")]
+            rows += pool.map(_well_trained_worker, jobs)
             print(json.dumps(rows[-2:]), flush=True)
     return rows
 
@@ -128,10 +138,11 @@ def main() -> None:
     t.add_argument("--envs", type=int, default=16)
     t.add_argument("--updates", type=int, default=20)
     w = sub.add_parser("well-trained")
-    w.add_argument("--sizes", default="10,20,30,50,70,100")
+    w.add_argument("--sizes", default="10,20,30,40,50,60,70,80,90,100")
     w.add_argument("--maps", type=int, default=16)
     w.add_argument("--budget", type=float, default=120.0)
-    w.add_argument("--budget-large", type=float, default=240.0)
+    w.add_argument("--budget-large", type=float, default=320.0, help="seconds per job from N = 70 (20 s per map for 16 maps)")
+    w.add_argument("--density", type=float, default=0.1)
     args = p.parse_args()
     print(f"# {platform.processor() or platform.machine()}, {mp.cpu_count()} cores, {time.strftime('%Y-%m-%d')}")
     res = throughput(args) if args.what == "throughput" else well_trained(args)

@@ -294,3 +294,49 @@ def test_unsolvable_training_map_is_refused() -> None:
     cut = GridMap(np.array([[False, True, False]]), (0, 0), (2, 0))
     with pytest.raises(ConfigError, match="solvable"):
         BatchedTrainer([cut])
+
+
+
+def test_set_batch_keeps_each_agents_maps_and_environment_state() -> None:
+    a, b, c = ROOM, CORRIDOR, parse_rows(["S...", "....", "...G"])
+    tr = BatchedTrainer([[a, b], [c], [b, c, a]], train_config=TrainConfig(n_envs=6, seed=0))
+    for _ in range(3):
+        tr.update()
+    before = tr.venv.cell.copy(), tr.venv.steps.copy()
+    tr._set_batch(np.array([0, 2]))
+    assert tr.nets.tolist() == [0, 2] and tr.env_agent.tolist() == [0] * 6 + [2] * 6
+    walked = [tr.venv.maps[k] for k in tr.venv.map_index]
+    assert walked == [a, b] * 3 + [b, c, a] * 2
+    kept = np.r_[0:6, 12:18]
+    assert np.array_equal(tr.venv.cell, before[0][kept]) and np.array_equal(tr.venv.steps, before[1][kept])
+    obs, actions, returns, rew = tr.collect()
+    assert obs.shape[:2] == (2, 6 * tr.config.n_steps) and rew.shape == (tr.config.n_steps, 2, 6)
+    tr.update()  # trains networks 0 and 2 only
+    assert tr.samples == 3 * 18 * tr.config.n_steps + 12 * tr.config.n_steps
+
+
+def test_solved_agents_leave_the_batch_and_come_back_frozen() -> None:
+    maps = generate_maps(8, 8, seed=2)
+    seen: list[int] = []
+    tr = BatchedTrainer(maps, train_config=TrainConfig(n_envs=8, max_updates=4000, seed=0))
+    real = tr._set_batch
+
+    def spy(agents: np.ndarray) -> None:
+        seen.append(len(agents))
+        real(agents)
+
+    tr._set_batch = spy  # type: ignore[method-assign]
+    rep = tr.train()
+    assert rep.solved.all(), rep.summary()
+    assert seen and all(2 * k <= 8 for k in seen[:1]) and seen == sorted(seen, reverse=True)
+    from gradband.evaluate import rollout
+
+    res = rollout(tr.model, maps, EnvConfig(), net=np.arange(8))
+    assert res.reached.all() and (res.total_time <= 1.25 * tr.shortest).all()
+    for i, state in tr._frozen.items():
+        for k, v in tr.model.network_state(i).items():
+            assert torch.equal(v, state[k])
+    # the option off: one batch throughout
+    tr2 = BatchedTrainer(maps, train_config=TrainConfig(n_envs=8, max_updates=4000, seed=0, drop_solved=False))
+    tr2.train()
+    assert len(tr2.batch) == 8

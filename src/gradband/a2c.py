@@ -13,8 +13,10 @@ gradient of its own map's loss, and the optimiser (Adam, elementwise) and the gr
 Stop rule ("well trained", issue 3): every ``eval_every`` updates the greedy policy of each map is
 rolled out; a map is *solved* when it reaches the destination within ``path_ratio`` x its BFS
 shortest path. A solved map's network is frozen at that moment (its weights are copied out and
-its loss is masked), so the returned agent meets the bar by construction. Training ends when all
-maps are solved or a budget (updates, samples, seconds) ends; unsolved maps are reported.
+its loss is masked), so the returned agent meets the bar by construction; once at most half of
+the batch is unsolved, the solved agents leave it (``TrainConfig.drop_solved``), so a long tail
+of hard maps does not pay for the easy ones. Training ends when all maps are solved or a budget
+(updates, samples, seconds) ends; unsolved maps are reported.
 
 Deviations from A3C, each commented where it happens: synchronous updates; Adam instead of shared
 RMSProp (lazy on the lookup table's rows); optional exploring starts; a training horizon.
@@ -48,10 +50,10 @@ class TrainConfig:
     n_envs: int = 16
     """Environments per map (A3C: actor-learner threads of one agent), for maps of up to
     ``area_per_env_block`` cells; see :meth:`envs_for`."""
-    area_per_env_block: int | None = 2500
+    area_per_env_block: int | None = 1250
     """The batched trainer gives a map ``n_envs x ceil(H W / area_per_env_block)`` environments
-    (64 at 100 x 100), so samples per cell and update stay constant as maps grow (measured in
-    BENCHMARKS.md); None: always ``n_envs``."""
+    (16 up to 35 x 35, 128 at 100 x 100), so samples per cell and update stay about constant as
+    maps grow (measured in BENCHMARKS.md: blind 100 x 100 needed 128); None: always ``n_envs``."""
     n_steps: int = 8
     """Rollout length t_max of the n-step return (Mnih et al. use 5 / 20)."""
     gamma: float = 0.99
@@ -70,6 +72,10 @@ class TrainConfig:
     episode_horizon: int | None = 32
     """Training episodes are cut (and bootstrapped) after this many steps, so exploring starts
     recur often on large maps; None keeps the environment's T_max. Evaluation always uses T_max."""
+    drop_solved: bool = True
+    """Solved (frozen) agents leave the batch once at most half of it is unsolved, so their
+    environments and networks stop costing time (their losses were masked anyway; the others'
+    training is unchanged but for the random stream); False keeps every agent stepping."""
     eval_every: int = 10
     """Updates between greedy evaluations (stop rule)."""
     path_ratio: float = 1.25
@@ -292,29 +298,12 @@ class BatchedTrainer:
             raise ConfigError("model config does not match the maps / environment")
         if mc.perceptive != (self.env_config.observation == "perceptive"):
             raise ConfigError("model config's perceptive flag does not match the observation preset")
-        # Map slots of the vectorised env: all maps of all agents; environment b = m * E + j of
-        # agent m walks slot (j mod K_m) of agent m's K_m maps.
-        e = self.n_envs = self.config.envs_for(h, w)
+        # Map slots: all maps of all agents (the evaluation walks them); environment j of agent
+        # m walks slot first[m] + (j mod K_m) of agent m's K_m maps.
+        self.n_envs = self.config.envs_for(h, w)
         self.slots: list[GridMap] = [gm for lst in self.agent_maps for gm in lst]
-        first = self._first_slot = np.cumsum([0] + [len(lst) for lst in self.agent_maps])[:-1]
-        env_slot = np.concatenate([first[m] + np.arange(e) % len(lst) for m, lst in enumerate(self.agent_maps)])
+        self._first_slot = np.cumsum([0] + [len(lst) for lst in self.agent_maps])[:-1]
         self.slot_agent = np.repeat(np.arange(len(self.agent_maps)), [len(lst) for lst in self.agent_maps])
-        self.env_agent = np.repeat(np.arange(len(self.agent_maps)), e)
-        # Deviation (measured, BENCHMARKS.md): training episodes end after episode_horizon steps
-        # and bootstrap from the critic, so that exploring starts recur; T_max is unchanged for
-        # evaluation and for the stop rule.
-        train_env = self.env_config
-        if self.config.episode_horizon is not None:
-            train_env = train_env.with_(max_steps=self.config.episode_horizon)
-        self.venv = VecGridEnv(self.slots, config=train_env, map_index=env_slot)
-        # The lookup table gets a lazy Adam on the rows each update touches (RowAdam, the
-        # update of torch.optim.SparseAdam; deviation from Adam: moments of untouched rows are
-        # not decayed); the other parameters a dense Adam.
-        dense = [p for n, p in self.model.named_parameters() if n != "emb"]
-        self.optimizer = torch.optim.Adam(dense, lr=self.config.lr, fused=True)
-        self.row_optimizer = RowAdam(self.model.emb, lr=self.config.lr) if self.model.rows_per_model else None
-        self.gen = torch.Generator().manual_seed(self.config.seed + 1)
-        self.rng = np.random.default_rng(self.config.seed + 2)
         self.slot_shortest = np.array([gm.shortest_path_length(self.env_config.connectivity) for gm in self.slots])
         if (self.slot_shortest < 0).any():
             raise ConfigError("every training map must be solvable (destination reachable)")
@@ -324,7 +313,21 @@ class BatchedTrainer:
         reach = [np.flatnonzero(gm.distance_field(self.env_config.connectivity).ravel() > 0) for gm in self.slots]
         self._reach_n = np.array([r.size for r in reach], dtype=np.int64)
         self._reach_at = np.concatenate([[0], np.cumsum(self._reach_n)[:-1]]).astype(np.int64)
-        self._reach_cells = np.concatenate(reach).astype(np.int64) if reach else np.zeros(0, np.int64)
+        self._reach_cells = np.concatenate(reach).astype(np.int64)
+        # Deviation (measured, BENCHMARKS.md): training episodes end after episode_horizon steps
+        # and bootstrap from the critic, so that exploring starts recur; T_max is unchanged for
+        # evaluation and for the stop rule.
+        self._train_env = self.env_config
+        if self.config.episode_horizon is not None:
+            self._train_env = self._train_env.with_(max_steps=self.config.episode_horizon)
+        # The lookup table gets a lazy Adam on the rows each update touches (RowAdam, the
+        # update of torch.optim.SparseAdam; deviation from Adam: moments of untouched rows are
+        # not decayed); the other parameters a dense Adam.
+        dense = [p for n, p in self.model.named_parameters() if n != "emb"]
+        self.optimizer = torch.optim.Adam(dense, lr=self.config.lr, fused=True)
+        self.row_optimizer = RowAdam(self.model.emb, lr=self.config.lr) if self.model.rows_per_model else None
+        self.gen = torch.Generator().manual_seed(self.config.seed + 1)
+        self.rng = np.random.default_rng(self.config.seed + 2)
         m = len(self.maps)
         self.solved = np.zeros(m, dtype=np.bool_)
         self.solved_at = np.full(m, -1, dtype=np.int64)
@@ -334,7 +337,32 @@ class BatchedTrainer:
         self.samples = 0
         self.seconds = 0.0
         self.history: list[dict[str, float]] = []
-        self._obs = self.venv.reset()
+        self._set_batch(np.arange(m))
+
+    def _set_batch(self, agents: NDArray[np.integer]) -> None:
+        """Step and train only ``agents`` (ascending ids) from now on: a vectorised env over
+        their maps, ``n_envs`` environments each; environments of agents already in the batch
+        keep their state. Network ids are agent ids (``self.nets``), in the one full stack."""
+        e = self.n_envs
+        agents = np.asarray(agents, dtype=np.int64)
+        old_batch = getattr(self, "batch", None)
+        old_venv = getattr(self, "venv", None)
+        # This batch's slots, and each environment's position in them.
+        self._batch_slots = np.concatenate([self._first_slot[a] + np.arange(len(self.agent_maps[a])) for a in agents])
+        local_first = np.cumsum([0] + [len(self.agent_maps[a]) for a in agents])[:-1]
+        env_slot = np.concatenate([local_first[i] + np.arange(e) % len(self.agent_maps[a]) for i, a in enumerate(agents)])
+        self.venv = VecGridEnv([self.slots[k] for k in self._batch_slots], config=self._train_env, map_index=env_slot)
+        if old_batch is not None and old_venv is not None:
+            pos = {int(a): i for i, a in enumerate(old_batch)}
+            for i, a in enumerate(agents):
+                j = pos.get(int(a))
+                if j is not None:
+                    self.venv.cell[i * e : (i + 1) * e] = old_venv.cell[j * e : (j + 1) * e]
+                    self.venv.steps[i * e : (i + 1) * e] = old_venv.steps[j * e : (j + 1) * e]
+        self.batch = agents
+        self.nets = torch.from_numpy(agents)
+        self.env_agent = np.repeat(agents, e)
+        self._obs = self.venv.observe()
 
     # -- one update ----------------------------------------------------------------------------
     def _explore_starts(self, done: NDArray[np.bool_]) -> None:
@@ -344,21 +372,23 @@ class BatchedTrainer:
         if p <= 0.0 or not done.any():
             return
         pick = np.flatnonzero(done & (self.rng.random(done.size) < p))
-        slot = self.venv.map_index[pick]
+        slot = self._batch_slots[self.venv.map_index[pick]]
         n = self._reach_n[slot]
         pick, slot, n = pick[n > 0], slot[n > 0], n[n > 0]
-        r = np.minimum((self.rng.random(pick.size) * n).astype(np.int64), n - 1)
-        self.venv.cell[pick] = self._reach_cells[self._reach_at[slot] + r]
-        self._obs = self.venv.observe()
+        if pick.size:
+            r = np.minimum((self.rng.random(pick.size) * n).astype(np.int64), n - 1)
+            self.venv.cell[pick] = self._reach_cells[self._reach_at[slot] + r]
+            self._obs = self.venv.observe()
 
     def collect(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """One rollout of n_steps in every environment, without autograd.
 
-        Returns observations (M, T*E, obs_dim), actions and n-step returns (M, T*E) — all
-        samples of one map side by side for its network — and the rewards (T, M, E).
+        Returns observations (K, T*E, obs_dim), actions and n-step returns (K, T*E) — all
+        samples of one agent side by side for its network, the K agents of ``self.batch`` in
+        order — and the rewards (T, K, E).
         """
         cfg, venv = self.config, self.venv
-        m, e, t_len = len(self.maps), self.n_envs, cfg.n_steps
+        m, e, t_len = len(self.batch), self.n_envs, cfg.n_steps
         obs_buf = np.empty((t_len, venv.num_envs, venv.obs_dim), dtype=np.int64)
         act_buf = torch.empty(t_len, m, e, dtype=torch.int64)
         rew = torch.empty(t_len, m, e)
@@ -370,7 +400,7 @@ class BatchedTrainer:
         with torch.no_grad():
             for t in range(t_len):
                 obs_buf[t] = self._obs
-                logits, _ = self.model(torch.from_numpy(obs_buf[t]).reshape(m, e, -1))
+                logits, _ = self.model(torch.from_numpy(obs_buf[t]).reshape(m, e, -1), self.nets)
                 act = _sample(logits, self.gen)
                 res = venv.step(act.reshape(-1).numpy())
                 act_buf[t] = act
@@ -391,7 +421,7 @@ class BatchedTrainer:
                     torch.from_numpy(np.concatenate(cut_obs)), torch.from_numpy(self.env_agent[at % venv.num_envs])
                 )
                 trunc_v.view(-1)[torch.from_numpy(at)] = v
-            _, boot = self.model(torch.from_numpy(self._obs).to(torch.int64).reshape(m, e, -1))
+            _, boot = self.model(torch.from_numpy(self._obs).to(torch.int64).reshape(m, e, -1), self.nets)
             returns = n_step_returns(rew, term, trunc, trunc_v, boot, cfg.gamma)
         obs_all = torch.from_numpy(obs_buf).reshape(t_len, m, e, -1).permute(1, 0, 2, 3).reshape(m, t_len * e, -1)
         flat = lambda x: x.permute(1, 0, 2).reshape(m, t_len * e)  # noqa: E731
@@ -400,10 +430,11 @@ class BatchedTrainer:
     def loss(
         self, obs: torch.Tensor, actions: torch.Tensor, returns: torch.Tensor
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        """Per-map loss (M,): the mean over each map's samples of A3C's per-sample loss, and the
-        per-sample parts for logging. Subclasses change the objective here (e.g. gradient
-        regularisation adds an input-gradient penalty)."""
-        logits, values = self.model(obs)
+        """Per-agent loss (K,) of the agents of ``self.batch`` (networks ``self.nets``): the mean
+        over each agent's samples of A3C's per-sample loss, and the per-sample parts for
+        logging. Subclasses change the objective here (e.g. gradient regularisation adds an
+        input-gradient penalty)."""
+        logits, values = self.model(obs, self.nets)
         loss, parts = actor_critic_loss(logits, values, actions, returns, self.config)
         return loss.mean(dim=1), parts
 
@@ -420,11 +451,11 @@ class BatchedTrainer:
         rows = table = None
         with contextlib.ExitStack() as stack:
             if self.row_optimizer is not None:
-                rows, table = stack.enter_context(self.model.compact_rows(obs_all))
+                rows, table = stack.enter_context(self.model.compact_rows(obs_all, self.nets))
             per_map, parts = self.loss(obs_all, actions, returns)
             # Summed over maps: every network gets its own map's gradient. Solved maps are
             # masked (their weights were frozen when solved).
-            active = torch.from_numpy(~self.solved).to(per_map.dtype)
+            active = torch.from_numpy(~self.solved[self.batch]).to(per_map.dtype)
             (per_map * active).sum().backward()
         table_grad = None if table is None else table.grad
         clip_grad_norm_per_model(self.model, cfg.max_grad_norm, rows, table_grad)
@@ -432,7 +463,7 @@ class BatchedTrainer:
         if self.row_optimizer is not None and rows is not None and table_grad is not None:
             self.row_optimizer.step(rows, table_grad)
         self.updates += 1
-        self.samples += len(self.maps) * self.n_envs * cfg.n_steps
+        self.samples += len(self.batch) * self.n_envs * cfg.n_steps
         with torch.no_grad():
             return {
                 **{f"losses/{k}": float(v.mean()) for k, v in parts.items()},
@@ -481,6 +512,9 @@ class BatchedTrainer:
             last = self.update()
             if self.updates % cfg.eval_every == 0:
                 self.evaluate()
+                todo = self.batch[~self.solved[self.batch]]
+                if cfg.drop_solved and 0 < 2 * todo.size <= self.batch.size:
+                    self._set_batch(todo)
                 self.seconds = time.perf_counter() - t0
                 rec = {
                     "update": float(self.updates),

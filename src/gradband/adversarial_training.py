@@ -270,16 +270,19 @@ class RetrainTrainer(BatchedTrainer):
         return self.solved
 
 
-def forward_with_code(model: ActorCritic, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """``model(obs)`` that also returns the first layer's input code: logits (M, S, A), values (M, S), code (M, S, hidden).
+def forward_with_code(
+    model: ActorCritic, obs: torch.Tensor, nets: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``model(obs, nets)`` that also returns the first layer's input code: logits (K, S, A), values (K, S), code (K, S, hidden).
 
     Same numbers as :meth:`ActorCritic.forward`: ``code = ActorCritic.code(obs, net)`` (the
     summed embedding rows of the observation plus the bias), ``h = relu(code)``, then the heads;
     ``code`` is kept in the graph so that a gradient with respect to it can be taken.
     """
-    net = torch.arange(model.n_models, device=obs.device).unsqueeze(1)
-    code = model.code(obs, net)
-    out = torch.baddbmm(model.b_head, torch.relu(code), model.w_head)
+    if nets is None:
+        nets = torch.arange(model.n_models, device=obs.device)
+    code = model.code(obs, nets.unsqueeze(1))
+    out = torch.baddbmm(model.b_head[nets], torch.relu(code), model.w_head[nets])
     a = model.config.n_actions
     return out[..., :a], out[..., a], code
 
@@ -319,7 +322,7 @@ class GradientRegularizedTrainer(RetrainTrainer):
         keeps that gradient differentiable (double backpropagation) so the penalty trains the
         parameters.
         """
-        logits, values, z = forward_with_code(self.model, obs)
+        logits, values, z = forward_with_code(self.model, obs, self.nets)
         loss, parts = actor_critic_loss(logits, values, actions, returns, self.config)
         if self.gr_lambda == 0.0:
             pen = torch.zeros_like(loss)

@@ -214,10 +214,12 @@ class ActorCritic(nn.Module):
         return z
 
     @contextmanager
-    def compact_rows(self, obs: torch.Tensor) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
+    def compact_rows(
+        self, obs: torch.Tensor, nets: torch.Tensor | None = None
+    ) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
         """Inside the block, the first layer reads only the rows of ``emb`` that ``obs`` touches.
 
-        ``obs`` (n_models, S, obs_dim), row m for network m, as :meth:`forward` takes them.
+        ``obs`` (K, S, obs_dim) and ``nets`` as :meth:`forward` takes them.
         Yields ``(rows, table)``: the sorted (U,) indices into ``emb`` of the rows these
         observations use, and a (U, hidden) leaf copy of them that requires grad. A forward
         pass on these observations inside the block reads ``table`` (same numbers), so after
@@ -226,7 +228,7 @@ class ActorCritic(nn.Module):
         """
         if not self.rows_per_model:
             raise ConfigError("this network has no lookup table")
-        net = torch.arange(self.n_models, device=obs.device).unsqueeze(1)
+        net = (torch.arange(self.n_models, device=obs.device) if nets is None else nets).unsqueeze(1)
         idx = self._indices(obs, net).reshape(-1)
         mark = torch.zeros(self.emb.shape[0], dtype=torch.bool)
         mark[idx] = True
@@ -244,10 +246,16 @@ class ActorCritic(nn.Module):
         """Hidden features (..., hidden); ``net`` (broadcast to obs[..., 0]) picks the network."""
         return torch.relu(self.code(obs, net))
 
-    def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Logits (M, S, A) and values (M, S) of observations (M, S, obs_dim), row m -> net m."""
-        net = torch.arange(self.n_models, device=obs.device).unsqueeze(1)
-        out = torch.baddbmm(self.b_head, self._hidden(obs, net), self.w_head)
+    def forward(self, obs: torch.Tensor, nets: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Logits (K, S, A) and values (K, S) of observations (K, S, obs_dim): row k is seen by
+        network ``nets[k]`` (default: K = n_models, row m by network m)."""
+        if nets is None:
+            net = torch.arange(self.n_models, device=obs.device).unsqueeze(1)
+            w_head, b_head = self.w_head, self.b_head
+        else:
+            net = nets.unsqueeze(1)
+            w_head, b_head = self.w_head[nets], self.b_head[nets]
+        out = torch.baddbmm(b_head, self._hidden(obs, net), w_head)
         return out[..., : self.config.n_actions], out[..., self.config.n_actions] * self.config.value_scale
 
     def forward_indexed(
