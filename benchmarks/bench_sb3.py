@@ -77,8 +77,8 @@ def main() -> None:
     ours = (time.perf_counter() - t) / args.maps
     rows = [sb3_time(gm, env_config, args.budget) for gm in maps]
     sb3 = float(np.mean([r[1] for r in rows]))
-    print(f"| engine | maps well trained | seconds per map | env steps per map |")
-    print(f"|---|---:|---:|---:|")
+    print("| engine | maps well trained | seconds per map | env steps per map |")
+    print("|---|---:|---:|---:|")
     print(f"| gradband batched A2C | {int(rep.solved.sum())}/{args.maps} | {ours:.2f} | {rep.samples // args.maps:,} |")
     print(f"| Stable-Baselines3 A2C | {sum(r[0] for r in rows)}/{args.maps} | {sb3:.2f} (budget {args.budget:g} s) | {int(np.mean([r[2] for r in rows])):,} |")
     print(f"\nwall-time ratio SB3 / gradband: {sb3 / ours:.0f} x (SB3 maps that missed the bar count with their full budget)")

@@ -9,13 +9,14 @@ single agent of the faithful A3C, the same code.
 Position encodings (``ModelConfig.encoding``), each able to represent a value surface over an
 H x W map:
 
-- ``"onehot_xy"`` (default): ``e_x[x] + e_y[y]``, learned rows for the column and the row (the
+- ``"onehot_xy"``: ``e_x[x] + e_y[y]``, learned rows for the column and the row (the
   first layer applied to a one-hot column concatenated with a one-hot row, done as two gathers).
   H + W rows per network, so memory stays small at 100 x 100, and what is learned in one cell is
   shared along its row and column.
 - ``"cell"``: a learned row per cell (one-hot cell index): tabular capacity, no sharing, H * W
   rows per network.
-- ``"xy+cell"``: the sum of both codes: sharing along rows and columns plus per-cell capacity.
+- ``"xy+cell"`` (default): the sum of both codes: sharing along rows and columns plus per-cell
+  capacity.
 - ``"fourier"``: ``[sin, cos](2 pi k x / W), [sin, cos](2 pi k y / H)`` for k = 1..F, through a
   linear layer (smooth surfaces; a matmul instead of a gather).
 
@@ -25,9 +26,12 @@ lets the first layer read a compact copy of only the rows a batch touches, so th
 gradient is a small dense ``(rows touched, hidden)`` block (the batched trainer's lazy row Adam,
 :mod:`gradband.row_adam`, updates those rows), never a gradient over the whole table.
 
-The choice was made by measuring wall time to "well trained" (``benchmarks/bench_encoding.py``,
-results in BENCHMARKS.md). The perceptive observation's blocked flags (A bits) index a learned
-table of ``2**A`` rows (the first layer on their one-hot code), added to the position code.
+The default was chosen by measuring updates to "well trained" (``benchmarks/bench_choices.py``,
+results in BENCHMARKS.md, "Measured choices": ``xy+cell`` trained blind 50 x 50 maps in 1,260
+updates against 2,240 for ``cell``, perceptive ones in 520 against 460 for ``onehot_xy``).
+
+The perceptive observation's blocked flags (A bits) index a learned table of ``2**A`` rows (the
+first layer on their one-hot code), added to the position code.
 """
 
 from __future__ import annotations
@@ -183,8 +187,10 @@ class ActorCritic(nn.Module):
             cols.append(base + off["cell"] + y * c.width + x)
         if "flags" in off:
             cols.append(base + off["flags"] + (obs[..., 2 : 2 + c.n_actions] * self.flag_weights).sum(-1))
-        shape = torch.broadcast_shapes(*(col.shape for col in cols))
-        return torch.stack([col.expand(shape) for col in cols], dim=-1)
+        if any(col.shape != cols[0].shape for col in cols):
+            shape = torch.broadcast_shapes(*(col.shape for col in cols))
+            cols = [col.expand(shape) for col in cols]
+        return torch.stack(cols, dim=-1)
 
     def code(self, obs: torch.Tensor, net: torch.Tensor) -> torch.Tensor:
         """The first layer's pre-activation (..., hidden): the learned code of the observation

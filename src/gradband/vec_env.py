@@ -107,7 +107,8 @@ class VecGridEnv:
         self.steps = np.zeros(b, dtype=np.int32)
         self._obs = np.zeros((b, self.obs_dim), dtype=np.int32)
         self._final = np.zeros((b, self.obs_dim), dtype=np.int32)
-        self._bitmask = (1 << np.arange(self.n_actions, dtype=np.uint8)).astype(np.uint8)
+        # Row k: the perceptive flags of blocked-direction byte k (bit a -> flag a).
+        self._flag_rows = ((np.arange(1 << self.n_actions)[:, None] >> np.arange(self.n_actions)) & 1).astype(np.int32)
 
     # -- maps ----------------------------------------------------------------------------------
     def set_maps(self, indices: Sequence[int] | range, maps: Sequence[GridMap]) -> None:
@@ -136,8 +137,7 @@ class VecGridEnv:
         out[:, 0] = x
         out[:, 1] = y
         if self.config.observation == "perceptive":
-            bits = self._bits[self._base + cell]
-            np.not_equal(bits[:, None] & self._bitmask, 0, out=out[:, 2:], casting="unsafe")
+            out[:, 2:] = self._flag_rows[self._bits[self._base + cell]]
         return out
 
     def observe(self) -> NDArray[np.int32]:
