@@ -340,3 +340,19 @@ def test_solved_agents_leave_the_batch_and_come_back_frozen() -> None:
     tr2 = BatchedTrainer(maps, train_config=TrainConfig(n_envs=8, max_updates=4000, seed=0, drop_solved=False))
     tr2.train()
     assert len(tr2.batch) == 8
+
+
+def test_row_adam_with_current_rows_matches_gathering_them() -> None:
+    gen = torch.Generator().manual_seed(2)
+    start = torch.randn(6, 3, generator=gen)
+    gathered, given = start.clone(), start.clone()
+    opt_a, opt_b = RowAdam(gathered, lr=0.05), RowAdam(given, lr=0.05)
+    rows = torch.tensor([0, 2, 5])
+    for _ in range(3):
+        g = torch.randn(3, 3, generator=gen)
+        opt_a.step(rows, g)
+        opt_b.step(rows, g, current=given.index_select(0, rows))
+    torch.testing.assert_close(given, gathered)
+    torch.testing.assert_close(opt_b.exp_avg_sq, opt_a.exp_avg_sq)
+    with pytest.raises(ConfigError, match="current rows"):
+        opt_a.step(rows, g, current=torch.zeros(2, 3))

@@ -241,7 +241,7 @@ class ActorCritic(nn.Module):
         rows = mark.nonzero().squeeze(1)
         pos = torch.full((self.emb.shape[0],), -1, dtype=torch.int64)
         pos[rows] = torch.arange(rows.numel())
-        table = self.emb.detach()[rows].requires_grad_()
+        table = self.emb.detach().index_select(0, rows).requires_grad_()
         self._compact = (pos, table)
         try:
             yield rows, table

@@ -38,9 +38,19 @@ class RowAdam:
             raise ConfigError(f"invalid RowAdam settings lr={lr}, betas={betas}, eps={eps}")
         self.table = table
         self.lr, self.betas, self.eps = lr, betas, eps
-        self.exp_avg = torch.zeros_like(table, memory_format=torch.contiguous_format)
-        self.exp_avg_sq = torch.zeros_like(table, memory_format=torch.contiguous_format)
+        # Both moments in one (2, R, D) tensor: one gather and one scatter move both.
+        self._moments = table.new_zeros(2, table.shape[0], table.shape[1])
         self._step = torch.zeros((), dtype=torch.float32)
+
+    @property
+    def exp_avg(self) -> torch.Tensor:
+        """Adam's first moment m, (R, D) (a view)."""
+        return self._moments[0]
+
+    @property
+    def exp_avg_sq(self) -> torch.Tensor:
+        """Adam's second moment v, (R, D) (a view)."""
+        return self._moments[1]
 
     @property
     def steps(self) -> int:
@@ -48,20 +58,22 @@ class RowAdam:
         return int(self._step)
 
     @torch.no_grad()
-    def step(self, rows: torch.Tensor, grad: torch.Tensor) -> None:
+    def step(self, rows: torch.Tensor, grad: torch.Tensor, current: torch.Tensor | None = None) -> None:
         """One Adam step on ``table[rows]`` with gradient ``grad`` (U, D); ``rows`` must be
-        distinct (as :meth:`gradband.models.ActorCritic.compact_rows` gives them)."""
+        distinct (as :meth:`gradband.models.ActorCritic.compact_rows` gives them). ``current``,
+        if given, is a (U, D) copy of ``table[rows]`` that this step may overwrite (the compact
+        table the gradient was taken on), which saves gathering the rows again."""
         if grad.shape != (rows.shape[0], self.table.shape[1]):
             raise ConfigError(f"gradient of shape {tuple(grad.shape)} for {rows.shape[0]} rows")
+        if current is not None and current.shape != grad.shape:
+            raise ConfigError(f"current rows of shape {tuple(current.shape)} for a gradient of shape {tuple(grad.shape)}")
         self._step += 1
-        p = self.table.index_select(0, rows)
-        m = self.exp_avg.index_select(0, rows)
-        v = self.exp_avg_sq.index_select(0, rows)
+        p = self.table.index_select(0, rows) if current is None else current.detach().contiguous()
+        mv = self._moments.index_select(1, rows)
         b1, b2 = self.betas
         torch._fused_adam_(
-            [p], [grad.contiguous()], [m], [v], [], [self._step],
+            [p], [grad.contiguous()], [mv[0]], [mv[1]], [], [self._step],
             lr=self.lr, beta1=b1, beta2=b2, weight_decay=0.0, eps=self.eps, amsgrad=False, maximize=False,
         )  # fmt: skip
         self.table.index_copy_(0, rows, p)
-        self.exp_avg.index_copy_(0, rows, m)
-        self.exp_avg_sq.index_copy_(0, rows, v)
+        self._moments.index_copy_(1, rows, mv)
