@@ -1,14 +1,16 @@
 """Side by side with Stable-Baselines3 A2C (issue 3): wall time to "well trained" per map.
 
     pip install 'gradband[sb3]'
-    python benchmarks/bench_sb3.py --maps 4 --size 20 --budget 120
+    python benchmarks/bench_sb3.py --maps 64 --size 20 --budget 60
 
 SB3's A2C (its default hyper-parameters, ``MlpPolicy``, 16 ``DummyVecEnv`` copies of our
 ``GridPathEnv`` with the same rewards and shaping; SB3 one-hot encodes the ``MultiDiscrete``
 observation) trains one map at a time; a callback checks our criterion (greedy path reaches the
 destination within 1.25 x BFS) every 2,048 steps and stops training when it is met or the budget
 ends. The batched trainer trains the same maps in one job (one process, one thread). Both use
-one torch thread.
+one torch thread; each engine's time includes building its models and environments, not the
+process's one-time imports (paid before timing). The ratio grows with ``--maps``: the batched
+trainer's fixed costs per update are shared by more maps.
 """
 
 from __future__ import annotations
@@ -61,14 +63,22 @@ def sb3_time(gm, env_config, budget: float) -> tuple[bool, float, int]:  # type:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--maps", type=int, default=4)
+    p.add_argument("--maps", type=int, default=64)
     p.add_argument("--size", type=int, default=20)
-    p.add_argument("--budget", type=float, default=120.0, help="seconds per map for SB3")
+    p.add_argument("--budget", type=float, default=60.0, help="seconds per map for SB3")
     args = p.parse_args()
     torch.set_num_threads(1)
     from gradband.a2c import TrainConfig, train_agents
     from gradband.env import EnvConfig
     from gradband.maps import generate_maps
+
+    # One-time costs of the process are paid before either engine is timed: importing SB3, and
+    # the first torch optimiser, which imports torch._dynamo (about 1.4 s on this machine).
+    try:
+        import stable_baselines3  # noqa: F401
+    except ImportError:
+        raise SystemExit("error: stable-baselines3 is not installed: pip install 'gradband[sb3]'") from None
+    torch.optim.Adam([torch.zeros(1, requires_grad=True)])
 
     maps = generate_maps(args.size, args.maps, seed=0)
     env_config = EnvConfig()
@@ -79,8 +89,8 @@ def main() -> None:
     sb3 = float(np.mean([r[1] for r in rows]))
     print("| engine | maps well trained | seconds per map | env steps per map |")
     print("|---|---:|---:|---:|")
-    print(f"| gradband batched A2C | {int(rep.solved.sum())}/{args.maps} | {ours:.2f} | {rep.samples // args.maps:,} |")
-    print(f"| Stable-Baselines3 A2C | {sum(r[0] for r in rows)}/{args.maps} | {sb3:.2f} (budget {args.budget:g} s) | {int(np.mean([r[2] for r in rows])):,} |")
+    print(f"| gradband batched A2C | {int(rep.solved.sum())}/{args.maps} | {ours:.3f} | {rep.samples // args.maps:,} |")
+    print(f"| Stable-Baselines3 A2C | {sum(r[0] for r in rows)}/{args.maps} | {sb3:.3f} (budget {args.budget:g} s) | {int(np.mean([r[2] for r in rows])):,} |")
     print(f"\nwall-time ratio SB3 / gradband: {sb3 / ours:.0f} x (SB3 maps that missed the bar count with their full budget)")
 
 

@@ -356,3 +356,42 @@ def test_row_adam_with_current_rows_matches_gathering_them() -> None:
     torch.testing.assert_close(opt_b.exp_avg_sq, opt_a.exp_avg_sq)
     with pytest.raises(ConfigError, match="current rows"):
         opt_a.step(rows, g, current=torch.zeros(2, 3))
+
+
+def test_trainer_distances_are_each_maps_bfs_and_mixed_sizes_are_refused() -> None:
+    maps = generate_maps(8, 3, seed=4)
+    tr = BatchedTrainer(maps, train_config=TrainConfig(seed=0))
+    assert tr.shortest.tolist() == [gm.shortest_path_length() for gm in maps]
+    for k, gm in enumerate(maps):
+        n, at = tr._reach_n[k], tr._reach_at[k]
+        assert sorted(tr._reach_cells[at : at + n]) == np.flatnonzero(gm.distance_field().ravel() > 0).tolist()
+    with pytest.raises(ConfigError, match="one size"):
+        BatchedTrainer([[maps[0], generate_maps(9, 1, seed=0)[0]]])
+
+
+@pytest.mark.parametrize("growth", [1, 3, 8])
+def test_agents_left_in_the_batch_get_more_environments_up_to_the_start_total(growth: int) -> None:
+    maps = generate_maps(8, 8, seed=2)
+    tr = BatchedTrainer(maps, train_config=TrainConfig(n_envs=4, seed=0, tail_env_growth=growth))
+    assert tr.envs_per_agent == 4 and tr.venv.num_envs == 32
+    for _ in range(3):
+        tr.update()
+    kept = np.array([1, 6])
+    cells = {a: tr.venv.cell[a * 4 : a * 4 + 4].copy() for a in kept}
+    steps = {a: tr.venv.steps[a * 4 : a * 4 + 4].copy() for a in kept}
+    tr._set_batch(kept)
+    # 32 environments at the start; 2 agents may hold 16 each, capped at growth x 4.
+    e = 4 * min(growth, 4)
+    assert tr.envs_per_agent == e and tr.venv.num_envs == 2 * e
+    for i, a in enumerate(kept):
+        assert (tr.venv.cell[i * e : i * e + 4] == cells[a]).all()  # running episodes go on
+        assert (tr.venv.steps[i * e : i * e + 4] == steps[a]).all()
+        assert (tr.venv.steps[i * e + 4 : (i + 1) * e] == 0).all()  # added ones start afresh
+    assert (tr.env_agent == np.repeat(kept, e)).all()
+    before = tr.samples
+    obs, actions, returns, _ = tr.collect()
+    assert obs.shape[:2] == (2, e * tr.config.n_steps) and actions.shape == returns.shape == (2, e * tr.config.n_steps)
+    tr.update()
+    assert tr.samples - before == 2 * e * tr.config.n_steps
+    with pytest.raises(ConfigError, match="tail_env_growth"):
+        TrainConfig(tail_env_growth=0)

@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 from gradband.env import EnvConfig
 from gradband.errors import ConfigError
 from gradband.evaluate import rollout
-from gradband.maps import GridMap
+from gradband.maps import GridMap, bfs_distance
 from gradband.models import ActorCritic, ModelConfig
 from gradband.row_adam import RowAdam
 from gradband.vec_env import VecGridEnv
@@ -76,6 +76,12 @@ class TrainConfig:
     """Solved (frozen) agents leave the batch once at most half of it is unsolved, so their
     environments and networks stop costing time (their losses were masked anyway; the others'
     training is unchanged but for the random stream); False keeps every agent stepping."""
+    tail_env_growth: int = 8
+    """When agents leave the batch (``drop_solved``), each remaining agent gets up to this many
+    times its environments, as long as the batch holds no more environments than it started
+    with: more samples per update for the hard maps at about the same cost per update
+    (measured in BENCHMARKS.md: 256 maps of 20 x 20 in 150 updates instead of 1,370); 1 keeps
+    the environments per agent fixed."""
     eval_every: int = 10
     """Updates between greedy evaluations (stop rule)."""
     path_ratio: float = 1.25
@@ -92,7 +98,7 @@ class TrainConfig:
             raise ConfigError(f"area_per_env_block must be at least 1 or None, got {self.area_per_env_block}")
         if self.episode_horizon is not None and self.episode_horizon < 1:
             raise ConfigError(f"episode_horizon must be at least 1 or None, got {self.episode_horizon}")
-        for name in ("n_envs", "n_steps", "eval_every", "max_updates"):
+        for name in ("n_envs", "n_steps", "eval_every", "max_updates", "tail_env_growth"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
         if not 0.0 < self.gamma <= 1.0:
@@ -307,13 +313,21 @@ class BatchedTrainer:
         self.slots: list[GridMap] = [gm for lst in self.agent_maps for gm in lst]
         self._first_slot = np.cumsum([0] + [len(lst) for lst in self.agent_maps])[:-1]
         self.slot_agent = np.repeat(np.arange(len(self.agent_maps)), [len(lst) for lst in self.agent_maps])
-        self.slot_shortest = np.array([gm.shortest_path_length(self.env_config.connectivity) for gm in self.slots])
+        shapes = {gm.shape for gm in self.slots}
+        if len(shapes) > 1:
+            raise ConfigError(f"all maps of a BatchedTrainer must have one size, got {sorted(shapes)}")
+        # BFS distance to the destination on every slot's map, all maps in one batched pass.
+        dist = bfs_distance(
+            np.stack([gm.free for gm in self.slots]), np.array([gm.goal for gm in self.slots]), self.env_config.connectivity
+        )
+        starts = np.array([gm.start for gm in self.slots])
+        self.slot_shortest = dist[np.arange(len(self.slots)), starts[:, 1], starts[:, 0]].astype(np.int64)
         if (self.slot_shortest < 0).any():
             raise ConfigError("every training map must be solvable (destination reachable)")
-        self.shortest = np.array([gm.shortest_path_length(self.env_config.connectivity) for gm in self.maps])
+        self.shortest = self.slot_shortest[self._first_slot]
         # Exploring starts: the free cells from which the destination is reachable, per map.
         # Flat, concatenated over map slots: slot k's cells are _reach_cells[_reach_at[k]:][:_reach_n[k]].
-        reach = [np.flatnonzero(gm.distance_field(self.env_config.connectivity).ravel() > 0) for gm in self.slots]
+        reach = [np.flatnonzero(d.ravel() > 0) for d in dist]
         self._reach_n = np.array([r.size for r in reach], dtype=np.int64)
         self._reach_at = np.concatenate([[0], np.cumsum(self._reach_n)[:-1]]).astype(np.int64)
         self._reach_cells = np.concatenate(reach).astype(np.int64)
@@ -344,12 +358,17 @@ class BatchedTrainer:
 
     def _set_batch(self, agents: NDArray[np.integer]) -> None:
         """Step and train only ``agents`` (ascending ids) from now on: a vectorised env over
-        their maps, ``n_envs`` environments each; environments of agents already in the batch
+        their maps, ``envs_per_agent`` environments each (``n_envs``, times up to
+        ``tail_env_growth`` once agents have left); environments of agents already in the batch
         keep their state. Network ids are agent ids (``self.nets``), in the one full stack."""
-        e = self.n_envs
         agents = np.asarray(agents, dtype=np.int64)
         old_batch = getattr(self, "batch", None)
         old_venv = getattr(self, "venv", None)
+        old_e = getattr(self, "envs_per_agent", self.n_envs)
+        if old_batch is None:
+            self._batch_envs = agents.size * self.n_envs
+        growth = min(self.config.tail_env_growth, max(1, self._batch_envs // max(agents.size * self.n_envs, 1)))
+        e = self.envs_per_agent = self.n_envs * growth
         # This batch's slots, and each environment's position in them.
         self._batch_slots = np.concatenate([self._first_slot[a] + np.arange(len(self.agent_maps[a])) for a in agents])
         local_first = np.cumsum([0] + [len(self.agent_maps[a]) for a in agents])[:-1]
@@ -360,8 +379,9 @@ class BatchedTrainer:
             for i, a in enumerate(agents):
                 j = pos.get(int(a))
                 if j is not None:
-                    self.venv.cell[i * e : (i + 1) * e] = old_venv.cell[j * e : (j + 1) * e]
-                    self.venv.steps[i * e : (i + 1) * e] = old_venv.steps[j * e : (j + 1) * e]
+                    k = min(e, old_e)  # new environments (growth) start fresh episodes
+                    self.venv.cell[i * e : i * e + k] = old_venv.cell[j * old_e : j * old_e + k]
+                    self.venv.steps[i * e : i * e + k] = old_venv.steps[j * old_e : j * old_e + k]
         self.batch = agents
         self.nets = torch.from_numpy(agents)
         self.env_agent = np.repeat(agents, e)
@@ -391,7 +411,7 @@ class BatchedTrainer:
         order — and the rewards (T, K, E).
         """
         cfg, venv = self.config, self.venv
-        m, e, t_len = len(self.batch), self.n_envs, cfg.n_steps
+        m, e, t_len = len(self.batch), self.envs_per_agent, cfg.n_steps
         obs_buf = np.empty((t_len, venv.num_envs, venv.obs_dim), dtype=np.int64)
         act_buf = torch.empty(t_len, m, e, dtype=torch.int64)
         rew = torch.empty(t_len, m, e)
@@ -466,7 +486,7 @@ class BatchedTrainer:
         if self.row_optimizer is not None and rows is not None and table_grad is not None:
             self.row_optimizer.step(rows, table_grad, current=table)
         self.updates += 1
-        self.samples += len(self.batch) * self.n_envs * cfg.n_steps
+        self.samples += len(self.batch) * self.envs_per_agent * cfg.n_steps
         with torch.no_grad():
             return {
                 **{f"losses/{k}": float(v.mean()) for k, v in parts.items()},
