@@ -369,10 +369,10 @@ def test_trainer_distances_are_each_maps_bfs_and_mixed_sizes_are_refused() -> No
         BatchedTrainer([[maps[0], generate_maps(9, 1, seed=0)[0]]])
 
 
-@pytest.mark.parametrize("growth", [1, 3, 8])
-def test_agents_left_in_the_batch_get_more_environments_up_to_the_start_total(growth: int) -> None:
+@pytest.mark.parametrize(("cap", "growth"), [(None, 1), (4, 1), (7, 1), (12, 3), (128, 8)])
+def test_agents_left_in_the_batch_get_more_environments_up_to_the_start_total(cap: int | None, growth: int) -> None:
     maps = generate_maps(8, 8, seed=2)
-    tr = BatchedTrainer(maps, train_config=TrainConfig(n_envs=4, seed=0, tail_env_growth=growth))
+    tr = BatchedTrainer(maps, train_config=TrainConfig(n_envs=4, seed=0, tail_max_envs=cap))
     assert tr.envs_per_agent == 4 and tr.venv.num_envs == 32
     for _ in range(3):
         tr.update()
@@ -380,7 +380,7 @@ def test_agents_left_in_the_batch_get_more_environments_up_to_the_start_total(gr
     cells = {a: tr.venv.cell[a * 4 : a * 4 + 4].copy() for a in kept}
     steps = {a: tr.venv.steps[a * 4 : a * 4 + 4].copy() for a in kept}
     tr._set_batch(kept)
-    # 32 environments at the start; 2 agents may hold 16 each, capped at growth x 4.
+    # 32 environments at the start; 2 agents may hold 16 each, at most the cap (multiples of 4).
     e = 4 * min(growth, 4)
     assert tr.envs_per_agent == e and tr.venv.num_envs == 2 * e
     for i, a in enumerate(kept):
@@ -393,5 +393,5 @@ def test_agents_left_in_the_batch_get_more_environments_up_to_the_start_total(gr
     assert obs.shape[:2] == (2, e * tr.config.n_steps) and actions.shape == returns.shape == (2, e * tr.config.n_steps)
     tr.update()
     assert tr.samples - before == 2 * e * tr.config.n_steps
-    with pytest.raises(ConfigError, match="tail_env_growth"):
-        TrainConfig(tail_env_growth=0)
+    with pytest.raises(ConfigError, match="tail_max_envs"):
+        TrainConfig(tail_max_envs=0)

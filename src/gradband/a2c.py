@@ -15,11 +15,13 @@ rolled out; a map is *solved* when it reaches the destination within ``path_rati
 shortest path. A solved map's network is frozen at that moment (its weights are copied out and
 its loss is masked), so the returned agent meets the bar by construction; once at most half of
 the batch is unsolved, the solved agents leave it (``TrainConfig.drop_solved``), so a long tail
-of hard maps does not pay for the easy ones. Training ends when all maps are solved or a budget
-(updates, samples, seconds) ends; unsolved maps are reported.
+of hard maps does not pay for the easy ones, and the agents left get more environments
+(``TrainConfig.tail_max_envs``) in the room the others left. Training ends when all maps are
+solved or a budget (updates, samples, seconds) ends; unsolved maps are reported.
 
 Deviations from A3C, each commented where it happens: synchronous updates; Adam instead of shared
-RMSProp (lazy on the lookup table's rows); optional exploring starts; a training horizon.
+RMSProp (lazy on the lookup table's rows); optional exploring starts; a training horizon; the
+number of environments (A3C's actor-learners) of an agent grows once other agents are solved.
 """
 
 from __future__ import annotations
@@ -76,12 +78,12 @@ class TrainConfig:
     """Solved (frozen) agents leave the batch once at most half of it is unsolved, so their
     environments and networks stop costing time (their losses were masked anyway; the others'
     training is unchanged but for the random stream); False keeps every agent stepping."""
-    tail_env_growth: int = 8
-    """When agents leave the batch (``drop_solved``), each remaining agent gets up to this many
-    times its environments, as long as the batch holds no more environments than it started
-    with: more samples per update for the hard maps at about the same cost per update
-    (measured in BENCHMARKS.md: 256 maps of 20 x 20 in 150 updates instead of 1,370); 1 keeps
-    the environments per agent fixed."""
+    tail_max_envs: int | None = 128
+    """When agents leave the batch (``drop_solved``), each remaining agent gets a whole multiple
+    of its environments, up to this many, as long as the batch holds no more environments than
+    it started with: more samples per update for the hard maps (measured in BENCHMARKS.md: 256
+    maps of 20 x 20 in 150 updates instead of 1,370; no gain from 80 x 80, where maps already
+    have 96-128 environments and growing them made perceptive agents slower). None: fixed."""
     eval_every: int = 10
     """Updates between greedy evaluations (stop rule)."""
     path_ratio: float = 1.25
@@ -98,7 +100,9 @@ class TrainConfig:
             raise ConfigError(f"area_per_env_block must be at least 1 or None, got {self.area_per_env_block}")
         if self.episode_horizon is not None and self.episode_horizon < 1:
             raise ConfigError(f"episode_horizon must be at least 1 or None, got {self.episode_horizon}")
-        for name in ("n_envs", "n_steps", "eval_every", "max_updates", "tail_env_growth"):
+        if self.tail_max_envs is not None and self.tail_max_envs < 1:
+            raise ConfigError(f"tail_max_envs must be at least 1 or None, got {self.tail_max_envs}")
+        for name in ("n_envs", "n_steps", "eval_every", "max_updates"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
         if not 0.0 < self.gamma <= 1.0:
@@ -358,8 +362,8 @@ class BatchedTrainer:
 
     def _set_batch(self, agents: NDArray[np.integer]) -> None:
         """Step and train only ``agents`` (ascending ids) from now on: a vectorised env over
-        their maps, ``envs_per_agent`` environments each (``n_envs``, times up to
-        ``tail_env_growth`` once agents have left); environments of agents already in the batch
+        their maps, ``envs_per_agent`` environments each (``n_envs``, or a multiple of it up to
+        ``tail_max_envs`` once agents have left); environments of agents already in the batch
         keep their state. Network ids are agent ids (``self.nets``), in the one full stack."""
         agents = np.asarray(agents, dtype=np.int64)
         old_batch = getattr(self, "batch", None)
@@ -367,7 +371,10 @@ class BatchedTrainer:
         old_e = getattr(self, "envs_per_agent", self.n_envs)
         if old_batch is None:
             self._batch_envs = agents.size * self.n_envs
-        growth = min(self.config.tail_env_growth, max(1, self._batch_envs // max(agents.size * self.n_envs, 1)))
+        # Deviation (measured, BENCHMARKS.md): A3C's number of actor-learners is fixed; here an
+        # agent's environments grow into the room solved agents left.
+        cap = self.config.tail_max_envs
+        growth = 1 if cap is None else max(1, min(cap // self.n_envs, self._batch_envs // max(agents.size * self.n_envs, 1)))
         e = self.envs_per_agent = self.n_envs * growth
         # This batch's slots, and each environment's position in them.
         self._batch_slots = np.concatenate([self._first_slot[a] + np.arange(len(self.agent_maps[a])) for a in agents])
