@@ -66,6 +66,7 @@ def main() -> None:
     p.add_argument("--maps", type=int, default=64)
     p.add_argument("--size", type=int, default=20)
     p.add_argument("--budget", type=float, default=60.0, help="seconds per map for SB3")
+    p.add_argument("--tail-max-envs", type=int, default=None, help="our TrainConfig.tail_max_envs (default: off)")
     args = p.parse_args()
     torch.set_num_threads(1)
     from gradband.a2c import TrainConfig, train_agents
@@ -83,7 +84,7 @@ def main() -> None:
     maps = generate_maps(args.size, args.maps, seed=0)
     env_config = EnvConfig()
     t = time.perf_counter()
-    _, rep = train_agents(maps, env_config, TrainConfig(max_seconds=args.budget))
+    _, rep = train_agents(maps, env_config, TrainConfig(max_seconds=args.budget, tail_max_envs=args.tail_max_envs))
     ours = (time.perf_counter() - t) / args.maps
     rows = [sb3_time(gm, env_config, args.budget) for gm in maps]
     sb3 = float(np.mean([r[1] for r in rows]))

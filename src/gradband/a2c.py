@@ -15,13 +15,14 @@ rolled out; a map is *solved* when it reaches the destination within ``path_rati
 shortest path. A solved map's network is frozen at that moment (its weights are copied out and
 its loss is masked), so the returned agent meets the bar by construction; once at most half of
 the batch is unsolved, the solved agents leave it (``TrainConfig.drop_solved``), so a long tail
-of hard maps does not pay for the easy ones, and the agents left get more environments
-(``TrainConfig.tail_max_envs``) in the room the others left. Training ends when all maps are
+of hard maps does not pay for the easy ones (opt-in, ``TrainConfig.tail_max_envs``: the agents
+left get more environments in the room the others left). Training ends when all maps are
 solved or a budget (updates, samples, seconds) ends; unsolved maps are reported.
 
 Deviations from A3C, each commented where it happens: synchronous updates; Adam instead of shared
-RMSProp (lazy on the lookup table's rows); optional exploring starts; a training horizon; the
-number of environments (A3C's actor-learners) of an agent grows once other agents are solved.
+RMSProp (lazy on the lookup table's rows); optional exploring starts; a training horizon;
+optionally, the number of environments (A3C's actor-learners) of an agent grows once other
+agents are solved.
 """
 
 from __future__ import annotations
@@ -78,12 +79,13 @@ class TrainConfig:
     """Solved (frozen) agents leave the batch once at most half of it is unsolved, so their
     environments and networks stop costing time (their losses were masked anyway; the others'
     training is unchanged but for the random stream); False keeps every agent stepping."""
-    tail_max_envs: int | None = 128
-    """When agents leave the batch (``drop_solved``), each remaining agent gets a whole multiple
-    of its environments, up to this many, as long as the batch holds no more environments than
-    it started with: more samples per update for the hard maps (measured in BENCHMARKS.md: 256
-    maps of 20 x 20 in 150 updates instead of 1,370; no gain from 80 x 80, where maps already
-    have 96-128 environments and growing them made perceptive agents slower). None: fixed."""
+    tail_max_envs: int | None = None
+    """Opt-in: when agents leave the batch (``drop_solved``), each remaining agent gets a whole
+    multiple of its environments, up to this many, as long as the batch holds no more
+    environments than it started with. Measured in BENCHMARKS.md: with 128, 256 maps of 20 x 20
+    with one hard map trained in 150 updates / 7.4 s instead of 1,370 / 16.6 s; but 16-map jobs
+    at density 0.2 and the sweep's defences (whose retraining often runs to its update budget)
+    got slower, so the default (None) keeps the environments per agent fixed."""
     eval_every: int = 10
     """Updates between greedy evaluations (stop rule)."""
     path_ratio: float = 1.25
