@@ -9,8 +9,9 @@ observation) trains one map at a time; a callback checks our criterion (greedy p
 destination within 1.25 x BFS) every 2,048 steps and stops training when it is met or the budget
 ends. The batched trainer trains the same maps in one job (one process, one thread). Both use
 one torch thread; each engine's time includes building its models and environments, not the
-process's one-time imports (paid before timing). The ratio grows with ``--maps``: the batched
-trainer's fixed costs per update are shared by more maps.
+process's one-time imports (paid before timing). The ratio depends on ``--maps``: more maps
+share the batched trainer's fixed costs per update, but one hard map can keep a large batch
+going (``--tail-max-envs`` gives it more environments; BENCHMARKS.md).
 """
 
 from __future__ import annotations
