@@ -371,12 +371,12 @@ class BatchedTrainer:
         old_batch = getattr(self, "batch", None)
         old_venv = getattr(self, "venv", None)
         old_e = getattr(self, "envs_per_agent", self.n_envs)
-        if old_batch is None:
-            self._batch_envs = agents.size * self.n_envs
-        # Deviation (measured, BENCHMARKS.md): A3C's number of actor-learners is fixed; here an
-        # agent's environments grow into the room solved agents left.
+        # Deviation (opt-in, measured, BENCHMARKS.md): A3C's number of actor-learners is fixed;
+        # here an agent's environments may grow into the room solved agents left (the first
+        # batch holds every agent, so the room is counted against all agents' environments).
         cap = self.config.tail_max_envs
-        growth = 1 if cap is None else max(1, min(cap // self.n_envs, self._batch_envs // max(agents.size * self.n_envs, 1)))
+        room = len(self.agent_maps) // agents.size
+        growth = 1 if cap is None else max(1, min(cap // self.n_envs, room))
         e = self.envs_per_agent = self.n_envs * growth
         # This batch's slots, and each environment's position in them.
         self._batch_slots = np.concatenate([self._first_slot[a] + np.arange(len(self.agent_maps[a])) for a in agents])
