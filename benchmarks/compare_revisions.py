@@ -2,8 +2,10 @@
 
     python benchmarks/compare_revisions.py HEAD~1 HEAD            # 64 maps of 20 x 20
     python benchmarks/compare_revisions.py b65195e HEAD --size 100 --maps 16
+    python benchmarks/compare_revisions.py HEAD WORKTREE         # uncommitted changes against HEAD
 
-Each revision is checked out into a temporary git worktree; a fresh single-threaded process per
+Each revision is checked out into a temporary git worktree (``WORKTREE``: the working tree as it
+is, uncommitted changes included); a fresh single-threaded process per
 measurement imports that revision's ``src/`` and reports samples/s of ``BatchedTrainer.update``
 (rollout and update together, default configs, best of 5 x 20 updates after 5 warm-up updates).
 The two revisions alternate for ``--rounds`` rounds, so load on this shared machine hits both
@@ -57,6 +59,9 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         trees = {}
         for name in (args.base, args.new):
+            if name == "WORKTREE":
+                trees[name] = Path.cwd()
+                continue
             tree = Path(tmp) / f"rev{len(trees)}"
             subprocess.run(["git", "worktree", "add", "--detach", "-q", str(tree), name], check=True)
             trees[name] = tree
@@ -68,8 +73,9 @@ def main() -> None:
                     best[name] = max(best[name], v)
                     print(f"round {r + 1}: {name}: {v:,.0f} samples/s", flush=True)
         finally:
-            for tree in trees.values():
-                subprocess.run(["git", "worktree", "remove", "--force", str(tree)], check=False)
+            for name, tree in trees.items():
+                if name != "WORKTREE":
+                    subprocess.run(["git", "worktree", "remove", "--force", str(tree)], check=False)
     print(f"N = {args.size}, {args.maps} maps; best {args.base}: {best[args.base]:,.0f}, best {args.new}: {best[args.new]:,.0f} samples/s;"
           f" ratio {args.new} / {args.base}: {best[args.new] / best[args.base]:.2f}")  # fmt: skip
 

@@ -113,13 +113,14 @@ def test_bag_backward_matches_embedding_bag() -> None:
 
 
 # -- lazy row Adam ------------------------------------------------------------------------------
-def test_row_adam_is_adam_when_every_row_is_touched() -> None:
+@pytest.mark.parametrize("kernel", ["fused", "torch"])
+def test_row_adam_is_adam_when_every_row_is_touched(kernel: str) -> None:
     gen = torch.Generator().manual_seed(0)
     start = torch.randn(6, 3, generator=gen)
     ref = start.clone().requires_grad_()
     opt = torch.optim.Adam([ref], lr=0.05)
     ours = start.clone()
-    row_opt = RowAdam(ours, lr=0.05)
+    row_opt = RowAdam(ours, lr=0.05, kernel=kernel)  # type: ignore[arg-type]
     rows = torch.arange(6)
     for _ in range(5):
         g = torch.randn(6, 3, generator=gen)
@@ -130,11 +131,12 @@ def test_row_adam_is_adam_when_every_row_is_touched() -> None:
     assert row_opt.steps == 5
 
 
-def test_row_adam_is_lazy_on_untouched_rows() -> None:
+@pytest.mark.parametrize("kernel", ["fused", "torch"])
+def test_row_adam_is_lazy_on_untouched_rows(kernel: str) -> None:
     gen = torch.Generator().manual_seed(1)
     start = torch.randn(6, 3, generator=gen)
     ours = start.clone()
-    row_opt = RowAdam(ours, lr=0.05)
+    row_opt = RowAdam(ours, lr=0.05, kernel=kernel)  # type: ignore[arg-type]
     sub = start[[1, 4]].clone().requires_grad_()
     opt = torch.optim.Adam([sub], lr=0.05)
     rows = torch.tensor([1, 4])
@@ -156,6 +158,10 @@ def test_row_adam_errors() -> None:
         RowAdam(torch.zeros(3, 2), lr=0.0)
     with pytest.raises(ConfigError, match="gradient of shape"):
         RowAdam(torch.zeros(3, 2), lr=0.1).step(torch.tensor([0, 1]), torch.zeros(3, 2))
+    with pytest.raises(ConfigError, match="kernel must be"):
+        RowAdam(torch.zeros(3, 2), lr=0.1, kernel="numpy")  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match="float32"):
+        RowAdam(torch.zeros(3, 2, dtype=torch.float64), lr=0.1)
 
 
 # -- per-map clipping ---------------------------------------------------------------------------
@@ -346,7 +352,7 @@ def test_row_adam_with_current_rows_matches_gathering_them() -> None:
     gen = torch.Generator().manual_seed(2)
     start = torch.randn(6, 3, generator=gen)
     gathered, given = start.clone(), start.clone()
-    opt_a, opt_b = RowAdam(gathered, lr=0.05), RowAdam(given, lr=0.05)
+    opt_a, opt_b = RowAdam(gathered, lr=0.05, kernel="torch"), RowAdam(given, lr=0.05, kernel="torch")
     rows = torch.tensor([0, 2, 5])
     for _ in range(3):
         g = torch.randn(3, 3, generator=gen)

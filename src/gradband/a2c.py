@@ -32,11 +32,13 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
+from typing import Literal
 
 import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from gradband import fused
 from gradband.env import EnvConfig
 from gradband.errors import ConfigError
 from gradband.evaluate import rollout
@@ -86,6 +88,11 @@ class TrainConfig:
     with one hard map trained in 150 updates / 7.4 s instead of 1,370 / 16.6 s; but 16-map jobs
     at density 0.2 and the sweep's defences (whose retraining often runs to its update budget)
     got slower, so the default (None) keeps the environments per agent fixed."""
+    kernels: Literal["fused", "torch"] = "fused"
+    """'fused': the rollout's forward passes, the loss's gradient and the table's Adam step run as
+    fused CPU kernels (:mod:`gradband.fused`, same numbers to float32 rounding, measured faster in
+    BENCHMARKS.md) where they apply (lookup encodings; the loss of this class, not a subclass's);
+    'torch': PyTorch operations and autograd throughout (the reference)."""
     eval_every: int = 10
     """Updates between greedy evaluations (stop rule)."""
     path_ratio: float = 1.25
@@ -115,6 +122,8 @@ class TrainConfig:
             raise ConfigError(f"explore_start_prob must be in [0, 1], got {self.explore_start_prob}")
         if self.path_ratio < 1.0:
             raise ConfigError(f"path_ratio must be at least 1, got {self.path_ratio}")
+        if self.kernels not in ("fused", "torch"):
+            raise ConfigError(f"kernels must be 'fused' or 'torch', got {self.kernels!r}")
 
     def to_dict(self) -> dict[str, object]:
         d = asdict(self)
@@ -242,10 +251,11 @@ def clip_grad_norm_per_model(
     return norms
 
 
-def _sample(logits: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
-    """Categorical sample by the Gumbel-max trick (one fused pass, seeded)."""
-    u = torch.rand(logits.shape, generator=gen).clamp_(1e-12, 1.0)
-    return (logits - torch.log(-torch.log(u))).argmax(-1)
+def _gumbel(shape: tuple[int, ...], gen: torch.Generator) -> torch.Tensor:
+    """Gumbel(0, 1) noise: ``argmax(logits + noise)`` samples the softmax policy (Gumbel-max
+    trick); seeded."""
+    u = torch.rand(shape, generator=gen).clamp_(1e-12, 1.0)
+    return u.log_().neg_().log_().neg_()
 
 
 ProgressFn = Callable[[dict[str, float]], None]
@@ -348,7 +358,14 @@ class BatchedTrainer:
         # not decayed); the other parameters a dense Adam.
         dense = [p for n, p in self.model.named_parameters() if n != "emb"]
         self.optimizer = torch.optim.Adam(dense, lr=self.config.lr, fused=True)
-        self.row_optimizer = RowAdam(self.model.emb, lr=self.config.lr) if self.model.rows_per_model else None
+        self.row_optimizer = (
+            RowAdam(self.model.emb, lr=self.config.lr, kernel=self.config.kernels) if self.model.rows_per_model else None
+        )
+        # Fused kernels (TrainConfig.kernels): the rollout's forward passes need a lookup
+        # encoding; the fused gradient is that of this class's loss, so a subclass that changes
+        # the objective (BatchedTrainer.loss) keeps autograd.
+        self._fused_rollout = self.config.kernels == "fused" and self.model.rows_per_model > 0 and mc.encoding != "fourier"
+        self._fused_loss = self._fused_rollout and type(self).loss is BatchedTrainer.loss
         self.gen = torch.Generator().manual_seed(self.config.seed + 1)
         self.rng = np.random.default_rng(self.config.seed + 2)
         m = len(self.maps)
@@ -360,6 +377,7 @@ class BatchedTrainer:
         self.samples = 0
         self.seconds = 0.0
         self.history: list[dict[str, float]] = []
+        self.last_rows: torch.Tensor | None = None
         self._set_batch(np.arange(m))
 
     def _set_batch(self, agents: NDArray[np.integer]) -> None:
@@ -417,31 +435,46 @@ class BatchedTrainer:
 
         Returns observations (K, T*E, obs_dim), actions and n-step returns (K, T*E) — all
         samples of one agent side by side for its network, the K agents of ``self.batch`` in
-        order — and the rewards (T, K, E).
+        order — and the rewards (T, K, E). With a lookup encoding, the observations' rows of
+        the network's table are computed from the environments' cells (``self.last_rows``,
+        (K, T*E, L), reused by :meth:`update`; None otherwise).
         """
-        cfg, venv = self.config, self.venv
-        m, e, t_len = len(self.batch), self.envs_per_agent, cfg.n_steps
-        obs_buf = np.empty((t_len, venv.num_envs, venv.obs_dim), dtype=np.int64)
+        cfg, venv, model = self.config, self.venv, self.model
+        m, e, t_len, b = len(self.batch), self.envs_per_agent, cfg.n_steps, self.venv.num_envs
+        lookup = model.rows_per_model > 0 and model.config.encoding != "fourier"
+        obs_buf = np.empty((t_len, b, venv.obs_dim), dtype=np.int64)
+        rows_buf = np.empty((t_len, b, len(model._offsets)), dtype=np.int64) if lookup else None
         act_buf = torch.empty(t_len, m, e, dtype=torch.int64)
-        rew = torch.empty(t_len, m, e)
-        term = torch.empty(t_len, m, e, dtype=torch.bool)
-        trunc = torch.empty(t_len, m, e, dtype=torch.bool)
+        rew = np.empty((t_len, b), dtype=np.float32)
+        term = np.empty((t_len, b), dtype=np.bool_)
+        trunc = np.empty((t_len, b), dtype=np.bool_)
         trunc_v = torch.zeros(t_len, m, e)
         cut_at: list[NDArray[np.int64]] = []  # flat (t, env) positions of truncated steps
         cut_obs: list[NDArray[np.int64]] = []
+        # Gumbel-max sampling: the noise of the whole rollout in one draw.
+        n_act = model.config.n_actions
+        gumbel = _gumbel((t_len, m, e, n_act), self.gen)
+        kernel = self._kernel_params() if self._fused_rollout else None
+        out = np.empty((b, n_act + 1), dtype=np.float32)
         with torch.no_grad():
             for t in range(t_len):
                 obs_buf[t] = self._obs
-                logits, _ = self.model(torch.from_numpy(obs_buf[t]).reshape(m, e, -1), self.nets)
-                act = _sample(logits, self.gen)
-                res = venv.step(act.reshape(-1).numpy())
+                rows = None
+                if rows_buf is not None:
+                    rows_buf[t] = model.rows_of_cells(venv.cell, venv.blocked(), self.env_agent)
+                    rows = torch.from_numpy(rows_buf[t]).view(m, e, -1)
+                if kernel is not None:
+                    fused.heads(kernel[0], rows_buf[t], self.env_agent, *kernel[1:], out)  # type: ignore[index]
+                    logits = torch.from_numpy(out[:, :n_act]).view(m, e, n_act)
+                else:
+                    logits, _ = model(torch.from_numpy(obs_buf[t]).view(m, e, -1), self.nets, rows)
+                act = (logits + gumbel[t]).argmax(-1)
+                res = venv.step(act.view(-1).numpy())
                 act_buf[t] = act
-                rew[t] = torch.from_numpy(res.reward).reshape(m, e)
-                term[t] = torch.from_numpy(res.terminated).reshape(m, e)
-                trunc[t] = torch.from_numpy(res.truncated).reshape(m, e)
+                rew[t], term[t], trunc[t] = res.reward, res.terminated, res.truncated
                 if res.truncated.any():
                     idx = np.flatnonzero(res.truncated)
-                    cut_at.append(t * venv.num_envs + idx)
+                    cut_at.append(t * b + idx)
                     cut_obs.append(res.final_obs[idx].astype(np.int64))
                 self._obs = res.obs
                 self._explore_starts(res.terminated | res.truncated)
@@ -449,15 +482,72 @@ class BatchedTrainer:
                 # Truncated episodes bootstrap from the value of the state they reached, all in
                 # one batched call (the weights do not change during the rollout).
                 at = np.concatenate(cut_at)
-                _, v = self.model.forward_indexed(
-                    torch.from_numpy(np.concatenate(cut_obs)), torch.from_numpy(self.env_agent[at % venv.num_envs])
-                )
+                cut, cut_net = torch.from_numpy(np.concatenate(cut_obs)), torch.from_numpy(self.env_agent[at % b])
+                if kernel is not None:
+                    v = torch.from_numpy(self._heads(kernel, model._indices(cut, cut_net).numpy(), cut_net.numpy())[:, n_act])
+                else:
+                    _, v = model.forward_indexed(cut, cut_net)
                 trunc_v.view(-1)[torch.from_numpy(at)] = v
-            _, boot = self.model(torch.from_numpy(self._obs).to(torch.int64).reshape(m, e, -1), self.nets)
-            returns = n_step_returns(rew, term, trunc, trunc_v, boot, cfg.gamma)
-        obs_all = torch.from_numpy(obs_buf).reshape(t_len, m, e, -1).permute(1, 0, 2, 3).reshape(m, t_len * e, -1)
+            last_rows = model.rows_of_cells(venv.cell, venv.blocked(), self.env_agent) if lookup else None
+            if kernel is not None and last_rows is not None:
+                boot = torch.from_numpy(self._heads(kernel, last_rows, self.env_agent)[:, n_act]).view(m, e)
+            else:
+                last = torch.from_numpy(self._obs).to(torch.int64).view(m, e, -1)
+                _, boot = model(last, self.nets, None if last_rows is None else torch.from_numpy(last_rows).view(m, e, -1))
+            shape = (t_len, m, e)
+            returns = n_step_returns(
+                torch.from_numpy(rew).view(shape), torch.from_numpy(term).view(shape),
+                torch.from_numpy(trunc).view(shape), trunc_v, boot, cfg.gamma,
+            )  # fmt: skip
+        per_agent = lambda x: x.reshape(t_len, m, e, -1).permute(1, 0, 2, 3).reshape(m, t_len * e, -1)  # noqa: E731
+        obs_all = per_agent(torch.from_numpy(obs_buf))
+        self.last_rows = None if rows_buf is None else per_agent(torch.from_numpy(rows_buf))
         flat = lambda x: x.permute(1, 0, 2).reshape(m, t_len * e)  # noqa: E731
-        return obs_all, flat(act_buf), flat(returns), rew
+        return obs_all, flat(act_buf), flat(returns), torch.from_numpy(rew).view(shape)
+
+    def _kernel_params(self) -> tuple[NDArray[np.float32], ...]:
+        """The networks' weights as the fused kernels take them: table (R, H), first-layer bias
+        (M, H), heads' weights transposed (M, A + 1, H) (a copy), heads' bias (M, A + 1); the
+        rest are views of the parameters."""
+        mod = self.model
+        n, hid = mod.n_models, mod.config.hidden
+        w_t = mod.w_head.detach().transpose(1, 2).contiguous().numpy()
+        b1 = mod.b1.detach().numpy().reshape(n, hid)
+        return mod.emb.detach().numpy(), b1, w_t, mod.b_head.detach().numpy().reshape(n, -1), np.float32(mod.config.value_scale)
+
+    @staticmethod
+    def _heads(kernel: tuple[NDArray[np.float32], ...], rows: NDArray[np.int64], net: NDArray[np.int64]) -> NDArray[np.float32]:
+        """Logits and value (B, A + 1) of samples given their table rows (fused kernel)."""
+        out = np.empty((rows.shape[0], kernel[2].shape[1]), dtype=np.float32)
+        fused.heads(kernel[0], np.ascontiguousarray(rows), np.ascontiguousarray(net), *kernel[1:], out)
+        return out
+
+    def _fused_gradients(
+        self, actions: torch.Tensor, returns: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict[str, float]]:
+        """The gradient of :meth:`loss`, summed over the unsolved agents, by the fused kernel
+        (:func:`gradband.fused.actor_critic_grads`; what ``backward`` gives, to rounding):
+        the dense parameters' ``.grad`` are set; returns the table rows used, their compact
+        copy, its gradient, and the loss parts' means."""
+        mod, cfg = self.model, self.config
+        assert self.last_rows is not None
+        n_rows = self.last_rows.shape[-1]
+        used, _, index = mod.compact_index(self.last_rows.reshape(-1, n_rows))
+        table = mod.emb.detach().index_select(0, used)
+        emb, b1, w_t, b_head, scale = self._kernel_params()
+        g_table = torch.zeros(table.shape)
+        g_b1, g_w_t, g_b_head = torch.zeros_like(mod.b1), torch.zeros(w_t.shape), torch.zeros_like(mod.b_head)
+        sums = np.zeros((len(self.batch), 3))
+        weight = (~self.solved[self.batch]).astype(np.float32)
+        fused.actor_critic_grads(
+            table.numpy(), index.numpy(), self.batch, b1, w_t, b_head, actions.reshape(-1).numpy(),
+            returns.reshape(-1).numpy(), weight, cfg.entropy_coef, cfg.value_coef, float(scale), g_table.numpy(),
+            g_b1.numpy().reshape(b1.shape), g_w_t.numpy(), g_b_head.numpy().reshape(b_head.shape), sums,
+        )  # fmt: skip
+        mod.b1.grad, mod.w_head.grad, mod.b_head.grad = g_b1, g_w_t.transpose(1, 2).contiguous(), g_b_head
+        n = actions.numel()
+        means = {"policy": sums[:, 0].sum() / n, "value": sums[:, 1].sum() / n, "entropy": sums[:, 2].sum() / n}
+        return used, table, g_table, means
 
     def loss(
         self, obs: torch.Tensor, actions: torch.Tensor, returns: torch.Tensor
@@ -480,27 +570,28 @@ class BatchedTrainer:
         cfg = self.config
         obs_all, actions, returns, rew = self.collect()
         self.optimizer.zero_grad(set_to_none=True)
-        rows = table = None
-        with contextlib.ExitStack() as stack:
-            if self.row_optimizer is not None:
-                rows, table = stack.enter_context(self.model.compact_rows(obs_all, self.nets))
-            per_map, parts = self.loss(obs_all, actions, returns)
-            # Summed over maps: every network gets its own map's gradient. Solved maps are
-            # masked (their weights were frozen when solved).
-            active = torch.from_numpy(~self.solved[self.batch]).to(per_map.dtype)
-            (per_map * active).sum().backward()
-        table_grad = None if table is None else table.grad
+        rows = table = table_grad = None
+        if self._fused_loss:
+            rows, table, table_grad, means = self._fused_gradients(actions, returns)
+        else:
+            with contextlib.ExitStack() as stack:
+                if self.row_optimizer is not None:
+                    rows, table = stack.enter_context(self.model.compact_rows(obs_all, self.nets, self.last_rows))
+                per_map, parts = self.loss(obs_all, actions, returns)
+                # Summed over maps: every network gets its own map's gradient. Solved maps are
+                # masked (their weights were frozen when solved).
+                active = torch.from_numpy(~self.solved[self.batch]).to(per_map.dtype)
+                (per_map * active).sum().backward()
+            table_grad = None if table is None else table.grad
+            with torch.no_grad():
+                means = {k: float(v.mean()) for k, v in parts.items()}
         clip_grad_norm_per_model(self.model, cfg.max_grad_norm, rows, table_grad)
         self.optimizer.step()
         if self.row_optimizer is not None and rows is not None and table_grad is not None:
             self.row_optimizer.step(rows, table_grad, current=table)
         self.updates += 1
         self.samples += len(self.batch) * self.envs_per_agent * cfg.n_steps
-        with torch.no_grad():
-            return {
-                **{f"losses/{k}": float(v.mean()) for k, v in parts.items()},
-                "charts/reward_per_step": float(rew.mean()),
-            }
+        return {**{f"losses/{k}": v for k, v in means.items()}, "charts/reward_per_step": float(rew.mean())}
 
     # -- stop rule -----------------------------------------------------------------------------
     def evaluate(self) -> NDArray[np.bool_]:

@@ -42,12 +42,30 @@ from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from typing import Any, Literal
 
+import numpy as np
 import torch
+from numpy.typing import NDArray
 from torch import nn
 
 from gradband.errors import ConfigError
 
 Encoding = Literal["onehot_xy", "cell", "xy+cell", "fourier"]
+
+
+@dataclass(frozen=True)
+class _Compact:
+    """State of an :meth:`ActorCritic.compact_rows` block."""
+
+    pos: torch.Tensor
+    """(rows of emb,) position of each row in ``table`` (-1: not in it)."""
+    table: torch.Tensor
+    """(U, hidden) leaf copy of the rows used."""
+    obs: torch.Tensor
+    """The observations the block was opened for."""
+    net: torch.Tensor
+    """Their networks, (K, 1)."""
+    index: torch.Tensor
+    """(K * S, L) their rows as positions in ``table``."""
 
 
 @dataclass(frozen=True)
@@ -130,7 +148,7 @@ class ActorCritic(nn.Module):
         self.n_models = n_models
         c, m, h = config, n_models, config.hidden
         gen = torch.Generator().manual_seed(seed)
-        self._compact: tuple[torch.Tensor, torch.Tensor] | None = None
+        self._compact: _Compact | None = None
         # All lookup tables of one network (column rows, row rows, cell rows, flag-pattern rows)
         # are stacked in one (rows_per_model, hidden) block of the flat table ``emb``, so the
         # whole first layer is one ``embedding_bag`` (sum) over 1-4 indices per observation.
@@ -192,19 +210,48 @@ class ActorCritic(nn.Module):
             cols = [col.expand(shape) for col in cols]
         return torch.stack(cols, dim=-1)
 
-    def code(self, obs: torch.Tensor, net: torch.Tensor) -> torch.Tensor:
+    def rows_of_cells(
+        self, cell: NDArray[np.integer], blocked: NDArray[np.integer], net: NDArray[np.integer]
+    ) -> NDArray[np.int64]:
+        """The rows of ``emb`` that :meth:`code` sums for the observation of flat cell ``cell``
+        (``y * W + x``) with blocked-direction byte ``blocked`` (bit a set: move a blocked, as
+        :func:`gradband.env.blocked_bits` gives it; the perceptive flags are its bits), seen by
+        network ``net``; all (B,), result (B, K) int64, equal to :meth:`_indices` of that
+        observation. In NumPy, from the environments' state: the batched trainer's rollout
+        uses it instead of building index tensors from observations (measured faster,
+        BENCHMARKS.md). Lookup encodings only (not ``fourier``)."""
+        if self.config.encoding == "fourier" or not self.rows_per_model:
+            raise ConfigError("rows_of_cells needs a lookup encoding ('onehot_xy', 'cell' or 'xy+cell')")
+        off, w = self._offsets, self.config.width
+        cell = np.asarray(cell, dtype=np.int64)
+        base = np.asarray(net, dtype=np.int64) * self.rows_per_model
+        cols = []
+        if "x" in off:
+            y, x = np.divmod(cell, w)
+            cols += [base + (off["x"] + x), base + (off["y"] + y)]
+        if "cell" in off:
+            cols.append(base + (off["cell"] + cell))
+        if "flags" in off:
+            cols.append(base + (off["flags"] + np.asarray(blocked, dtype=np.int64)))
+        return np.stack(cols, axis=1)
+
+    def code(self, obs: torch.Tensor, net: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
         """The first layer's pre-activation (..., hidden): the learned code of the observation
-        (the sum of the one-hot inputs' weight rows) plus its bias."""
+        (the sum of the one-hot inputs' weight rows) plus its bias. ``rows`` (..., K), if
+        given, are the observation's rows of ``emb`` (:meth:`rows_of_cells`), not recomputed."""
         c = self.config
         lead = obs.shape[:-1]
         z = self.b1.squeeze(1)[net].expand(*lead, c.hidden)
         if self.rows_per_model:
-            idx = self._indices(obs, net)
-            idx = idx.reshape(-1, idx.shape[-1])
             table = self.emb
-            if self._compact is not None:
-                pos, table = self._compact
-                idx = pos[idx]
+            cached = self._compact
+            if cached is not None and cached.obs is obs and cached.net.shape == net.shape and torch.equal(cached.net, net):
+                table, idx = cached.table, cached.index  # the rows compact_rows already mapped
+            else:
+                idx = self._indices(obs, net) if rows is None else rows
+                idx = idx.reshape(-1, idx.shape[-1])
+                if cached is not None:
+                    table, idx = cached.table, cached.pos[idx]
             bag = _BagSum.apply(table, idx) if table.requires_grad and torch.is_grad_enabled() else (
                 nn.functional.embedding_bag(idx, table, mode="sum")
             )
@@ -221,47 +268,60 @@ class ActorCritic(nn.Module):
 
     @contextmanager
     def compact_rows(
-        self, obs: torch.Tensor, nets: torch.Tensor | None = None
+        self, obs: torch.Tensor, nets: torch.Tensor | None = None, rows: torch.Tensor | None = None
     ) -> Iterator[tuple[torch.Tensor, torch.Tensor]]:
         """Inside the block, the first layer reads only the rows of ``emb`` that ``obs`` touches.
 
-        ``obs`` (K, S, obs_dim) and ``nets`` as :meth:`forward` takes them.
+        ``obs`` (K, S, obs_dim) and ``nets`` as :meth:`forward` takes them; ``rows`` (K, S, L),
+        if given, their rows of ``emb`` (:meth:`rows_of_cells`), not recomputed.
         Yields ``(rows, table)``: the sorted (U,) indices into ``emb`` of the rows these
         observations use, and a (U, hidden) leaf copy of them that requires grad. A forward
         pass on these observations inside the block reads ``table`` (same numbers), so after
         ``backward`` its ``.grad`` is the table's gradient on exactly those rows and ``emb``
-        gets none. Observations touching other rows raise a RuntimeError inside the block.
+        gets none. A forward pass given this very ``obs`` tensor (and the same networks)
+        reuses the mapped indices instead of recomputing them. Observations touching other
+        rows raise a RuntimeError inside the block.
         """
         if not self.rows_per_model:
             raise ConfigError("this network has no lookup table")
         net = (torch.arange(self.n_models, device=obs.device) if nets is None else nets).unsqueeze(1)
-        idx = self._indices(obs, net).reshape(-1)
-        mark = torch.zeros(self.emb.shape[0], dtype=torch.bool)
-        mark[idx] = True
-        rows = mark.nonzero().squeeze(1)
-        pos = torch.full((self.emb.shape[0],), -1, dtype=torch.int64)
-        pos[rows] = torch.arange(rows.numel())
-        table = self.emb.detach().index_select(0, rows).requires_grad_()
-        self._compact = (pos, table)
+        flat = (self._indices(obs, net) if rows is None else rows).reshape(-1, len(self._offsets))
+        used, pos, index = self.compact_index(flat)
+        table = self.emb.detach().index_select(0, used).requires_grad_()
+        self._compact = _Compact(pos, table, obs, net, index)
         try:
-            yield rows, table
+            yield used, table
         finally:
             self._compact = None
 
-    def _hidden(self, obs: torch.Tensor, net: torch.Tensor) -> torch.Tensor:
-        """Hidden features (..., hidden); ``net`` (broadcast to obs[..., 0]) picks the network."""
-        return torch.relu(self.code(obs, net))
+    def compact_index(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The distinct rows of ``emb`` in ``rows`` (any shape) and where each lands in a compact
+        copy of them: ``(used, pos, index)`` with ``used`` the sorted (U,) distinct rows, ``pos``
+        (rows of emb,) each row's position in ``used`` (-1: unused) and ``index = pos[rows]``."""
+        mark = torch.zeros(self.emb.shape[0], dtype=torch.bool)
+        mark[rows.reshape(-1)] = True
+        used = mark.nonzero().squeeze(1)
+        pos = torch.full((self.emb.shape[0],), -1, dtype=torch.int64)
+        pos[used] = torch.arange(used.numel())
+        return used, pos, pos[rows]
 
-    def forward(self, obs: torch.Tensor, nets: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    def _hidden(self, obs: torch.Tensor, net: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
+        """Hidden features (..., hidden); ``net`` (broadcast to obs[..., 0]) picks the network."""
+        return torch.relu(self.code(obs, net, rows))
+
+    def forward(
+        self, obs: torch.Tensor, nets: torch.Tensor | None = None, rows: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         """Logits (K, S, A) and values (K, S) of observations (K, S, obs_dim): row k is seen by
-        network ``nets[k]`` (default: K = n_models, row m by network m)."""
+        network ``nets[k]`` (default: K = n_models, row m by network m). ``rows`` (K, S, L):
+        optionally the observations' rows of ``emb`` (:meth:`rows_of_cells`)."""
         if nets is None:
             net = torch.arange(self.n_models, device=obs.device).unsqueeze(1)
             w_head, b_head = self.w_head, self.b_head
         else:
             net = nets.unsqueeze(1)
             w_head, b_head = self.w_head[nets], self.b_head[nets]
-        out = torch.baddbmm(b_head, self._hidden(obs, net), w_head)
+        out = torch.baddbmm(b_head, self._hidden(obs, net, rows), w_head)
         return out[..., : self.config.n_actions], out[..., self.config.n_actions] * self.config.value_scale
 
     def forward_indexed(

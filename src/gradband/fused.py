@@ -1,0 +1,213 @@
+"""Fused CPU kernels (Numba) for the batched trainer's hot loop: the same numbers, fewer passes.
+
+The batched trainer (:mod:`gradband.a2c`) evaluates tiny networks (one lookup-table first layer,
+a 64-unit hidden layer, 5 outputs) on thousands of samples per update. In PyTorch every step of
+that is a separate operation over a (samples, hidden) tensor, and the update was bound by those
+passes over memory, not by arithmetic (``python benchmarks/bench_train.py throughput``: 1.2 % of
+the machine's matmul rate). These kernels do the per-sample work in one loop each, keeping a
+sample's hidden vector in registers:
+
+- :func:`heads`: policy logits and value of B observations given their table rows (the rollout's
+  forward pass; :meth:`gradband.models.ActorCritic.forward` with ``rows``);
+- :func:`actor_critic_grads`: A3C's loss (:func:`gradband.a2c.actor_critic_loss`, mean over each
+  agent's samples, summed over agents with weights) differentiated by hand: the gradients of the
+  compact table rows, the first-layer bias and the heads, as ``backward`` would give them;
+- :func:`row_adam`: the lazy Adam step of :class:`gradband.row_adam.RowAdam`, in place on the
+  table and its moments (no gather and scatter of the touched rows).
+
+The PyTorch path stays the reference: tests check that both give the same outputs, gradients and
+updates (to float32 rounding; the sums run in another order), and the trainer falls back to it
+where the kernels do not apply (the ``fourier`` encoding, a subclass with its own loss,
+``TrainConfig.kernels = "torch"``). Compiled on first use and cached on disk (``cache=True``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+# Reassociation lets the compiler vectorise the sums over the hidden units; no assumption that
+# values are finite (a diverging agent must give the same inf / nan as the PyTorch path).
+_FASTMATH = {"reassoc", "contract", "arcp", "nsz"}
+
+
+@numba.njit(cache=True, fastmath=_FASTMATH, inline="always")
+def _forward_one(
+    table: NDArray[np.float32],
+    rows: NDArray[np.int64],
+    m: int,
+    b1: NDArray[np.float32],
+    w_t: NDArray[np.float32],
+    b_head: NDArray[np.float32],
+    z: NDArray[np.float32],
+    h: NDArray[np.float32],
+    out: NDArray[np.float32],
+) -> None:
+    """One sample through network ``m``: ``z = b1 + sum of its rows`` (``rows``, (L,)),
+    ``h = relu(z)``, ``out = w_t h + b_head`` (A + 1, the value unscaled)."""
+    hid = table.shape[1]
+    for j in range(hid):
+        z[j] = b1[m, j]
+    for q in range(rows.shape[0]):
+        r = rows[q]
+        for j in range(hid):
+            z[j] += table[r, j]
+    for j in range(hid):
+        h[j] = max(z[j], np.float32(0.0))
+    for a in range(w_t.shape[1]):
+        acc = np.float32(0.0)
+        for j in range(hid):
+            acc += w_t[m, a, j] * h[j]
+        out[a] = acc + b_head[m, a]
+
+
+@numba.njit(cache=True, fastmath=_FASTMATH)
+def heads(
+    table: NDArray[np.float32],
+    rows: NDArray[np.int64],
+    net: NDArray[np.int64],
+    b1: NDArray[np.float32],
+    w_t: NDArray[np.float32],
+    b_head: NDArray[np.float32],
+    value_scale: float,
+    out: NDArray[np.float32],
+) -> None:
+    """Outputs of B samples into ``out`` (B, A + 1): logits, then the value.
+
+    ``table`` (R, H) the lookup rows, ``rows`` (B, L) each sample's rows of it, ``net`` (B,)
+    each sample's network; per network ``b1`` (M, H), ``w_t`` (M, A + 1, H) the heads'
+    weights transposed, ``b_head`` (M, A + 1). ``h = relu(b1 + sum of rows)``,
+    ``out = w_t h + b_head``, the value column times ``value_scale``.
+    """
+    hid = table.shape[1]
+    z, h = np.empty(hid, dtype=np.float32), np.empty(hid, dtype=np.float32)
+    for i in range(rows.shape[0]):
+        _forward_one(table, rows[i], net[i], b1, w_t, b_head, z, h, out[i])
+        out[i, -1] *= np.float32(value_scale)
+
+
+@numba.njit(cache=True, fastmath=_FASTMATH)
+def actor_critic_grads(
+    table: NDArray[np.float32],
+    rows: NDArray[np.int64],
+    nets: NDArray[np.int64],
+    b1: NDArray[np.float32],
+    w_t: NDArray[np.float32],
+    b_head: NDArray[np.float32],
+    actions: NDArray[np.int64],
+    returns: NDArray[np.float32],
+    weight: NDArray[np.float32],
+    entropy_coef: float,
+    value_coef: float,
+    value_scale: float,
+    g_table: NDArray[np.float32],
+    g_b1: NDArray[np.float32],
+    g_w_t: NDArray[np.float32],
+    g_b_head: NDArray[np.float32],
+    sums: NDArray[np.float64],
+) -> None:
+    """Gradient of ``sum_k weight[k] * mean_s loss(k, s)`` (A3C's per-sample loss) by hand.
+
+    K agents of S samples each: sample ``i = k * S + s`` has rows ``rows[i]`` (L) of ``table``
+    (U, H), action ``actions[i]`` and n-step return ``returns[i]``, and is seen by network
+    ``nets[k]`` (parameters as in :func:`heads`). The gradients are *added* to ``g_table``
+    (U, H), ``g_b1`` (M, H), ``g_w_t`` (M, A + 1, H) and ``g_b_head`` (M, A + 1), which the
+    caller zeroes; agents of weight 0 add nothing. ``sums`` (K, 3) receives each agent's sums
+    over its samples of the policy loss, value loss and entropy (for logging).
+
+    Per sample, with ``z = b1 + sum of rows``, ``h = relu(z)``, logits ``l`` and value ``v``:
+    ``loss = -log pi_a A - beta H(pi) + c_v (R - v)^2 / 2`` with the advantage ``A = R - v``
+    held constant (as :func:`gradband.a2c.actor_critic_loss` detaches it), so
+    ``d loss / d l_j = -A (1[j = a] - pi_j) + beta pi_j (log pi_j + H)`` and
+    ``d loss / d v = c_v (v - R)``.
+    """
+    n_agents, hid = nets.shape[0], table.shape[1]
+    n_out = w_t.shape[1]
+    n_act = n_out - 1
+    per = rows.shape[0] // n_agents
+    z = np.empty(hid, dtype=np.float32)
+    h = np.empty(hid, dtype=np.float32)
+    dz = np.empty(hid, dtype=np.float32)
+    out = np.empty(n_out, dtype=np.float32)
+    logp = np.empty(n_act, dtype=np.float32)
+    dout = np.empty(n_out, dtype=np.float32)
+    beta, c_v, scale = np.float32(entropy_coef), np.float32(value_coef), np.float32(value_scale)
+    zero = np.float32(0.0)
+    for k in range(n_agents):
+        m = nets[k]
+        wk = weight[k] / np.float32(per)
+        for s in range(per):
+            i = k * per + s
+            _forward_one(table, rows[i], m, b1, w_t, b_head, z, h, out)
+            v = out[n_act] * scale
+            top = out[0]
+            for a in range(1, n_act):
+                top = max(top, out[a])
+            se = zero
+            for a in range(n_act):
+                se += math.exp(out[a] - top)
+            lse = math.log(se)
+            ent = zero
+            for a in range(n_act):
+                logp[a] = out[a] - top - lse
+                ent -= math.exp(logp[a]) * logp[a]
+            act, ret = actions[i], returns[i]
+            adv = ret - v
+            sums[k, 0] += -logp[act] * adv
+            sums[k, 1] += np.float32(0.5) * adv * adv
+            sums[k, 2] += ent
+            if wk == zero:
+                continue
+            for a in range(n_act):
+                p = math.exp(logp[a])
+                onehot = np.float32(1.0) if a == act else zero
+                dout[a] = wk * (-adv * (onehot - p) + beta * p * (logp[a] + ent))
+            dout[n_act] = wk * c_v * (v - ret) * scale
+            for j in range(hid):
+                dz[j] = zero
+            for a in range(n_out):
+                g_b_head[m, a] += dout[a]
+                for j in range(hid):
+                    g_w_t[m, a, j] += dout[a] * h[j]
+                    dz[j] += dout[a] * w_t[m, a, j]
+            for j in range(hid):
+                if z[j] <= zero:
+                    dz[j] = zero
+                g_b1[m, j] += dz[j]
+            for q in range(rows.shape[1]):
+                r = rows[i, q]
+                for j in range(hid):
+                    g_table[r, j] += dz[j]
+
+
+@numba.njit(cache=True, fastmath=_FASTMATH)
+def row_adam(
+    table: NDArray[np.float32],
+    exp_avg: NDArray[np.float32],
+    exp_avg_sq: NDArray[np.float32],
+    rows: NDArray[np.int64],
+    grad: NDArray[np.float32],
+    lr: float,
+    beta1: float,
+    beta2: float,
+    eps: float,
+    step: float,
+) -> None:
+    """One Adam step (PyTorch's formula, bias-corrected, step ``step``) on ``table[rows]``, in
+    place, with gradient ``grad`` (U, D); the moments of other rows are left as they are."""
+    step_size = np.float32(lr / (1.0 - beta1**step))
+    inv_bc2 = np.float32(1.0 / math.sqrt(1.0 - beta2**step))
+    b1, b2 = np.float32(beta1), np.float32(beta2)
+    c1, c2, e = np.float32(1.0 - beta1), np.float32(1.0 - beta2), np.float32(eps)
+    for i in range(rows.shape[0]):
+        r = rows[i]
+        for j in range(table.shape[1]):
+            g = grad[i, j]
+            mo = b1 * exp_avg[r, j] + c1 * g
+            sq = b2 * exp_avg_sq[r, j] + c2 * g * g
+            exp_avg[r, j] = mo
+            exp_avg_sq[r, j] = sq
+            table[r, j] -= step_size * mo / (math.sqrt(sq) * inv_bc2 + e)

@@ -1,0 +1,170 @@
+"""The fused kernels (:mod:`gradband.fused`) against the PyTorch reference: the rollout's forward
+pass, the loss's gradient, the row Adam step, and a whole trainer update."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from gradband import fused
+from gradband.a2c import BatchedTrainer, TrainConfig, actor_critic_loss
+from gradband.env import EnvConfig
+from gradband.errors import ConfigError
+from gradband.maps import generate_maps, parse_rows
+from gradband.models import ActorCritic, ModelConfig
+from gradband.row_adam import RowAdam
+from gradband.vec_env import VecGridEnv
+
+ROOM = parse_rows(["S....", ".##..", "...#.", "....G"])
+LANE = parse_rows(["S..#.", ".#...", ".#.#.", "...#G"])
+LOOKUP = [("xy+cell", True), ("xy+cell", False), ("onehot_xy", True), ("cell", False)]
+
+
+def trained_like(encoding: str, perceptive: bool, n: int = 3, value_scale: float = 1.0) -> ActorCritic:
+    """A stack of networks with random (not near-initial) weights."""
+    cfg = ModelConfig(4, 5, perceptive=perceptive, encoding=encoding, hidden=16, value_scale=value_scale)  # type: ignore[arg-type]
+    model = ActorCritic(cfg, n_models=n, seed=0)
+    gen = torch.Generator().manual_seed(3)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.copy_(torch.randn(p.shape, generator=gen))
+    return model
+
+
+def kernel_params(model: ActorCritic) -> tuple[np.ndarray, ...]:
+    n, h = model.n_models, model.config.hidden
+    return (
+        model.emb.detach().numpy(),
+        model.b1.detach().numpy().reshape(n, h),
+        model.w_head.detach().transpose(1, 2).contiguous().numpy(),
+        model.b_head.detach().numpy().reshape(n, -1),
+    )
+
+
+def observed(model: ActorCritic, n_per_map: int = 7, seed: int = 0) -> tuple[torch.Tensor, np.ndarray]:
+    """Observations (M, S, obs_dim) of random cells of ROOM / LANE and their table rows (M * S, L)."""
+    maps = [ROOM, LANE, ROOM][: model.n_models]
+    env = EnvConfig(observation="perceptive" if model.config.perceptive else "blind")
+    venv = VecGridEnv(maps, n_per_map, env)
+    venv.cell[:] = np.random.default_rng(seed).integers(0, 20, venv.num_envs)
+    obs = torch.from_numpy(venv.observe().astype(np.int64)).reshape(len(maps), n_per_map, -1)
+    net = np.repeat(np.arange(len(maps)), n_per_map)
+    return obs, model.rows_of_cells(venv.cell, venv.blocked(), net)
+
+
+@pytest.mark.parametrize(("encoding", "perceptive"), LOOKUP)
+def test_rows_of_cells_are_the_observations_rows(encoding: str, perceptive: bool) -> None:
+    model = trained_like(encoding, perceptive)
+    obs, rows = observed(model)
+    ref = model._indices(obs, torch.arange(3).unsqueeze(1)).reshape(rows.shape)
+    assert np.array_equal(rows, ref.numpy())
+    with torch.no_grad():
+        torch.testing.assert_close(model(obs, None, torch.from_numpy(rows).view(3, 7, -1)), model(obs))
+
+
+def test_rows_of_cells_refuses_the_fourier_encoding() -> None:
+    model = ActorCritic(ModelConfig(4, 5, encoding="fourier"))
+    with pytest.raises(ConfigError, match="lookup encoding"):
+        model.rows_of_cells(np.zeros(1), np.zeros(1), np.zeros(1))
+
+
+@pytest.mark.parametrize(("encoding", "perceptive"), LOOKUP)
+def test_heads_kernel_is_the_forward_pass(encoding: str, perceptive: bool) -> None:
+    model = trained_like(encoding, perceptive, value_scale=2.5)
+    obs, rows = observed(model)
+    emb, b1, w_t, b_head = kernel_params(model)
+    out = np.full((rows.shape[0], 5), np.nan, dtype=np.float32)
+    fused.heads(emb, rows, np.repeat(np.arange(3), 7), b1, w_t, b_head, 2.5, out)
+    with torch.no_grad():
+        logits, values = model(obs)
+    np.testing.assert_allclose(out[:, :4], logits.reshape(-1, 4).numpy(), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(out[:, 4], values.reshape(-1).numpy(), rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize(("encoding", "perceptive"), LOOKUP)
+def test_gradient_kernel_is_autograd(encoding: str, perceptive: bool) -> None:
+    model = trained_like(encoding, perceptive, value_scale=1.5)
+    obs, rows = observed(model)
+    gen = torch.Generator().manual_seed(5)
+    actions = torch.randint(0, 4, (3, 7), generator=gen)
+    returns = torch.randn(3, 7, generator=gen) * 3
+    weight = torch.tensor([1.0, 0.0, 1.0])  # the middle agent solved: masked
+    cfg = TrainConfig(entropy_coef=0.05, value_coef=0.7)
+    # Networks 0, 2, 1 hold the agents (a batch after some left, in another order).
+    nets = torch.tensor([0, 2, 1])
+    obs = obs[[0, 2, 1]]
+    rows_t = model._indices(obs, nets.unsqueeze(1))
+    with model.compact_rows(obs, nets) as (used, table):
+        logits, values = model(obs, nets)
+        loss, parts = actor_critic_loss(logits, values, actions, returns, cfg)
+        (loss.mean(1) * weight).sum().backward()
+    _, _, index = model.compact_index(rows_t.reshape(-1, rows_t.shape[-1]))
+    emb, b1, w_t, b_head = kernel_params(model)
+    g_table = np.zeros((used.numel(), 16), dtype=np.float32)
+    g_b1, g_w_t, g_b_head = np.zeros_like(b1), np.zeros_like(w_t), np.zeros_like(b_head)
+    sums = np.zeros((3, 3))
+    fused.actor_critic_grads(
+        emb[used.numpy()], index.numpy(), nets.numpy(), b1, w_t, b_head, actions.reshape(-1).numpy(),
+        returns.reshape(-1).numpy(), weight.numpy(), cfg.entropy_coef, cfg.value_coef, 1.5,
+        g_table, g_b1, g_w_t, g_b_head, sums,
+    )  # fmt: skip
+    tol = {"rtol": 1e-4, "atol": 1e-5}
+    assert table.grad is not None and model.w_head.grad is not None
+    np.testing.assert_allclose(g_table, table.grad.numpy(), **tol)
+    np.testing.assert_allclose(g_b1, model.b1.grad.reshape(3, -1).numpy(), **tol)  # type: ignore[union-attr]
+    np.testing.assert_allclose(g_w_t.transpose(0, 2, 1), model.w_head.grad.numpy(), **tol)
+    np.testing.assert_allclose(g_b_head, model.b_head.grad.reshape(3, -1).numpy(), **tol)  # type: ignore[union-attr]
+    assert np.count_nonzero(g_b1[2]) == 0  # network 2 is agent 1's: masked
+    for col, name in enumerate(["policy", "value", "entropy"]):
+        np.testing.assert_allclose(sums[:, col] / 7, parts[name].detach().mean(1).numpy(), rtol=1e-5, atol=1e-6)
+
+
+def test_row_adam_kernel_is_the_torch_step() -> None:
+    gen = torch.Generator().manual_seed(7)
+    start = torch.randn(9, 4, generator=gen)
+    a, b = start.clone(), start.clone()
+    fast, ref = RowAdam(a, lr=0.03, kernel="fused"), RowAdam(b, lr=0.03, kernel="torch")
+    for rows in ([0, 3, 8], [1, 3], [0, 1, 2, 3, 4, 5, 6, 7, 8]):
+        r = torch.tensor(rows)
+        g = torch.randn(len(rows), 4, generator=gen)
+        fast.step(r, g)
+        ref.step(r, g)
+    torch.testing.assert_close(a, b)
+    torch.testing.assert_close(fast.exp_avg, ref.exp_avg)
+    torch.testing.assert_close(fast.exp_avg_sq, ref.exp_avg_sq)
+
+
+@pytest.mark.parametrize("observation", ["perceptive", "blind"])
+def test_fused_trainer_updates_like_the_torch_trainer(observation: str) -> None:
+    maps = generate_maps(8, 4, seed=3)
+    env = EnvConfig(observation=observation)  # type: ignore[arg-type]
+    trainers = [BatchedTrainer(maps, env, TrainConfig(n_envs=4, seed=1, kernels=k)) for k in ("fused", "torch")]
+    assert trainers[0]._fused_loss and trainers[0]._fused_rollout and not trainers[1]._fused_rollout
+    trainers[0].solved[2] = trainers[1].solved[2] = True  # one agent masked, as when it is solved
+    logs = [tr.update() for tr in trainers]
+    # Same rollout (same noise, same greedy choices), hence the same samples and losses ...
+    assert trainers[0].samples == trainers[1].samples
+    for key in logs[1]:
+        assert logs[0][key] == pytest.approx(logs[1][key], rel=1e-4, abs=1e-6), key
+    # ... and after the step the same weights, to rounding.
+    for (name, p), q in zip(trainers[0].model.named_parameters(), trainers[1].model.parameters(), strict=True):
+        torch.testing.assert_close(p, q, rtol=1e-4, atol=1e-5, msg=name)
+    assert not torch.equal(trainers[0].model.emb, BatchedTrainer(maps, env, TrainConfig(n_envs=4, seed=1)).model.emb)
+
+
+def test_fused_kernels_apply_only_where_they_compute_the_same_thing() -> None:
+    maps = generate_maps(6, 2, seed=0)
+    fourier = BatchedTrainer(maps, model_config=ModelConfig(6, 6, encoding="fourier"))
+    assert not fourier._fused_rollout and not fourier._fused_loss
+
+    class OtherLoss(BatchedTrainer):
+        def loss(self, obs, actions, returns):  # type: ignore[no-untyped-def]
+            per_map, parts = super().loss(obs, actions, returns)
+            return 2 * per_map, parts
+
+    other = OtherLoss(maps)
+    assert other._fused_rollout and not other._fused_loss
+    other.update()
+    with pytest.raises(ConfigError, match="kernels"):
+        TrainConfig(kernels="cuda")  # type: ignore[arg-type]
