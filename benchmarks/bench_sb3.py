@@ -9,7 +9,7 @@ observation) trains one map at a time; a callback checks our criterion (greedy p
 destination within 1.25 x BFS) every 2,048 steps and stops training when it is met or the budget
 ends. The batched trainer trains the same maps in one job (one process, one thread). Both use
 one torch thread; each engine's time includes building its models and environments, not the
-process's one-time imports (paid before timing). The ratio depends on ``--maps``: more maps
+process's one-time imports and gradband's kernel loading (paid before timing, printed). The ratio depends on ``--maps``: more maps
 share the batched trainer's fixed costs per update, but one hard map can keep a large batch
 going (``--tail-max-envs`` gives it more environments; BENCHMARKS.md).
 """
@@ -74,13 +74,23 @@ def main() -> None:
     from gradband.env import EnvConfig
     from gradband.maps import generate_maps
 
-    # One-time costs of the process are paid before either engine is timed: importing SB3, and
-    # the first torch optimiser, which imports torch._dynamo (about 1.4 s on this machine).
+    # One-time costs of the process are paid before either engine is timed: importing SB3, the
+    # first torch optimiser, which imports torch._dynamo (about 1.4 s on this machine), and
+    # loading gradband's compiled kernels from their disk cache (gradband.fused.warm_up).
+    t = time.perf_counter()
     try:
         import stable_baselines3  # noqa: F401
     except ImportError:
         raise SystemExit("error: stable-baselines3 is not installed: pip install 'gradband[sb3]'") from None
+    sb3_import = time.perf_counter() - t
+    t = time.perf_counter()
     torch.optim.Adam([torch.zeros(1, requires_grad=True)])
+    adam_import = time.perf_counter() - t
+    from gradband import fused
+
+    kernels = fused.warm_up()
+    print(f"one-time costs, not timed: SB3 import {sb3_import:.2f} s, first torch optimiser {adam_import:.2f} s, "
+          f"gradband kernels {kernels:.2f} s")  # fmt: skip
 
     maps = generate_maps(args.size, args.maps, seed=0)
     env_config = EnvConfig()

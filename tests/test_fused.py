@@ -168,3 +168,38 @@ def test_fused_kernels_apply_only_where_they_compute_the_same_thing() -> None:
     other.update()
     with pytest.raises(ConfigError, match="kernels"):
         TrainConfig(kernels="cuda")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize("greedy", [True, False])
+def test_fused_rollout_walks_like_the_torch_rollout(greedy: bool) -> None:
+    from gradband.evaluate import rollout
+
+    maps = generate_maps(8, 6, seed=2)
+    tr = BatchedTrainer(maps, train_config=TrainConfig(n_envs=4, seed=0, max_updates=60))
+    tr.train()  # partly trained: policies that are neither uniform nor all solved
+    runs = [rollout(tr.model, maps, greedy=greedy, seed=3, record_trajectories=True, kernels=k) for k in ("fused", "torch")]  # type: ignore[arg-type]
+    assert runs[0].trajectories is not None and runs[1].trajectories is not None
+    assert np.array_equal(runs[0].trajectories, runs[1].trajectories)
+    assert np.array_equal(runs[0].total_time, runs[1].total_time)
+    with pytest.raises(ConfigError, match="kernels"):
+        rollout(tr.model, maps, kernels="cuda")  # type: ignore[arg-type]
+
+
+def test_warm_up_compiles_the_signatures_the_trainer_uses() -> None:
+    """After warm_up, training and evaluating compile nothing more (each extra signature costs a
+    compilation of about a second); in a fresh process, as other tests call the kernels on other
+    array layouts."""
+    import subprocess
+    import sys
+
+    code = (
+        "import torch; torch.set_num_threads(1)\n"
+        "from gradband import fused\n"
+        "fused.warm_up()\n"
+        "from gradband.a2c import train_agents, TrainConfig\n"
+        "from gradband.maps import generate_maps\n"
+        "train_agents(generate_maps(8, 2, seed=0), train_config=TrainConfig(max_updates=20, eval_every=5))\n"
+        "print([len(k.signatures) for k in (fused.heads, fused.actor_critic_grads, fused.row_adam)])\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[1, 1, 1]"

@@ -205,3 +205,12 @@ def test_bad_construction_raises() -> None:
     for bad in (np.array([0, 1]), np.array([-1]), np.array([[0]])):
         with pytest.raises(ConfigError, match="map_index"):
             VecGridEnv([gm], map_index=bad)
+
+
+def test_given_distances_give_the_same_potential() -> None:
+    maps = generate_maps(7, 3, density=0.3, seed=5)
+    dist = np.stack([gm.distance_field() for gm in maps])
+    searched, given = VecGridEnv(maps, 2), VecGridEnv(maps, 2, distances=dist)
+    assert np.array_equal(searched._phi, given._phi)
+    with pytest.raises(ConfigError, match="distances of shape"):
+        VecGridEnv(maps, 2, distances=dist[:2])

@@ -336,6 +336,7 @@ class BatchedTrainer:
         dist = bfs_distance(
             np.stack([gm.free for gm in self.slots]), np.array([gm.goal for gm in self.slots]), self.env_config.connectivity
         )
+        self._slot_distance = dist
         starts = np.array([gm.start for gm in self.slots])
         self.slot_shortest = dist[np.arange(len(self.slots)), starts[:, 1], starts[:, 0]].astype(np.int64)
         if (self.slot_shortest < 0).any():
@@ -364,7 +365,7 @@ class BatchedTrainer:
         # Fused kernels (TrainConfig.kernels): the rollout's forward passes need a lookup
         # encoding; the fused gradient is that of this class's loss, so a subclass that changes
         # the objective (BatchedTrainer.loss) keeps autograd.
-        self._fused_rollout = self.config.kernels == "fused" and self.model.rows_per_model > 0 and mc.encoding != "fourier"
+        self._fused_rollout = self.config.kernels == "fused" and self.model.has_fused_heads
         self._fused_loss = self._fused_rollout and type(self).loss is BatchedTrainer.loss
         self.gen = torch.Generator().manual_seed(self.config.seed + 1)
         self.rng = np.random.default_rng(self.config.seed + 2)
@@ -400,7 +401,10 @@ class BatchedTrainer:
         self._batch_slots = np.concatenate([self._first_slot[a] + np.arange(len(self.agent_maps[a])) for a in agents])
         local_first = np.cumsum([0] + [len(self.agent_maps[a]) for a in agents])[:-1]
         env_slot = np.concatenate([local_first[i] + np.arange(e) % len(self.agent_maps[a]) for i, a in enumerate(agents)])
-        self.venv = VecGridEnv([self.slots[k] for k in self._batch_slots], config=self._train_env, map_index=env_slot)
+        self.venv = VecGridEnv(
+            [self.slots[k] for k in self._batch_slots], config=self._train_env, map_index=env_slot,
+            distances=self._slot_distance[self._batch_slots],
+        )  # fmt: skip
         if old_batch is not None and old_venv is not None:
             pos = {int(a): i for i, a in enumerate(old_batch)}
             for i, a in enumerate(agents):
@@ -441,7 +445,7 @@ class BatchedTrainer:
         """
         cfg, venv, model = self.config, self.venv, self.model
         m, e, t_len, b = len(self.batch), self.envs_per_agent, cfg.n_steps, self.venv.num_envs
-        lookup = model.rows_per_model > 0 and model.config.encoding != "fourier"
+        lookup = model.has_fused_heads
         obs_buf = np.empty((t_len, b, venv.obs_dim), dtype=np.int64)
         rows_buf = np.empty((t_len, b, len(model._offsets)), dtype=np.int64) if lookup else None
         act_buf = torch.empty(t_len, m, e, dtype=torch.int64)
@@ -454,8 +458,7 @@ class BatchedTrainer:
         # Gumbel-max sampling: the noise of the whole rollout in one draw.
         n_act = model.config.n_actions
         gumbel = _gumbel((t_len, m, e, n_act), self.gen)
-        kernel = self._kernel_params() if self._fused_rollout else None
-        out = np.empty((b, n_act + 1), dtype=np.float32)
+        kernel = model.kernel_params() if self._fused_rollout else None
         with torch.no_grad():
             for t in range(t_len):
                 obs_buf[t] = self._obs
@@ -463,8 +466,8 @@ class BatchedTrainer:
                 if rows_buf is not None:
                     rows_buf[t] = model.rows_of_cells(venv.cell, venv.blocked(), self.env_agent)
                     rows = torch.from_numpy(rows_buf[t]).view(m, e, -1)
-                if kernel is not None:
-                    fused.heads(kernel[0], rows_buf[t], self.env_agent, *kernel[1:], out)  # type: ignore[index]
+                if kernel is not None and rows_buf is not None:
+                    out = model.fused_heads(rows_buf[t], self.env_agent, kernel)
                     logits = torch.from_numpy(out[:, :n_act]).view(m, e, n_act)
                 else:
                     logits, _ = model(torch.from_numpy(obs_buf[t]).view(m, e, -1), self.nets, rows)
@@ -484,13 +487,13 @@ class BatchedTrainer:
                 at = np.concatenate(cut_at)
                 cut, cut_net = torch.from_numpy(np.concatenate(cut_obs)), torch.from_numpy(self.env_agent[at % b])
                 if kernel is not None:
-                    v = torch.from_numpy(self._heads(kernel, model._indices(cut, cut_net).numpy(), cut_net.numpy())[:, n_act])
+                    v = torch.from_numpy(model.fused_heads(model._indices(cut, cut_net).numpy(), cut_net.numpy(), kernel)[:, n_act])
                 else:
                     _, v = model.forward_indexed(cut, cut_net)
                 trunc_v.view(-1)[torch.from_numpy(at)] = v
             last_rows = model.rows_of_cells(venv.cell, venv.blocked(), self.env_agent) if lookup else None
             if kernel is not None and last_rows is not None:
-                boot = torch.from_numpy(self._heads(kernel, last_rows, self.env_agent)[:, n_act]).view(m, e)
+                boot = torch.from_numpy(model.fused_heads(last_rows, self.env_agent, kernel)[:, n_act]).view(m, e)
             else:
                 last = torch.from_numpy(self._obs).to(torch.int64).view(m, e, -1)
                 _, boot = model(last, self.nets, None if last_rows is None else torch.from_numpy(last_rows).view(m, e, -1))
@@ -505,23 +508,6 @@ class BatchedTrainer:
         flat = lambda x: x.permute(1, 0, 2).reshape(m, t_len * e)  # noqa: E731
         return obs_all, flat(act_buf), flat(returns), torch.from_numpy(rew).view(shape)
 
-    def _kernel_params(self) -> tuple[NDArray[np.float32], ...]:
-        """The networks' weights as the fused kernels take them: table (R, H), first-layer bias
-        (M, H), heads' weights transposed (M, A + 1, H) (a copy), heads' bias (M, A + 1); the
-        rest are views of the parameters."""
-        mod = self.model
-        n, hid = mod.n_models, mod.config.hidden
-        w_t = mod.w_head.detach().transpose(1, 2).contiguous().numpy()
-        b1 = mod.b1.detach().numpy().reshape(n, hid)
-        return mod.emb.detach().numpy(), b1, w_t, mod.b_head.detach().numpy().reshape(n, -1), np.float32(mod.config.value_scale)
-
-    @staticmethod
-    def _heads(kernel: tuple[NDArray[np.float32], ...], rows: NDArray[np.int64], net: NDArray[np.int64]) -> NDArray[np.float32]:
-        """Logits and value (B, A + 1) of samples given their table rows (fused kernel)."""
-        out = np.empty((rows.shape[0], kernel[2].shape[1]), dtype=np.float32)
-        fused.heads(kernel[0], np.ascontiguousarray(rows), np.ascontiguousarray(net), *kernel[1:], out)
-        return out
-
     def _fused_gradients(
         self, actions: torch.Tensor, returns: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict[str, float]]:
@@ -534,7 +520,7 @@ class BatchedTrainer:
         n_rows = self.last_rows.shape[-1]
         used, _, index = mod.compact_index(self.last_rows.reshape(-1, n_rows))
         table = mod.emb.detach().index_select(0, used)
-        emb, b1, w_t, b_head, scale = self._kernel_params()
+        _, b1, w_t, b_head, scale = mod.kernel_params()
         g_table = torch.zeros(table.shape)
         g_b1, g_w_t, g_b_head = torch.zeros_like(mod.b1), torch.zeros(w_t.shape), torch.zeros_like(mod.b_head)
         sums = np.zeros((len(self.batch), 3))
@@ -565,7 +551,8 @@ class BatchedTrainer:
 
         The rollout runs without autograd; the loss then re-evaluates all n_steps x n_envs
         observations of each map in one batched forward pass (same numbers as keeping the
-        rollout's graph, in far fewer and larger operations).
+        rollout's graph, in far fewer and larger operations), differentiated by autograd or, with
+        ``TrainConfig.kernels = "fused"``, by :func:`gradband.fused.actor_critic_grads`.
         """
         cfg = self.config
         obs_all, actions, returns, rew = self.collect()

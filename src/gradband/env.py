@@ -121,7 +121,12 @@ def blocked_bits(gm: GridMap, connectivity: int = 4) -> NDArray[np.uint8]:
 def potential(gm: GridMap, config: EnvConfig) -> NDArray[np.float64]:
     """Shaping potential Phi per cell (H, W); cells cut off from the destination get the
     potential of the farthest reachable cell minus one step."""
-    d = gm.distance_field(config.connectivity).astype(np.float64)
+    return potential_from_distance(gm.distance_field(config.connectivity), config)
+
+
+def potential_from_distance(distance: NDArray[np.integer], config: EnvConfig) -> NDArray[np.float64]:
+    """:func:`potential` of a map given its BFS distance field (H, W) (-1: unreachable)."""
+    d = distance.astype(np.float64)
     far = d.max() + 1.0 if (d >= 0).any() else 1.0
     d[d < 0] = far
     return -config.shaping_scale * d

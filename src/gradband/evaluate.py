@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 import torch
@@ -84,6 +85,7 @@ def rollout(
     seed: int | None = None,
     max_steps: int | None = None,
     record_trajectories: bool = False,
+    kernels: Literal["fused", "torch"] = "fused",
 ) -> Rollouts:
     """Roll out one episode per map, all maps (of one size) in one vectorised run.
 
@@ -95,6 +97,9 @@ def rollout(
         greedy: argmax of the policy (default); else actions are sampled with ``seed``.
         max_steps: stop after this many steps (default the environment's T_max).
         record_trajectories: keep the visited cells.
+        kernels: 'fused': the policy's forward pass by the fused kernel
+            (:meth:`ActorCritic.fused_heads`, lookup encodings; same numbers to float32
+            rounding); 'torch': :meth:`ActorCritic.forward_indexed`.
     """
     cfg = env_config if env_config is not None else EnvConfig()
     if not maps:
@@ -112,11 +117,19 @@ def rollout(
     traj = np.full((b, limit + 1), -1, dtype=np.int32) if record_trajectories else None
     if traj is not None:
         traj[:, 0] = venv.cell
+    if kernels not in ("fused", "torch"):
+        raise ConfigError(f"kernels must be 'fused' or 'torch', got {kernels!r}")
+    params = model.kernel_params() if kernels == "fused" and model.has_fused_heads else None
+    net_np = netidx.numpy()
     for t in range(limit):
         active = np.flatnonzero(~done)
         if active.size == 0:
             break
-        logits, _ = model.forward_indexed(torch.from_numpy(obs[active].astype(np.int64)), netidx[active])
+        if params is not None:
+            rows = model.rows_of_cells(venv.cell[active], venv.blocked()[active], net_np[active])
+            logits = torch.from_numpy(model.fused_heads(rows, net_np[active], params)[:, : venv.n_actions])
+        else:
+            logits, _ = model.forward_indexed(torch.from_numpy(obs[active].astype(np.int64)), netidx[active])
         if greedy:
             act = logits.argmax(-1)
         else:

@@ -211,3 +211,23 @@ def row_adam(
             exp_avg[r, j] = mo
             exp_avg_sq[r, j] = sq
             table[r, j] -= step_size * mo / (math.sqrt(sq) * inv_bc2 + e)
+
+
+def warm_up() -> float:
+    """Compile (or load from the disk cache) every kernel for the argument types the trainer
+    uses, by calling each once on tiny inputs; returns the seconds it took. A process pays this
+    once (about 0.5-1 s on the development machine, BENCHMARKS.md); benchmarks call it before
+    timing, as they import libraries before timing."""
+    import time
+
+    t = time.perf_counter()
+    f32, i64 = np.float32, np.int64
+    table, rows, net = np.zeros((2, 2), f32), np.zeros((1, 1), i64), np.zeros(1, i64)
+    b1, w_t, b_head = np.zeros((1, 2), f32), np.zeros((1, 5, 2), f32), np.zeros((1, 5), f32)
+    heads(table, rows, net, b1, w_t, b_head, 1.0, np.zeros((1, 5), f32))
+    actor_critic_grads(
+        table, rows, net, b1, w_t, b_head, np.zeros(1, i64), np.zeros(1, f32), np.ones(1, f32), 0.01, 0.5, 1.0,
+        np.zeros_like(table), np.zeros_like(b1), np.zeros_like(w_t), np.zeros_like(b_head), np.zeros((1, 3)),
+    )  # fmt: skip
+    row_adam(table, np.zeros_like(table), np.zeros_like(table), net, np.zeros((1, 2), f32), 0.01, 0.9, 0.999, 1e-8, 1.0)
+    return time.perf_counter() - t

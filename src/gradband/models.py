@@ -26,6 +26,12 @@ lets the first layer read a compact copy of only the rows a batch touches, so th
 gradient is a small dense ``(rows touched, hidden)`` block (the batched trainer's lazy row Adam,
 :mod:`gradband.row_adam`, updates those rows), never a gradient over the whole table.
 
+Fast paths (same numbers to float32 rounding, tested): :meth:`ActorCritic.rows_of_cells` gives
+an observation's table rows from the environment's state (cell and blocked-direction byte) in
+NumPy, and :meth:`ActorCritic.fused_heads` evaluates the networks on given rows by a compiled
+kernel (:mod:`gradband.fused`); the batched trainer's rollouts and the evaluation rollouts use
+both for the lookup encodings.
+
 The default was chosen by measuring updates to "well trained" (``benchmarks/bench_choices.py``,
 results in BENCHMARKS.md, "Measured choices": ``xy+cell`` trained blind 50 x 50 maps in 1,260
 updates against 2,240 for ``cell``, perceptive ones in 520 against 460 for ``onehot_xy``).
@@ -47,6 +53,7 @@ import torch
 from numpy.typing import NDArray
 from torch import nn
 
+from gradband import fused
 from gradband.errors import ConfigError
 
 Encoding = Literal["onehot_xy", "cell", "xy+cell", "fourier"]
@@ -220,7 +227,7 @@ class ActorCritic(nn.Module):
         observation. In NumPy, from the environments' state: the batched trainer's rollout
         uses it instead of building index tensors from observations (measured faster,
         BENCHMARKS.md). Lookup encodings only (not ``fourier``)."""
-        if self.config.encoding == "fourier" or not self.rows_per_model:
+        if not self.has_fused_heads:
             raise ConfigError("rows_of_cells needs a lookup encoding ('onehot_xy', 'cell' or 'xy+cell')")
         off, w = self._offsets, self.config.width
         cell = np.asarray(cell, dtype=np.int64)
@@ -293,6 +300,38 @@ class ActorCritic(nn.Module):
             yield used, table
         finally:
             self._compact = None
+
+    @property
+    def has_fused_heads(self) -> bool:
+        """Whether :meth:`fused_heads` applies (a lookup encoding, not ``fourier``)."""
+        return self.rows_per_model > 0 and self.config.encoding != "fourier"
+
+    def kernel_params(self) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32], NDArray[np.float32], float]:
+        """The weights as :mod:`gradband.fused` takes them: table (R, H), first-layer bias (M, H),
+        heads' weights transposed (M, A + 1, H) (a copy), heads' bias (M, A + 1) (the others
+        views of the parameters), and ``value_scale``."""
+        n, hid = self.n_models, self.config.hidden
+        w_t = self.w_head.detach().transpose(1, 2).contiguous().numpy()
+        return (self.emb.detach().numpy(), self.b1.detach().numpy().reshape(n, hid), w_t,
+                self.b_head.detach().numpy().reshape(n, -1), float(self.config.value_scale))  # fmt: skip
+
+    def fused_heads(
+        self,
+        rows: NDArray[np.int64],
+        net: NDArray[np.int64],
+        params: tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32], NDArray[np.float32], float] | None = None,
+    ) -> NDArray[np.float32]:
+        """Logits and value, (B, A + 1), of B samples given their table rows (:meth:`rows_of_cells`)
+        and networks (B,): :meth:`forward_indexed`'s numbers (to float32 rounding) by the fused
+        kernel :func:`gradband.fused.heads`, without autograd. ``params``: :meth:`kernel_params`,
+        if the caller already has them (the weights must not have changed since)."""
+        if not self.has_fused_heads:
+            raise ConfigError("fused_heads needs a lookup encoding ('onehot_xy', 'cell' or 'xy+cell')")
+        emb, b1, w_t, b_head, scale = self.kernel_params() if params is None else params
+        out = np.empty((rows.shape[0], w_t.shape[1]), dtype=np.float32)
+        fused.heads(emb, np.ascontiguousarray(rows, dtype=np.int64), np.ascontiguousarray(net, dtype=np.int64),
+                    b1, w_t, b_head, scale, out)  # fmt: skip
+        return out
 
     def compact_index(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The distinct rows of ``emb`` in ``rows`` (any shape) and where each lands in a compact

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from gradband.env import EnvConfig, blocked_bits, potential
+from gradband.env import EnvConfig, blocked_bits, potential, potential_from_distance
 from gradband.errors import ConfigError
 from gradband.maps import GridMap, moves_for
 
@@ -60,6 +60,9 @@ class VecGridEnv:
         map_index: optional (B,) map of each environment (overrides ``envs_per_map``).
         rewards: compute rewards; False skips the shaping potential's BFS per map (rollouts that
             only need positions and times, e.g. validation), and ``reward`` is then all zero.
+        distances: optionally the maps' BFS distance fields (M, H, W) (as
+            :meth:`GridMap.distance_field` gives them), so the shaping potential does not
+            search them again.
     """
 
     def __init__(
@@ -69,6 +72,7 @@ class VecGridEnv:
         config: EnvConfig | None = None,
         map_index: NDArray[np.integer] | None = None,
         rewards: bool = True,
+        distances: NDArray[np.integer] | None = None,
     ) -> None:
         self.rewards = rewards
         if not maps:
@@ -99,7 +103,9 @@ class VecGridEnv:
         self._start = np.zeros(self.n_maps, dtype=np.int64)
         self._goal = np.zeros(self.n_maps, dtype=np.int64)
         self.maps: list[GridMap] = list(maps)
-        self.set_maps(range(self.n_maps), maps)
+        if distances is not None and distances.shape != (self.n_maps, self.height, self.width):
+            raise ConfigError(f"distances of shape {distances.shape} for {self.n_maps} maps of {self.width} x {self.height}")
+        self.set_maps(range(self.n_maps), maps, distances)
         # Per-env state and output buffers.
         b = self.num_envs
         self._base = self.map_index * hw
@@ -111,17 +117,21 @@ class VecGridEnv:
         self._flag_rows = ((np.arange(1 << self.n_actions)[:, None] >> np.arange(self.n_actions)) & 1).astype(np.int32)
 
     # -- maps ----------------------------------------------------------------------------------
-    def set_maps(self, indices: Sequence[int] | range, maps: Sequence[GridMap]) -> None:
-        """Put ``maps[i]`` in slot ``indices[i]`` (same size); environments on it restart."""
+    def set_maps(
+        self, indices: Sequence[int] | range, maps: Sequence[GridMap], distances: NDArray[np.integer] | None = None
+    ) -> None:
+        """Put ``maps[i]`` in slot ``indices[i]`` (same size); environments on it restart.
+        ``distances``: optionally their BFS distance fields (len(maps), H, W)."""
         hw = self.height * self.width
         touched = []
-        for slot, gm in zip(indices, maps, strict=True):
+        for i, (slot, gm) in enumerate(zip(indices, maps, strict=True)):
             if gm.shape != (self.height, self.width):
                 raise ConfigError(f"map {gm!r} is not {self.width} x {self.height}")
             sl = slice(slot * hw, (slot + 1) * hw)
             self._bits[sl] = blocked_bits(gm, self.config.connectivity).ravel()
             if self.rewards and self.config.shaping:
-                self._phi[sl] = potential(gm, self.config).ravel()
+                phi = potential(gm, self.config) if distances is None else potential_from_distance(distances[i], self.config)
+                self._phi[sl] = phi.ravel()
             self._start[slot] = gm.start[1] * self.width + gm.start[0]
             self._goal[slot] = gm.goal[1] * self.width + gm.goal[0]
             self.maps[slot] = gm
