@@ -199,7 +199,8 @@ def test_warm_up_compiles_the_signatures_the_trainer_uses() -> None:
         "from gradband.a2c import train_agents, TrainConfig\n"
         "from gradband.maps import generate_maps\n"
         "train_agents(generate_maps(8, 2, seed=0), train_config=TrainConfig(max_updates=20, eval_every=5))\n"
-        "print([len(k.signatures) for k in (fused.heads, fused.actor_critic_grads, fused.row_adam)])\n"
+        "from gradband import vec_env\n"
+        "print([len(k.signatures) for k in (fused.heads, fused.actor_critic_grads, fused.row_adam, vec_env._step, vec_env._write_obs)])\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "[1, 1, 1]"
+    assert out.stdout.strip() == "[1, 1, 1, 1, 1]"

@@ -214,3 +214,11 @@ def test_given_distances_give_the_same_potential() -> None:
     assert np.array_equal(searched._phi, given._phi)
     with pytest.raises(ConfigError, match="distances of shape"):
         VecGridEnv(maps, 2, distances=dist[:2])
+
+
+def test_bad_actions_raise() -> None:
+    vec = VecGridEnv([generate_random_map(5, 0.1, seed=0)], envs_per_map=3)
+    for bad in (np.array([0, 1]), np.array([0, 1, 4]), np.array([-1, 0, 0])):
+        with pytest.raises(ConfigError, match="3 actions in 0..3"):
+            vec.step(bad)
+    assert (vec.steps == 0).all()  # nothing stepped

@@ -19,6 +19,11 @@ of hard maps does not pay for the easy ones (opt-in, ``TrainConfig.tail_max_envs
 left get more environments in the room the others left). Training ends when all maps are
 solved or a budget (updates, samples, seconds) ends; unsolved maps are reported.
 
+The hot loop — the rollout's forward passes, the loss's gradient and the lookup table's Adam
+step — runs as compiled kernels (:mod:`gradband.fused`, ``TrainConfig.kernels``) that compute
+what the PyTorch operations compute (to float32 rounding; tested against them), in one pass
+per sample instead of one pass per operation.
+
 Deviations from A3C, each commented where it happens: synchronous updates; Adam instead of shared
 RMSProp (lazy on the lookup table's rows); optional exploring starts; a training horizon;
 optionally, the number of environments (A3C's actor-learners) of an agent grows once other

@@ -215,7 +215,7 @@ def row_adam(
 
 def warm_up() -> float:
     """Compile (or load from the disk cache) every kernel for the argument types the trainer
-    uses, by calling each once on tiny inputs; returns the seconds it took. A process pays this
+    uses (and the vectorised environment's step kernels), by calling each once on tiny inputs; returns the seconds it took. A process pays this
     once (about 0.5-1 s on the development machine, BENCHMARKS.md); benchmarks call it before
     timing, as they import libraries before timing."""
     import time
@@ -230,4 +230,7 @@ def warm_up() -> float:
         np.zeros_like(table), np.zeros_like(b1), np.zeros_like(w_t), np.zeros_like(b_head), np.zeros((1, 3)),
     )  # fmt: skip
     row_adam(table, np.zeros_like(table), np.zeros_like(table), net, np.zeros((1, 2), f32), 0.01, 0.9, 0.999, 1e-8, 1.0)
+    from gradband import vec_env  # the environments' step kernels (imported here: vec_env is a layer above)
+
+    vec_env.warm_up()
     return time.perf_counter() - t

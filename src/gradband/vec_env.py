@@ -2,8 +2,10 @@
 
 Each environment ``b`` walks on map ``map_index[b]`` (by default ``b // (B // M)``: B/M
 environments per map). The transitions are exactly those of :class:`gradband.env.GridPathEnv`
-with the same :class:`~gradband.env.EnvConfig` (tested), computed with whole-array NumPy
-operations on flat cell indices ``c = y * W + x``:
+with the same :class:`~gradband.env.EnvConfig` (tested), computed on flat cell indices
+``c = y * W + x`` by one compiled loop over the environments (Numba; it replaced whole-array
+NumPy operations, whose ~40 calls per step were most of a step's time at a few thousand
+environments, BENCHMARKS.md):
 
 - per map and cell, a ``uint8`` of blocked-direction bits (obstacle or border), so a move is legal
   when its bit is clear, and the perceptive observation is that byte unpacked;
@@ -22,12 +24,85 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from gradband.env import EnvConfig, blocked_bits, potential, potential_from_distance
 from gradband.errors import ConfigError
 from gradband.maps import GridMap, moves_for
+
+
+@numba.njit(cache=True)
+def _write_obs(
+    cell: NDArray[np.int64], base: NDArray[np.int64], bits: NDArray[np.uint8], width: int, flags: int, out: NDArray[np.int32]
+) -> None:
+    """Observations ``[x, y, flag_0 .. flag_{flags-1}]`` of the environments at ``cell``
+    (flag a: bit a of the cell's blocked-direction byte; ``flags`` 0 for the blind preset)."""
+    for i in range(cell.shape[0]):
+        c = cell[i]
+        out[i, 0] = c % width
+        out[i, 1] = c // width
+        if flags:
+            b = bits[base[i] + c]
+            for a in range(flags):
+                out[i, 2 + a] = (b >> a) & 1
+
+
+@numba.njit(cache=True)
+def _step(
+    cell: NDArray[np.int64],
+    steps: NDArray[np.int32],
+    actions: NDArray[np.int64],
+    base: NDArray[np.int64],
+    start: NDArray[np.int64],
+    goal: NDArray[np.int64],
+    bits: NDArray[np.uint8],
+    phi: NDArray[np.float32],
+    offsets: NDArray[np.int64],
+    max_steps: int,
+    collision_terminates: bool,
+    rewards: bool,
+    shaping: bool,
+    costs: NDArray[np.float32],
+    final_cell: NDArray[np.int64],
+    reward: NDArray[np.float32],
+    terminated: NDArray[np.bool_],
+    truncated: NDArray[np.bool_],
+    reached: NDArray[np.bool_],
+    ended_steps: NDArray[np.int32],
+) -> None:
+    """One step of every environment, in place on ``cell`` and ``steps`` (auto-reset), the
+    outputs into the last six arrays. ``costs`` = [step cost, collision penalty, goal reward,
+    shaping gamma] (float32: the rewards are float32 sums in the order GridPathEnv adds them)."""
+    step_cost, penalty, goal_reward, gamma = costs[0], costs[1], costs[2], costs[3]
+    for i in range(cell.shape[0]):
+        here = base[i] + cell[i]
+        a = actions[i]
+        collided = (bits[here] >> a) & 1 == 1
+        new = cell[i] if collided else cell[i] + offsets[a]
+        steps[i] += 1
+        hit = new == goal[i]
+        term = hit or (collided and collision_terminates)
+        trunc = (not term) and steps[i] >= max_steps
+        r = np.float32(0.0)
+        if rewards:
+            r = -step_cost
+            if collided:
+                r = r - penalty
+            if hit:
+                r = r + goal_reward
+            if shaping:
+                phi_next = np.float32(0.0) if term else phi[base[i] + new]
+                r = r + (gamma * phi_next - phi[here])
+        final_cell[i] = new
+        reward[i], terminated[i], truncated[i], reached[i] = r, term, trunc, hit
+        ended_steps[i] = steps[i]
+        if term or trunc:
+            cell[i] = start[i]
+            steps[i] = 0
+        else:
+            cell[i] = new
 
 
 @dataclass
@@ -91,7 +166,8 @@ class VecGridEnv:
         if self.map_index.ndim != 1 or self.map_index.min() < 0 or self.map_index.max() >= self.n_maps:
             raise ConfigError("map_index must be a 1-D array of indices into maps")
         self.num_envs = int(self.map_index.shape[0])
-        self.max_steps = self.config.t_max(self.height, self.width)
+        cfg = self.config
+        self.max_steps = cfg.t_max(self.height, self.width)
         self.n_actions = self.config.n_actions
         self.obs_dim = self.config.obs_dim()
         hw = self.height * self.width
@@ -113,8 +189,13 @@ class VecGridEnv:
         self.steps = np.zeros(b, dtype=np.int32)
         self._obs = np.zeros((b, self.obs_dim), dtype=np.int32)
         self._final = np.zeros((b, self.obs_dim), dtype=np.int32)
-        # Row k: the perceptive flags of blocked-direction byte k (bit a -> flag a).
-        self._flag_rows = ((np.arange(1 << self.n_actions)[:, None] >> np.arange(self.n_actions)) & 1).astype(np.int32)
+        self._final_cell = np.zeros(b, dtype=np.int64)
+        self._reward = np.zeros(b, dtype=np.float32)
+        self._flags = np.zeros((4, b), dtype=np.bool_)  # terminated, truncated, reached, done
+        self._ended = np.zeros(b, dtype=np.int32)
+        self._n_flags = self.n_actions if self.config.observation == "perceptive" else 0
+        self._env_start, self._env_goal = self._start[self.map_index], self._goal[self.map_index]
+        self._costs = np.array([cfg.step_cost, cfg.collision_penalty, cfg.goal_reward, cfg.shaping_gamma], dtype=np.float32)
 
     # -- maps ----------------------------------------------------------------------------------
     def set_maps(
@@ -137,22 +218,20 @@ class VecGridEnv:
             self.maps[slot] = gm
             touched.append(slot)
         if hasattr(self, "cell"):
+            self._env_start, self._env_goal = self._start[self.map_index], self._goal[self.map_index]
             restart = np.isin(self.map_index, touched)
             self.cell[restart] = self._start[self.map_index[restart]]
             self.steps[restart] = 0
 
     # -- observations --------------------------------------------------------------------------
-    def _write_obs(self, cell: NDArray[np.int64], out: NDArray[np.int32]) -> NDArray[np.int32]:
-        y, x = np.divmod(cell, self.width)
-        out[:, 0] = x
-        out[:, 1] = y
-        if self.config.observation == "perceptive":
-            out[:, 2:] = self._flag_rows[self._bits[self._base + cell]]
+    def _observe(self, cell: NDArray[np.int64], out: NDArray[np.int32]) -> NDArray[np.int32]:
+        cell = np.ascontiguousarray(cell, dtype=np.int64)
+        _write_obs(cell, self._base, self._bits, self.width, self._n_flags, out)
         return out
 
     def observe(self) -> NDArray[np.int32]:
         """Current observations (B, obs_dim)."""
-        return self._write_obs(self.cell, self._obs)
+        return self._observe(self.cell, self._obs)
 
     def blocked(self) -> NDArray[np.uint8]:
         """(B,) blocked-direction bits at each environment's cell."""
@@ -170,48 +249,32 @@ class VecGridEnv:
     def step(self, actions: NDArray[np.integer]) -> VecStep:
         """Advance every environment by one action; see the module docstring for auto-reset."""
         cfg = self.config
-        a = np.asarray(actions, dtype=np.int64)
-        gidx = self._base + self.cell
-        bits = self._bits[gidx]
-        collided = ((bits >> a.astype(np.uint8)) & 1).astype(np.bool_)
-        new_cell = self.cell + np.where(collided, 0, self._offsets[a])
-        self.steps += 1
-        goal = self._goal[self.map_index]
-        reached = new_cell == goal
-        terminated = reached | collided if cfg.collision == "terminate" else reached
-        truncated = ~terminated & (self.steps >= self.max_steps)
-        if not self.rewards:
-            reward = np.zeros(self.num_envs, dtype=np.float32)
-        else:
-            reward = self._reward(gidx, new_cell, collided, reached, terminated)
-        self.cell = new_cell
-        final = self._write_obs(new_cell, self._final)
-        done = terminated | truncated
-        ended_steps = self.steps.copy()
+        a = np.ascontiguousarray(actions, dtype=np.int64)
+        if a.shape != (self.num_envs,) or (a.size and (a.min() < 0 or a.max() >= self.n_actions)):
+            got = f"shape {a.shape}" + (f", values {a.min()}..{a.max()}" if a.size else "")
+            raise ConfigError(f"step needs {self.num_envs} actions in 0..{self.n_actions - 1}, got {got}")
+        if self.cell.dtype != np.int64 or not self.cell.flags.c_contiguous:
+            self.cell = np.ascontiguousarray(self.cell, dtype=np.int64)
+        term, trunc, reached, done = self._flags
+        _step(
+            self.cell, self.steps, a, self._base, self._env_start, self._env_goal, self._bits,
+            self._phi, self._offsets, self.max_steps, cfg.collision == "terminate", self.rewards, cfg.shaping,
+            self._costs, self._final_cell, self._reward, term, trunc, reached, self._ended,
+        )  # fmt: skip
+        np.logical_or(term, trunc, out=done)
+        final = self._observe(self._final_cell, self._final)
         if done.any():
-            self.cell = np.where(done, self._start[self.map_index], new_cell)
-            self.steps[done] = 0
-            obs = self._write_obs(self.cell, self._obs)
+            obs = self._observe(self.cell, self._obs)
         else:
             obs = self._obs
             obs[...] = final
-        return VecStep(obs, reward, terminated, truncated, reached, final, ended_steps)
+        return VecStep(obs, self._reward, term, trunc, reached, final, self._ended)
 
-    def _reward(
-        self,
-        gidx: NDArray[np.int64],
-        new_cell: NDArray[np.int64],
-        collided: NDArray[np.bool_],
-        reached: NDArray[np.bool_],
-        terminated: NDArray[np.bool_],
-    ) -> NDArray[np.float32]:
-        """Rewards of one step (spec: :mod:`gradband.env`)."""
-        cfg = self.config
-        reward = np.full(self.num_envs, -cfg.step_cost, dtype=np.float32)
-        reward -= collided.astype(np.float32) * np.float32(cfg.collision_penalty)
-        reward += reached.astype(np.float32) * np.float32(cfg.goal_reward)
-        if cfg.shaping:
-            phi_next = np.where(terminated, np.float32(0.0), self._phi[self._base + new_cell])
-            reward += np.float32(cfg.shaping_gamma) * phi_next - self._phi[gidx]
-        return reward
 
+def warm_up() -> None:
+    """Compile (or load from the disk cache) the step kernels for both presets, as
+    :func:`gradband.fused.warm_up` does for the trainer's kernels."""
+    gm = GridMap(np.zeros((2, 2), dtype=np.bool_), (0, 0), (1, 1))
+    for observation in ("perceptive", "blind"):
+        venv = VecGridEnv([gm], 1, EnvConfig(observation=observation))  # type: ignore[arg-type]
+        venv.step(np.zeros(1, dtype=np.int64))
