@@ -105,7 +105,7 @@ def test_gradient_kernel_is_autograd(encoding: str, perceptive: bool) -> None:
     g_b1, g_w_t, g_b_head = np.zeros_like(b1), np.zeros_like(w_t), np.zeros_like(b_head)
     sums = np.zeros((3, 3))
     fused.actor_critic_grads(
-        emb[used.numpy()], index.numpy(), nets.numpy(), b1, w_t, b_head, actions.reshape(-1).numpy(),
+        emb, rows_t.reshape(-1, rows_t.shape[-1]).numpy(), index.numpy(), nets.numpy(), b1, w_t, b_head, actions.reshape(-1).numpy(),
         returns.reshape(-1).numpy(), weight.numpy(), cfg.entropy_coef, cfg.value_coef, 1.5,
         g_table, g_b1, g_w_t, g_b_head, sums,
     )  # fmt: skip
@@ -200,7 +200,76 @@ def test_warm_up_compiles_the_signatures_the_trainer_uses() -> None:
         "from gradband.maps import generate_maps\n"
         "train_agents(generate_maps(8, 2, seed=0), train_config=TrainConfig(max_updates=20, eval_every=5))\n"
         "from gradband import vec_env\n"
-        "print([len(k.signatures) for k in (fused.heads, fused.actor_critic_grads, fused.row_adam, vec_env._step, vec_env._write_obs)])\n"
+        "kernels = (fused.lookup_rows, fused.heads, fused.sample_actions, fused.n_step_returns,\n"
+        "           fused.actor_critic_grads, fused.compact_rows, fused.clip_per_network, fused.row_adam,\n"
+        "           vec_env._step, vec_env._write_obs)\n"
+        "print([len(k.signatures) for k in kernels])\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "[1, 1, 1, 1, 1]"
+    assert out.stdout.strip() == str([1] * 10)
+
+
+def test_sample_actions_is_argmax_of_logits_plus_noise() -> None:
+    model = trained_like("xy+cell", True)
+    obs, rows = observed(model, n_per_map=40)
+    net = np.repeat(np.arange(3), 40)
+    logits = model.fused_heads(rows, net)[:, :4]
+    noise = -np.log(-np.log(np.random.default_rng(0).uniform(1e-9, 1, (120, 4)))).astype(np.float32)
+    for nz in (noise, np.zeros_like(noise)):
+        assert np.array_equal(model.fused_actions(rows, net, nz), np.argmax(logits + nz, axis=1))
+    tie = np.zeros((2, 4), dtype=np.float32)
+    w_t = np.zeros((1, 5, 1), dtype=np.float32)  # all logits 0: ties everywhere -> the first action, as torch.argmax
+    acts = np.full(2, -1, dtype=np.int64)
+    fused.sample_actions(np.zeros((1, 1), np.float32), np.zeros((2, 1), np.int64), np.zeros(2, np.int64),
+                         np.zeros((1, 1), np.float32), w_t, np.zeros((1, 5), np.float32), tie, acts)  # fmt: skip
+    assert acts.tolist() == [0, 0]
+
+
+def test_n_step_returns_kernel_is_the_torch_function() -> None:
+    from gradband.a2c import n_step_returns
+
+    rng = np.random.default_rng(4)
+    t_len, b = 6, 50
+    rew = rng.normal(size=(t_len, b)).astype(np.float32)
+    term, trunc = rng.random((t_len, b)) < 0.2, rng.random((t_len, b)) < 0.2
+    trunc &= ~term
+    tv, boot = rng.normal(size=(t_len, b)).astype(np.float32), rng.normal(size=b).astype(np.float32)
+    out = np.empty_like(rew)
+    fused.n_step_returns(rew, term, trunc, tv, boot, 0.97, out)
+    ref = n_step_returns(*(torch.from_numpy(x) for x in (rew, term, trunc, tv, boot)), 0.97)
+    np.testing.assert_allclose(out, ref.numpy(), rtol=1e-6, atol=1e-6)
+
+
+def test_compact_rows_kernel_lists_each_row_once_and_maps_every_entry() -> None:
+    rows = np.random.default_rng(1).integers(0, 30, (40, 4))
+    pos = np.full(30, -1, dtype=np.int64)
+    used, index = np.empty(rows.size, dtype=np.int64), np.empty_like(rows)
+    n = fused.compact_rows(rows, pos, used, index)
+    used = used[:n]
+    assert sorted(used.tolist()) == np.unique(rows).tolist()  # each row once
+    assert np.array_equal(used[index], rows)  # every entry points at its row
+    assert used[0] == rows[0, 0] and (pos == -1).all()  # first-use order; scratch restored
+
+
+def test_clip_kernel_is_the_torch_clip() -> None:
+    from gradband.a2c import clip_grad_norm_per_model
+
+    model = trained_like("xy+cell", True)
+    obs, rows = observed(model)
+    with model.compact_rows(obs) as (used, table):
+        logits, values = model(obs)
+        ((logits.sum(-1) + values) * torch.tensor([[30.0], [0.01], [3.0]])).sum().backward()
+    assert table.grad is not None and model.w_head.grad is not None
+    g_table = table.grad.numpy().copy()
+    g_b1 = model.b1.grad.reshape(3, -1).numpy().copy()  # type: ignore[union-attr]
+    g_w_t = model.w_head.grad.transpose(1, 2).contiguous().numpy()
+    g_b_head = model.b_head.grad.reshape(3, -1).numpy().copy()  # type: ignore[union-attr]
+    norms = np.empty(3)
+    fused.clip_per_network(g_table, used.numpy(), model.rows_per_model, g_b1, g_w_t, g_b_head, 1.0, norms)
+    ref = clip_grad_norm_per_model(model, 1.0, used, table.grad)
+    assert norms[1] < 1.0 < norms[0]  # one network under the limit, others over
+    np.testing.assert_allclose(norms, ref.numpy(), rtol=1e-5)
+    np.testing.assert_allclose(g_table, table.grad.numpy(), rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(g_w_t.transpose(0, 2, 1), model.w_head.grad.numpy(), rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(g_b1, model.b1.grad.reshape(3, -1).numpy(), rtol=1e-5, atol=1e-7)  # type: ignore[union-attr]
+    np.testing.assert_allclose(g_b_head, model.b_head.grad.reshape(3, -1).numpy(), rtol=1e-5, atol=1e-7)  # type: ignore[union-attr]

@@ -384,6 +384,7 @@ class BatchedTrainer:
         self.seconds = 0.0
         self.history: list[dict[str, float]] = []
         self.last_rows: torch.Tensor | None = None
+        self._pos_scratch: NDArray[np.int64] | None = None  # all -1: fused.compact_rows' scratch
         self._set_batch(np.arange(m))
 
     def _set_batch(self, agents: NDArray[np.integer]) -> None:
@@ -464,19 +465,18 @@ class BatchedTrainer:
         n_act = model.config.n_actions
         gumbel = _gumbel((t_len, m, e, n_act), self.gen)
         kernel = model.kernel_params() if self._fused_rollout else None
+        noise = gumbel.numpy().reshape(t_len, b, n_act)
         with torch.no_grad():
             for t in range(t_len):
                 obs_buf[t] = self._obs
-                rows = None
                 if rows_buf is not None:
-                    rows_buf[t] = model.rows_of_cells(venv.cell, venv.blocked(), self.env_agent)
-                    rows = torch.from_numpy(rows_buf[t]).view(m, e, -1)
+                    model.rows_of_cells(venv.cell, venv.blocked(), self.env_agent, out=rows_buf[t])
                 if kernel is not None and rows_buf is not None:
-                    out = model.fused_heads(rows_buf[t], self.env_agent, kernel)
-                    logits = torch.from_numpy(out[:, :n_act]).view(m, e, n_act)
+                    act = torch.from_numpy(model.fused_actions(rows_buf[t], self.env_agent, noise[t], kernel)).view(m, e)
                 else:
+                    rows = None if rows_buf is None else torch.from_numpy(rows_buf[t]).view(m, e, -1)
                     logits, _ = model(torch.from_numpy(obs_buf[t]).view(m, e, -1), self.nets, rows)
-                act = (logits + gumbel[t]).argmax(-1)
+                    act = (logits + gumbel[t]).argmax(-1)
                 res = venv.step(act.view(-1).numpy())
                 act_buf[t] = act
                 rew[t], term[t], trunc[t] = res.reward, res.terminated, res.truncated
@@ -498,47 +498,55 @@ class BatchedTrainer:
                 trunc_v.view(-1)[torch.from_numpy(at)] = v
             last_rows = model.rows_of_cells(venv.cell, venv.blocked(), self.env_agent) if lookup else None
             if kernel is not None and last_rows is not None:
-                boot = torch.from_numpy(model.fused_heads(last_rows, self.env_agent, kernel)[:, n_act]).view(m, e)
+                boot = torch.from_numpy(np.ascontiguousarray(model.fused_heads(last_rows, self.env_agent, kernel)[:, n_act])).view(m, e)
             else:
                 last = torch.from_numpy(self._obs).to(torch.int64).view(m, e, -1)
                 _, boot = model(last, self.nets, None if last_rows is None else torch.from_numpy(last_rows).view(m, e, -1))
             shape = (t_len, m, e)
-            returns = n_step_returns(
-                torch.from_numpy(rew).view(shape), torch.from_numpy(term).view(shape),
-                torch.from_numpy(trunc).view(shape), trunc_v, boot, cfg.gamma,
-            )  # fmt: skip
+            if kernel is not None:
+                returns = torch.empty(shape)
+                fused.n_step_returns(rew, term, trunc, trunc_v.numpy().reshape(t_len, b), boot.reshape(-1).numpy(),
+                                     cfg.gamma, returns.numpy().reshape(t_len, b))  # fmt: skip
+            else:
+                returns = n_step_returns(
+                    torch.from_numpy(rew).view(shape), torch.from_numpy(term).view(shape),
+                    torch.from_numpy(trunc).view(shape), trunc_v, boot, cfg.gamma,
+                )  # fmt: skip
         per_agent = lambda x: x.reshape(t_len, m, e, -1).permute(1, 0, 2, 3).reshape(m, t_len * e, -1)  # noqa: E731
         obs_all = per_agent(torch.from_numpy(obs_buf))
         self.last_rows = None if rows_buf is None else per_agent(torch.from_numpy(rows_buf))
         flat = lambda x: x.permute(1, 0, 2).reshape(m, t_len * e)  # noqa: E731
         return obs_all, flat(act_buf), flat(returns), torch.from_numpy(rew).view(shape)
 
-    def _fused_gradients(
-        self, actions: torch.Tensor, returns: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict[str, float]]:
-        """The gradient of :meth:`loss`, summed over the unsolved agents, by the fused kernel
-        (:func:`gradband.fused.actor_critic_grads`; what ``backward`` gives, to rounding):
-        the dense parameters' ``.grad`` are set; returns the table rows used, their compact
-        copy, its gradient, and the loss parts' means."""
+    def _fused_gradients(self, actions: torch.Tensor, returns: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, dict[str, float]]:
+        """The clipped gradient of :meth:`loss`, summed over the unsolved agents, by the fused
+        kernels (:func:`gradband.fused.actor_critic_grads`, what ``backward`` gives to rounding,
+        then :func:`gradband.fused.clip_per_network`, what :func:`clip_grad_norm_per_model`
+        does): sets the dense parameters' ``.grad``; returns the table rows used (distinct, in
+        order of first use), their gradient, and the loss parts' means."""
         mod, cfg = self.model, self.config
         assert self.last_rows is not None
-        n_rows = self.last_rows.shape[-1]
-        used, _, index = mod.compact_index(self.last_rows.reshape(-1, n_rows))
-        table = mod.emb.detach().index_select(0, used)
-        _, b1, w_t, b_head, scale = mod.kernel_params()
-        g_table = torch.zeros(table.shape)
-        g_b1, g_w_t, g_b_head = torch.zeros_like(mod.b1), torch.zeros(w_t.shape), torch.zeros_like(mod.b_head)
+        rows = self.last_rows.reshape(-1, self.last_rows.shape[-1]).numpy()
+        if self._pos_scratch is None or self._pos_scratch.shape[0] != mod.emb.shape[0]:
+            self._pos_scratch = np.full(mod.emb.shape[0], -1, dtype=np.int64)
+        used, index = np.empty(rows.size, dtype=np.int64), np.empty_like(rows)
+        used = used[: fused.compact_rows(rows, self._pos_scratch, used, index)]
+        emb, b1, w_t, b_head, scale = mod.kernel_params()
+        g_table = np.zeros((used.size, emb.shape[1]), dtype=np.float32)
+        g_b1, g_w_t, g_b_head = np.zeros_like(b1), np.zeros_like(w_t), np.zeros_like(b_head)
         sums = np.zeros((len(self.batch), 3))
         weight = (~self.solved[self.batch]).astype(np.float32)
         fused.actor_critic_grads(
-            table.numpy(), index.numpy(), self.batch, b1, w_t, b_head, actions.reshape(-1).numpy(),
-            returns.reshape(-1).numpy(), weight, cfg.entropy_coef, cfg.value_coef, float(scale), g_table.numpy(),
-            g_b1.numpy().reshape(b1.shape), g_w_t.numpy(), g_b_head.numpy().reshape(b_head.shape), sums,
+            emb, rows, index, self.batch, b1, w_t, b_head, actions.reshape(-1).numpy(), returns.reshape(-1).numpy(),
+            weight, cfg.entropy_coef, cfg.value_coef, scale, g_table, g_b1, g_w_t, g_b_head, sums,
         )  # fmt: skip
-        mod.b1.grad, mod.w_head.grad, mod.b_head.grad = g_b1, g_w_t.transpose(1, 2).contiguous(), g_b_head
+        fused.clip_per_network(g_table, used, mod.rows_per_model, g_b1, g_w_t, g_b_head, cfg.max_grad_norm, np.empty(mod.n_models))
+        mod.b1.grad = torch.from_numpy(g_b1).view(mod.b1.shape)
+        mod.w_head.grad = torch.from_numpy(g_w_t).transpose(1, 2).contiguous()
+        mod.b_head.grad = torch.from_numpy(g_b_head).view(mod.b_head.shape)
         n = actions.numel()
         means = {"policy": sums[:, 0].sum() / n, "value": sums[:, 1].sum() / n, "entropy": sums[:, 2].sum() / n}
-        return used, table, g_table, means
+        return torch.from_numpy(used), torch.from_numpy(g_table), means
 
     def loss(
         self, obs: torch.Tensor, actions: torch.Tensor, returns: torch.Tensor
@@ -564,7 +572,7 @@ class BatchedTrainer:
         self.optimizer.zero_grad(set_to_none=True)
         rows = table = table_grad = None
         if self._fused_loss:
-            rows, table, table_grad, means = self._fused_gradients(actions, returns)
+            rows, table_grad, means = self._fused_gradients(actions, returns)  # clipped
         else:
             with contextlib.ExitStack() as stack:
                 if self.row_optimizer is not None:
@@ -577,7 +585,7 @@ class BatchedTrainer:
             table_grad = None if table is None else table.grad
             with torch.no_grad():
                 means = {k: float(v.mean()) for k, v in parts.items()}
-        clip_grad_norm_per_model(self.model, cfg.max_grad_norm, rows, table_grad)
+            clip_grad_norm_per_model(self.model, cfg.max_grad_norm, rows, table_grad)
         self.optimizer.step()
         if self.row_optimizer is not None and rows is not None and table_grad is not None:
             self.row_optimizer.step(rows, table_grad, current=table)

@@ -127,14 +127,19 @@ def rollout(
             break
         if params is not None:
             rows = model.rows_of_cells(venv.cell[active], venv.blocked()[active], net_np[active])
-            logits = torch.from_numpy(model.fused_heads(rows, net_np[active], params)[:, : venv.n_actions])
+            if greedy:
+                noise = np.zeros((active.size, venv.n_actions), dtype=np.float32)
+            else:
+                u = torch.rand((active.size, venv.n_actions), generator=gen).clamp_(1e-9, 1.0)
+                noise = (-torch.log(-torch.log(u))).numpy()
+            act = torch.from_numpy(model.fused_actions(rows, net_np[active], noise, params))
         else:
             logits, _ = model.forward_indexed(torch.from_numpy(obs[active].astype(np.int64)), netidx[active])
-        if greedy:
-            act = logits.argmax(-1)
-        else:
-            u = torch.rand(logits.shape, generator=gen).clamp_(1e-9, 1.0)
-            act = (logits - torch.log(-torch.log(u))).argmax(-1)
+            if greedy:
+                act = logits.argmax(-1)
+            else:
+                u = torch.rand(logits.shape, generator=gen).clamp_(1e-9, 1.0)
+                act = (logits - torch.log(-torch.log(u))).argmax(-1)
         actions = np.zeros(b, dtype=np.int64)
         actions[active] = act.numpy()
         res = venv.step(actions)

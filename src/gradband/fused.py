@@ -7,11 +7,18 @@ passes over memory, not by arithmetic (``python benchmarks/bench_train.py throug
 the machine's matmul rate). These kernels do the per-sample work in one loop each, keeping a
 sample's hidden vector in registers:
 
+- :func:`lookup_rows`: each observation's rows of the lookup table from the environment's cell
+  and blocked-direction byte (:meth:`gradband.models.ActorCritic.rows_of_cells`);
 - :func:`heads`: policy logits and value of B observations given their table rows (the rollout's
-  forward pass; :meth:`gradband.models.ActorCritic.forward` with ``rows``);
+  forward pass; :meth:`gradband.models.ActorCritic.forward` with ``rows``), and
+  :func:`sample_actions`: the action ``argmax(logits + noise)`` (Gumbel-max sampling);
+- :func:`n_step_returns`: :func:`gradband.a2c.n_step_returns` on NumPy arrays;
 - :func:`actor_critic_grads`: A3C's loss (:func:`gradband.a2c.actor_critic_loss`, mean over each
   agent's samples, summed over agents with weights) differentiated by hand: the gradients of the
   compact table rows, the first-layer bias and the heads, as ``backward`` would give them;
+- :func:`compact_rows`: the distinct table rows a batch uses and each sample's positions among
+  them, and :func:`clip_per_network`: per-network gradient clipping
+  (:func:`gradband.a2c.clip_grad_norm_per_model`);
 - :func:`row_adam`: the lazy Adam step of :class:`gradband.row_adam.RowAdam`, in place on the
   table and its moments (no gather and scatter of the touched rows).
 
@@ -32,6 +39,28 @@ from numpy.typing import NDArray
 # Reassociation lets the compiler vectorise the sums over the hidden units; no assumption that
 # values are finite (a diverging agent must give the same inf / nan as the PyTorch path).
 _FASTMATH = {"reassoc", "contract", "arcp", "nsz"}
+
+
+@numba.njit(cache=True)
+def lookup_rows(
+    cell: NDArray[np.int64],
+    blocked: NDArray[np.int64],
+    net: NDArray[np.int64],
+    rows_per_model: int,
+    kinds: NDArray[np.int64],
+    offsets: NDArray[np.int64],
+    width: int,
+    out: NDArray[np.int64],
+) -> None:
+    """Table rows (B, L) into ``out``: part q of sample i is row ``net[i] * rows_per_model +
+    offsets[q] + v`` with v, by ``kinds[q]``: 0 the column ``cell % width``, 1 the row
+    ``cell // width``, 2 the cell, 3 the blocked-direction byte ``blocked[i]``."""
+    for i in range(cell.shape[0]):
+        base, c = net[i] * rows_per_model, cell[i]
+        for q in range(kinds.shape[0]):
+            k = kinds[q]
+            v = c % width if k == 0 else (c // width if k == 1 else (c if k == 2 else blocked[i]))
+            out[i, q] = base + offsets[q] + v
 
 
 @numba.njit(cache=True, fastmath=_FASTMATH, inline="always")
@@ -90,9 +119,57 @@ def heads(
 
 
 @numba.njit(cache=True, fastmath=_FASTMATH)
+def sample_actions(
+    table: NDArray[np.float32],
+    rows: NDArray[np.int64],
+    net: NDArray[np.int64],
+    b1: NDArray[np.float32],
+    w_t: NDArray[np.float32],
+    b_head: NDArray[np.float32],
+    noise: NDArray[np.float32],
+    actions: NDArray[np.int64],
+) -> None:
+    """``actions[i] = argmax_a (logits[i, a] + noise[i, a])`` (arguments as :func:`heads`;
+    Gumbel(0, 1) noise samples the softmax policy, zero noise is greedy; the first maximum on
+    ties, as ``torch.argmax``)."""
+    hid, n_act = table.shape[1], w_t.shape[1] - 1
+    z, h = np.empty(hid, dtype=np.float32), np.empty(hid, dtype=np.float32)
+    out = np.empty(n_act + 1, dtype=np.float32)
+    for i in range(rows.shape[0]):
+        _forward_one(table, rows[i], net[i], b1, w_t, b_head, z, h, out)
+        best, arg = out[0] + noise[i, 0], 0
+        for a in range(1, n_act):
+            v = out[a] + noise[i, a]
+            if v > best:
+                best, arg = v, a
+        actions[i] = arg
+
+
+@numba.njit(cache=True)
+def n_step_returns(
+    rewards: NDArray[np.float32],
+    terminated: NDArray[np.bool_],
+    truncated: NDArray[np.bool_],
+    truncated_value: NDArray[np.float32],
+    bootstrap: NDArray[np.float32],
+    gamma: float,
+    out: NDArray[np.float32],
+) -> None:
+    """:func:`gradband.a2c.n_step_returns` into ``out``: inputs (T, B), ``bootstrap`` (B,)."""
+    g = np.float32(gamma)
+    for b in range(rewards.shape[1]):
+        ret = bootstrap[b]
+        for t in range(rewards.shape[0] - 1, -1, -1):
+            cont = truncated_value[t, b] if truncated[t, b] else ret
+            ret = rewards[t, b] + g * (np.float32(0.0) if terminated[t, b] else cont)
+            out[t, b] = ret
+
+
+@numba.njit(cache=True, fastmath=_FASTMATH)
 def actor_critic_grads(
     table: NDArray[np.float32],
     rows: NDArray[np.int64],
+    grad_rows: NDArray[np.int64],
     nets: NDArray[np.int64],
     b1: NDArray[np.float32],
     w_t: NDArray[np.float32],
@@ -112,9 +189,10 @@ def actor_critic_grads(
     """Gradient of ``sum_k weight[k] * mean_s loss(k, s)`` (A3C's per-sample loss) by hand.
 
     K agents of S samples each: sample ``i = k * S + s`` has rows ``rows[i]`` (L) of ``table``
-    (U, H), action ``actions[i]`` and n-step return ``returns[i]``, and is seen by network
-    ``nets[k]`` (parameters as in :func:`heads`). The gradients are *added* to ``g_table``
-    (U, H), ``g_b1`` (M, H), ``g_w_t`` (M, A + 1, H) and ``g_b_head`` (M, A + 1), which the
+    (R, H), whose gradients go to rows ``grad_rows[i]`` of ``g_table`` (U, H) (the compact
+    positions, :func:`compact_rows`), action ``actions[i]`` and n-step return ``returns[i]``,
+    and is seen by network ``nets[k]`` (parameters as in :func:`heads`). The gradients are
+    *added* to ``g_table``, ``g_b1`` (M, H), ``g_w_t`` (M, A + 1, H) and ``g_b_head`` (M, A + 1), which the
     caller zeroes; agents of weight 0 add nothing. ``sums`` (K, 3) receives each agent's sums
     over its samples of the policy loss, value loss and entropy (for logging).
 
@@ -177,10 +255,78 @@ def actor_critic_grads(
                 if z[j] <= zero:
                     dz[j] = zero
                 g_b1[m, j] += dz[j]
-            for q in range(rows.shape[1]):
-                r = rows[i, q]
+            for q in range(grad_rows.shape[1]):
+                r = grad_rows[i, q]
                 for j in range(hid):
                     g_table[r, j] += dz[j]
+
+
+@numba.njit(cache=True)
+def compact_rows(rows: NDArray[np.int64], pos: NDArray[np.int64], used: NDArray[np.int64], index: NDArray[np.int64]) -> int:
+    """The distinct rows in ``rows`` (N, L), in order of first occurrence, into ``used[:U]``;
+    each entry's position among them into ``index`` (N, L); returns U. ``pos`` (rows of the
+    table,) is scratch that must be all -1 and is left so."""
+    n_used = 0
+    for i in range(rows.shape[0]):
+        for q in range(rows.shape[1]):
+            r = rows[i, q]
+            if pos[r] < 0:
+                pos[r] = n_used
+                used[n_used] = r
+                n_used += 1
+            index[i, q] = pos[r]
+    for u in range(n_used):
+        pos[used[u]] = -1
+    return n_used
+
+
+@numba.njit(cache=True)
+def clip_per_network(
+    g_table: NDArray[np.float32],
+    used: NDArray[np.int64],
+    rows_per_model: int,
+    g_b1: NDArray[np.float32],
+    g_w_t: NDArray[np.float32],
+    g_b_head: NDArray[np.float32],
+    max_norm: float,
+    norms: NDArray[np.float64],
+) -> None:
+    """Scale each network's gradient to norm at most ``max_norm``, in place (the factor
+    ``min(1, max_norm / (norm + 1e-6))`` of :func:`gradband.a2c.clip_grad_norm_per_model`); its
+    norms into ``norms`` (M,). Row u of ``g_table`` belongs to network ``used[u] //
+    rows_per_model``; the dense gradients are per network (first axis)."""
+    n_models = g_b1.shape[0]
+    sq = np.zeros(n_models)
+    for m in range(n_models):
+        acc = 0.0
+        for j in range(g_b1.shape[1]):
+            acc += g_b1[m, j] * g_b1[m, j]
+        for a in range(g_w_t.shape[1]):
+            acc += g_b_head[m, a] * g_b_head[m, a]
+            for j in range(g_w_t.shape[2]):
+                acc += g_w_t[m, a, j] * g_w_t[m, a, j]
+        sq[m] = acc
+    for u in range(used.shape[0]):
+        m = used[u] // rows_per_model
+        for j in range(g_table.shape[1]):
+            sq[m] += g_table[u, j] * g_table[u, j]
+    scale = np.empty(n_models, dtype=np.float32)
+    for m in range(n_models):
+        norms[m] = math.sqrt(sq[m])
+        scale[m] = min(1.0, max_norm / (norms[m] + 1e-6))
+    for m in range(n_models):
+        if scale[m] < 1.0:
+            for j in range(g_b1.shape[1]):
+                g_b1[m, j] *= scale[m]
+            for a in range(g_w_t.shape[1]):
+                g_b_head[m, a] *= scale[m]
+                for j in range(g_w_t.shape[2]):
+                    g_w_t[m, a, j] *= scale[m]
+    for u in range(used.shape[0]):
+        f = scale[used[u] // rows_per_model]
+        if f < 1.0:
+            for j in range(g_table.shape[1]):
+                g_table[u, j] *= f
 
 
 @numba.njit(cache=True, fastmath=_FASTMATH)
@@ -224,11 +370,18 @@ def warm_up() -> float:
     f32, i64 = np.float32, np.int64
     table, rows, net = np.zeros((2, 2), f32), np.zeros((1, 1), i64), np.zeros(1, i64)
     b1, w_t, b_head = np.zeros((1, 2), f32), np.zeros((1, 5, 2), f32), np.zeros((1, 5), f32)
+    lookup_rows(net, net, net, 1, np.zeros(1, i64), np.zeros(1, i64), 1, rows)
     heads(table, rows, net, b1, w_t, b_head, 1.0, np.zeros((1, 5), f32))
+    sample_actions(table, rows, net, b1, w_t, b_head, np.zeros((1, 4), f32), np.zeros(1, i64))
+    flags = np.zeros((1, 1), np.bool_)
+    n_step_returns(np.zeros((1, 1), f32), flags, flags, np.zeros((1, 1), f32), np.zeros(1, f32), 0.99, np.zeros((1, 1), f32))
     actor_critic_grads(
-        table, rows, net, b1, w_t, b_head, np.zeros(1, i64), np.zeros(1, f32), np.ones(1, f32), 0.01, 0.5, 1.0,
+        table, rows, rows, net, b1, w_t, b_head, np.zeros(1, i64), np.zeros(1, f32), np.ones(1, f32), 0.01, 0.5, 1.0,
         np.zeros_like(table), np.zeros_like(b1), np.zeros_like(w_t), np.zeros_like(b_head), np.zeros((1, 3)),
     )  # fmt: skip
+    used = np.zeros(1, i64)
+    compact_rows(rows, np.full(2, -1, i64), used, np.zeros_like(rows))
+    clip_per_network(table, used, 2, b1, w_t, b_head, 1.0, np.zeros(1))
     row_adam(table, np.zeros_like(table), np.zeros_like(table), net, np.zeros((1, 2), f32), 0.01, 0.9, 0.999, 1e-8, 1.0)
     from gradband import vec_env  # the environments' step kernels (imported here: vec_env is a layer above)
 

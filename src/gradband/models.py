@@ -57,6 +57,9 @@ from gradband import fused
 from gradband.errors import ConfigError
 
 Encoding = Literal["onehot_xy", "cell", "xy+cell", "fourier"]
+_F32 = NDArray[np.float32]
+_Params = tuple[_F32, _F32, _F32, _F32, float]
+"""The weights as the fused kernels take them (:meth:`ActorCritic.kernel_params`)."""
 
 
 @dataclass(frozen=True)
@@ -218,29 +221,33 @@ class ActorCritic(nn.Module):
         return torch.stack(cols, dim=-1)
 
     def rows_of_cells(
-        self, cell: NDArray[np.integer], blocked: NDArray[np.integer], net: NDArray[np.integer]
+        self,
+        cell: NDArray[np.integer],
+        blocked: NDArray[np.integer],
+        net: NDArray[np.integer],
+        out: NDArray[np.int64] | None = None,
     ) -> NDArray[np.int64]:
         """The rows of ``emb`` that :meth:`code` sums for the observation of flat cell ``cell``
         (``y * W + x``) with blocked-direction byte ``blocked`` (bit a set: move a blocked, as
         :func:`gradband.env.blocked_bits` gives it; the perceptive flags are its bits), seen by
-        network ``net``; all (B,), result (B, K) int64, equal to :meth:`_indices` of that
-        observation. In NumPy, from the environments' state: the batched trainer's rollout
-        uses it instead of building index tensors from observations (measured faster,
-        BENCHMARKS.md). Lookup encodings only (not ``fourier``)."""
+        network ``net``; all (B,), result (B, K) int64 (into ``out`` if given), equal to
+        :meth:`_indices` of that observation. From the environments' state, by a compiled loop
+        (:func:`gradband.fused.lookup_rows`): the batched trainer's rollout uses it instead of
+        building index tensors from observations (measured faster, BENCHMARKS.md). Lookup
+        encodings only (not ``fourier``)."""
         if not self.has_fused_heads:
             raise ConfigError("rows_of_cells needs a lookup encoding ('onehot_xy', 'cell' or 'xy+cell')")
-        off, w = self._offsets, self.config.width
-        cell = np.asarray(cell, dtype=np.int64)
-        base = np.asarray(net, dtype=np.int64) * self.rows_per_model
-        cols = []
-        if "x" in off:
-            y, x = np.divmod(cell, w)
-            cols += [base + (off["x"] + x), base + (off["y"] + y)]
-        if "cell" in off:
-            cols.append(base + (off["cell"] + cell))
-        if "flags" in off:
-            cols.append(base + (off["flags"] + np.asarray(blocked, dtype=np.int64)))
-        return np.stack(cols, axis=1)
+        i64 = np.int64
+        cell = np.ascontiguousarray(cell, dtype=i64)
+        if out is None:
+            out = np.empty((cell.shape[0], len(self._offsets)), dtype=i64)
+        kinds = {"x": 0, "y": 1, "cell": 2, "flags": 3}
+        fused.lookup_rows(
+            cell, np.ascontiguousarray(blocked, dtype=i64), np.ascontiguousarray(net, dtype=i64), self.rows_per_model,
+            np.array([kinds[k] for k in self._offsets], dtype=i64), np.array(list(self._offsets.values()), dtype=i64),
+            self.config.width, out,
+        )  # fmt: skip
+        return out
 
     def code(self, obs: torch.Tensor, net: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
         """The first layer's pre-activation (..., hidden): the learned code of the observation
@@ -306,7 +313,7 @@ class ActorCritic(nn.Module):
         """Whether :meth:`fused_heads` applies (a lookup encoding, not ``fourier``)."""
         return self.rows_per_model > 0 and self.config.encoding != "fourier"
 
-    def kernel_params(self) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32], NDArray[np.float32], float]:
+    def kernel_params(self) -> _Params:
         """The weights as :mod:`gradband.fused` takes them: table (R, H), first-layer bias (M, H),
         heads' weights transposed (M, A + 1, H) (a copy), heads' bias (M, A + 1) (the others
         views of the parameters), and ``value_scale``."""
@@ -319,7 +326,7 @@ class ActorCritic(nn.Module):
         self,
         rows: NDArray[np.int64],
         net: NDArray[np.int64],
-        params: tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32], NDArray[np.float32], float] | None = None,
+        params: _Params | None = None,
     ) -> NDArray[np.float32]:
         """Logits and value, (B, A + 1), of B samples given their table rows (:meth:`rows_of_cells`)
         and networks (B,): :meth:`forward_indexed`'s numbers (to float32 rounding) by the fused
@@ -331,6 +338,20 @@ class ActorCritic(nn.Module):
         out = np.empty((rows.shape[0], w_t.shape[1]), dtype=np.float32)
         fused.heads(emb, np.ascontiguousarray(rows, dtype=np.int64), np.ascontiguousarray(net, dtype=np.int64),
                     b1, w_t, b_head, scale, out)  # fmt: skip
+        return out
+
+    def fused_actions(
+        self, rows: NDArray[np.int64], net: NDArray[np.int64], noise: NDArray[np.float32], params: _Params | None = None
+    ) -> NDArray[np.int64]:
+        """Actions ``argmax(logits + noise)`` (B,) of B samples given their table rows and
+        networks, ``noise`` (B, A): Gumbel noise samples the policy, zeros give the greedy action
+        (:func:`gradband.fused.sample_actions`; arguments as :meth:`fused_heads`)."""
+        if not self.has_fused_heads:
+            raise ConfigError("fused_actions needs a lookup encoding ('onehot_xy', 'cell' or 'xy+cell')")
+        emb, b1, w_t, b_head, _ = self.kernel_params() if params is None else params
+        out = np.empty(rows.shape[0], dtype=np.int64)
+        fused.sample_actions(emb, np.ascontiguousarray(rows, dtype=np.int64), np.ascontiguousarray(net, dtype=np.int64),
+                             b1, w_t, b_head, np.ascontiguousarray(noise, dtype=np.float32), out)  # fmt: skip
         return out
 
     def compact_index(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
