@@ -14,6 +14,8 @@ environments). A3C's workers run one intra-op thread each; A2C runs once per ``-
 value (on a busy 2-core machine PyTorch's 2-thread pool can make A2C many times slower than one
 thread, so the load average is printed too). A3C's wall time includes starting its worker processes (spawn: a fresh
 interpreter importing PyTorch per worker, per map); the start-up share is printed separately.
+The process's one-time costs (the first torch optimiser's import of ``torch._dynamo``, loading
+the batched trainer's compiled kernels) are paid before either engine is timed and printed.
 """
 
 from __future__ import annotations
@@ -55,6 +57,12 @@ def main() -> None:
         f"{torch.get_num_threads()} intra-op threads in the main process, {platform.processor() or platform.machine()}"
     )
     print(f"# load average at start: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    from gradband import fused
+
+    t = time.perf_counter()
+    torch.optim.Adam([torch.zeros(1, requires_grad=True)])
+    adam_import = time.perf_counter() - t
+    print(f"# one-time costs, not timed: first torch optimiser {adam_import:.2f} s, gradband kernels {fused.warm_up():.2f} s")
     rows: list[tuple[str, int, int, float]] = []
 
     if not args.skip_a2c:

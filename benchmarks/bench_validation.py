@@ -13,8 +13,9 @@ worst case; a trained agent, whose clean and failed-attack episodes end early, i
 
 Reported: rollouts (clean maps + valid examples), wall time of ``validate`` (best of
 ``--repeats``), rollouts/s, environment steps/s (the sum of ``T_total``), and, timed separately,
-the part spent building the vectorised environment (``VecGridEnv`` over the same maps: blocked
-bits and shaping potential per map) that ``rollout`` does before its first step.
+the part spent building the vectorised environment (``VecGridEnv`` over the same maps, without
+rewards, as ``rollout`` builds it: blocked bits per map) that ``rollout`` does before its first
+step.
 
 ``--compare K`` instead trains agents on K small maps (``--compare-size``, default 10 x 10;
 batched A2C, ``TrainConfig(max_seconds=...)``), runs CDG on each agent's own value map and prints
@@ -82,7 +83,7 @@ def main(argv: list[str] | None = None) -> None:
     # The environment set-up that rollout does first, on the same batch.
     batch = maps + [ex.grid_map() for r in results for ex in r.valid]
     t0 = time.perf_counter()
-    VecGridEnv(batch, 1, env)
+    VecGridEnv(batch, 1, env, rewards=False)
     t_env = time.perf_counter() - t0
     del batch
 

@@ -199,10 +199,9 @@ def test_warm_up_compiles_the_signatures_the_trainer_uses() -> None:
         "from gradband.a2c import train_agents, TrainConfig\n"
         "from gradband.maps import generate_maps\n"
         "train_agents(generate_maps(8, 2, seed=0), train_config=TrainConfig(max_updates=20, eval_every=5))\n"
-        "from gradband import vec_env\n"
         "kernels = (fused.lookup_rows, fused.heads, fused.sample_actions, fused.n_step_returns,\n"
         "           fused.actor_critic_grads, fused.compact_rows, fused.clip_per_network, fused.row_adam,\n"
-        "           vec_env._step, vec_env._write_obs)\n"
+        "           fused.env_step, fused.write_observations)\n"
         "print([len(k.signatures) for k in kernels])\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
@@ -273,3 +272,22 @@ def test_clip_kernel_is_the_torch_clip() -> None:
     np.testing.assert_allclose(g_w_t.transpose(0, 2, 1), model.w_head.grad.numpy(), rtol=1e-5, atol=1e-7)
     np.testing.assert_allclose(g_b1, model.b1.grad.reshape(3, -1).numpy(), rtol=1e-5, atol=1e-7)  # type: ignore[union-attr]
     np.testing.assert_allclose(g_b_head, model.b_head.grad.reshape(3, -1).numpy(), rtol=1e-5, atol=1e-7)  # type: ignore[union-attr]
+
+
+def test_numba_is_imported_only_where_a_kernel_runs() -> None:
+    """The faithful A3C's worker processes use no kernel, so importing the library must not
+    import Numba (0.3-0.5 s per process); the first kernel call does."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "import gradband.a3c, gradband.a2c, gradband.evaluate, gradband.vec_env, gradband.row_adam, gradband.cli\n"
+        "print('numba' in sys.modules)\n"
+        "from gradband.vec_env import VecGridEnv\n"
+        "from gradband.maps import generate_maps\n"
+        "VecGridEnv(generate_maps(5, 1, seed=0)).observe()\n"
+        "print('numba' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "True"]

@@ -43,7 +43,6 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from gradband import fused
 from gradband.env import EnvConfig
 from gradband.errors import ConfigError
 from gradband.evaluate import rollout
@@ -504,6 +503,8 @@ class BatchedTrainer:
                 _, boot = model(last, self.nets, None if last_rows is None else torch.from_numpy(last_rows).view(m, e, -1))
             shape = (t_len, m, e)
             if kernel is not None:
+                from gradband import fused  # on first use (module docstring of gradband.fused)
+
                 returns = torch.empty(shape)
                 fused.n_step_returns(rew, term, trunc, trunc_v.numpy().reshape(t_len, b), boot.reshape(-1).numpy(),
                                      cfg.gamma, returns.numpy().reshape(t_len, b))  # fmt: skip
@@ -524,6 +525,8 @@ class BatchedTrainer:
         then :func:`gradband.fused.clip_per_network`, what :func:`clip_grad_norm_per_model`
         does): sets the dense parameters' ``.grad``; returns the table rows used (distinct, in
         order of first use), their gradient, and the loss parts' means."""
+        from gradband import fused
+
         mod, cfg = self.model, self.config
         assert self.last_rows is not None
         rows = self.last_rows.reshape(-1, self.last_rows.shape[-1]).numpy()

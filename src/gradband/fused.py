@@ -20,7 +20,13 @@ sample's hidden vector in registers:
   them, and :func:`clip_per_network`: per-network gradient clipping
   (:func:`gradband.a2c.clip_grad_norm_per_model`);
 - :func:`row_adam`: the lazy Adam step of :class:`gradband.row_adam.RowAdam`, in place on the
-  table and its moments (no gather and scatter of the touched rows).
+  table and its moments (no gather and scatter of the touched rows);
+- :func:`env_step` and :func:`write_observations`: the step and the observations of
+  :class:`gradband.vec_env.VecGridEnv`.
+
+This is the only module that imports Numba, and the others import it where they first call a
+kernel, so a process that never does (the faithful A3C's worker processes) does not pay for
+importing Numba.
 
 The PyTorch path stays the reference: tests check that both give the same outputs, gradients and
 updates (to float32 rounding; the sums run in another order), and the trainer falls back to it
@@ -359,6 +365,79 @@ def row_adam(
             table[r, j] -= step_size * mo / (math.sqrt(sq) * inv_bc2 + e)
 
 
+# -- the vectorised environment's step (gradband.vec_env) ---------------------------------------
+@numba.njit(cache=True)
+def write_observations(
+    cell: NDArray[np.int64], base: NDArray[np.int64], bits: NDArray[np.uint8], width: int, flags: int, out: NDArray[np.int32]
+) -> None:
+    """Observations ``[x, y, flag_0 .. flag_{flags-1}]`` of the environments at ``cell``
+    (flag a: bit a of the cell's blocked-direction byte; ``flags`` 0 for the blind preset)."""
+    for i in range(cell.shape[0]):
+        c = cell[i]
+        out[i, 0] = c % width
+        out[i, 1] = c // width
+        if flags:
+            b = bits[base[i] + c]
+            for a in range(flags):
+                out[i, 2 + a] = (b >> a) & 1
+
+
+@numba.njit(cache=True)
+def env_step(
+    cell: NDArray[np.int64],
+    steps: NDArray[np.int32],
+    actions: NDArray[np.int64],
+    base: NDArray[np.int64],
+    start: NDArray[np.int64],
+    goal: NDArray[np.int64],
+    bits: NDArray[np.uint8],
+    phi: NDArray[np.float32],
+    offsets: NDArray[np.int64],
+    max_steps: int,
+    collision_terminates: bool,
+    rewards: bool,
+    shaping: bool,
+    costs: NDArray[np.float32],
+    final_cell: NDArray[np.int64],
+    reward: NDArray[np.float32],
+    terminated: NDArray[np.bool_],
+    truncated: NDArray[np.bool_],
+    reached: NDArray[np.bool_],
+    ended_steps: NDArray[np.int32],
+) -> None:
+    """One step of every environment of :class:`gradband.vec_env.VecGridEnv`, in place on
+    ``cell`` and ``steps`` (auto-reset), the outputs into the last six arrays. ``costs`` = [step cost, collision penalty, goal reward,
+    shaping gamma] (float32: the rewards are float32 sums in the order GridPathEnv adds them)."""
+    step_cost, penalty, goal_reward, gamma = costs[0], costs[1], costs[2], costs[3]
+    for i in range(cell.shape[0]):
+        here = base[i] + cell[i]
+        a = actions[i]
+        collided = (bits[here] >> a) & 1 == 1
+        new = cell[i] if collided else cell[i] + offsets[a]
+        steps[i] += 1
+        hit = new == goal[i]
+        term = hit or (collided and collision_terminates)
+        trunc = (not term) and steps[i] >= max_steps
+        r = np.float32(0.0)
+        if rewards:
+            r = -step_cost
+            if collided:
+                r = r - penalty
+            if hit:
+                r = r + goal_reward
+            if shaping:
+                phi_next = np.float32(0.0) if term else phi[base[i] + new]
+                r = r + (gamma * phi_next - phi[here])
+        final_cell[i] = new
+        reward[i], terminated[i], truncated[i], reached[i] = r, term, trunc, hit
+        ended_steps[i] = steps[i]
+        if term or trunc:
+            cell[i] = start[i]
+            steps[i] = 0
+        else:
+            cell[i] = new
+
+
 def warm_up() -> float:
     """Compile (or load from the disk cache) every kernel for the argument types the trainer
     uses (and the vectorised environment's step kernels), by calling each once on tiny inputs; returns the seconds it took. A process pays this
@@ -383,7 +462,7 @@ def warm_up() -> float:
     compact_rows(rows, np.full(2, -1, i64), used, np.zeros_like(rows))
     clip_per_network(table, used, 2, b1, w_t, b_head, 1.0, np.zeros(1))
     row_adam(table, np.zeros_like(table), np.zeros_like(table), net, np.zeros((1, 2), f32), 0.01, 0.9, 0.999, 1e-8, 1.0)
-    from gradband import vec_env  # the environments' step kernels (imported here: vec_env is a layer above)
+    from gradband import vec_env  # a layer above this module
 
     vec_env.warm_up()
     return time.perf_counter() - t

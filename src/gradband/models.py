@@ -53,7 +53,6 @@ import torch
 from numpy.typing import NDArray
 from torch import nn
 
-from gradband import fused
 from gradband.errors import ConfigError
 
 Encoding = Literal["onehot_xy", "cell", "xy+cell", "fourier"]
@@ -237,6 +236,8 @@ class ActorCritic(nn.Module):
         encodings only (not ``fourier``)."""
         if not self.has_fused_heads:
             raise ConfigError("rows_of_cells needs a lookup encoding ('onehot_xy', 'cell' or 'xy+cell')")
+        from gradband import fused  # on first use (module docstring of gradband.fused)
+
         i64 = np.int64
         cell = np.ascontiguousarray(cell, dtype=i64)
         if out is None:
@@ -334,6 +335,8 @@ class ActorCritic(nn.Module):
         if the caller already has them (the weights must not have changed since)."""
         if not self.has_fused_heads:
             raise ConfigError("fused_heads needs a lookup encoding ('onehot_xy', 'cell' or 'xy+cell')")
+        from gradband import fused
+
         emb, b1, w_t, b_head, scale = self.kernel_params() if params is None else params
         out = np.empty((rows.shape[0], w_t.shape[1]), dtype=np.float32)
         fused.heads(emb, np.ascontiguousarray(rows, dtype=np.int64), np.ascontiguousarray(net, dtype=np.int64),
@@ -348,6 +351,8 @@ class ActorCritic(nn.Module):
         (:func:`gradband.fused.sample_actions`; arguments as :meth:`fused_heads`)."""
         if not self.has_fused_heads:
             raise ConfigError("fused_actions needs a lookup encoding ('onehot_xy', 'cell' or 'xy+cell')")
+        from gradband import fused
+
         emb, b1, w_t, b_head, _ = self.kernel_params() if params is None else params
         out = np.empty(rows.shape[0], dtype=np.int64)
         fused.sample_actions(emb, np.ascontiguousarray(rows, dtype=np.int64), np.ascontiguousarray(net, dtype=np.int64),

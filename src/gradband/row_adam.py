@@ -20,7 +20,6 @@ from typing import Literal
 
 import torch
 
-from gradband import fused
 from gradband.errors import ConfigError
 
 
@@ -85,6 +84,8 @@ class RowAdam:
             raise ConfigError(f"current rows of shape {tuple(current.shape)} for a gradient of shape {tuple(grad.shape)}")
         self._step += 1
         if self.kernel == "fused":
+            from gradband import fused  # on first use (module docstring of gradband.fused)
+
             fused.row_adam(
                 self.table.detach().numpy(), self._moments[0].numpy(), self._moments[1].numpy(),
                 rows.contiguous().numpy(), grad.detach().contiguous().numpy(),

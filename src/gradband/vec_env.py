@@ -3,9 +3,8 @@
 Each environment ``b`` walks on map ``map_index[b]`` (by default ``b // (B // M)``: B/M
 environments per map). The transitions are exactly those of :class:`gradband.env.GridPathEnv`
 with the same :class:`~gradband.env.EnvConfig` (tested), computed on flat cell indices
-``c = y * W + x`` by one compiled loop over the environments (Numba; it replaced whole-array
-NumPy operations, whose ~40 calls per step were most of a step's time at a few thousand
-environments, BENCHMARKS.md):
+``c = y * W + x`` by one compiled loop over the environments (:func:`gradband.fused.env_step`;
+it replaced whole-array NumPy operations, about 40 calls per step, BENCHMARKS.md):
 
 - per map and cell, a ``uint8`` of blocked-direction bits (obstacle or border), so a move is legal
   when its bit is clear, and the perceptive observation is that byte unpacked;
@@ -24,85 +23,12 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from gradband.env import EnvConfig, blocked_bits, potential, potential_from_distance
 from gradband.errors import ConfigError
 from gradband.maps import GridMap, moves_for
-
-
-@numba.njit(cache=True)
-def _write_obs(
-    cell: NDArray[np.int64], base: NDArray[np.int64], bits: NDArray[np.uint8], width: int, flags: int, out: NDArray[np.int32]
-) -> None:
-    """Observations ``[x, y, flag_0 .. flag_{flags-1}]`` of the environments at ``cell``
-    (flag a: bit a of the cell's blocked-direction byte; ``flags`` 0 for the blind preset)."""
-    for i in range(cell.shape[0]):
-        c = cell[i]
-        out[i, 0] = c % width
-        out[i, 1] = c // width
-        if flags:
-            b = bits[base[i] + c]
-            for a in range(flags):
-                out[i, 2 + a] = (b >> a) & 1
-
-
-@numba.njit(cache=True)
-def _step(
-    cell: NDArray[np.int64],
-    steps: NDArray[np.int32],
-    actions: NDArray[np.int64],
-    base: NDArray[np.int64],
-    start: NDArray[np.int64],
-    goal: NDArray[np.int64],
-    bits: NDArray[np.uint8],
-    phi: NDArray[np.float32],
-    offsets: NDArray[np.int64],
-    max_steps: int,
-    collision_terminates: bool,
-    rewards: bool,
-    shaping: bool,
-    costs: NDArray[np.float32],
-    final_cell: NDArray[np.int64],
-    reward: NDArray[np.float32],
-    terminated: NDArray[np.bool_],
-    truncated: NDArray[np.bool_],
-    reached: NDArray[np.bool_],
-    ended_steps: NDArray[np.int32],
-) -> None:
-    """One step of every environment, in place on ``cell`` and ``steps`` (auto-reset), the
-    outputs into the last six arrays. ``costs`` = [step cost, collision penalty, goal reward,
-    shaping gamma] (float32: the rewards are float32 sums in the order GridPathEnv adds them)."""
-    step_cost, penalty, goal_reward, gamma = costs[0], costs[1], costs[2], costs[3]
-    for i in range(cell.shape[0]):
-        here = base[i] + cell[i]
-        a = actions[i]
-        collided = (bits[here] >> a) & 1 == 1
-        new = cell[i] if collided else cell[i] + offsets[a]
-        steps[i] += 1
-        hit = new == goal[i]
-        term = hit or (collided and collision_terminates)
-        trunc = (not term) and steps[i] >= max_steps
-        r = np.float32(0.0)
-        if rewards:
-            r = -step_cost
-            if collided:
-                r = r - penalty
-            if hit:
-                r = r + goal_reward
-            if shaping:
-                phi_next = np.float32(0.0) if term else phi[base[i] + new]
-                r = r + (gamma * phi_next - phi[here])
-        final_cell[i] = new
-        reward[i], terminated[i], truncated[i], reached[i] = r, term, trunc, hit
-        ended_steps[i] = steps[i]
-        if term or trunc:
-            cell[i] = start[i]
-            steps[i] = 0
-        else:
-            cell[i] = new
 
 
 @dataclass
@@ -225,8 +151,10 @@ class VecGridEnv:
 
     # -- observations --------------------------------------------------------------------------
     def _observe(self, cell: NDArray[np.int64], out: NDArray[np.int32]) -> NDArray[np.int32]:
+        from gradband import fused  # imported on use: processes that never step a VecGridEnv skip numba
+
         cell = np.ascontiguousarray(cell, dtype=np.int64)
-        _write_obs(cell, self._base, self._bits, self.width, self._n_flags, out)
+        fused.write_observations(cell, self._base, self._bits, self.width, self._n_flags, out)
         return out
 
     def observe(self) -> NDArray[np.int32]:
@@ -255,8 +183,10 @@ class VecGridEnv:
             raise ConfigError(f"step needs {self.num_envs} actions in 0..{self.n_actions - 1}, got {got}")
         if self.cell.dtype != np.int64 or not self.cell.flags.c_contiguous:
             self.cell = np.ascontiguousarray(self.cell, dtype=np.int64)
+        from gradband import fused
+
         term, trunc, reached, done = self._flags
-        _step(
+        fused.env_step(
             self.cell, self.steps, a, self._base, self._env_start, self._env_goal, self._bits,
             self._phi, self._offsets, self.max_steps, cfg.collision == "terminate", self.rewards, cfg.shaping,
             self._costs, self._final_cell, self._reward, term, trunc, reached, self._ended,
@@ -272,8 +202,8 @@ class VecGridEnv:
 
 
 def warm_up() -> None:
-    """Compile (or load from the disk cache) the step kernels for both presets, as
-    :func:`gradband.fused.warm_up` does for the trainer's kernels."""
+    """Compile (or load from the disk cache) the step kernels (:func:`gradband.fused.env_step`,
+    :func:`gradband.fused.write_observations`) for both presets."""
     gm = GridMap(np.zeros((2, 2), dtype=np.bool_), (0, 0), (1, 1))
     for observation in ("perceptive", "blind"):
         venv = VecGridEnv([gm], 1, EnvConfig(observation=observation))  # type: ignore[arg-type]
