@@ -5,7 +5,7 @@
 
 One trainer (default configs, one torch thread) is trained for 20 updates, so the networks and
 the samples are those of a real update; then each step of an update is timed both ways on the
-same inputs (best of 7 x 20 calls, milliseconds per call):
+same inputs (best of 7 x 10 calls, milliseconds per call):
 
 - the rollout's policy for one step of every environment: ``ActorCritic.forward`` on the
   observations + Gumbel-max argmax, against ``rows_of_cells`` + ``fused_actions``;
@@ -24,17 +24,7 @@ import time
 
 import numpy as np
 import torch
-
-
-def best_ms(fn, reps: int = 20, rounds: int = 7) -> float:  # type: ignore[no-untyped-def]
-    fn()
-    best = float("inf")
-    for _ in range(rounds):
-        t = time.perf_counter()
-        for _ in range(reps):
-            fn()
-        best = min(best, (time.perf_counter() - t) / reps * 1e3)
-    return best
+from _timing import best_ms
 
 
 def main() -> None:

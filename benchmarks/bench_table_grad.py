@@ -21,20 +21,10 @@ import platform
 import time
 
 import torch
+from _timing import best_ms
 
 from gradband.models import ActorCritic, ModelConfig
 from gradband.row_adam import RowAdam
-
-
-def best_ms(fn, reps: int = 10, rounds: int = 7) -> float:  # type: ignore[no-untyped-def]
-    fn()
-    best = float("inf")
-    for _ in range(rounds):
-        t = time.perf_counter()
-        for _ in range(reps):
-            fn()
-        best = min(best, (time.perf_counter() - t) / reps)
-    return best * 1e3
 
 
 def case(n: int, maps: int, samples: int) -> dict[str, float]:
