@@ -452,7 +452,7 @@ class BatchedTrainer:
         m, e, t_len, b = len(self.batch), self.envs_per_agent, cfg.n_steps, self.venv.num_envs
         lookup = model.has_fused_heads
         obs_buf = np.empty((t_len, b, venv.obs_dim), dtype=np.int64)
-        rows_buf = np.empty((t_len, b, len(model._offsets)), dtype=np.int64) if lookup else None
+        rows_buf = np.empty((t_len, b, model.n_lookups), dtype=np.int64) if lookup else None
         act_buf = torch.empty(t_len, m, e, dtype=torch.int64)
         rew = np.empty((t_len, b), dtype=np.float32)
         term = np.empty((t_len, b), dtype=np.bool_)
@@ -491,7 +491,7 @@ class BatchedTrainer:
                 at = np.concatenate(cut_at)
                 cut, cut_net = torch.from_numpy(np.concatenate(cut_obs)), torch.from_numpy(self.env_agent[at % b])
                 if kernel is not None:
-                    v = torch.from_numpy(model.fused_heads(model._indices(cut, cut_net).numpy(), cut_net.numpy(), kernel)[:, n_act])
+                    v = torch.from_numpy(model.fused_heads(model.rows(cut, cut_net).numpy(), cut_net.numpy(), kernel)[:, n_act])
                 else:
                     _, v = model.forward_indexed(cut, cut_net)
                 trunc_v.view(-1)[torch.from_numpy(at)] = v

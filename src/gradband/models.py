@@ -176,6 +176,10 @@ class ActorCritic(nn.Module):
             rows += n_rows
             blocks.append(_uniform((m, n_rows, h), max(int(fan_in), 1), gen))
         self.rows_per_model = rows
+        # For fused.lookup_rows: what each lookup indexes (0 column, 1 row, 2 cell, 3 flag byte).
+        kinds = {"x": 0, "y": 1, "cell": 2, "flags": 3}
+        self._lookup_kinds = np.array([kinds[k] for k in self._offsets], dtype=np.int64)
+        self._lookup_offsets = np.array(list(self._offsets.values()), dtype=np.int64)
         if rows:
             self.emb = nn.Parameter(torch.cat(blocks, dim=1).reshape(m * rows, h))
         if c.encoding == "fourier":
@@ -219,6 +223,16 @@ class ActorCritic(nn.Module):
             cols = [col.expand(shape) for col in cols]
         return torch.stack(cols, dim=-1)
 
+    @property
+    def n_lookups(self) -> int:
+        """Rows of ``emb`` summed per observation (L: 1-4)."""
+        return len(self._offsets)
+
+    def rows(self, obs: torch.Tensor, net: torch.Tensor) -> torch.Tensor:
+        """The rows of ``emb`` that :meth:`code` sums for each observation (..., obs_dim), seen by
+        network ``net`` (broadcast to ``obs[..., 0]``): (..., L) int64."""
+        return self._indices(obs, net)
+
     def rows_of_cells(
         self,
         cell: NDArray[np.integer],
@@ -242,11 +256,9 @@ class ActorCritic(nn.Module):
         cell = np.ascontiguousarray(cell, dtype=i64)
         if out is None:
             out = np.empty((cell.shape[0], len(self._offsets)), dtype=i64)
-        kinds = {"x": 0, "y": 1, "cell": 2, "flags": 3}
         fused.lookup_rows(
             cell, np.ascontiguousarray(blocked, dtype=i64), np.ascontiguousarray(net, dtype=i64), self.rows_per_model,
-            np.array([kinds[k] for k in self._offsets], dtype=i64), np.array(list(self._offsets.values()), dtype=i64),
-            self.config.width, out,
+            self._lookup_kinds, self._lookup_offsets, self.config.width, out,
         )  # fmt: skip
         return out
 
@@ -300,7 +312,7 @@ class ActorCritic(nn.Module):
         if not self.rows_per_model:
             raise ConfigError("this network has no lookup table")
         net = (torch.arange(self.n_models, device=obs.device) if nets is None else nets).unsqueeze(1)
-        flat = (self._indices(obs, net) if rows is None else rows).reshape(-1, len(self._offsets))
+        flat = (self._indices(obs, net) if rows is None else rows).reshape(-1, self.n_lookups)
         used, pos, index = self.compact_index(flat)
         table = self.emb.detach().index_select(0, used).requires_grad_()
         self._compact = _Compact(pos, table, obs, net, index)
