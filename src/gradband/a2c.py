@@ -383,7 +383,8 @@ class BatchedTrainer:
         self.seconds = 0.0
         self.history: list[dict[str, float]] = []
         self.last_rows: torch.Tensor | None = None
-        self._pos_scratch: NDArray[np.int64] | None = None  # all -1: fused.compact_rows' scratch
+        # fused.compact_rows' scratch, one entry per table row, all -1 between calls.
+        self._pos_scratch = np.full(self.model.emb.shape[0] if self.model.rows_per_model else 0, -1, dtype=np.int64)
         self._set_batch(np.arange(m))
 
     def _set_batch(self, agents: NDArray[np.integer]) -> None:
@@ -530,8 +531,6 @@ class BatchedTrainer:
         mod, cfg = self.model, self.config
         assert self.last_rows is not None
         rows = self.last_rows.reshape(-1, self.last_rows.shape[-1]).numpy()
-        if self._pos_scratch is None or self._pos_scratch.shape[0] != mod.emb.shape[0]:
-            self._pos_scratch = np.full(mod.emb.shape[0], -1, dtype=np.int64)
         used, index = np.empty(rows.size, dtype=np.int64), np.empty_like(rows)
         used = used[: fused.compact_rows(rows, self._pos_scratch, used, index)]
         emb, b1, w_t, b_head, scale = mod.kernel_params()

@@ -406,8 +406,9 @@ def env_step(
     ended_steps: NDArray[np.int32],
 ) -> None:
     """One step of every environment of :class:`gradband.vec_env.VecGridEnv`, in place on
-    ``cell`` and ``steps`` (auto-reset), the outputs into the last six arrays. ``costs`` = [step cost, collision penalty, goal reward,
-    shaping gamma] (float32: the rewards are float32 sums in the order GridPathEnv adds them)."""
+    ``cell`` and ``steps`` (auto-reset), the outputs into the last six arrays. ``costs`` =
+    [step cost, collision penalty, goal reward, shaping gamma] (float32: the rewards are float32
+    sums in the order GridPathEnv adds them)."""
     step_cost, penalty, goal_reward, gamma = costs[0], costs[1], costs[2], costs[3]
     for i in range(cell.shape[0]):
         here = base[i] + cell[i]
