@@ -43,7 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 # Reassociation lets the compiler vectorise the sums over the hidden units; no assumption that
-# values are finite (a diverging agent must give the same inf / nan as the PyTorch path).
+# values are finite, so a diverging agent's inf / nan propagate instead of being optimised away.
 _FASTMATH = {"reassoc", "contract", "arcp", "nsz"}
 
 
