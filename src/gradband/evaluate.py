@@ -125,21 +125,17 @@ def rollout(
         active = np.flatnonzero(~done)
         if active.size == 0:
             break
+        if greedy:
+            noise = torch.zeros((active.size, venv.n_actions))
+        else:  # Gumbel-max sampling
+            u = torch.rand((active.size, venv.n_actions), generator=gen).clamp_(1e-9, 1.0)
+            noise = -torch.log(-torch.log(u))
         if params is not None:
             rows = model.rows_of_cells(venv.cell[active], venv.blocked()[active], net_np[active])
-            if greedy:
-                noise = np.zeros((active.size, venv.n_actions), dtype=np.float32)
-            else:
-                u = torch.rand((active.size, venv.n_actions), generator=gen).clamp_(1e-9, 1.0)
-                noise = (-torch.log(-torch.log(u))).numpy()
-            act = torch.from_numpy(model.fused_actions(rows, net_np[active], noise, params))
+            act = torch.from_numpy(model.fused_actions(rows, net_np[active], noise.numpy(), params))
         else:
             logits, _ = model.forward_indexed(torch.from_numpy(obs[active].astype(np.int64)), netidx[active])
-            if greedy:
-                act = logits.argmax(-1)
-            else:
-                u = torch.rand(logits.shape, generator=gen).clamp_(1e-9, 1.0)
-                act = (logits - torch.log(-torch.log(u))).argmax(-1)
+            act = (logits + noise).argmax(-1)
         actions = np.zeros(b, dtype=np.int64)
         actions[active] = act.numpy()
         res = venv.step(actions)

@@ -255,7 +255,7 @@ class ActorCritic(nn.Module):
         i64 = np.int64
         cell = np.ascontiguousarray(cell, dtype=i64)
         if out is None:
-            out = np.empty((cell.shape[0], len(self._offsets)), dtype=i64)
+            out = np.empty((cell.shape[0], self.n_lookups), dtype=i64)
         fused.lookup_rows(
             cell, np.ascontiguousarray(blocked, dtype=i64), np.ascontiguousarray(net, dtype=i64), self.rows_per_model,
             self._lookup_kinds, self._lookup_offsets, self.config.width, out,
@@ -335,6 +335,15 @@ class ActorCritic(nn.Module):
         return (self.emb.detach().numpy(), self.b1.detach().numpy().reshape(n, hid), w_t,
                 self.b_head.detach().numpy().reshape(n, -1), float(self.config.value_scale))  # fmt: skip
 
+    def _kernel_args(
+        self, name: str, rows: NDArray[np.int64], net: NDArray[np.int64], params: _Params | None
+    ) -> tuple[_Params, NDArray[np.int64], NDArray[np.int64]]:
+        """The weights and contiguous int64 rows and networks for a fused kernel call."""
+        if not self.has_fused_heads:
+            raise ConfigError(f"{name} needs a lookup encoding ('onehot_xy', 'cell' or 'xy+cell')")
+        return (self.kernel_params() if params is None else params,
+                np.ascontiguousarray(rows, dtype=np.int64), np.ascontiguousarray(net, dtype=np.int64))  # fmt: skip
+
     def fused_heads(
         self,
         rows: NDArray[np.int64],
@@ -345,14 +354,11 @@ class ActorCritic(nn.Module):
         and networks (B,): :meth:`forward_indexed`'s numbers (to float32 rounding) by the fused
         kernel :func:`gradband.fused.heads`, without autograd. ``params``: :meth:`kernel_params`,
         if the caller already has them (the weights must not have changed since)."""
-        if not self.has_fused_heads:
-            raise ConfigError("fused_heads needs a lookup encoding ('onehot_xy', 'cell' or 'xy+cell')")
         from gradband import fused
 
-        emb, b1, w_t, b_head, scale = self.kernel_params() if params is None else params
+        (emb, b1, w_t, b_head, scale), rows, net = self._kernel_args("fused_heads", rows, net, params)
         out = np.empty((rows.shape[0], w_t.shape[1]), dtype=np.float32)
-        fused.heads(emb, np.ascontiguousarray(rows, dtype=np.int64), np.ascontiguousarray(net, dtype=np.int64),
-                    b1, w_t, b_head, scale, out)  # fmt: skip
+        fused.heads(emb, rows, net, b1, w_t, b_head, scale, out)
         return out
 
     def fused_actions(
@@ -361,14 +367,11 @@ class ActorCritic(nn.Module):
         """Actions ``argmax(logits + noise)`` (B,) of B samples given their table rows and
         networks, ``noise`` (B, A): Gumbel noise samples the policy, zeros give the greedy action
         (:func:`gradband.fused.sample_actions`; arguments as :meth:`fused_heads`)."""
-        if not self.has_fused_heads:
-            raise ConfigError("fused_actions needs a lookup encoding ('onehot_xy', 'cell' or 'xy+cell')")
         from gradband import fused
 
-        emb, b1, w_t, b_head, _ = self.kernel_params() if params is None else params
+        (emb, b1, w_t, b_head, _), rows, net = self._kernel_args("fused_actions", rows, net, params)
         out = np.empty(rows.shape[0], dtype=np.int64)
-        fused.sample_actions(emb, np.ascontiguousarray(rows, dtype=np.int64), np.ascontiguousarray(net, dtype=np.int64),
-                             b1, w_t, b_head, np.ascontiguousarray(noise, dtype=np.float32), out)  # fmt: skip
+        fused.sample_actions(emb, rows, net, b1, w_t, b_head, np.ascontiguousarray(noise, dtype=np.float32), out)
         return out
 
     def compact_index(self, rows: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

@@ -146,7 +146,7 @@ class VecGridEnv:
         if hasattr(self, "cell"):
             self._env_start, self._env_goal = self._start[self.map_index], self._goal[self.map_index]
             restart = np.isin(self.map_index, touched)
-            self.cell[restart] = self._start[self.map_index[restart]]
+            self.cell[restart] = self._env_start[restart]
             self.steps[restart] = 0
 
     # -- observations --------------------------------------------------------------------------
