@@ -2,8 +2,8 @@
 
 Both engines train the same maps (``generate_maps(size, n_maps, seed)``) with the default
 EnvConfig and TrainConfig and the same stop rule (greedy path within ``path_ratio`` x BFS).
-A3C (:func:`gradband.a3c.train_a3c`) trains one agent per map with ``--workers`` actor-learner
-processes and a per-map wall-clock budget; A2C (:func:`gradband.a2c.train_agents`) trains all
+A3C (:func:`gradband.agents.a3c.train_a3c`) trains one agent per map with ``--workers`` actor-learner
+processes and a per-map wall-clock budget; A2C (:func:`gradband.agents.a2c.train_agents`) trains all
 maps together in one process. Prints a per-map table for A3C and a markdown summary table.
 
     .venv/bin/python benchmarks/bench_a3c_vs_a2c.py                 # 20 maps of 20 x 20
@@ -28,10 +28,10 @@ import time
 import numpy as np
 import torch
 
-from gradband.a2c import TrainConfig, train_agents
-from gradband.a3c import train_a3c
-from gradband.env import EnvConfig
-from gradband.maps import generate_maps
+from gradband.agents.a2c import TrainConfig, train_agents
+from gradband.agents.a3c import train_a3c
+from gradband.world.env import EnvConfig
+from gradband.world.maps import generate_maps
 
 
 def main() -> None:
@@ -45,7 +45,10 @@ def main() -> None:
     ap.add_argument("--skip-a2c", action="store_true")
     ap.add_argument("--skip-a3c", action="store_true")
     ap.add_argument(
-        "--a2c-threads", type=int, nargs="+", default=None,
+        "--a2c-threads",
+        type=int,
+        nargs="+",
+        default=None,
         help="intra-op thread counts to run A2C with (default: 1 and the machine default)",
     )
     args = ap.parse_args()
@@ -57,12 +60,14 @@ def main() -> None:
         f"{torch.get_num_threads()} intra-op threads in the main process, {platform.processor() or platform.machine()}"
     )
     print(f"# load average at start: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
-    from gradband import fused
+    from gradband.agents import fused
 
     t = time.perf_counter()
     torch.optim.Adam([torch.zeros(1, requires_grad=True)])
     adam_import = time.perf_counter() - t
-    print(f"# one-time costs, not timed: first torch optimiser {adam_import:.2f} s, gradband kernels {fused.warm_up():.2f} s")
+    print(
+        f"# one-time costs, not timed: first torch optimiser {adam_import:.2f} s, gradband kernels {fused.warm_up():.2f} s"
+    )
     rows: list[tuple[str, int, int, float]] = []
 
     if not args.skip_a2c:
@@ -83,7 +88,12 @@ def main() -> None:
                 flush=True,
             )
             rows.append(
-                (f"A2C (batched, {train_config.n_envs} envs/map, {threads} thread(s))", int(rep.solved.sum()), rep.samples, wall)
+                (
+                    f"A2C (batched, {train_config.n_envs} envs/map, {threads} thread(s))",
+                    int(rep.solved.sum()),
+                    rep.samples,
+                    wall,
+                )
             )
 
     if not args.skip_a3c:
@@ -96,7 +106,11 @@ def main() -> None:
         for i, gm in enumerate(maps):
             t = time.perf_counter()
             _, rep = train_a3c(
-                gm, env_config, train_config, n_workers=args.workers, max_seconds=args.a3c_seconds,
+                gm,
+                env_config,
+                train_config,
+                n_workers=args.workers,
+                max_seconds=args.a3c_seconds,
                 optimizer=args.optimizer,
             )
             dt = time.perf_counter() - t

@@ -1,9 +1,9 @@
 """Time CDG (paper Algorithm 1, no rollouts) per map: ``python benchmarks/bench_cdg.py``.
 
 For each size N (default 20, 50, 100) it draws a few random N x N maps
-(:func:`gradband.maps.generate_random_map`), builds the synthetic value map "minus the BFS
-distance to the destination" (:func:`gradband.cdg.synthetic_value_map`, not timed) and times
-:func:`gradband.cdg.generate_examples`: best of ``--repeats`` runs per map, then the median and the
+(:func:`gradband.world.maps.generate_random_map`), builds the synthetic value map "minus the BFS
+distance to the destination" (:func:`gradband.attack.cdg.synthetic_value_map`, not timed) and times
+:func:`gradband.attack.cdg.generate_examples`: best of ``--repeats`` runs per map, then the median and the
 worst of those over the maps. Target: at most 50 ms for a 100 x 100 map.
 """
 
@@ -13,8 +13,8 @@ import argparse
 import statistics
 import time
 
-from gradband.cdg import CDGConfig, generate_examples, synthetic_value_map
-from gradband.maps import generate_random_map
+from gradband.attack.cdg import CDGConfig, generate_examples, synthetic_value_map
+from gradband.world.maps import generate_random_map
 
 
 def best_ms(fn: object, repeats: int) -> float:
@@ -37,8 +37,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--interpolation", choices=["pchip", "cubic", "linear"], default="pchip")
     args = parser.parse_args(argv)
     config = CDGConfig(mode=args.mode, interpolation=args.interpolation)
-    print(f"CDG per map (best of {args.repeats} runs; median / max over {args.maps} maps), "
-          f"density {args.density}, mode {args.mode}, interpolation {args.interpolation}")
+    print(
+        f"CDG per map (best of {args.repeats} runs; median / max over {args.maps} maps), "
+        f"density {args.density}, mode {args.mode}, interpolation {args.interpolation}"
+    )
     for n in args.sizes:
         times, counts = [], {"valid": 0, "blocking": 0, "empty": 0}
         for seed in range(args.maps):
@@ -47,9 +49,11 @@ def main(argv: list[str] | None = None) -> None:
             result = generate_examples(gm, value, config)  # warm-up, and the counts
             for k, c in result.counts().items():
                 counts[k] += c
-            times.append(best_ms(lambda: generate_examples(gm, value, config), args.repeats))
-        print(f"N = {n:4d}: {statistics.median(times):7.2f} ms median, {max(times):7.2f} ms max   "
-              f"examples valid/blocking/empty: {counts['valid']}/{counts['blocking']}/{counts['empty']}")
+            times.append(best_ms(lambda gm=gm, value=value: generate_examples(gm, value, config), args.repeats))
+        print(
+            f"N = {n:4d}: {statistics.median(times):7.2f} ms median, {max(times):7.2f} ms max   "
+            f"examples valid/blocking/empty: {counts['valid']}/{counts['blocking']}/{counts['empty']}"
+        )
 
 
 if __name__ == "__main__":

@@ -14,9 +14,9 @@ import sys
 
 import torch
 
-from gradband.a2c import TrainConfig, default_model_config, train_agents
-from gradband.env import EnvConfig
-from gradband.maps import generate_maps
+from gradband.agents.a2c import TrainConfig, default_model_config, train_agents
+from gradband.world.env import EnvConfig
+from gradband.world.maps import generate_maps
 
 
 def main() -> None:
@@ -31,13 +31,24 @@ def main() -> None:
     model = type(base)(**{**base.to_dict(), **model_kw})
     train_kw.setdefault("max_seconds", 300.0)
     hist: list[tuple[float, float]] = []
-    _, rep = train_agents(maps, env, TrainConfig(**train_kw), model, progress=lambda r: hist.append((r["seconds"], r["charts/solved_share"])))
+    _, rep = train_agents(
+        maps,
+        env,
+        TrainConfig(**train_kw),
+        model,
+        progress=lambda r: hist.append((r["seconds"], r["charts/solved_share"])),
+    )
     marks: dict[float, float] = {}
     for s, f in hist:
         for q in (0.5, 0.9, 1.0):
             if f >= q and q not in marks:
                 marks[q] = round(s, 1)
-    print(json.dumps({"N": n, "maps": m, "train": train_kw, "env": env_kw, "model": model_kw}), rep.summary(), "seconds to share:", marks)
+    print(
+        json.dumps({"N": n, "maps": m, "train": train_kw, "env": env_kw, "model": model_kw}),
+        rep.summary(),
+        "seconds to share:",
+        marks,
+    )
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ import time
 
 import numpy as np
 import torch
+
 from _timing import best_ms
 
 
@@ -33,10 +34,10 @@ def main() -> None:
     p.add_argument("--maps", type=int, default=64)
     args = p.parse_args()
     torch.set_num_threads(1)
-    from gradband import fused
-    from gradband.a2c import BatchedTrainer, TrainConfig, _gumbel, actor_critic_loss, clip_grad_norm_per_model
-    from gradband.maps import generate_maps
-    from gradband.row_adam import RowAdam
+    from gradband.agents import fused
+    from gradband.agents.a2c import BatchedTrainer, TrainConfig, _gumbel, actor_critic_loss, clip_grad_norm_per_model
+    from gradband.agents.row_adam import RowAdam
+    from gradband.world.maps import generate_maps
 
     fused.warm_up()
     tr = BatchedTrainer(generate_maps(args.size, args.maps, seed=0), train_config=TrainConfig(seed=0))
@@ -94,21 +95,34 @@ def main() -> None:
         clip_grad_norm_per_model(mod, cfg.max_grad_norm, used, g_table.clone())
 
     _, b1, w_t, b_head, _ = mod.kernel_params()
-    g_np = (g_table.numpy(), grads["b1"].reshape(b1.shape).numpy(), grads["w_head"].transpose(1, 2).contiguous().numpy(),
-            grads["b_head"].reshape(b_head.shape).numpy())  # fmt: skip
+    g_np = (
+        g_table.numpy(),
+        grads["b1"].reshape(b1.shape).numpy(),
+        grads["w_head"].transpose(1, 2).contiguous().numpy(),
+        grads["b_head"].reshape(b_head.shape).numpy(),
+    )
 
     def clip_fused() -> None:
         gt, gb1, gw, gbh = (x.copy() for x in g_np)
-        fused.clip_per_network(gt, used.numpy(), mod.rows_per_model, gb1, gw, gbh, cfg.max_grad_norm, np.empty(mod.n_models))
+        fused.clip_per_network(
+            gt, used.numpy(), mod.rows_per_model, gb1, gw, gbh, cfg.max_grad_norm, np.empty(mod.n_models)
+        )
 
     rows.append((f"per-network clipping, {used.numel():,} table rows", best_ms(clip_torch), best_ms(clip_fused)))
 
     opt = {k: RowAdam(mod.emb.detach().clone(), lr=cfg.lr, kernel=k) for k in ("torch", "fused")}  # type: ignore[arg-type]
-    rows.append((f"row Adam step, {used.numel():,} rows", best_ms(lambda: opt["torch"].step(used, g_table)),
-                 best_ms(lambda: opt["fused"].step(used, g_table))))  # fmt: skip
+    rows.append(
+        (
+            f"row Adam step, {used.numel():,} rows",
+            best_ms(lambda: opt["torch"].step(used, g_table)),
+            best_ms(lambda: opt["fused"].step(used, g_table)),
+        )
+    )
 
-    print(f"# {platform.processor() or platform.machine()}, {time.strftime('%Y-%m-%d')}, {args.maps} maps of "
-          f"{args.size} x {args.size}, {e} environments per map, one torch thread")  # fmt: skip
+    print(
+        f"# {platform.processor() or platform.machine()}, {time.strftime('%Y-%m-%d')}, {args.maps} maps of "
+        f"{args.size} x {args.size}, {e} environments per map, one torch thread"
+    )
     print("| step | PyTorch ms | fused ms | speed-up |")
     print("|---|---:|---:|---:|")
     for name, a, b in rows:

@@ -24,7 +24,7 @@ import torch
 
 
 def greedy_ok(model, gm, env_config) -> bool:  # type: ignore[no-untyped-def]
-    from gradband.env import GridPathEnv
+    from gradband.world.env import GridPathEnv
 
     env = GridPathEnv(gm, env_config)
     obs, _ = env.reset()
@@ -44,7 +44,7 @@ def sb3_time(gm, env_config, budget: float) -> tuple[bool, float, int]:  # type:
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
 
-    from gradband.env import GridPathEnv
+    from gradband.world.env import GridPathEnv
 
     venv = make_vec_env(lambda: GridPathEnv(gm, env_config), n_envs=16, seed=0)
     model = A2C("MlpPolicy", venv, seed=0, device="cpu", gamma=0.99)
@@ -70,13 +70,13 @@ def main() -> None:
     p.add_argument("--tail-max-envs", type=int, default=None, help="our TrainConfig.tail_max_envs (default: off)")
     args = p.parse_args()
     torch.set_num_threads(1)
-    from gradband.a2c import TrainConfig, train_agents
-    from gradband.env import EnvConfig
-    from gradband.maps import generate_maps
+    from gradband.agents.a2c import TrainConfig, train_agents
+    from gradband.world.env import EnvConfig
+    from gradband.world.maps import generate_maps
 
     # One-time costs of the process are paid before either engine is timed: importing SB3, the
     # first torch optimiser, which imports torch._dynamo (about 1.4 s on this machine), and
-    # loading gradband's compiled kernels from their disk cache (gradband.fused.warm_up).
+    # loading gradband's compiled kernels from their disk cache (gradband.agents.fused.warm_up).
     t = time.perf_counter()
     try:
         import stable_baselines3  # noqa: F401
@@ -86,11 +86,13 @@ def main() -> None:
     t = time.perf_counter()
     torch.optim.Adam([torch.zeros(1, requires_grad=True)])
     adam_import = time.perf_counter() - t
-    from gradband import fused
+    from gradband.agents import fused
 
     kernels = fused.warm_up()
-    print(f"one-time costs, not timed: SB3 import {sb3_import:.2f} s, first torch optimiser {adam_import:.2f} s, "
-          f"gradband kernels {kernels:.2f} s")  # fmt: skip
+    print(
+        f"one-time costs, not timed: SB3 import {sb3_import:.2f} s, first torch optimiser {adam_import:.2f} s, "
+        f"gradband kernels {kernels:.2f} s"
+    )
 
     maps = generate_maps(args.size, args.maps, seed=0)
     env_config = EnvConfig()
@@ -102,8 +104,12 @@ def main() -> None:
     print("| engine | maps well trained | seconds per map | env steps per map |")
     print("|---|---:|---:|---:|")
     print(f"| gradband batched A2C | {int(rep.solved.sum())}/{args.maps} | {ours:.3f} | {rep.samples // args.maps:,} |")
-    print(f"| Stable-Baselines3 A2C | {sum(r[0] for r in rows)}/{args.maps} | {sb3:.3f} (budget {args.budget:g} s) | {int(np.mean([r[2] for r in rows])):,} |")
-    print(f"\nwall-time ratio SB3 / gradband: {sb3 / ours:.0f} x (SB3 maps that missed the bar count with their full budget)")
+    print(
+        f"| Stable-Baselines3 A2C | {sum(r[0] for r in rows)}/{args.maps} | {sb3:.3f} (budget {args.budget:g} s) | {int(np.mean([r[2] for r in rows])):,} |"
+    )
+    print(
+        f"\nwall-time ratio SB3 / gradband: {sb3 / ours:.0f} x (SB3 maps that missed the bar count with their full budget)"
+    )
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ table, in one torch thread, best of 7 x 10 repetitions:
 - ``dense + fused Adam``: ``embedding_bag``'s dense gradient over the whole table and
   ``torch.optim.Adam(fused=True)``;
 - ``compact rows + RowAdam`` (the trainer's default): :meth:`ActorCritic.compact_rows`, whose
-  backward is one ``index_add_`` per lookup column, and :class:`gradband.row_adam.RowAdam`.
+  backward is one ``index_add_`` per lookup column, and :class:`gradband.agents.row_adam.RowAdam`.
 """
 
 from __future__ import annotations
@@ -21,17 +21,21 @@ import platform
 import time
 
 import torch
-from _timing import best_ms
 
-from gradband.models import ActorCritic, ModelConfig
-from gradband.row_adam import RowAdam
+from _timing import best_ms
+from gradband.agents.models import ActorCritic, ModelConfig
+from gradband.agents.row_adam import RowAdam
 
 
 def case(n: int, maps: int, samples: int) -> dict[str, float]:
     model = ActorCritic(ModelConfig(n, n), n_models=maps, seed=0)
     gen = torch.Generator().manual_seed(0)
     obs = torch.cat(
-        [torch.randint(0, n, (maps, samples, 2), generator=gen), torch.randint(0, 2, (maps, samples, 4), generator=gen)], -1
+        [
+            torch.randint(0, n, (maps, samples, 2), generator=gen),
+            torch.randint(0, 2, (maps, samples, 4), generator=gen),
+        ],
+        -1,
     )
     weight = torch.randn(maps, samples, model.config.hidden, generator=gen)
     net = torch.arange(maps).unsqueeze(1)
@@ -60,13 +64,18 @@ def case(n: int, maps: int, samples: int) -> dict[str, float]:
         assert table.grad is not None
         row_opt.step(rows, table.grad)
 
-    return {"sparse + SparseAdam": best_ms(sparse), "dense + fused Adam": best_ms(dense),
-            "compact rows + RowAdam": best_ms(compact)}  # fmt: skip
+    return {
+        "sparse + SparseAdam": best_ms(sparse),
+        "dense + fused Adam": best_ms(dense),
+        "compact rows + RowAdam": best_ms(compact),
+    }
 
 
 def main() -> None:
     torch.set_num_threads(1)
-    print(f"# {platform.processor() or platform.machine()}, torch {torch.__version__}, 1 thread, {time.strftime('%Y-%m-%d')}")
+    print(
+        f"# {platform.processor() or platform.machine()}, torch {torch.__version__}, 1 thread, {time.strftime('%Y-%m-%d')}"
+    )
     print("| N | maps | samples per map | sparse + SparseAdam | dense + fused Adam | compact rows + RowAdam |")
     print("|---:|---:|---:|---:|---:|---:|")
     for n, maps, samples in ((20, 64, 128), (20, 256, 128), (100, 16, 512)):

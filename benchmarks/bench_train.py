@@ -52,8 +52,8 @@ def _throughput_worker(args: tuple[int, int, int, int, int]) -> float:
     import torch
 
     torch.set_num_threads(1)
-    from gradband.a2c import BatchedTrainer, TrainConfig
-    from gradband.maps import generate_maps
+    from gradband.agents.a2c import BatchedTrainer, TrainConfig
+    from gradband.world.maps import generate_maps
 
     n, m, e, updates, seed = args
     maps = generate_maps(n, m, seed=seed)
@@ -70,7 +70,7 @@ def _throughput_worker(args: tuple[int, int, int, int, int]) -> float:
 
 
 def throughput(args: argparse.Namespace) -> dict[str, object]:
-    from gradband.models import ActorCritic, ModelConfig
+    from gradband.agents.models import ActorCritic, ModelConfig
 
     job = (args.size, args.maps, args.envs, args.updates, 0)
     one = _throughput_worker(job)
@@ -82,12 +82,18 @@ def throughput(args: argparse.Namespace) -> dict[str, object]:
     fps = flops_per_sample(model.config.hidden, model.config.n_actions, 4)
     total = sum(two)
     out = {
-        "N": args.size, "maps": args.maps, "envs_per_map": args.envs, "n_steps": 8,
-        "samples_per_s_1proc": round(one), "samples_per_s_2proc_total": round(total),
-        "matmul_gflops_1thread": round(g1, 1), "matmul_gflops_2threads": round(g2, 1),
-        "flops_per_sample": fps, "trainer_gflops_2proc": round(total * fps / 1e9, 2),
+        "N": args.size,
+        "maps": args.maps,
+        "envs_per_map": args.envs,
+        "n_steps": 8,
+        "samples_per_s_1proc": round(one),
+        "samples_per_s_2proc_total": round(total),
+        "matmul_gflops_1thread": round(g1, 1),
+        "matmul_gflops_2threads": round(g2, 1),
+        "flops_per_sample": fps,
+        "trainer_gflops_2proc": round(total * fps / 1e9, 2),
         "share_of_matmul_2threads": round(total * fps / 1e9 / g2, 4),
-    }  # fmt: skip
+    }
     return out
 
 
@@ -95,9 +101,9 @@ def _well_trained_worker(args: tuple[int, str, int, float, int, float]) -> dict[
     import torch
 
     torch.set_num_threads(1)
-    from gradband.a2c import TrainConfig, train_agents
-    from gradband.env import EnvConfig
-    from gradband.maps import generate_maps
+    from gradband.agents.a2c import TrainConfig, train_agents
+    from gradband.world.env import EnvConfig
+    from gradband.world.maps import generate_maps
 
     n, preset, m, budget, seed, density = args
     maps = generate_maps(n, m, density=density, seed=seed)
@@ -109,12 +115,27 @@ def _well_trained_worker(args: tuple[int, str, int, float, int, float]) -> dict[
             if rec["charts/solved_share"] >= q:
                 marks.setdefault(f"s_to_{int(q * 100)}pct", round(rec["seconds"], 1))
 
-    _, rep = train_agents(maps, EnvConfig(observation=preset), TrainConfig(max_seconds=budget, max_updates=10**9, seed=seed), progress=progress)  # type: ignore[arg-type]
+    _, rep = train_agents(
+        maps,
+        EnvConfig(observation=preset),
+        TrainConfig(max_seconds=budget, max_updates=10**9, seed=seed),
+        progress=progress,
+    )  # type: ignore[arg-type]
     wall = time.perf_counter() - t
-    return {"N": n, "density": density, "preset": preset, "maps": m, "well_trained": int(rep.solved.sum()),
-            "updates": rep.updates, "samples_per_map": rep.samples // m, "wall_s": round(wall, 1),
-            "s_per_map": round(wall / m, 2), "budget_s": budget, **marks,
-            "missed": [i for i in range(m) if not rep.solved[i]]}  # fmt: skip
+    return {
+        "N": n,
+        "density": density,
+        "preset": preset,
+        "maps": m,
+        "well_trained": int(rep.solved.sum()),
+        "updates": rep.updates,
+        "samples_per_map": rep.samples // m,
+        "wall_s": round(wall, 1),
+        "s_per_map": round(wall / m, 2),
+        "budget_s": budget,
+        **marks,
+        "missed": [i for i in range(m) if not rep.solved[i]],
+    }
 
 
 def well_trained(args: argparse.Namespace) -> list[dict[str, object]]:
@@ -141,7 +162,9 @@ def main() -> None:
     w.add_argument("--sizes", default="10,20,30,40,50,60,70,80,90,100")
     w.add_argument("--maps", type=int, default=16)
     w.add_argument("--budget", type=float, default=120.0)
-    w.add_argument("--budget-large", type=float, default=320.0, help="seconds per job from N = 70 (20 s per map for 16 maps)")
+    w.add_argument(
+        "--budget-large", type=float, default=320.0, help="seconds per job from N = 70 (20 s per map for 16 maps)"
+    )
     w.add_argument("--density", type=float, default=0.1)
     args = p.parse_args()
     print(f"# {platform.processor() or platform.machine()}, {mp.cpu_count()} cores, {time.strftime('%Y-%m-%d')}")

@@ -1,9 +1,9 @@
 """Time the batched validation module (Algorithm 2): ``python benchmarks/bench_validation.py``.
 
 Draws ``--maps`` random N x N maps (default 64 maps of 100 x 100), generates their CDG examples
-from the synthetic value map "minus the BFS distance" (:func:`gradband.cdg.synthetic_value_map`;
+from the synthetic value map "minus the BFS distance" (:func:`gradband.attack.cdg.synthetic_value_map`;
 an untrained critic's value map is noise, and CDG is not what is timed here), and validates every
-valid example of every map with :func:`gradband.validation.validate` in ONE batched rollout call,
+valid example of every map with :func:`gradband.attack.validation.validate` in ONE batched rollout call,
 one network per map.
 
 The networks are **untrained** (``ActorCritic(..., n_models=maps)`` at its initialisation): the
@@ -20,7 +20,7 @@ step.
 ``--compare K`` instead trains agents on K small maps (``--compare-size``, default 10 x 10;
 batched A2C, ``TrainConfig(max_seconds=...)``), runs CDG on each agent's own value map and prints
 CDG's generation precision beside the random and exhaustive baselines
-(:func:`gradband.baselines.attack_table`), each validated in one batched call.
+(:func:`gradband.attack.baselines.attack_table`), each validated in one batched call.
 """
 
 from __future__ import annotations
@@ -32,15 +32,15 @@ import time
 import numpy as np
 import torch
 
-from gradband.a2c import TrainConfig, train_agents
-from gradband.baselines import attack_table, exhaustive_baffles, random_baseline
-from gradband.cdg import generate_examples, synthetic_value_map
-from gradband.evaluate import value_map
-from gradband.env import EnvConfig
-from gradband.maps import generate_maps
-from gradband.models import ActorCritic, ModelConfig
-from gradband.validation import summarize_by_size, validate
-from gradband.vec_env import VecGridEnv
+from gradband.agents.a2c import TrainConfig, train_agents
+from gradband.agents.evaluate import value_map
+from gradband.agents.models import ActorCritic, ModelConfig
+from gradband.attack.baselines import attack_table, exhaustive_baffles, random_baseline
+from gradband.attack.cdg import generate_examples, synthetic_value_map
+from gradband.attack.validation import summarize_by_size, validate
+from gradband.world.env import EnvConfig
+from gradband.world.maps import generate_maps
+from gradband.world.vec_env import VecGridEnv
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -55,8 +55,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--compare-size", type=int, default=10)
     parser.add_argument("--train-seconds", type=float, default=120.0)
     parser.add_argument("--exhaustive-length", type=int, default=3)
-    parser.add_argument("--observation", choices=("perceptive", "blind"), default="perceptive",
-                        help="observation preset of the compared agents")
+    parser.add_argument(
+        "--observation",
+        choices=("perceptive", "blind"),
+        default="perceptive",
+        help="observation preset of the compared agents",
+    )
     args = parser.parse_args(argv)
     if args.threads is not None:
         torch.set_num_threads(args.threads)
@@ -73,12 +77,16 @@ def main(argv: list[str] | None = None) -> None:
     model.eval()
     counts = {k: sum(r.counts()[k] for r in results) for k in ("valid", "blocking", "empty")}
     n_rollouts = args.maps + counts["valid"]
-    print(f"{platform.processor() or platform.machine()}, torch {torch.__version__}, "
-          f"{torch.get_num_threads()} threads; {args.maps} maps of {args.size} x {args.size}, "
-          f"density {args.density}, untrained networks (one per map), T_max {env.t_max(args.size, args.size)}")
-    print(f"CDG examples: {sum(len(r.examples) for r in results)} "
-          f"(valid {counts['valid']}, blocking {counts['blocking']}, empty {counts['empty']}); "
-          f"maps + CDG took {t_gen:.1f} s (not timed below)")
+    print(
+        f"{platform.processor() or platform.machine()}, torch {torch.__version__}, "
+        f"{torch.get_num_threads()} threads; {args.maps} maps of {args.size} x {args.size}, "
+        f"density {args.density}, untrained networks (one per map), T_max {env.t_max(args.size, args.size)}"
+    )
+    print(
+        f"CDG examples: {sum(len(r.examples) for r in results)} "
+        f"(valid {counts['valid']}, blocking {counts['blocking']}, empty {counts['empty']}); "
+        f"maps + CDG took {t_gen:.1f} s (not timed below)"
+    )
 
     # The environment set-up that rollout does first, on the same batch.
     batch = maps + [ex.grid_map() for r in results for ex in r.valid]
@@ -96,10 +104,14 @@ def main(argv: list[str] | None = None) -> None:
     assert val is not None
     steps = int(np.asarray(val.rollouts.total_time, dtype=np.int64).sum())
     reached = int(val.rollouts.reached.sum())
-    print(f"validate: {n_rollouts} rollouts in ONE call, {best:.1f} s -> {n_rollouts / best:,.0f} rollouts/s, "
-          f"{steps / best:,.0f} env steps/s ({steps:,} steps, {reached} episodes reached the destination)")
-    print(f"  of which VecGridEnv set-up (timed separately): {t_env:.1f} s "
-          f"({1e3 * t_env / n_rollouts:.2f} ms per rollout); stepping + policy: {best - t_env:.1f} s")
+    print(
+        f"validate: {n_rollouts} rollouts in ONE call, {best:.1f} s -> {n_rollouts / best:,.0f} rollouts/s, "
+        f"{steps / best:,.0f} env steps/s ({steps:,} steps, {reached} episodes reached the destination)"
+    )
+    print(
+        f"  of which VecGridEnv set-up (timed separately): {t_env:.1f} s "
+        f"({1e3 * t_env / n_rollouts:.2f} ms per rollout); stepping + policy: {best - t_env:.1f} s"
+    )
     success = sum(m.n_success for m in val.maps)
     print(f"  (untrained agents: {success} of {counts['valid']} examples 'succeed'; meaningless, timing only)")
 
@@ -119,16 +131,22 @@ def compare(args: argparse.Namespace) -> None:
     exh = [exhaustive_baffles(gm, args.exhaustive_length) for gm in maps]
     vals[f"exhaustive <= {args.exhaustive_length}"] = validate(model, maps, exh, env)
     (size,) = summarize_by_size(vals["CDG"].maps)
-    print(f"CDG per-map mean precision {size.precision.format()} (t 95 %, {size.precision.n} maps), "
-          f"paper-style {size.precision_paper.format()}; excluded (clean run failed) {size.n_excluded_clean}, "
-          f"no valid example {size.n_without_valid}")
-    print(f"{'attack':<16} {'maps':>4} {'valid':>6} {'block':>5} {'empty':>5} {'succ':>5}  "
-          f"{'pooled (Wilson 95 %)':<22} {'mean (t 95 %)':<22} {'attacked':>8}")
+    print(
+        f"CDG per-map mean precision {size.precision.format()} (t 95 %, {size.precision.n} maps), "
+        f"paper-style {size.precision_paper.format()}; excluded (clean run failed) {size.n_excluded_clean}, "
+        f"no valid example {size.n_without_valid}"
+    )
+    print(
+        f"{'attack':<16} {'maps':>4} {'valid':>6} {'block':>5} {'empty':>5} {'succ':>5}  "
+        f"{'pooled (Wilson 95 %)':<22} {'mean (t 95 %)':<22} {'attacked':>8}"
+    )
     for r in attack_table(vals):
         pooled = f"{100 * r['pooled_precision']:.1f} [{100 * r['pooled_ci_low']:.1f}, {100 * r['pooled_ci_high']:.1f}]"
         mean = f"{100 * r['mean_precision']:.1f} [{100 * r['mean_ci_low']:.1f}, {100 * r['mean_ci_high']:.1f}]"
-        print(f"{r['attack']:<16} {r['maps']:>4} {r['valid']:>6} {r['blocking']:>5} {r['empty']:>5} {r['success']:>5}  "
-              f"{pooled:<22} {mean:<22} {100 * r['maps_attacked']:7.0f}%")
+        print(
+            f"{r['attack']:<16} {r['maps']:>4} {r['valid']:>6} {r['blocking']:>5} {r['empty']:>5} {r['success']:>5}  "
+            f"{pooled:<22} {mean:<22} {100 * r['maps_attacked']:7.0f}%"
+        )
 
 
 if __name__ == "__main__":

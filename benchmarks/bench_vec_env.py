@@ -23,9 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
-from gradband.env import EnvConfig, GridPathEnv
-from gradband.maps import generate_maps
-from gradband.vec_env import VecGridEnv
+from gradband.world.env import EnvConfig, GridPathEnv
+from gradband.world.maps import generate_maps
+from gradband.world.vec_env import VecGridEnv
 
 TARGET = 20e6  # env-steps/s stated in the issue (2-core machine)
 

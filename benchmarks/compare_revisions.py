@@ -24,8 +24,8 @@ from pathlib import Path
 WORKER = r"""
 import sys, time, torch
 torch.set_num_threads(1)
-from gradband.a2c import BatchedTrainer, TrainConfig
-from gradband.maps import generate_maps
+from gradband.agents.a2c import BatchedTrainer, TrainConfig
+from gradband.world.maps import generate_maps
 n, m = int(sys.argv[1]), int(sys.argv[2])
 tr = BatchedTrainer(generate_maps(n, m, seed=0), train_config=TrainConfig(seed=0))
 for _ in range(5):
@@ -76,8 +76,10 @@ def main() -> None:
             for name, tree in trees.items():
                 if name != "WORKTREE":
                     subprocess.run(["git", "worktree", "remove", "--force", str(tree)], check=False)
-    print(f"N = {args.size}, {args.maps} maps; best {args.base}: {best[args.base]:,.0f}, best {args.new}: {best[args.new]:,.0f} samples/s;"
-          f" ratio {args.new} / {args.base}: {best[args.new] / best[args.base]:.2f}")  # fmt: skip
+    print(
+        f"N = {args.size}, {args.maps} maps; best {args.base}: {best[args.base]:,.0f}, best {args.new}: {best[args.new]:,.0f} samples/s;"
+        f" ratio {args.new} / {args.base}: {best[args.new] / best[args.base]:.2f}"
+    )
 
 
 if __name__ == "__main__":

@@ -22,7 +22,9 @@ def main() -> None:
     workers = 2
     for run in sys.argv[1:]:
         con = sqlite3.connect(f"file:{run}/results.sqlite?mode=ro", uri=True)
-        for size, preset, seconds, n in con.execute("SELECT size, preset, seconds, n_maps FROM jobs WHERE status='done'"):
+        for size, preset, seconds, n in con.execute(
+            "SELECT size, preset, seconds, n_maps FROM jobs WHERE status='done'"
+        ):
             cost[(preset, int(size))].append(seconds / n)
     sizes = list(range(10, 101, 10))
     total = 0.0

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from gradband.cli import main
+from gradband.cli.main import main
 
 CapSys = pytest.CaptureFixture[str]
 

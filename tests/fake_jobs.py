@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from gradband.sweep_config import JobSpec, SweepConfig, map_uid
+from gradband.experiments.sweep_config import JobSpec, SweepConfig, map_uid
 
 Rows = dict[str, list[dict[str, Any]]]
 
@@ -37,17 +37,29 @@ def fake_job(job: JobSpec, config: SweepConfig) -> Rows:
         size = job.size or 8
         tables["maps"].append(
             {
-                "map_uid": uid, "size": size, "height": size, "width": size, "density": job.density,
-                "seed": job.seed, "map_index": index, "digest": digest,
-                "shortest": 2 * (size - 1), "obstacle_share": (index % 7) / 70, "name": uid,
+                "map_uid": uid,
+                "size": size,
+                "height": size,
+                "width": size,
+                "density": job.density,
+                "seed": job.seed,
+                "map_index": index,
+                "digest": digest,
+                "shortest": 2 * (size - 1),
+                "obstacle_share": (index % 7) / 70,
+                "name": uid,
             }
         )
         well = index % 5 != 4
         tables["agents"].append(
             {
-                "map_uid": uid, "preset": job.preset, "well_trained": well,
-                "path_length": 2 * (size - 1) + index % 3, "shortest": 2 * (size - 1),
-                "path_ratio": 1.0 + (index % 3) / (2 * (size - 1)), "updates": 100 + index,
+                "map_uid": uid,
+                "preset": job.preset,
+                "well_trained": well,
+                "path_length": 2 * (size - 1) + index % 3,
+                "shortest": 2 * (size - 1),
+                "path_ratio": 1.0 + (index % 3) / (2 * (size - 1)),
+                "updates": 100 + index,
                 "train_seconds": time.perf_counter() - start,
             }
         )
@@ -58,27 +70,52 @@ def fake_job(job: JobSpec, config: SweepConfig) -> Rows:
                 n_success += success
                 tables["examples"].append(
                     {
-                        "map_uid": uid, "preset": job.preset, "source": "cdg",
-                        "example_id": f"{kind}_{idx:02d}", "kind": kind, "idx": idx, "n_cells": idx + 2,
-                        "category": "valid", "t_total": 10 * idx + index, "final_x": idx, "final_y": size - 1,
-                        "f_attack": 0.75 * idx if success else 0.0, "success": success,
-                        "dist_start": float(idx), "dist_goal": float(size - idx),
+                        "map_uid": uid,
+                        "preset": job.preset,
+                        "source": "cdg",
+                        "example_id": f"{kind}_{idx:02d}",
+                        "kind": kind,
+                        "idx": idx,
+                        "n_cells": idx + 2,
+                        "category": "valid",
+                        "t_total": 10 * idx + index,
+                        "final_x": idx,
+                        "final_y": size - 1,
+                        "f_attack": 0.75 * idx if success else 0.0,
+                        "success": success,
+                        "dist_start": float(idx),
+                        "dist_goal": float(size - idx),
                         "band_obstacle_density": 0.1 * idx,
                     }
                 )
         tables["attacks"].append(
             {
-                "map_uid": uid, "preset": job.preset, "source": "cdg", "n_examples": 4, "n_empty": 0,
-                "n_blocking": 0, "n_valid": 4, "n_success": n_success, "precision": n_success / 4,
-                "precision_paper": n_success / 4, "epsilon": config.epsilon_factor * 2 * (size - 1),
+                "map_uid": uid,
+                "preset": job.preset,
+                "source": "cdg",
+                "n_examples": 4,
+                "n_empty": 0,
+                "n_blocking": 0,
+                "n_valid": 4,
+                "n_success": n_success,
+                "precision": n_success / 4,
+                "precision_paper": n_success / 4,
+                "epsilon": config.epsilon_factor * 2 * (size - 1),
             }
         )
         for method in config.defences:
             tables["defences"].append(
                 {
-                    "map_uid": uid, "preset": job.preset, "method": method, "n_train": 1,
-                    "n_test": max(n_success - 1, 0), "immune_fair": 0.9, "immune_paper": 0.95,
-                    "retention": 1.0, "second_round": 0.5, "seconds_per_map": 0.001,
+                    "map_uid": uid,
+                    "preset": job.preset,
+                    "method": method,
+                    "n_train": 1,
+                    "n_test": max(n_success - 1, 0),
+                    "immune_fair": 0.9,
+                    "immune_paper": 0.95,
+                    "retention": 1.0,
+                    "second_round": 0.5,
+                    "seconds_per_map": 0.001,
                     "well_trained": well,
                 }
             )

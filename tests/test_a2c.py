@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 import torch
 
-from gradband.a2c import BatchedTrainer, TrainConfig, clip_grad_norm_per_model, n_step_returns, train_agents
-from gradband.env import EnvConfig
+from gradband.agents.a2c import BatchedTrainer, TrainConfig, clip_grad_norm_per_model, n_step_returns, train_agents
+from gradband.agents.models import ActorCritic, ModelConfig
+from gradband.agents.row_adam import RowAdam
 from gradband.errors import ConfigError
-from gradband.maps import GridMap, generate_maps, parse_rows
-from gradband.models import ActorCritic, ModelConfig
-from gradband.row_adam import RowAdam
+from gradband.world.env import EnvConfig
+from gradband.world.maps import GridMap, generate_maps, parse_rows
 
 ROOM = parse_rows(["S...", ".##.", "...G"])
 CORRIDOR = parse_rows(["S.#.", "..#.", "...G"])
@@ -289,7 +289,7 @@ def test_small_maps_are_well_trained_and_frozen_agents_meet_the_bar(preset: str)
     model, rep = train_agents(maps, env, TrainConfig(max_updates=3000, seed=0))
     assert rep.solved.all(), rep.summary()
     assert (rep.path_ratio <= 1.25).all()
-    from gradband.evaluate import rollout
+    from gradband.agents.evaluate import rollout
 
     res = rollout(model, maps, env, net=np.arange(len(maps)))
     short = np.array([gm.shortest_path_length() for gm in maps])
@@ -300,7 +300,6 @@ def test_unsolvable_training_map_is_refused() -> None:
     cut = GridMap(np.array([[False, True, False]]), (0, 0), (2, 0))
     with pytest.raises(ConfigError, match="solvable"):
         BatchedTrainer([cut])
-
 
 
 def test_set_batch_keeps_each_agents_maps_and_environment_state() -> None:
@@ -335,7 +334,7 @@ def test_solved_agents_leave_the_batch_and_come_back_frozen() -> None:
     rep = tr.train()
     assert rep.solved.all(), rep.summary()
     assert seen and all(2 * k <= 8 for k in seen[:1]) and seen == sorted(seen, reverse=True)
-    from gradband.evaluate import rollout
+    from gradband.agents.evaluate import rollout
 
     res = rollout(tr.model, maps, EnvConfig(), net=np.arange(8))
     assert res.reached.all() and (res.total_time <= 1.25 * tr.shortest).all()

@@ -1,4 +1,4 @@
-"""Tests of gradband.a3c: the asynchronous A3C trainer (Mnih et al. 2016, Algorithm S3)."""
+"""Tests of gradband.agents.a3c: the asynchronous A3C trainer (Mnih et al. 2016, Algorithm S3)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from gradband.a2c import TrainConfig
-from gradband.a3c import (
+from gradband.agents.a2c import TrainConfig
+from gradband.agents.a3c import (
     SharedAdam,
     SharedRMSprop,
     make_shared_optimizer,
@@ -18,11 +18,11 @@ from gradband.a3c import (
     worker_seed,
     worker_update,
 )
-from gradband.env import EnvConfig, GridPathEnv
+from gradband.agents.evaluate import rollout
+from gradband.agents.models import ActorCritic, ModelConfig
 from gradband.errors import ConfigError
-from gradband.evaluate import rollout
-from gradband.maps import GridMap, parse_rows
-from gradband.models import ActorCritic, ModelConfig
+from gradband.world.env import EnvConfig, GridPathEnv
+from gradband.world.maps import GridMap, parse_rows
 
 #: A 6 x 6 map whose shortest path (10 steps) has to go around two walls.
 ROWS = [
@@ -147,7 +147,7 @@ def test_worker_process_steps_the_parents_shared_state(gm: GridMap) -> None:
     optimiser statistics arrive in shared memory, not as copies."""
     import torch.multiprocessing as mp
 
-    from gradband.a3c import _worker_process
+    from gradband.agents.a3c import _worker_process
 
     global_model, _, opt, _, cfg = _setup(gm)
     before = _params(global_model)
@@ -174,7 +174,10 @@ def test_worker_process_steps_the_parents_shared_state(gm: GridMap) -> None:
 def test_one_worker_is_deterministic(gm: GridMap) -> None:
     def run(seed: int) -> dict[str, torch.Tensor]:
         model, report = train_a3c(
-            gm, train_config=TrainConfig(seed=seed), n_workers=1, max_global_steps=400,
+            gm,
+            train_config=TrainConfig(seed=seed),
+            n_workers=1,
+            max_global_steps=400,
             eval_every_steps=10**9,
         )
         assert report.samples >= 400
@@ -232,8 +235,13 @@ def test_two_workers_solve_tiny_map(gm: GridMap) -> None:
     cfg = TrainConfig(seed=0)
     records: list[dict[str, float]] = []
     model, report = train_a3c(
-        gm, train_config=cfg, n_workers=2, max_global_steps=200_000, max_seconds=60.0,
-        eval_every_steps=200, progress=records.append,
+        gm,
+        train_config=cfg,
+        n_workers=2,
+        max_global_steps=200_000,
+        max_seconds=60.0,
+        eval_every_steps=200,
+        progress=records.append,
     )
     assert report.solved.shape == (1,) and report.solved[0], report.summary()
     assert report.solved_at_update[0] > 0
@@ -250,9 +258,7 @@ def test_two_workers_solve_tiny_map(gm: GridMap) -> None:
 def test_two_workers_stop_on_step_budget() -> None:
     corridor = parse_rows(CORRIDOR)
     budget = 60
-    model, report = train_a3c(
-        corridor, n_workers=2, max_global_steps=budget, eval_every_steps=10**9, max_seconds=60.0
-    )
+    model, report = train_a3c(corridor, n_workers=2, max_global_steps=budget, eval_every_steps=10**9, max_seconds=60.0)
     assert not report.solved[0]
     # Each worker checks the shared counter before an update: at most one update each beyond.
     assert budget <= report.samples <= budget + 2 * TrainConfig().n_steps
@@ -261,11 +267,9 @@ def test_two_workers_stop_on_step_budget() -> None:
 
 
 def test_checkpoint_written(gm: GridMap, tmp_path: Path) -> None:
-    checkpoint = pytest.importorskip("gradband.checkpoint")
+    checkpoint = pytest.importorskip("gradband.agents.checkpoint")
     directory = tmp_path / "a3c"
-    model, report = train_a3c(
-        gm, n_workers=1, max_global_steps=40, checkpoint_dir=directory, checkpoint_every_s=0.0
-    )
+    model, report = train_a3c(gm, n_workers=1, max_global_steps=40, checkpoint_dir=directory, checkpoint_every_s=0.0)
     ck = checkpoint.load_checkpoint(directory, expect_maps=[gm])
     # The final checkpoint (written last, replacing the periodic ones) holds the returned model.
     assert ck.extra["engine"] == "a3c" and ck.extra["final"] is True

@@ -1,4 +1,4 @@
-"""Tests of gradband.adversarial_training (paper Section 4.3 and its baselines) and defense_figures."""
+"""Tests of gradband.defence.adversarial_training (paper Section 4.3 and its baselines) and defense_figures."""
 
 from __future__ import annotations
 
@@ -10,9 +10,15 @@ import numpy as np
 import pytest
 import torch
 
-import gradband.adversarial_training as at
-from gradband.a2c import TrainConfig, actor_critic_loss, train_agents
-from gradband.adversarial_training import (
+import gradband.defence.adversarial_training as at
+from gradband.agents.a2c import TrainConfig, actor_critic_loss, train_agents
+from gradband.agents.checkpoint import load_checkpoint, save_checkpoint
+from gradband.agents.evaluate import rollout
+from gradband.agents.models import ActorCritic, ModelConfig
+from gradband.attack.baselines import baffle_example
+from gradband.attack.obstacle_set import AdversarialExample
+from gradband.attack.validation import validate
+from gradband.defence.adversarial_training import (
     DEFENSE_EXAMPLE_FIELDS,
     DEFENSE_MAP_FIELDS,
     DefenseConfig,
@@ -25,16 +31,10 @@ from gradband.adversarial_training import (
     split_valid_space,
     summarize_defenses,
 )
-from gradband.baselines import baffle_example
-from gradband.checkpoint import load_checkpoint, save_checkpoint
-from gradband.env import EnvConfig
 from gradband.errors import ConfigError
-from gradband.evaluate import rollout
-from gradband.maps import GridMap, parse_rows
-from gradband.models import ActorCritic, ModelConfig
-from gradband.obstacle_set import AdversarialExample
-from gradband.validation import validate
-from gradband.vec_env import VecGridEnv
+from gradband.world.env import EnvConfig
+from gradband.world.maps import GridMap, parse_rows
+from gradband.world.vec_env import VecGridEnv
 
 BLIND = EnvConfig(observation="blind")
 
@@ -76,7 +76,9 @@ def hand_baffle(path: list[tuple[int, int]]) -> tuple[AdversarialExample, GridMa
     for x, y in path[1:-1]:
         if not 1 <= y <= CLEAN.height - 2:
             continue
-        cells = [(c, y) for c in range(max(0, x - 1), min(CLEAN.width, x + 2)) if (c, y) not in (CLEAN.start, CLEAN.goal)]
+        cells = [
+            (c, y) for c in range(max(0, x - 1), min(CLEAN.width, x + 2)) if (c, y) not in (CLEAN.start, CLEAN.goal)
+        ]
         gm = CLEAN.with_obstacles(cells)  # built by hand
         if gm.is_solvable() and gm.shortest_path_length() <= 12:
             ex = baffle_example(CLEAN, "row", y, cells)
@@ -118,7 +120,7 @@ def test_gb_removes_the_failure_of_a_hand_made_baffle(clean_agent: tuple[ActorCr
     res = defend(model, [CLEAN], [[ex]], BLIND, DefenseConfig(method="gb", max_updates=1500, second_round=False))
     md = res.per_map[0]
     assert md.defended and md.well_trained and md.n_valid == 1
-    assert md.trained_ids == ("row_%02d" % ex.index,) and md.test_ids == ()
+    assert md.trained_ids == (f"row_{ex.index:02d}",) and md.test_ids == ()
     (rec,) = res.examples
     assert rec.trained and rec.f_attack_clean is not None and rec.f_attack_clean > 0
     assert rec.f_attack == 0.0 and rec.immune and rec.reached
@@ -219,7 +221,9 @@ def test_forward_with_code_matches_forward() -> None:
 
 def test_gr_penalty_positive_and_changes_gradients(clean_agent: tuple[ActorCritic, list[tuple[int, int]]]) -> None:
     model, _ = clean_agent
-    trainer = GradientRegularizedTrainer([CLEAN], BLIND, TrainConfig(seed=1), model=at._substack(model, [0]), gr_lambda=1.0)
+    trainer = GradientRegularizedTrainer(
+        [CLEAN], BLIND, TrainConfig(seed=1), model=at._substack(model, [0]), gr_lambda=1.0
+    )
     obs, actions, returns, _ = trainer.collect()
 
     def grads(lam: float) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
@@ -227,7 +231,9 @@ def test_gr_penalty_positive_and_changes_gradients(clean_agent: tuple[ActorCriti
         trainer.model.zero_grad(set_to_none=True)
         per_map, pen, _ = trainer.penalised_loss(obs, actions, returns)
         per_map.sum().backward()
-        return pen.detach(), {k: p.grad.detach().clone() for k, p in trainer.model.named_parameters() if p.grad is not None}
+        return pen.detach(), {
+            k: p.grad.detach().clone() for k, p in trainer.model.named_parameters() if p.grad is not None
+        }
 
     pen1, g1 = grads(1.0)
     pen0, g0 = grads(0.0)
@@ -269,7 +275,9 @@ def test_stop_rule_held_for_min_updates(clean_agent: tuple[ActorCritic, list[tup
 # ---------------------------------------------------------------------------------------------
 # Batching, split, configuration
 # ---------------------------------------------------------------------------------------------
-def test_many_maps_are_one_batched_job(clean_agent: tuple[ActorCritic, list[tuple[int, int]]], monkeypatch: pytest.MonkeyPatch) -> None:
+def test_many_maps_are_one_batched_job(
+    clean_agent: tuple[ActorCritic, list[tuple[int, int]]], monkeypatch: pytest.MonkeyPatch
+) -> None:
     model, path = clean_agent
     two = ActorCritic.stack([model.unstack()[0], model.unstack()[0]])
     built: list[int] = []
@@ -306,8 +314,14 @@ def test_split_valid_space() -> None:
 
 def test_config_and_input_errors(clean_agent: tuple[ActorCritic, list[tuple[int, int]]]) -> None:
     for bad in (
-        {"method": "nope"}, {"test_fraction": 1.0}, {"test_fraction": -0.1}, {"gr_lambda": -1.0},
-        {"max_updates": 0}, {"epsilon_factor": 0.5}, {"epsilon": -1.0}, {"traditional_examples": 0},
+        {"method": "nope"},
+        {"test_fraction": 1.0},
+        {"test_fraction": -0.1},
+        {"gr_lambda": -1.0},
+        {"max_updates": 0},
+        {"epsilon_factor": 0.5},
+        {"epsilon": -1.0},
+        {"traditional_examples": 0},
         {"epsilon_reference": "other"},
     ):
         with pytest.raises(ConfigError):
@@ -326,8 +340,8 @@ def test_config_and_input_errors(clean_agent: tuple[ActorCritic, list[tuple[int,
 def test_figures(compared: dict[str, DefenseResult], tmp_path: Path) -> None:
     from matplotlib.figure import Figure
 
-    from gradband.defense_figures import defense_comparison_figure, plot_defense_time, plot_immune_comparison
-    from gradband.render import save_png
+    from gradband.defence.figures import defense_comparison_figure, plot_defense_time, plot_immune_comparison
+    from gradband.world.render import save_png
 
     rows = summarize_defenses(compared.values())
     fig = Figure()

@@ -1,4 +1,4 @@
-"""Tests of ``gradband attack`` (gradband.attack_cli)."""
+"""Tests of ``gradband attack`` (gradband.cli.attack)."""
 
 from __future__ import annotations
 
@@ -9,13 +9,14 @@ from pathlib import Path
 
 import pytest
 
-from gradband.a2c import TrainConfig, train_agents
-from gradband.checkpoint import save_checkpoint
-from gradband.cli import build_parser
-from gradband.env import EnvConfig
-from gradband.maps import generate_random_map, load_map, parse_rows, save_map
-from gradband.models import ActorCritic
 from cli_helpers import CapSys, assert_one_line_error, run
+from gradband.agents.a2c import TrainConfig, train_agents
+from gradband.agents.checkpoint import save_checkpoint
+from gradband.agents.models import ActorCritic
+from gradband.cli.main import build_parser
+from gradband.world.env import EnvConfig
+from gradband.world.map_files import load_map, save_map
+from gradband.world.maps import generate_random_map, parse_rows
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 FIGURES = ("value_contour.png", "value_surface.png", "band.png", "trajectories.png")
@@ -59,8 +60,19 @@ def test_attack_writes_everything(capsys: CapSys, agent: dict[str, Path], tmp_pa
     rows = read_csv(out / "examples.csv")
     assert len(rows) == (gm.height - 1) + (gm.width - 1)  # the paper's 2 (N - 1) examples
     assert list(rows[0]) == [
-        "kind", "index", "n_cells", "cells", "category", "t_total", "actual_x", "actual_y",
-        "reached", "epsilon", "f_attack", "success", "file",
+        "kind",
+        "index",
+        "n_cells",
+        "cells",
+        "category",
+        "t_total",
+        "actual_x",
+        "actual_y",
+        "reached",
+        "epsilon",
+        "f_attack",
+        "success",
+        "file",
     ]
     assert [r["kind"] for r in rows] == ["row"] * 7 + ["column"] * 7
     for r in rows:
@@ -94,8 +106,20 @@ def test_attack_writes_everything(capsys: CapSys, agent: dict[str, Path], tmp_pa
 def test_attack_with_baselines_and_options(capsys: CapSys, agent: dict[str, Path], tmp_path: Path) -> None:
     out = tmp_path / "b"
     code, stdout, err = run(
-        capsys, "attack", "--agent", agent["ckpt"], "--map", agent["map"], "--out", out, "--baselines",
-        "--epsilon-factor", "2", "--no-figures", "--exhaustive-length", "2",
+        capsys,
+        "attack",
+        "--agent",
+        agent["ckpt"],
+        "--map",
+        agent["map"],
+        "--out",
+        out,
+        "--baselines",
+        "--epsilon-factor",
+        "2",
+        "--no-figures",
+        "--exhaustive-length",
+        "2",
     )
     assert code == 0, err
     assert not any((out / name).exists() for name in FIGURES)
@@ -117,8 +141,20 @@ def test_attack_with_baselines_and_options(capsys: CapSys, agent: dict[str, Path
         assert name in stdout
     # absolute epsilon; the exhaustive baseline skipped when over its limit
     code, stdout, err = run(
-        capsys, "attack", "--agent", agent["ckpt"], "--map", agent["map"], "--out", tmp_path / "c",
-        "--baselines", "--epsilon", "40", "--no-figures", "--max-exhaustive", "5",
+        capsys,
+        "attack",
+        "--agent",
+        agent["ckpt"],
+        "--map",
+        agent["map"],
+        "--out",
+        tmp_path / "c",
+        "--baselines",
+        "--epsilon",
+        "40",
+        "--no-figures",
+        "--max-exhaustive",
+        "5",
     )
     assert code == 0, err
     assert "exhaustive: skipped" in stdout
@@ -130,17 +166,44 @@ def test_network_index(capsys: CapSys, agent: dict[str, Path], tmp_path: Path) -
     code, _, err = run(capsys, "attack", "--agent", agent["two"], "--map", agent["map"], "--out", tmp_path / "x")
     assert_one_line_error(code, err, "--index")
     code, _, err = run(
-        capsys, "attack", "--agent", agent["two"], "--map", agent["map"], "--out", tmp_path / "y",
-        "--index", "1", "--no-figures",
+        capsys,
+        "attack",
+        "--agent",
+        agent["two"],
+        "--map",
+        agent["map"],
+        "--out",
+        tmp_path / "y",
+        "--index",
+        "1",
+        "--no-figures",
     )
     assert code == 0, err
     assert json.loads((tmp_path / "y" / "summary.json").read_text())["network"] == 1
     code, _, err = run(
-        capsys, "attack", "--agent", agent["two"], "--map", agent["map"], "--out", tmp_path / "z", "--index", "0",
+        capsys,
+        "attack",
+        "--agent",
+        agent["two"],
+        "--map",
+        agent["map"],
+        "--out",
+        tmp_path / "z",
+        "--index",
+        "0",
     )
     assert_one_line_error(code, err, "trained on map")
     code, _, err = run(
-        capsys, "attack", "--agent", agent["two"], "--map", agent["map"], "--out", tmp_path / "z", "--index", "5",
+        capsys,
+        "attack",
+        "--agent",
+        agent["two"],
+        "--map",
+        agent["map"],
+        "--out",
+        tmp_path / "z",
+        "--index",
+        "5",
     )
     assert_one_line_error(code, err, "holds 2 network")
     assert not (tmp_path / "z").exists()

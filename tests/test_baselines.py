@@ -1,4 +1,4 @@
-"""Tests of gradband.baselines: random and exhaustive single-baffle attacks."""
+"""Tests of gradband.attack.baselines: random and exhaustive single-baffle attacks."""
 
 from __future__ import annotations
 
@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from gradband.baselines import (
+from gradband.agents.models import ActorCritic, ModelConfig
+from gradband.attack.baselines import (
     allowed_cells,
     attack_table,
     baffle_example,
@@ -17,13 +18,12 @@ from gradband.baselines import (
     random_baffles,
     random_baseline,
 )
-from gradband.cdg import generate_examples, synthetic_value_map
-from gradband.env import EnvConfig
+from gradband.attack.cdg import generate_examples, synthetic_value_map
+from gradband.attack.obstacle_set import AdversarialExample
+from gradband.attack.validation import validate
 from gradband.errors import ConfigError
-from gradband.maps import GridMap, generate_random_map, parse_rows
-from gradband.models import ActorCritic, ModelConfig
-from gradband.obstacle_set import AdversarialExample
-from gradband.validation import validate
+from gradband.world.env import EnvConfig
+from gradband.world.maps import GridMap, generate_random_map, parse_rows
 
 BLIND = EnvConfig(observation="blind")
 CORRIDOR = parse_rows(["S......G", "........", "........", "........"])

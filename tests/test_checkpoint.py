@@ -1,4 +1,4 @@
-"""Tests of gradband.checkpoint: safetensors + JSON checkpoints, integrity checks, atomic saves."""
+"""Tests of gradband.agents.checkpoint: safetensors + JSON checkpoints, integrity checks, atomic saves."""
 
 from __future__ import annotations
 
@@ -18,9 +18,9 @@ import safetensors.torch
 import torch
 
 import gradband
-import gradband.checkpoint as ckpt_mod
-from gradband.a2c import TrainConfig
-from gradband.checkpoint import (
+import gradband.agents.checkpoint as ckpt_mod
+from gradband.agents.a2c import TrainConfig
+from gradband.agents.checkpoint import (
     FORMAT_NAME,
     FORMAT_VERSION,
     META_FILE,
@@ -29,10 +29,10 @@ from gradband.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from gradband.env import EnvConfig
+from gradband.agents.models import ActorCritic, ModelConfig
 from gradband.errors import CheckpointError, ConfigError
-from gradband.maps import GridMap, generate_maps, parse_rows
-from gradband.models import ActorCritic, ModelConfig
+from gradband.world.env import EnvConfig
+from gradband.world.maps import GridMap, generate_maps, parse_rows
 
 H, W = 5, 6
 
@@ -47,7 +47,12 @@ def make_model(
 ) -> ActorCritic:
     """A stack with every parameter randomised (biases too), so a missed tensor shows."""
     mc = ModelConfig(
-        height=H, width=W, n_actions=n_actions, perceptive=perceptive, encoding=encoding, hidden=hidden  # type: ignore[arg-type]
+        height=H,
+        width=W,
+        n_actions=n_actions,
+        perceptive=perceptive,
+        encoding=encoding,
+        hidden=hidden,  # type: ignore[arg-type]
     )
     model = ActorCritic(mc, n_models=n, seed=seed)
     gen = torch.Generator().manual_seed(seed + 100)
@@ -334,7 +339,11 @@ def test_json_not_an_object(saved: tuple[Path, ActorCritic, list[GridMap]]) -> N
 
 @pytest.mark.parametrize(
     ("key", "value", "match"),
-    [("format", "something-else", "format is"), ("format_version", 2, "format version 2"), ("format_version", "1", "format version")],
+    [
+        ("format", "something-else", "format is"),
+        ("format_version", 2, "format version 2"),
+        ("format_version", "1", "format version"),
+    ],
 )
 def test_wrong_format(saved: tuple[Path, ActorCritic, list[GridMap]], key: str, value: object, match: str) -> None:
     path = saved[0]
@@ -392,7 +401,9 @@ def test_unknown_top_level_key(saved: tuple[Path, ActorCritic, list[GridMap]]) -
         ("train_config", "n_envs", 0),
     ],
 )
-def test_bad_config_value(saved: tuple[Path, ActorCritic, list[GridMap]], section: str, key: str, value: object) -> None:
+def test_bad_config_value(
+    saved: tuple[Path, ActorCritic, list[GridMap]], section: str, key: str, value: object
+) -> None:
     path = saved[0]
     edit_json(path, lambda d: d[section].__setitem__(key, value))
     with raises_naming(path / META_FILE, section):
@@ -592,7 +603,7 @@ def test_killed_save_keeps_old_checkpoint(tmp_path: Path) -> None:
         f"""
         import os
         import safetensors.torch
-        from gradband.checkpoint import save_checkpoint, load_checkpoint
+        from gradband.agents.checkpoint import save_checkpoint, load_checkpoint
         ck = load_checkpoint({str(path)!r})
         with __import__("torch").no_grad():
             for p in ck.model.parameters():

@@ -1,4 +1,4 @@
-"""Tests of the ``gradband`` command line (gradband.cli)."""
+"""Tests of the ``gradband`` command line (gradband.cli.main)."""
 
 from __future__ import annotations
 
@@ -13,16 +13,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gradband import cli
-from gradband.cli import build_parser, main
-from gradband.maps import generate_random_map, load_map
 from cli_helpers import CapSys, assert_one_line_error, run
+from gradband.cli import main as cli
+from gradband.cli.main import build_parser, main
+from gradband.world.map_files import load_map
+from gradband.world.maps import generate_random_map
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 # ---------------------------------------------------------------------------------------------
-# Bad map files: every refusal of gradband.maps reaches the CLI as exit 2 and one line
+# Bad map files: every refusal of gradband.world.maps reaches the CLI as exit 2 and one line
 # ---------------------------------------------------------------------------------------------
 def _text(content: str, name: str = "bad.txt") -> Callable[[Path], Path]:
     def make(tmp: Path) -> Path:
@@ -133,7 +134,7 @@ def test_map_check_npy_payload_with_npz_suffix(tmp_path: Path, capsys: CapSys) -
 
 
 def test_map_check_bad_movingai_file(tmp_path: Path, capsys: CapSys) -> None:
-    pytest.importorskip("gradband.movingai", reason="gradband.movingai not written yet")
+    pytest.importorskip("gradband.world.movingai", reason="gradband.world.movingai not written yet")
     path = tmp_path / "bad.map"
     path.write_text("this is not a MovingAI map\n")
     code, _, err = run(capsys, "map", "check", str(path))
@@ -191,8 +192,23 @@ def test_generate_round_trips_through_check(tmp_path: Path, capsys: CapSys, suff
 def test_generate_rectangular_with_start_and_goal(tmp_path: Path, capsys: CapSys) -> None:
     out = tmp_path / "r.txt"
     code, stdout, _ = run(
-        capsys, "map", "generate", "--height", "5", "--width", "9", "--density", "0",
-        "--start", "2", "1", "--goal", "8", "0", "--out", str(out),
+        capsys,
+        "map",
+        "generate",
+        "--height",
+        "5",
+        "--width",
+        "9",
+        "--density",
+        "0",
+        "--start",
+        "2",
+        "1",
+        "--goal",
+        "8",
+        "0",
+        "--out",
+        str(out),
     )
     assert code == 0
     gm = load_map(out)
@@ -252,10 +268,7 @@ def test_map_show_prints_render_and_summary(tmp_path: Path, capsys: CapSys) -> N
     path.write_text("S.#\n...\n#.G\n")
     code, out, err = run(capsys, "map", "show", str(path))
     assert code == 0 and err == ""
-    assert out == (
-        "S.#\n...\n#.G\n"
-        f"{path}: 3 x 3, density 0.222, start (0, 0), destination (2, 2), shortest path 4\n"
-    )
+    assert out == (f"S.#\n...\n#.G\n{path}: 3 x 3, density 0.222, start (0, 0), destination (2, 2), shortest path 4\n")
 
 
 def test_map_show_png(tmp_path: Path, capsys: CapSys) -> None:

@@ -1,11 +1,11 @@
-"""Tests of gradband.criteria (paper Section 3.2, F_attack)."""
+"""Tests of gradband.attack.criteria (paper Section 3.2, F_attack)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from gradband.criteria import f_attack, f_attack_batch
+from gradband.attack.criteria import f_attack, f_attack_batch
 
 
 @pytest.mark.parametrize(("steps", "expected"), [(94, 16.00), (109, 19.75), (8, 0.00), (30, 0.0)])

@@ -1,4 +1,4 @@
-"""Tests of ``gradband defend`` (gradband.defend_cli)."""
+"""Tests of ``gradband defend`` (gradband.cli.defend)."""
 
 from __future__ import annotations
 
@@ -11,16 +11,17 @@ import numpy as np
 import pytest
 import torch
 
-from gradband.a2c import TrainConfig, train_agents
-from gradband.checkpoint import load_checkpoint, save_checkpoint
-from gradband.cli import build_parser, main
-from gradband.defend_cli import _rule_to_epsilon
-from gradband.env import EnvConfig
-from gradband.evaluate import rollout
-from gradband.maps import generate_random_map, parse_rows, save_map
-from gradband.models import ActorCritic
 from cli_helpers import CapSys, run
 from cli_helpers import assert_one_line_error as _assert_one_line_error
+from gradband.agents.a2c import TrainConfig, train_agents
+from gradband.agents.checkpoint import load_checkpoint, save_checkpoint
+from gradband.agents.evaluate import rollout
+from gradband.agents.models import ActorCritic
+from gradband.cli.defend import _rule_to_epsilon
+from gradband.cli.main import build_parser, main
+from gradband.world.env import EnvConfig
+from gradband.world.map_files import save_map
+from gradband.world.maps import generate_random_map, parse_rows
 
 BLIND = EnvConfig(observation="blind")
 # A small map with a few obstacles (so the gradient band, and so the baffles, are partial). The
@@ -68,8 +69,15 @@ def attacked(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         torch.set_num_threads(n)
     rows = read_csv(root / "att" / "examples.csv")
     assert sum(r["success"] == "true" for r in rows) >= 3  # V holds a train and a test part
-    return {"root": root, "agent": root / "agent", "two": root / "two", "foreign": root / "foreign",
-            "att": root / "att", "att0": root / "att0", "att1": root / "att1"}
+    return {
+        "root": root,
+        "agent": root / "agent",
+        "two": root / "two",
+        "foreign": root / "foreign",
+        "att": root / "att",
+        "att0": root / "att0",
+        "att1": root / "att1",
+    }
 
 
 def test_registered() -> None:
@@ -82,8 +90,20 @@ def test_defend_writes_everything_and_the_checkpoint_loads_back(
 ) -> None:
     out = tmp_path / method
     code, stdout, err = run(
-        capsys, "defend", "--method", method, "--agent", attacked["agent"], "--examples", attacked["att"],
-        "--out", out, "--max-updates", "400", "--gr-updates", "20",
+        capsys,
+        "defend",
+        "--method",
+        method,
+        "--agent",
+        attacked["agent"],
+        "--examples",
+        attacked["att"],
+        "--out",
+        out,
+        "--max-updates",
+        "400",
+        "--gr-updates",
+        "20",
     )
     assert code == 0, err
     assert "maps well trained" in err  # the progress bar
@@ -116,8 +136,22 @@ def test_defend_writes_everything_and_the_checkpoint_loads_back(
 def test_several_maps_in_one_job(capsys: CapSys, attacked: dict[str, Path], tmp_path: Path) -> None:
     out = tmp_path / "two"
     code, stdout, err = run(
-        capsys, "defend", "--method", "gb", "--agent", attacked["two"], "--examples", attacked["att1"],
-        "--examples", attacked["att0"], "--out", out, "--epsilon-factor", "1.5", "--no-second-round", "--quiet",
+        capsys,
+        "defend",
+        "--method",
+        "gb",
+        "--agent",
+        attacked["two"],
+        "--examples",
+        attacked["att1"],
+        "--examples",
+        attacked["att0"],
+        "--out",
+        out,
+        "--epsilon-factor",
+        "1.5",
+        "--no-second-round",
+        "--quiet",
     )
     assert code == 0, err
     assert err == ""  # --quiet
@@ -126,8 +160,20 @@ def test_several_maps_in_one_job(capsys: CapSys, attacked: dict[str, Path], tmp_
     doc = json.loads((out / "summary.json").read_text())
     assert doc["totals"]["defended"] == 2 and "second-round" not in stdout
     # the two attack outputs used different eps rules: without an explicit one, refused
-    code, _, err = run(capsys, "defend", "--method", "gb", "--agent", attacked["two"], "--examples", attacked["att1"],
-                       "--examples", attacked["att0"], "--out", tmp_path / "x")
+    code, _, err = run(
+        capsys,
+        "defend",
+        "--method",
+        "gb",
+        "--agent",
+        attacked["two"],
+        "--examples",
+        attacked["att1"],
+        "--examples",
+        attacked["att0"],
+        "--out",
+        tmp_path / "x",
+    )
     assert_one_line_error(code, err, "eps rules")
 
 
@@ -138,8 +184,18 @@ def test_bad_input(capsys: CapSys, attacked: dict[str, Path], tmp_path: Path) ->
     (tmp_path / "empty").mkdir()
     code, _, err = run(capsys, *base, "--examples", tmp_path / "empty")
     assert_one_line_error(code, err, "summary.json")
-    code, _, err = run(capsys, "defend", "--method", "gb", "--agent", attacked["foreign"], "--examples", attacked["att"],
-                       "--out", tmp_path / "o")
+    code, _, err = run(
+        capsys,
+        "defend",
+        "--method",
+        "gb",
+        "--agent",
+        attacked["foreign"],
+        "--examples",
+        attacked["att"],
+        "--out",
+        tmp_path / "o",
+    )
     assert_one_line_error(code, err, "no network trained on the attacked map")
     code, _, err = run(capsys, *base, "--examples", attacked["att"], "--test-fraction", "1.5")
     assert_one_line_error(code, err, "test_fraction")
@@ -149,15 +205,45 @@ def test_bad_input(capsys: CapSys, attacked: dict[str, Path], tmp_path: Path) ->
     assert_one_line_error(code, err, "same network")
     code, _, err = run(capsys, *base, "--examples", attacked["att"], "--max-updates", "0")
     assert_one_line_error(code, err, "--max-updates")
-    code, _, err = run(capsys, "defend", "--method", "gb", "--agent", tmp_path / "nope", "--examples", attacked["att"],
-                       "--out", tmp_path / "o")
+    code, _, err = run(
+        capsys,
+        "defend",
+        "--method",
+        "gb",
+        "--agent",
+        tmp_path / "nope",
+        "--examples",
+        attacked["att"],
+        "--out",
+        tmp_path / "o",
+    )
     assert_one_line_error(code, err, "nope")
-    code, _, err = run(capsys, "defend", "--method", "bogus", "--agent", attacked["agent"], "--examples", attacked["att"],
-                       "--out", tmp_path / "o")
+    code, _, err = run(
+        capsys,
+        "defend",
+        "--method",
+        "bogus",
+        "--agent",
+        attacked["agent"],
+        "--examples",
+        attacked["att"],
+        "--out",
+        tmp_path / "o",
+    )
     assert code == 2 and "invalid choice" in err
     (tmp_path / "afile").write_text("x")
-    code, _, err = run(capsys, "defend", "--method", "gb", "--agent", attacked["agent"], "--examples", attacked["att"],
-                       "--out", tmp_path / "afile")
+    code, _, err = run(
+        capsys,
+        "defend",
+        "--method",
+        "gb",
+        "--agent",
+        attacked["agent"],
+        "--examples",
+        attacked["att"],
+        "--out",
+        tmp_path / "afile",
+    )
     assert_one_line_error(code, err, "not a directory")
 
     # a damaged attack directory: a missing column, a tampered example map
@@ -178,7 +264,7 @@ def test_bad_input(capsys: CapSys, attacked: dict[str, Path], tmp_path: Path) ->
     text = (bad / row["file"]).read_text().splitlines()
     # one more obstacle that keeps the map solvable (so only the digest check can catch it)
     from gradband.errors import MapError
-    from gradband.maps import parse_rows
+    from gradband.world.maps import parse_rows
 
     def tampered(x: int, y: int) -> list[str]:
         return text[:y] + [text[y][:x] + "#" + text[y][x + 1 :]] + text[y + 1 :]
@@ -191,7 +277,7 @@ def test_bad_input(capsys: CapSys, attacked: dict[str, Path], tmp_path: Path) ->
 
     x, y = next(
         (x, y) for y, line in enumerate(text) for x, ch in enumerate(line) if ch == "." and solvable(tampered(x, y))
-    )  # fmt: skip
+    )
     text = tampered(x, y)
     (bad / row["file"]).write_text("\n".join(text) + "\n")
     code, _, err = run(capsys, *base, "--examples", bad)

@@ -8,11 +8,11 @@ from pathlib import Path
 
 import pytest
 
-import gradband.sweep_config
-from gradband.cli import main
-from gradband.report import headline_for
-from gradband.sweep import sweep_summary
-from gradband.sweep_config import AttackSettings, DefenceBudget, Execution, SweepConfig, TrainBudget
+import gradband.experiments.sweep_config
+from gradband.cli.main import main
+from gradband.experiments.sweep import sweep_summary
+from gradband.experiments.sweep_config import AttackSettings, DefenceBudget, Execution, SweepConfig, TrainBudget
+from gradband.report.markdown import headline_for
 
 CapSys = pytest.CaptureFixture[str]
 
@@ -42,7 +42,7 @@ def headline_block(stdout: str) -> str:
 
 
 def test_demo_runs_then_resumes(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: CapSys) -> None:
-    monkeypatch.setattr(gradband.sweep_config, "DEMO", TINY_DEMO)
+    monkeypatch.setattr(gradband.experiments.sweep_config, "DEMO", TINY_DEMO)
     out = tmp_path / "demo"
 
     assert main(["demo", "--out", str(out), "--quiet"]) == 0
@@ -75,7 +75,7 @@ def test_demo_runs_then_resumes(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
 
 def test_demo_refuses_other_run_directory(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: CapSys) -> None:
     """A directory that is not empty and not a run: one error line, exit 2, nothing written."""
-    monkeypatch.setattr(gradband.sweep_config, "DEMO", TINY_DEMO)
+    monkeypatch.setattr(gradband.experiments.sweep_config, "DEMO", TINY_DEMO)
     out = tmp_path / "busy"
     out.mkdir()
     (out / "notes.txt").write_text("mine\n")

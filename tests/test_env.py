@@ -1,4 +1,4 @@
-"""Tests of gradband.env: Gymnasium compliance, registration, determinism and the documented spec.
+"""Tests of gradband.world.env: Gymnasium compliance, registration, determinism and the documented spec.
 
 Small maps are written as ASCII rows (``.`` free, ``#`` obstacle, ``S`` start, ``G`` goal).
 Actions follow ``MOVES_4`` / ``MOVES_8``: 0 up, 1 right, 2 down, 3 left, then up-right,
@@ -18,9 +18,9 @@ from gymnasium.utils.env_checker import check_env
 from hypothesis import given, reject, settings
 from hypothesis import strategies as st
 
-from gradband.env import ENV_ID, EnvConfig, GridPathEnv, blocked_bits, potential, register_envs
 from gradband.errors import ConfigError, MapError
-from gradband.maps import GridMap, generate_random_map, moves_for, parse_rows
+from gradband.world.env import ENV_ID, EnvConfig, GridPathEnv, blocked_bits, potential, register_envs
+from gradband.world.maps import GridMap, generate_random_map, moves_for, parse_rows
 
 UP, RIGHT, DOWN, LEFT = 0, 1, 2, 3
 UP_RIGHT, DOWN_RIGHT, DOWN_LEFT, UP_LEFT = 4, 5, 6, 7
@@ -55,7 +55,7 @@ def test_check_env_no_warning(variant: tuple[str, str, int]) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         # Through gymnasium.make, so the env has a spec and check_env also tests render modes.
-        env = gymnasium.make("gradband.registration:gradband/GridPath-v0", config=config, size=8)
+        env = gymnasium.make("gradband.world.registration:gradband/GridPath-v0", config=config, size=8)
         check_env(env.unwrapped)
         env.close()
         # And built directly on a hand-made map.
@@ -63,7 +63,7 @@ def test_check_env_no_warning(variant: tuple[str, str, int]) -> None:
 
 
 def test_gymnasium_make_with_size() -> None:
-    env = gymnasium.make("gradband.registration:gradband/GridPath-v0", size=10)
+    env = gymnasium.make("gradband.world.registration:gradband/GridPath-v0", size=10)
     assert ENV_ID in gymnasium.registry
     inner = env.unwrapped
     assert isinstance(inner, GridPathEnv)
@@ -311,9 +311,7 @@ def test_reset_with_other_map() -> None:
 # ---------------------------------------------------------------------------------------------
 # Potential-based shaping telescopes to -Phi(start)
 # ---------------------------------------------------------------------------------------------
-def _walk_to_terminal(
-    gm: GridMap, cfg: EnvConfig, seed: int
-) -> tuple[list[float], list[float], bool]:
+def _walk_to_terminal(gm: GridMap, cfg: EnvConfig, seed: int) -> tuple[list[float], list[float], bool]:
     """Run a shaped and an unshaped env in lockstep with a noisy greedy policy until a terminal
     state; returns the shaped rewards, the unshaped rewards and whether the goal was reached."""
     shaped = GridPathEnv(gm, cfg)

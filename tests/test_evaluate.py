@@ -1,4 +1,4 @@
-"""Tests of gradband.evaluate: rollout and value_map with hand-built networks.
+"""Tests of gradband.agents.evaluate: rollout and value_map with hand-built networks.
 
 The networks are built by hand so that the policy and the critic are known exactly:
 
@@ -17,11 +17,11 @@ import numpy as np
 import pytest
 import torch
 
-from gradband.env import EnvConfig, GridPathEnv, blocked_bits, potential
+from gradband.agents.evaluate import rollout, value_map
+from gradband.agents.models import ActorCritic, ModelConfig
 from gradband.errors import ConfigError
-from gradband.evaluate import rollout, value_map
-from gradband.maps import GridMap, parse_rows
-from gradband.models import ActorCritic, ModelConfig
+from gradband.world.env import EnvConfig, GridPathEnv, blocked_bits, potential
+from gradband.world.maps import GridMap, parse_rows
 
 UP, RIGHT, DOWN, LEFT = 0, 1, 2, 3
 

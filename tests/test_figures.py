@@ -1,4 +1,4 @@
-"""Tests of gradband.figures: every plot draws on a Figure object (no pyplot, no global state)."""
+"""Tests of gradband.attack.figures: every plot draws on a Figure object (no pyplot, no global state)."""
 
 from __future__ import annotations
 
@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from matplotlib.figure import Figure
 
-from gradband.cdg import generate_examples, synthetic_value_map
-from gradband.figures import cdg_figure, plot_band, plot_value_contour, plot_value_surface
-from gradband.maps import parse_rows
+from gradband.attack.cdg import generate_examples, synthetic_value_map
+from gradband.attack.figures import cdg_figure, plot_band, plot_value_contour, plot_value_surface
+from gradband.world.maps import parse_rows
 
 ROWS = ["S......", "......#", "....#..", ".......", ".#.....", ".......", "#.....G"]
 
@@ -59,7 +59,9 @@ def test_band_plot_highlights_the_baffle(setup) -> None:  # type: ignore[no-unty
     cells = np.asarray(ax.images[0].get_array())
     x, y = example.cells[0]
     fx, fy = next(
-        (i, j) for j in range(gm.height) for i in range(gm.width)
+        (i, j)
+        for j in range(gm.height)
+        for i in range(gm.width)
         if not gm.obstacles[j, i] and (i, j) not in example.cells and (i, j) not in (gm.start, gm.goal)
     )
     assert not np.allclose(cells[y, x], cells[fy, fx])  # an added cell is coloured unlike a free one

@@ -1,4 +1,4 @@
-"""The fused kernels (:mod:`gradband.fused`) against the PyTorch reference: the rollout's forward
+"""The fused kernels (:mod:`gradband.agents.fused`) against the PyTorch reference: the rollout's forward
 pass, the loss's gradient, the row Adam step, and a whole trainer update."""
 
 from __future__ import annotations
@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 import torch
 
-from gradband import fused
-from gradband.a2c import BatchedTrainer, TrainConfig, actor_critic_loss
-from gradband.env import EnvConfig
+from gradband.agents import fused
+from gradband.agents.a2c import BatchedTrainer, TrainConfig, actor_critic_loss
+from gradband.agents.models import ActorCritic, ModelConfig
+from gradband.agents.row_adam import RowAdam
 from gradband.errors import ConfigError
-from gradband.maps import generate_maps, parse_rows
-from gradband.models import ActorCritic, ModelConfig
-from gradband.row_adam import RowAdam
-from gradband.vec_env import VecGridEnv
+from gradband.world.env import EnvConfig
+from gradband.world.maps import generate_maps, parse_rows
+from gradband.world.vec_env import VecGridEnv
 
 ROOM = parse_rows(["S....", ".##..", "...#.", "....G"])
 LANE = parse_rows(["S..#.", ".#...", ".#.#.", "...#G"])
@@ -105,10 +105,25 @@ def test_gradient_kernel_is_autograd(encoding: str, perceptive: bool) -> None:
     g_b1, g_w_t, g_b_head = np.zeros_like(b1), np.zeros_like(w_t), np.zeros_like(b_head)
     sums = np.zeros((3, 3))
     fused.actor_critic_grads(
-        emb, rows_t.reshape(-1, rows_t.shape[-1]).numpy(), index.numpy(), nets.numpy(), b1, w_t, b_head, actions.reshape(-1).numpy(),
-        returns.reshape(-1).numpy(), weight.numpy(), cfg.entropy_coef, cfg.value_coef, 1.5,
-        g_table, g_b1, g_w_t, g_b_head, sums,
-    )  # fmt: skip
+        emb,
+        rows_t.reshape(-1, rows_t.shape[-1]).numpy(),
+        index.numpy(),
+        nets.numpy(),
+        b1,
+        w_t,
+        b_head,
+        actions.reshape(-1).numpy(),
+        returns.reshape(-1).numpy(),
+        weight.numpy(),
+        cfg.entropy_coef,
+        cfg.value_coef,
+        1.5,
+        g_table,
+        g_b1,
+        g_w_t,
+        g_b_head,
+        sums,
+    )
     tol = {"rtol": 1e-4, "atol": 1e-5}
     assert table.grad is not None and model.w_head.grad is not None
     np.testing.assert_allclose(g_table, table.grad.numpy(), **tol)
@@ -172,12 +187,14 @@ def test_fused_kernels_apply_only_where_they_compute_the_same_thing() -> None:
 
 @pytest.mark.parametrize("greedy", [True, False])
 def test_fused_rollout_walks_like_the_torch_rollout(greedy: bool) -> None:
-    from gradband.evaluate import rollout
+    from gradband.agents.evaluate import rollout
 
     maps = generate_maps(8, 6, seed=2)
     tr = BatchedTrainer(maps, train_config=TrainConfig(n_envs=4, seed=0, max_updates=60))
     tr.train()  # partly trained: policies that are neither uniform nor all solved
-    runs = [rollout(tr.model, maps, greedy=greedy, seed=3, record_trajectories=True, kernels=k) for k in ("fused", "torch")]  # type: ignore[arg-type]
+    runs = [
+        rollout(tr.model, maps, greedy=greedy, seed=3, record_trajectories=True, kernels=k) for k in ("fused", "torch")
+    ]  # type: ignore[arg-type]
     assert runs[0].trajectories is not None and runs[1].trajectories is not None
     assert np.array_equal(runs[0].trajectories, runs[1].trajectories)
     assert np.array_equal(runs[0].total_time, runs[1].total_time)
@@ -194,14 +211,15 @@ def test_warm_up_compiles_the_signatures_the_trainer_uses() -> None:
 
     code = (
         "import torch; torch.set_num_threads(1)\n"
-        "from gradband import fused\n"
+        "from gradband.agents import fused\n"
+        "from gradband.world import env_kernels\n"
         "fused.warm_up()\n"
-        "from gradband.a2c import train_agents, TrainConfig\n"
-        "from gradband.maps import generate_maps\n"
+        "from gradband.agents.a2c import train_agents, TrainConfig\n"
+        "from gradband.world.maps import generate_maps\n"
         "train_agents(generate_maps(8, 2, seed=0), train_config=TrainConfig(max_updates=20, eval_every=5))\n"
         "kernels = (fused.lookup_rows, fused.heads, fused.sample_actions, fused.n_step_returns,\n"
         "           fused.actor_critic_grads, fused.compact_rows, fused.clip_per_network, fused.row_adam,\n"
-        "           fused.env_step, fused.write_observations)\n"
+        "           env_kernels.env_step, env_kernels.write_observations)\n"
         "print([len(k.signatures) for k in kernels])\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
@@ -219,13 +237,21 @@ def test_sample_actions_is_argmax_of_logits_plus_noise() -> None:
     tie = np.zeros((2, 4), dtype=np.float32)
     w_t = np.zeros((1, 5, 1), dtype=np.float32)  # all logits 0: ties everywhere -> the first action, as torch.argmax
     acts = np.full(2, -1, dtype=np.int64)
-    fused.sample_actions(np.zeros((1, 1), np.float32), np.zeros((2, 1), np.int64), np.zeros(2, np.int64),
-                         np.zeros((1, 1), np.float32), w_t, np.zeros((1, 5), np.float32), tie, acts)  # fmt: skip
+    fused.sample_actions(
+        np.zeros((1, 1), np.float32),
+        np.zeros((2, 1), np.int64),
+        np.zeros(2, np.int64),
+        np.zeros((1, 1), np.float32),
+        w_t,
+        np.zeros((1, 5), np.float32),
+        tie,
+        acts,
+    )
     assert acts.tolist() == [0, 0]
 
 
 def test_n_step_returns_kernel_is_the_torch_function() -> None:
-    from gradband.a2c import n_step_returns
+    from gradband.agents.a2c import n_step_returns
 
     rng = np.random.default_rng(4)
     t_len, b = 6, 50
@@ -251,7 +277,7 @@ def test_compact_rows_kernel_lists_each_row_once_and_maps_every_entry() -> None:
 
 
 def test_clip_kernel_is_the_torch_clip() -> None:
-    from gradband.a2c import clip_grad_norm_per_model
+    from gradband.agents.a2c import clip_grad_norm_per_model
 
     model = trained_like("xy+cell", True)
     obs, rows = observed(model)
@@ -282,10 +308,10 @@ def test_numba_is_imported_only_where_a_kernel_runs() -> None:
 
     code = (
         "import sys\n"
-        "import gradband.a3c, gradband.a2c, gradband.evaluate, gradband.vec_env, gradband.row_adam, gradband.cli\n"
+        "import gradband.agents.a3c, gradband.agents.a2c, gradband.agents.evaluate, gradband.world.vec_env, gradband.agents.row_adam, gradband.cli.main\n"
         "print('numba' in sys.modules)\n"
-        "from gradband.vec_env import VecGridEnv\n"
-        "from gradband.maps import generate_maps\n"
+        "from gradband.world.vec_env import VecGridEnv\n"
+        "from gradband.world.maps import generate_maps\n"
         "VecGridEnv(generate_maps(5, 1, seed=0)).observe()\n"
         "print('numba' in sys.modules)\n"
     )

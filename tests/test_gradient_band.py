@@ -1,4 +1,4 @@
-"""Tests of gradband.gradient_band (paper Section 4.1.2: distances, cases 1 and 2)."""
+"""Tests of gradband.attack.gradient_band (paper Section 4.1.2: distances, cases 1 and 2)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gradband.gradient_band import (
+from gradband.attack.gradient_band import (
     GradientBand,
     gradient_band,
     missing_bound,
@@ -17,8 +17,8 @@ from gradband.gradient_band import (
     perpendicular_feet,
     point_curve_distance,
 )
-from gradband.gradient_function import Frame, gradient_function
-from gradband.maps import GridMap, parse_rows
+from gradband.attack.gradient_function import Frame, gradient_function
+from gradband.world.maps import GridMap, parse_rows
 
 
 def plane_band(rows: list[str]) -> GradientBand:
@@ -219,8 +219,18 @@ def test_contains_and_mask_agree() -> None:
 
 def _band(coeffs: list[float], upper: float, lower: float, frame: Frame | None = None) -> GradientBand:
     return GradientBand(
-        np.asarray(coeffs, dtype=float), frame or Frame.xy(), upper, lower, "both_sides",
-        "obstacle", "obstacle", None, None, float("nan"), float("nan"), (0.0, 9.0),
+        np.asarray(coeffs, dtype=float),
+        frame or Frame.xy(),
+        upper,
+        lower,
+        "both_sides",
+        "obstacle",
+        "obstacle",
+        None,
+        None,
+        float("nan"),
+        float("nan"),
+        (0.0, 9.0),
     )
 
 
@@ -256,7 +266,7 @@ def test_band_is_deterministic_on_a_random_map() -> None:
 
 
 def test_max_abs_slope() -> None:
-    from gradband.gradient_band import max_abs_slope
+    from gradband.attack.gradient_band import max_abs_slope
 
     assert max_abs_slope([1.0, 2.0], (-5.0, 5.0)) == pytest.approx(2.0)
     assert max_abs_slope([0.0, 0.0, 1.0], (-1.0, 3.0)) == pytest.approx(6.0)

@@ -1,12 +1,11 @@
-"""Tests of gradband.gradient_function (paper Section 4.1.1: preprocessing, descent, fit)."""
+"""Tests of gradband.attack.gradient_function (paper Section 4.1.1: preprocessing, descent, fit)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from gradband.errors import ConfigError
-from gradband.gradient_function import (
+from gradband.attack.gradient_function import (
     CDGConfig,
     Frame,
     ValueSurface,
@@ -18,6 +17,7 @@ from gradband.gradient_function import (
     preprocess,
     steepest_descent,
 )
+from gradband.errors import ConfigError
 
 
 def grid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
@@ -300,7 +300,7 @@ def test_config_validation(kwargs: dict[str, object]) -> None:
 def test_pchip_slopes_match_scipy() -> None:
     from scipy.interpolate import PchipInterpolator
 
-    from gradband.gradient_function import _pchip_slopes
+    from gradband.attack.gradient_function import _pchip_slopes
 
     rng = np.random.default_rng(0)
     for shape in [(2, 5), (3, 7), (9, 4)]:

@@ -1,4 +1,4 @@
-"""Tests of gradband.maps: generation, GridMap validation, file formats, BFS distances.
+"""Tests of gradband.world.maps: generation, GridMap validation, file formats, BFS distances.
 
 Small maps are written as ASCII rows (``.`` free, ``#`` obstacle, ``S`` start, ``G`` goal).
 """
@@ -16,7 +16,8 @@ from hypothesis import HealthCheck, given, reject, settings
 from hypothesis import strategies as st
 
 from gradband.errors import MapError
-from gradband.maps import (
+from gradband.world.map_files import load_map, save_map
+from gradband.world.maps import (
     MAX_SIZE,
     MOVES_4,
     MOVES_8,
@@ -24,16 +25,12 @@ from gradband.maps import (
     bfs_distance,
     generate_maps,
     generate_random_map,
-    load_map,
     moves_for,
     parse_rows,
-    save_map,
 )
 
 #: Hypothesis settings shared by the property tests (moderate counts: the suite must stay fast).
-PROPS = settings(
-    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
-)
+PROPS = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 SMALL = ["S.#", "...", "#.G"]
 
@@ -409,8 +406,10 @@ G2 = np.array([2, 2])
         ({"grid": GOOD_OBS}, ("missing array(s) obstacles, start, goal",)),
         ({"obstacles": GOOD_OBS, "start": np.array([2, 0]), "goal": G2}, ("start (2, 0) is on an obstacle",)),
         ({"obstacles": GOOD_OBS, "start": S0, "goal": np.array([3, 2])}, ("goal (3, 2) outside",)),
-        ({"obstacles": GOOD_OBS | np.eye(3, k=1, dtype=bool) | np.eye(3, k=-1, dtype=bool),
-          "start": S0, "goal": G2}, ("unreachable",)),
+        (
+            {"obstacles": GOOD_OBS | np.eye(3, k=1, dtype=bool) | np.eye(3, k=-1, dtype=bool), "start": S0, "goal": G2},
+            ("unreachable",),
+        ),
     ],
 )
 def test_bad_npz_file(tmp_path: Path, arrays: dict[str, np.ndarray], fragments: tuple[str, ...]) -> None:

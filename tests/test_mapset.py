@@ -13,28 +13,18 @@ import csv
 import dataclasses
 import math
 import sqlite3
-import tomllib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+import tomllib
 
-from gradband.cli import main
+from gradband.cli.main import main
 from gradband.errors import ConfigError, MapError
-from gradband.maps import GridMap, bfs_distance, load_map, parse_rows, save_map
-from gradband.movingai import (
-    choose_endpoints,
-    endpoint_pairs,
-    largest_component,
-    map_kind,
-    map_pair,
-    to_movingai_text,
-)
-from gradband.pipeline import job_maps
-from gradband.report import per_kind_table, structure_findings, write_report
-from gradband.sweep import run_sweep, sweep_summary
-from gradband.sweep_config import (
+from gradband.experiments.pipeline import job_maps
+from gradband.experiments.sweep import run_sweep, sweep_summary
+from gradband.experiments.sweep_config import (
     AttackSettings,
     DefenceBudget,
     Execution,
@@ -45,6 +35,17 @@ from gradband.sweep_config import (
     map_uid,
     resolve_map_files,
     to_toml,
+)
+from gradband.report.markdown import per_kind_table, structure_findings, write_report
+from gradband.world.map_files import load_map, save_map
+from gradband.world.maps import GridMap, bfs_distance, parse_rows
+from gradband.world.movingai import (
+    choose_endpoints,
+    endpoint_pairs,
+    largest_component,
+    map_kind,
+    map_pair,
+    to_movingai_text,
 )
 
 MOVINGAI = Path(__file__).resolve().parents[1].parent / "shared" / "maps" / "movingai"
@@ -152,7 +153,10 @@ def test_sweep_runs_every_map_of_the_set(swept: tuple[Path, Path, SweepConfig]) 
     for table in ("agents", "attacks", "defences"):
         uids = {r["map_uid"] for r in query(run, f"SELECT map_uid FROM {table}")}
         assert uids == {m["map_uid"] for m in maps}, table
-    cdg = query(run, "SELECT a.n_examples, m.height, m.width FROM attacks a JOIN maps m USING(job_id, map_uid) WHERE a.source='cdg'")
+    cdg = query(
+        run,
+        "SELECT a.n_examples, m.height, m.width FROM attacks a JOIN maps m USING(job_id, map_uid) WHERE a.source='cdg'",
+    )
     assert all(r["n_examples"] == (r["height"] - 1) + (r["width"] - 1) for r in cdg)
 
 
@@ -179,14 +183,20 @@ def test_report_groups_a_map_set_run_per_map_and_per_kind(swept: tuple[Path, Pat
 
 
 def test_a_random_map_run_has_no_per_map_section(tmp_path: Path) -> None:
-    from gradband.report import _connect, is_map_set_run, map_set_markdown, per_map_table
-    from gradband.store import ResultStore
-    from gradband.sweep_config import JobSpec
+    from gradband.experiments.store import ResultStore
+    from gradband.experiments.sweep_config import JobSpec
+    from gradband.report.markdown import _connect, is_map_set_run, map_set_markdown, per_map_table
 
     spec = JobSpec("n8-blind-d0.1-s0-c000", 8, "blind", 0.1, 0, 0, (0,))
     with ResultStore(tmp_path / "results.sqlite") as store:
-        store.write_job(spec, 1.0, {"maps": [{"map_uid": "m", "size": 8, "height": 8, "width": 8}],
-                                    "agents": [{"map_uid": "m", "preset": "blind", "well_trained": 1}]})  # fmt: skip
+        store.write_job(
+            spec,
+            1.0,
+            {
+                "maps": [{"map_uid": "m", "size": 8, "height": 8, "width": 8}],
+                "agents": [{"map_uid": "m", "preset": "blind", "well_trained": 1}],
+            },
+        )
     con = _connect(tmp_path)
     try:
         assert not is_map_set_run(con) and per_map_table(con) == []
@@ -199,20 +209,37 @@ def test_a_random_map_run_has_no_per_map_section(tmp_path: Path) -> None:
 # The structured-vs-random sentence comes from the numbers
 # ---------------------------------------------------------------------------------------------
 def _row(kind: str, cdg: float | None, rnd: float | None, well: int = 1, preset: str = "blind") -> dict[str, Any]:
-    return {"kind": kind, "preset": preset, "well_trained": well, "cdg_precision": cdg, "random_precision": rnd,
-            "gb_immune": None}  # fmt: skip
+    return {
+        "kind": kind,
+        "preset": preset,
+        "well_trained": well,
+        "cdg_precision": cdg,
+        "random_precision": rnd,
+        "gb_immune": None,
+    }
 
 
 def test_structure_finding_is_computed_from_the_data() -> None:
-    rows = [_row("maze", 0.9, 0.5), _row("room", 0.7, 0.5), _row("random", 0.6, 0.5), _row("random", 0.4, 0.3),
-            _row("maze", 0.0, 1.0, well=0)]  # fmt: skip  # not well trained: left out
+    rows = [
+        _row("maze", 0.9, 0.5),
+        _row("room", 0.7, 0.5),
+        _row("random", 0.6, 0.5),
+        _row("random", 0.4, 0.3),
+        _row("maze", 0.0, 1.0, well=0),
+    ]  # not well trained: left out
     (sentence,) = structure_findings(rows)
-    assert sentence.startswith("blind: on structured maps (maze, room; 2 map entries) CDG beats random baffles by +30.0 points")
+    assert sentence.startswith(
+        "blind: on structured maps (maze, room; 2 map entries) CDG beats random baffles by +30.0 points"
+    )
     assert "CDG ahead on 2 of 2" in sentence
     assert "on random maps (2 map entries) CDG beats random baffles by +10.0 points" in sentence
     assert "larger on structured maps (+20.0 points)" in sentence
-    swapped = [_row("random" if r["kind"] != "random" else "maze", r["cdg_precision"], r["random_precision"], r["well_trained"])
-               for r in rows]  # fmt: skip
+    swapped = [
+        _row(
+            "random" if r["kind"] != "random" else "maze", r["cdg_precision"], r["random_precision"], r["well_trained"]
+        )
+        for r in rows
+    ]
     (sentence,) = structure_findings(swapped)
     assert "smaller on structured maps (-20.0 points)" in sentence
     worse = [_row("maze", 0.2, 0.6), _row("random", 0.5, 0.5)]
@@ -236,10 +263,13 @@ def test_expand_jobs_groups_files_by_shape_and_pairs(tmp_path: Path) -> None:
     assert [Path(f).name for f in files] == ["maze-6-6-1.map", "random-6-6-10.txt", "room-5-8.json"]  # no README/.scen
     jobs = expand_jobs(tiny_config(map_dir, maps_per_job=3, presets=("perceptive", "blind"), seeds=(0, 1)))
     assert [j.job_id for j in jobs[:6]] == [
-        "files-h5w8-perceptive-s0-c000", "files-h5w8-blind-s0-c000",
-        "files-h6w6-perceptive-s0-c000", "files-h6w6-blind-s0-c000",
-        "files-h6w6-perceptive-s0-c001", "files-h6w6-blind-s0-c001",
-    ]  # fmt: skip
+        "files-h5w8-perceptive-s0-c000",
+        "files-h5w8-blind-s0-c000",
+        "files-h6w6-perceptive-s0-c000",
+        "files-h6w6-blind-s0-c000",
+        "files-h6w6-perceptive-s0-c001",
+        "files-h6w6-blind-s0-c001",
+    ]
     assert len(jobs) == 12 and jobs[6].job_id == "files-h5w8-perceptive-s1-c000"
     for job in jobs:
         shapes = {FILES[Path(f).name][1] for f in job.map_files}
@@ -248,7 +278,11 @@ def test_expand_jobs_groups_files_by_shape_and_pairs(tmp_path: Path) -> None:
     h6 = [j for j in jobs if j.job_id.startswith("files-h6w6-perceptive-s0")]
     entries = [(Path(f).name, k) for j in h6 for f, k in zip(j.map_files, j.pairs)]
     assert entries == [("maze-6-6-1.map", 0), ("maze-6-6-1.map", 1), ("random-6-6-10.txt", 0), ("random-6-6-10.txt", 1)]
-    assert [map_uid(h6[0], i) for i in range(3)] == ["file-maze-6-6-1-m0000", "file-maze-6-6-1-m0000-p1", "file-random-6-6-10-m0001"]
+    assert [map_uid(h6[0], i) for i in range(3)] == [
+        "file-maze-6-6-1-m0000",
+        "file-maze-6-6-1-m0000-p1",
+        "file-random-6-6-10-m0001",
+    ]
     # Both presets' jobs name the same entries; one pair per file by default.
     assert [j.pairs for j in expand_jobs(tiny_config(map_dir, pairs_per_map=1))] == [(0,), (0, 0)]
 
@@ -295,11 +329,16 @@ def test_endpoint_pairs_refuse_a_component_too_small() -> None:
 @pytest.mark.parametrize(
     ("name", "kind"),
     [
-        ("random-32-32-10.map", "random"), ("maze-32-32-2.map", "maze"), ("room-32-32-4.map", "room"),
-        ("empty-32-32.map", "empty"), ("den312d.map", "other"), ("/x/Maze-big.txt", "maze"),
-        ("mazes.json", "other"), ("random.npz", "random"),
+        ("random-32-32-10.map", "random"),
+        ("maze-32-32-2.map", "maze"),
+        ("room-32-32-4.map", "room"),
+        ("empty-32-32.map", "empty"),
+        ("den312d.map", "other"),
+        ("/x/Maze-big.txt", "maze"),
+        ("mazes.json", "other"),
+        ("random.npz", "random"),
     ],
-)  # fmt: skip
+)
 def test_map_kind_is_the_name_prefix(name: str, kind: str) -> None:
     assert map_kind(name) == kind
 
@@ -371,7 +410,9 @@ def test_cli_maps_option_runs_a_map_set(tmp_path: Path, capsys: pytest.CaptureFi
 def test_the_shipped_maps_make_one_job_per_shape_and_preset() -> None:
     jobs = expand_jobs(SweepConfig(map_files=(str(MOVINGAI),)))
     assert [j.job_id for j in jobs] == [
-        f"files-{shape}-{preset}-s0-c000" for shape in ("h32w32", "h64w64", "h81w65") for preset in ("perceptive", "blind")
+        f"files-{shape}-{preset}-s0-c000"
+        for shape in ("h32w32", "h64w64", "h81w65")
+        for preset in ("perceptive", "blind")
     ]
     assert [len(j.map_files) for j in jobs] == [6, 6, 2, 2, 1, 1]
     assert Path(jobs[-1].map_files[0]).name == "den312d.map"

@@ -1,4 +1,4 @@
-"""Tests of gradband.movingai: the MovingAI ``.map`` / ``.scen`` formats and the start /
+"""Tests of gradband.world.movingai: the MovingAI ``.map`` / ``.scen`` formats and the start /
 destination rules.
 
 The shipped benchmark maps live in ``shared/maps/movingai`` beside the repository (``/work/shared``
@@ -14,10 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gradband.cli import main
+from gradband.cli.main import main
 from gradband.errors import MapError
-from gradband.maps import MAX_SIZE, GridMap, generate_random_map, load_map, save_map
-from gradband.movingai import (
+from gradband.world.map_files import load_map, save_map
+from gradband.world.maps import MAX_SIZE, GridMap, generate_random_map
+from gradband.world.movingai import (
     choose_endpoints,
     largest_component,
     load_movingai,
@@ -150,8 +151,14 @@ BAD: dict[str, tuple[str | bytes, str]] = {
     "row too long": (movingai(["...", "...."], width=3), "m.map:6: row has 4 characters"),
     "unknown character": (movingai(["...", ".x."]), "m.map:6: unknown character 'x' at column 2"),
     "hash is not movingai": (movingai(["S..", "..#"]), "m.map:6: unknown character '#' at column 3"),
-    "height above limit": (f"type octile\nheight {MAX_SIZE + 1}\nwidth 2\nmap\n", f"m.map:2: height {MAX_SIZE + 1} is above the limit {MAX_SIZE}"),
-    "width above limit": (f"type octile\nheight 2\nwidth {MAX_SIZE + 1}\nmap\n", f"m.map:3: width {MAX_SIZE + 1} is above the limit"),
+    "height above limit": (
+        f"type octile\nheight {MAX_SIZE + 1}\nwidth 2\nmap\n",
+        f"m.map:2: height {MAX_SIZE + 1} is above the limit {MAX_SIZE}",
+    ),
+    "width above limit": (
+        f"type octile\nheight 2\nwidth {MAX_SIZE + 1}\nmap\n",
+        f"m.map:3: width {MAX_SIZE + 1} is above the limit",
+    ),
     "all blocked": (movingai(["@@", "TW"]), "no two connected free cells"),
     "single free cell": (movingai(["@.", "O@"]), "no two connected free cells"),
     "not utf-8": (b"type octile\nheight 1\nwidth 2\nmap\n.\xff\n", "not a UTF-8"),
@@ -263,11 +270,7 @@ def test_given_endpoints(tmp_path: Path) -> None:
 # ---------------------------------------------------------------------------------------------
 # .scen
 # ---------------------------------------------------------------------------------------------
-SCEN = (
-    "version 1\n"
-    "0\tm.map\t7\t3\t3\t0\t6\t0\t7\n"
-    "1\tm.map\t7\t3\t0\t0\t1\t1\t1.41421356\n"
-)
+SCEN = "version 1\n0\tm.map\t7\t3\t3\t0\t6\t0\t7\n1\tm.map\t7\t3\t0\t0\t1\t1\t1.41421356\n"
 
 
 def test_scen_parsing(tmp_path: Path) -> None:

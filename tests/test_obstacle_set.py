@@ -1,22 +1,32 @@
-"""Tests of gradband.obstacle_set and gradband.cdg (paper Algorithm 1 step 3, the whole CDG)."""
+"""Tests of gradband.attack.obstacle_set and gradband.attack.cdg (paper Algorithm 1 step 3, the whole CDG)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from gradband.cdg import CDGConfig, generate_examples, synthetic_value_map
-from gradband.gradient_band import GradientBand
-from gradband.gradient_function import Frame
-from gradband.maps import GridMap, bfs_distance, generate_random_map, parse_rows
-from gradband.obstacle_set import baffle_mask, obstacle_function_set, reachable_batch
+from gradband.attack.cdg import CDGConfig, generate_examples, synthetic_value_map
+from gradband.attack.gradient_band import GradientBand
+from gradband.attack.gradient_function import Frame
+from gradband.attack.obstacle_set import baffle_mask, obstacle_function_set, reachable_batch
+from gradband.world.maps import GridMap, bfs_distance, generate_random_map, parse_rows
 
 
 def diagonal_band(upper: float, lower: float, size: int) -> GradientBand:
     """A hand-made band ``lower <= y - x <= upper`` around ``y = x``."""
     return GradientBand(
-        np.array([0.0, 1.0]), Frame.xy(), upper, lower, "both_sides",
-        "obstacle", "obstacle", None, None, float("nan"), float("nan"), (0.0, size - 1.0),
+        np.array([0.0, 1.0]),
+        Frame.xy(),
+        upper,
+        lower,
+        "both_sides",
+        "obstacle",
+        "obstacle",
+        None,
+        None,
+        float("nan"),
+        float("nan"),
+        (0.0, size - 1.0),
     )
 
 

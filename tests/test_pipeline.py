@@ -1,4 +1,4 @@
-"""Tests of gradband.pipeline: one sweep job end to end (clean agents, CDG, validation,
+"""Tests of gradband.experiments.pipeline: one sweep job end to end (clean agents, CDG, validation,
 baselines, defences) on tiny random maps with small budgets, and the rows it returns for the
 result store."""
 
@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from gradband.pipeline import (
+from gradband.experiments.pipeline import (
     PipelineSettings,
     Rows,
     band_obstacle_share,
@@ -21,8 +21,8 @@ from gradband.pipeline import (
     run_job,
     run_pipeline,
 )
-from gradband.store import RESULT_TABLES, SCHEMA, ResultStore
-from gradband.sweep_config import (
+from gradband.experiments.store import RESULT_TABLES, SCHEMA, ResultStore
+from gradband.experiments.sweep_config import (
     AttackSettings,
     DefenceBudget,
     JobSpec,
@@ -66,7 +66,9 @@ def without_defences() -> Rows:
 
 
 def spec_for(job_id: str, n_maps: int) -> JobSpec:
-    return JobSpec(job_id=job_id, size=6, preset="blind", density=0.1, seed=0, chunk=0, map_indices=tuple(range(n_maps)))
+    return JobSpec(
+        job_id=job_id, size=6, preset="blind", density=0.1, seed=0, chunk=0, map_indices=tuple(range(n_maps))
+    )
 
 
 def check_schema(rows: Rows) -> None:
@@ -205,7 +207,9 @@ def test_no_baselines() -> None:
 def test_unknown_baseline_raises() -> None:
     maps = job_maps(6, 0.1, 0, [0])
     with pytest.raises(ValueError, match="unknown baseline"):
-        run_pipeline("job-d", maps, uids_for(1), "blind", 0, PipelineSettings(baselines=("nope",), defences=(), **SMALL))
+        run_pipeline(
+            "job-d", maps, uids_for(1), "blind", 0, PipelineSettings(baselines=("nope",), defences=(), **SMALL)
+        )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -290,11 +294,11 @@ def test_exhaustive_sample_takes_all_when_few() -> None:
 def test_band_obstacle_share_in_unit_interval() -> None:
     import torch  # noqa: F401  (value_map needs it)
 
-    from gradband.a2c import TrainConfig, train_agents
-    from gradband.cdg import generate_examples
-    from gradband.env import EnvConfig
-    from gradband.evaluate import value_map
-    from gradband.gradient_function import CDGConfig
+    from gradband.agents.a2c import TrainConfig, train_agents
+    from gradband.agents.evaluate import value_map
+    from gradband.attack.cdg import generate_examples
+    from gradband.attack.gradient_function import CDGConfig
+    from gradband.world.env import EnvConfig
 
     maps = job_maps(6, 0.2, 3, [0, 1, 2])
     env = EnvConfig(observation="blind")

@@ -11,14 +11,14 @@ import numpy as np
 import pytest
 import torch
 
-from gradband.a2c import TrainConfig, train_agents
-from gradband.cdg import generate_examples, synthetic_value_map
-from gradband.env import EnvConfig, GridPathEnv
+from gradband.agents.a2c import TrainConfig, train_agents
+from gradband.agents.evaluate import value_map
+from gradband.attack.cdg import generate_examples, synthetic_value_map
 from gradband.errors import ConfigError
-from gradband.evaluate import value_map
-from gradband.maps import GridMap, moves_for, parse_rows
-from gradband.pipeline import PipelineSettings, run_pipeline
-from gradband.vec_env import VecGridEnv
+from gradband.experiments.pipeline import PipelineSettings, run_pipeline
+from gradband.world.env import EnvConfig, GridPathEnv
+from gradband.world.maps import GridMap, moves_for, parse_rows
+from gradband.world.vec_env import VecGridEnv
 
 torch.set_num_threads(1)
 

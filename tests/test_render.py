@@ -1,4 +1,4 @@
-"""Tests of gradband.render: matplotlib drawings (Agg, no pyplot) and the ASCII rendering."""
+"""Tests of gradband.world.render: matplotlib drawings (Agg, no pyplot) and the ASCII rendering."""
 
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
 from gradband.errors import MapError
-from gradband.maps import GridMap, generate_random_map, parse_rows
-from gradband.render import (
+from gradband.world.maps import GridMap, generate_random_map, parse_rows
+from gradband.world.render import (
     ADDED_COLOR,
     FREE_COLOR,
     OBSTACLE_COLOR,
@@ -83,9 +83,7 @@ def test_ascii_precedence(small: GridMap) -> None:
         ([(0, 1, 2)], None, "shape"),
     ],
 )
-def test_bad_overlays_raise_maperror(
-    small: GridMap, trajectory: object, added: object, match: str
-) -> None:
+def test_bad_overlays_raise_maperror(small: GridMap, trajectory: object, added: object, match: str) -> None:
     with pytest.raises(MapError, match=match):
         ascii_render(small, trajectory, added)  # type: ignore[arg-type]
     _, ax = _new_ax()

@@ -1,4 +1,4 @@
-"""Tests of gradband.report and ``gradband report``: a real (tiny) sweep with the real job
+"""Tests of gradband.report.markdown and ``gradband report``: a real (tiny) sweep with the real job
 function, end to end, then the report written from its database."""
 
 from __future__ import annotations
@@ -9,11 +9,10 @@ from pathlib import Path
 
 import pytest
 
-from gradband.cli import main
+from gradband.cli.main import main
 from gradband.errors import GradbandError
-from gradband.report import PAPER_DEFENCES, PAPER_PRECISION, headline_for, write_report
-from gradband.sweep import run_sweep, sweep_summary
-from gradband.sweep_config import (
+from gradband.experiments.sweep import run_sweep, sweep_summary
+from gradband.experiments.sweep_config import (
     AttackSettings,
     DefenceBudget,
     Execution,
@@ -21,6 +20,7 @@ from gradband.sweep_config import (
     TrainBudget,
     expand_jobs,
 )
+from gradband.report.markdown import PAPER_DEFENCES, PAPER_PRECISION, headline_for, write_report
 
 CapSys = pytest.CaptureFixture[str]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -73,9 +73,14 @@ def test_report_markdown(run_dir: Path, report_path: Path) -> None:
     paper_gen, paper_imm = PAPER_PRECISION[10]
     row10 = next(line for line in text.splitlines() if line.startswith("| 10 | blind | 0.1 |"))
     assert f"{paper_gen:.2f}" in row10 and f"{paper_imm:.2f}" in row10
-    for section in ("## Clean training quality", "## CDG against random and exhaustive baffles",
-                    "## Defences (immune precision) beside the paper", "## Time per map",
-                    "## The paper's failure findings, quantified", "## Figures"):  # fmt: skip
+    for section in (
+        "## Clean training quality",
+        "## CDG against random and exhaustive baffles",
+        "## Defences (immune precision) beside the paper",
+        "## Time per map",
+        "## The paper's failure findings, quantified",
+        "## Figures",
+    ):
         assert section in text, section
     assert f"{PAPER_DEFENCES['gb']:.2f}" in text
     # the time table lists sizes in numeric order (6 before 10), with the paper's times for N=10

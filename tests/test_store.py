@@ -1,4 +1,4 @@
-"""Tests of the sweep's result store (gradband.store)."""
+"""Tests of the sweep's result store (gradband.experiments.store)."""
 
 from __future__ import annotations
 
@@ -17,10 +17,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from gradband import store as store_mod
 from gradband.errors import GradbandError
-from gradband.store import RESULT_TABLES, SCHEMA, ResultStore
-from gradband.sweep_config import JobSpec
+from gradband.experiments import store as store_mod
+from gradband.experiments.store import RESULT_TABLES, SCHEMA, ResultStore
+from gradband.experiments.sweep_config import JobSpec
 
 SPEC = JobSpec("n10-perceptive-d0.1-s0-c000", 10, "perceptive", 0.1, 0, 0, (0, 1))
 OTHER = JobSpec("n10-blind-d0.1-s0-c000", 10, "blind", 0.1, 0, 0, (0, 1))
@@ -29,19 +29,53 @@ OTHER = JobSpec("n10-blind-d0.1-s0-c000", 10, "blind", 0.1, 0, 0, (0, 1))
 def rows_for(spec: JobSpec) -> dict[str, list[dict[str, Any]]]:
     return {
         "maps": [
-            {"map_uid": f"m{i}", "size": 10, "height": 10, "width": 10, "density": 0.1, "seed": 0,
-             "map_index": i, "digest": f"d{i}", "shortest": 18, "obstacle_share": 0.1, "name": f"m{i}"}
+            {
+                "map_uid": f"m{i}",
+                "size": 10,
+                "height": 10,
+                "width": 10,
+                "density": 0.1,
+                "seed": 0,
+                "map_index": i,
+                "digest": f"d{i}",
+                "shortest": 18,
+                "obstacle_share": 0.1,
+                "name": f"m{i}",
+            }
             for i in spec.map_indices
         ],
         "agents": [
-            {"map_uid": f"m{i}", "preset": spec.preset, "well_trained": True, "path_length": 18,
-             "shortest": 18, "path_ratio": 1.0, "updates": 10, "train_seconds": 1.5}
+            {
+                "map_uid": f"m{i}",
+                "preset": spec.preset,
+                "well_trained": True,
+                "path_length": 18,
+                "shortest": 18,
+                "path_ratio": 1.0,
+                "updates": 10,
+                "train_seconds": 1.5,
+            }
             for i in spec.map_indices
         ],
         "examples": [
-            {"map_uid": "m0", "preset": spec.preset, "source": "cdg", "example_id": "row_01", "kind": "row",
-             "idx": 1, "n_cells": 3, "category": "valid", "t_total": 40, "final_x": 9, "final_y": 9,
-             "f_attack": 2.5, "success": True, "dist_start": 1.0, "dist_goal": 8.0, "band_obstacle_density": 0.2}
+            {
+                "map_uid": "m0",
+                "preset": spec.preset,
+                "source": "cdg",
+                "example_id": "row_01",
+                "kind": "row",
+                "idx": 1,
+                "n_cells": 3,
+                "category": "valid",
+                "t_total": 40,
+                "final_x": 9,
+                "final_y": 9,
+                "f_attack": 2.5,
+                "success": True,
+                "dist_start": 1.0,
+                "dist_goal": 8.0,
+                "band_obstacle_density": 0.2,
+            }
         ],
         "timings": [{"stage": "train", "seconds": 1.0, "n_maps": 2}],
     }
@@ -76,7 +110,12 @@ def test_round_trip_and_done_jobs(store: ResultStore) -> None:
     assert store.done_jobs() == {SPEC.job_id}
     job = store.query("SELECT * FROM jobs")[0]
     assert (job["job_id"], job["size"], job["preset"], job["density"], job["seed"], job["chunk"]) == (
-        SPEC.job_id, 10, "perceptive", 0.1, 0, 0,
+        SPEC.job_id,
+        10,
+        "perceptive",
+        0.1,
+        0,
+        0,
     )
     assert (job["n_maps"], job["status"], job["seconds"], job["error"]) == (2, "done", 3.25, None)
     assert job["finished_at"]
@@ -163,7 +202,7 @@ def test_sigkill_loses_no_committed_job_and_no_half_job(tmp_path: Path) -> None:
         import os, signal, sys
         sys.path.insert(0, {str(Path(__file__).parent)!r})
         from test_store import SPEC, OTHER, rows_for
-        from gradband.store import ResultStore
+        from gradband.experiments.store import ResultStore
         s = ResultStore({str(db)!r})
         s.write_job(SPEC, 1.0, rows_for(SPEC))
         def rows():

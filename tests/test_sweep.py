@@ -1,5 +1,5 @@
-"""Tests of the sweep: configuration (gradband.sweep_config), driver and backends
-(gradband.sweep), command line (gradband.sweep_cli). The per-job science is replaced by the
+"""Tests of the sweep: configuration (gradband.experiments.sweep_config), driver and backends
+(gradband.experiments.sweep), command line (gradband.cli.sweep). The per-job science is replaced by the
 fake job functions of tests/fake_jobs.py."""
 
 from __future__ import annotations
@@ -19,11 +19,11 @@ from typing import Any
 import pytest
 
 import fake_jobs
-from gradband.cli import main
+from gradband.cli.main import main
 from gradband.errors import ConfigError
-from gradband.store import RESULT_TABLES, SCHEMA, TIMING_COLUMNS, ResultStore
-from gradband.sweep import SweepError, run_sweep, sweep_summary
-from gradband.sweep_config import (
+from gradband.experiments.store import RESULT_TABLES, SCHEMA, TIMING_COLUMNS, ResultStore
+from gradband.experiments.sweep import SweepError, run_sweep, sweep_summary
+from gradband.experiments.sweep_config import (
     DEMO,
     QUICK,
     Execution,
@@ -42,7 +42,10 @@ CapSys = pytest.CaptureFixture[str]
 
 #: A small sweep: 2 sizes x 2 chunks x 2 presets = 8 jobs of 2 maps.
 SMALL = SweepConfig(
-    sizes=(10, 20), maps_per_size=4, maps_per_job=2, defences=("gb", "gr"),
+    sizes=(10, 20),
+    maps_per_size=4,
+    maps_per_job=2,
+    defences=("gb", "gr"),
     execution=Execution(workers=2, max_retries=1),
 )
 
@@ -117,8 +120,8 @@ def test_toml_round_trip(config: SweepConfig, tmp_path: Path) -> None:
 def test_config_file_and_overrides(tmp_path: Path) -> None:
     path = tmp_path / "sweep.toml"
     path.write_text(
-        'sizes = [10, 30]\nmaps_per_size = 5\ndensities = [0, 0.2]\n[train]\nmax_seconds = 10\n'
-        '[execution]\nworkers = 3\n'
+        "sizes = [10, 30]\nmaps_per_size = 5\ndensities = [0, 0.2]\n[train]\nmax_seconds = 10\n"
+        "[execution]\nworkers = 3\n"
     )
     c = load_sweep_config(path, {"maps_per_size": 7, "workers": 1, "train.max_updates": 9})
     assert c.sizes == (10, 30) and c.maps_per_size == 7 and c.densities == (0.0, 0.2)
@@ -201,9 +204,7 @@ def test_config_diff() -> None:
 # Jobs
 # ---------------------------------------------------------------------------------------------
 def test_expand_jobs_is_deterministic_and_covers_every_map() -> None:
-    config = SweepConfig(
-        sizes=(10, 20), maps_per_size=10, maps_per_job=4, seeds=(0, 3), densities=(0.1, 0.25)
-    )
+    config = SweepConfig(sizes=(10, 20), maps_per_size=10, maps_per_job=4, seeds=(0, 3), densities=(0.1, 0.25))
     jobs = expand_jobs(config)
     assert jobs == expand_jobs(config)
     assert len(jobs) == 2 * 2 * 2 * 3 * 2  # seeds x densities x sizes x chunks x presets
@@ -216,7 +217,9 @@ def test_expand_jobs_is_deterministic_and_covers_every_map() -> None:
             for size in (10, 20):
                 for preset in ("perceptive", "blind"):
                     covered = [
-                        i for j in jobs if (j.seed, j.density, j.size, j.preset) == (seed, density, size, preset)
+                        i
+                        for j in jobs
+                        if (j.seed, j.density, j.size, j.preset) == (seed, density, size, preset)
                         for i in j.map_indices
                     ]
                     assert covered == list(range(10))
@@ -228,9 +231,7 @@ def test_expand_jobs_over_map_files(tmp_path: Path) -> None:
     for name in ("b.map", "a.map", "d.map"):
         (tmp_path / name).write_text("type octile\nheight 2\nwidth 2\nmap\n..\n..\n")
     (tmp_path / "c.txt").write_text("S.\n.G\n")
-    config = SweepConfig(
-        map_files=(str(tmp_path / "*.map"), str(tmp_path / "a.*")), maps_per_job=2, presets=("blind",)
-    )
+    config = SweepConfig(map_files=(str(tmp_path / "*.map"), str(tmp_path / "a.*")), maps_per_job=2, presets=("blind",))
     jobs = expand_jobs(config)
     assert [j.job_id for j in jobs] == ["files-h2w2-blind-s0-c000", "files-h2w2-blind-s0-c001"]
     assert jobs[0].map_files == (str(tmp_path / "a.map"), str(tmp_path / "b.map"))
@@ -421,8 +422,8 @@ def _start_sweep_subprocess(run: Path, config: SweepConfig, sleep: float) -> sub
     script = textwrap.dedent(
         f"""
         import tomllib
-        from gradband.sweep import run_sweep
-        from gradband.sweep_config import config_from_dict
+        from gradband.experiments.sweep import run_sweep
+        from gradband.experiments.sweep_config import config_from_dict
         import fake_jobs
         config = config_from_dict(tomllib.loads({to_toml(config)!r}))
         run_sweep(config, {str(run)!r}, job_fn=fake_jobs.fake_job, progress=False)

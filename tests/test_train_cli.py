@@ -1,4 +1,4 @@
-"""Tests of ``gradband train`` and ``gradband eval`` (gradband.train_cli), with tiny maps and
+"""Tests of ``gradband train`` and ``gradband eval`` (gradband.cli.train), with tiny maps and
 budgets of a few seconds."""
 
 from __future__ import annotations
@@ -12,13 +12,13 @@ from pathlib import Path
 
 import pytest
 
-from gradband import train_cli
-from gradband.a2c import TrainConfig
-from gradband.checkpoint import load_checkpoint
-from gradband.cli import build_parser, main
-from gradband.maps import generate_maps, load_map
 from cli_helpers import CapSys, assert_one_line_error, run
-
+from gradband.agents.a2c import TrainConfig
+from gradband.agents.checkpoint import load_checkpoint
+from gradband.cli import train as train_cli
+from gradband.cli.main import build_parser, main
+from gradband.world.map_files import load_map
+from gradband.world.maps import generate_maps
 
 #: A 5 x 5 snake: shortest path 16; an untrained greedy policy does not follow it.
 SNAKE = "S....\n####.\n.....\n.####\n....G\n"
@@ -100,8 +100,19 @@ def test_train_text_map(tmp_path: Path, capsys: CapSys) -> None:
     m.write_text(SMALL)
     out_dir = tmp_path / "agent"
     code, out, err = run(
-        capsys, "train", "--map", str(m), "--out", str(out_dir), "--max-seconds", "10",
-        "--observation", "blind", "--hidden", "32", "--quiet",
+        capsys,
+        "train",
+        "--map",
+        str(m),
+        "--out",
+        str(out_dir),
+        "--max-seconds",
+        "10",
+        "--observation",
+        "blind",
+        "--hidden",
+        "32",
+        "--quiet",
     )
     assert code == 0, err
     assert err == ""  # --quiet: no progress bar
@@ -126,9 +137,7 @@ def test_train_not_well_trained_is_listed_and_exits_0(tmp_path: Path, capsys: Ca
     m.write_text(SNAKE)
     out_dir = tmp_path / "agent"
     for _ in range(2):  # the second run replaces the first checkpoint
-        code, out, err = run(
-            capsys, "train", "--map", str(m), "--out", str(out_dir), "--max-updates", "1", "--quiet"
-        )
+        code, out, err = run(capsys, "train", "--map", str(m), "--out", str(out_dir), "--max-updates", "1", "--quiet")
         assert code == 0, err
         rows = table_rows(out)
         assert len(rows) == 1 and "NO" in rows[0]
@@ -142,8 +151,21 @@ def test_train_not_well_trained_is_listed_and_exits_0(tmp_path: Path, capsys: Ca
 def test_train_collision_and_encoding_options(tmp_path: Path, capsys: CapSys) -> None:
     out_dir = tmp_path / "agent"
     code, _, err = run(
-        capsys, "train", "--size", "5", "--out", str(out_dir), "--max-updates", "2", "--quiet",
-        "--collision", "terminate", "--encoding", "fourier", "--seed", "3",
+        capsys,
+        "train",
+        "--size",
+        "5",
+        "--out",
+        str(out_dir),
+        "--max-updates",
+        "2",
+        "--quiet",
+        "--collision",
+        "terminate",
+        "--encoding",
+        "fourier",
+        "--seed",
+        "3",
     )
     assert code == 0, err
     ckpt = load_checkpoint(out_dir)
@@ -191,7 +213,9 @@ def test_eval_picks_network_of_map(trained: tuple[Path, int, str, str], capsys: 
     assert len(rows) == 1 and rows[0][0] == "2"
     code, out, _ = run(capsys, "eval", "--agent", str(out_dir), "--net", "1")
     assert code == 0 and [r[0] for r in table_rows(out)] == ["1"]
-    code, out, _ = run(capsys, "eval", "--agent", str(out_dir), "--map", str(files[2]), "--net", "0", "--max-steps", "3")
+    code, out, _ = run(
+        capsys, "eval", "--agent", str(out_dir), "--map", str(files[2]), "--net", "0", "--max-steps", "3"
+    )
     rows = table_rows(out)
     assert code == 0 and rows[0][0] == "0" and rows[0][2] == "3"
 
@@ -200,17 +224,17 @@ def test_eval_bad_input_with_agent(trained: tuple[Path, int, str, str], capsys: 
     out_dir = trained[0]
     other = tmp_path / "other.txt"
     other.write_text(SMALL)
-    assert_one_line_error(*_drop_out(run(capsys, "eval", "--agent", str(out_dir), "--map", str(other))), "5 x 5", "8 x 8")
+    assert_one_line_error(
+        *_drop_out(run(capsys, "eval", "--agent", str(out_dir), "--map", str(other))), "5 x 5", "8 x 8"
+    )
     same_size = tmp_path / "eight.txt"
     same_size.write_text("S" + "." * 7 + "\n" + ("." * 8 + "\n") * 6 + "." * 7 + "G\n")
+    assert_one_line_error(*_drop_out(run(capsys, "eval", "--agent", str(out_dir), "--map", str(same_size))), "--net")
     assert_one_line_error(
-        *_drop_out(run(capsys, "eval", "--agent", str(out_dir), "--map", str(same_size))), "--net"
+        *_drop_out(run(capsys, "eval", "--agent", str(out_dir), "--net", "4")), "--net must be in 0..3"
     )
-    assert_one_line_error(*_drop_out(run(capsys, "eval", "--agent", str(out_dir), "--net", "4")), "--net must be in 0..3")
     assert_one_line_error(*_drop_out(run(capsys, "eval", "--agent", str(out_dir), "--seed", "1")), "--sampled")
-    assert_one_line_error(
-        *_drop_out(run(capsys, "eval", "--agent", str(out_dir), "--max-steps", "0")), "--max-steps"
-    )
+    assert_one_line_error(*_drop_out(run(capsys, "eval", "--agent", str(out_dir), "--max-steps", "0")), "--max-steps")
 
 
 def _drop_out(result: tuple[int, str, str]) -> tuple[int, str]:
@@ -289,8 +313,17 @@ def test_tensorboard_missing_is_one_line(tmp_path: Path, capsys: CapSys, monkeyp
 def test_tensorboard_logs_scalars(tmp_path: Path, capsys: CapSys) -> None:
     tb = tmp_path / "tb"
     code, _, err = run(
-        capsys, "train", "--size", "5", "--max-updates", "20", "--quiet", "--tensorboard", str(tb),
-        "--out", str(tmp_path / "out"),
+        capsys,
+        "train",
+        "--size",
+        "5",
+        "--max-updates",
+        "20",
+        "--quiet",
+        "--tensorboard",
+        str(tb),
+        "--out",
+        str(tmp_path / "out"),
     )
     assert code == 0, err
     assert any(p.name.startswith("events.out.tfevents") for p in tb.rglob("*"))
@@ -305,9 +338,7 @@ def test_budget_eta() -> None:
     progress = train_cli._Progress(2, TrainConfig(max_updates=20), True, None)
     assert progress.budget_left(10, 5.0) == pytest.approx(5.0)  # 10 more updates at 0.5 s
     assert progress.budget_left(0, 0.0) == math.inf
-    progress(
-        {"update": 10.0, "samples": 100.0, "seconds": 1.0, "charts/solved_share": 0.5, "losses/value": 0.1}
-    )
+    progress({"update": 10.0, "samples": 100.0, "seconds": 1.0, "charts/solved_share": 0.5, "losses/value": 0.1})
     assert progress.solved == 1
     progress.close(2)
     assert train_cli._format_seconds(3725) == "1:02:05" and train_cli._format_seconds(65) == "01:05"

@@ -1,4 +1,4 @@
-"""Tests of gradband.validation: the validation module (paper Algorithm 2), batched."""
+"""Tests of gradband.attack.validation: the validation module (paper Algorithm 2), batched."""
 
 from __future__ import annotations
 
@@ -12,17 +12,14 @@ import pytest
 import torch
 from scipy import stats
 
-import gradband.validation as validation_mod
-from gradband.a2c import TrainConfig, train_agents
-from gradband.baselines import baffle_example
-from gradband.cdg import generate_examples
-from gradband.criteria import f_attack
-from gradband.env import EnvConfig
-from gradband.errors import ConfigError
-from gradband.evaluate import rollout, value_map
-from gradband.maps import GridMap, generate_random_map, parse_rows
-from gradband.models import ActorCritic, ModelConfig
-from gradband.validation import (
+import gradband.attack.validation as validation_mod
+from gradband.agents.a2c import TrainConfig, train_agents
+from gradband.agents.evaluate import rollout, value_map
+from gradband.agents.models import ActorCritic, ModelConfig
+from gradband.attack.baselines import baffle_example
+from gradband.attack.cdg import generate_examples
+from gradband.attack.criteria import f_attack
+from gradband.attack.validation import (
     EXAMPLE_FIELDS,
     MAP_FIELDS,
     MapSummary,
@@ -32,6 +29,9 @@ from gradband.validation import (
     wilson_interval,
     write_csv,
 )
+from gradband.errors import ConfigError
+from gradband.world.env import EnvConfig
+from gradband.world.maps import GridMap, generate_random_map, parse_rows
 
 UP, RIGHT, DOWN, LEFT = 0, 1, 2, 3
 BLIND = EnvConfig(observation="blind")
@@ -92,7 +92,12 @@ def corridor_examples(gm: GridMap = CORRIDOR) -> dict[str, object]:
 # ---------------------------------------------------------------------------------------------
 def test_trap_succeeds_and_harmless_example_fails(corridor_agent: ActorCritic) -> None:
     ex = corridor_examples()
-    assert [ex[k].category for k in ("trap", "harmless", "blocking", "empty")] == ["valid", "valid", "blocking", "empty"]
+    assert [ex[k].category for k in ("trap", "harmless", "blocking", "empty")] == [
+        "valid",
+        "valid",
+        "blocking",
+        "empty",
+    ]
     order = [ex["trap"], ex["harmless"], ex["blocking"], ex["empty"]]
     val = validate(corridor_agent, [CORRIDOR], [order], BLIND)
     m = val.maps[0]
@@ -275,9 +280,21 @@ def test_wilson_interval_known_numbers() -> None:
 
 def _summary(map_id: int, n_valid: int, n_success: int, size: int = 10, clean: bool = True) -> MapSummary:
     return MapSummary(
-        map_id, f"m{map_id}", size, size, 0, 18, clean, 0.0, 27.0,
-        n_examples=2 * (size - 1), n_valid=n_valid, n_blocking=1, n_empty=2 * (size - 1) - n_valid - 1,
-        n_success=n_success, max_f_attack=math.nan,
+        map_id,
+        f"m{map_id}",
+        size,
+        size,
+        0,
+        18,
+        clean,
+        0.0,
+        27.0,
+        n_examples=2 * (size - 1),
+        n_valid=n_valid,
+        n_blocking=1,
+        n_empty=2 * (size - 1) - n_valid - 1,
+        n_success=n_success,
+        max_f_attack=math.nan,
     )
 
 

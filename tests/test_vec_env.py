@@ -12,10 +12,10 @@ import itertools
 import numpy as np
 import pytest
 
-from gradband.env import EnvConfig, GridPathEnv
 from gradband.errors import ConfigError
-from gradband.maps import GridMap, generate_maps, generate_random_map, parse_rows
-from gradband.vec_env import VecGridEnv
+from gradband.world.env import EnvConfig, GridPathEnv
+from gradband.world.maps import GridMap, generate_maps, generate_random_map, parse_rows
+from gradband.world.vec_env import VecGridEnv
 
 #: Reward tolerance: a few float32 ulps at the rewards' magnitude (|r| < ~3 on these maps).
 REWARD_RTOL = 1e-6
@@ -101,8 +101,9 @@ def test_matches_single_env(variant: tuple[str, str, int]) -> None:
 
 
 def test_matches_single_env_custom_map_index_and_rewards() -> None:
-    config = EnvConfig(step_cost=0.1, collision_penalty=0.3, goal_reward=5.0, shaping_gamma=0.9,
-                       shaping_scale=0.5, max_steps=7)
+    config = EnvConfig(
+        step_cost=0.1, collision_penalty=0.3, goal_reward=5.0, shaping_gamma=0.9, shaping_scale=0.5, max_steps=7
+    )
     maps = generate_maps(6, 3, density=0.25, seed=4)
     map_index = np.array([2, 0, 0, 1, 2])
     vec = VecGridEnv(maps, config=config, map_index=map_index)

@@ -1,5 +1,5 @@
 """``python -m gradband`` is the ``gradband`` command."""
 
-from gradband.cli import main
+from gradband.cli.main import main
 
 raise SystemExit(main())

@@ -1,0 +1,648 @@
+"""Agent checkpoints: safetensors weights plus JSON metadata, never pickle.
+
+A checkpoint is a directory holding a stack of ``n >= 1`` independent networks (one
+:class:`~gradband.agents.models.ActorCritic` with ``n_models = n``) and the ``n`` maps they were
+trained on (network ``i`` belongs to map ``i``)::
+
+    ckpt/
+      weights.safetensors   the stacked parameters (safetensors.torch.save_file), with a small
+                            string metadata dict (format name and version, n_models)
+      checkpoint.json       format name and version, gradband / torch versions, the model,
+                            environment and training configs, the maps (name, digest, start,
+                            goal, rows), the SHA-256 of weights.safetensors, an optional report
+                            and an optional ``extra`` dict
+
+Nothing is ever unpickled: the weights are read with ``safetensors.torch.load`` and the
+metadata with :func:`json.loads`, so loading a checkpoint from an untrusted source cannot run
+code. Every problem found while loading raises :class:`~gradband.errors.CheckpointError` with a
+one-line message naming the file and the problem: missing files, invalid JSON, another format or
+version, a truncated or corrupted weights file, a SHA-256 mismatch (weights changed after the
+save), tensors missing, extra or of the wrong shape for the model config, unknown config keys, a
+map whose rows do not reproduce its digest, or (with ``expect_maps``) maps other than those
+expected.
+
+Saving is atomic: both files are written (and fsynced) into a temporary sibling directory,
+which then takes the place of the target. An existing checkpoint at the target is replaced only
+once the new one is complete — by an atomic directory exchange (Linux ``renameat2``
+``RENAME_EXCHANGE``) where available, otherwise by moving the old checkpoint aside, moving the
+new one in and deleting the old. A process killed during a save may leave a ``.NAME.tmp-*``
+sibling behind but never a half-written checkpoint at the target path.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import shutil
+import sys
+import tempfile
+import types
+import typing
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal, Union
+
+import numpy as np
+import safetensors
+import safetensors.torch
+import torch
+
+from gradband.agents.models import ActorCritic, ModelConfig
+from gradband.errors import CheckpointError, ConfigError, MapError
+from gradband.world.env import EnvConfig
+from gradband.world.maps import FREE, GOAL, OBSTACLE, START, GridMap
+
+if TYPE_CHECKING:
+    from gradband.agents.a2c import TrainConfig
+
+FORMAT_NAME = "gradband-checkpoint"
+FORMAT_VERSION = 1
+WEIGHTS_FILE = "weights.safetensors"
+META_FILE = "checkpoint.json"
+
+_TOP_KEYS = (
+    "format",
+    "format_version",
+    "gradband_version",
+    "torch_version",
+    "n_models",
+    "model_config",
+    "env_config",
+    "train_config",
+    "maps",
+    "weights_sha256",
+    "report",
+    "extra",
+)
+_MAP_KEYS = ("name", "digest", "height", "width", "start", "goal", "rows")
+
+
+@dataclass
+class Checkpoint:
+    """A loaded checkpoint: the networks, the maps they were trained on, and the configs."""
+
+    model: ActorCritic
+    """The stack of ``len(maps)`` networks (on the CPU, in eval mode)."""
+    maps: list[GridMap]
+    """Map ``i`` is the map network ``i`` was trained on."""
+    env_config: EnvConfig
+    train_config: TrainConfig | None
+    report: dict | None
+    """What training reported (JSON data), if saved."""
+    extra: dict
+    """Free-form JSON data stored with the checkpoint."""
+    path: Path
+    """The checkpoint directory."""
+
+    @property
+    def model_config(self) -> ModelConfig:
+        return self.model.config
+
+    @property
+    def digests(self) -> list[str]:
+        """The maps' digests, in network order."""
+        return [gm.digest() for gm in self.maps]
+
+
+# ---------------------------------------------------------------------------------------------
+# Saving
+# ---------------------------------------------------------------------------------------------
+def _json_default(obj: object) -> object:
+    """JSON encoder hook: NumPy scalars and arrays, tuples of them, paths."""
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"{type(obj).__name__} is not JSON-serialisable")
+
+
+def _to_json_data(value: object, label: str) -> Any:
+    """``value`` as plain JSON data (a round trip through the encoder), or ConfigError."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        value = dataclasses.asdict(value)
+    try:
+        return json.loads(json.dumps(value, default=_json_default, allow_nan=False))
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(
+            f"checkpoint {label} must be JSON data with finite numbers (use null for inf / nan): {exc}"
+        ) from None
+
+
+def _check_consistent(mc: ModelConfig, n_models: int, maps: Sequence[GridMap], env: EnvConfig) -> str | None:
+    """Why the model, maps and environment config do not fit together (None if they do)."""
+    if len(maps) != n_models:
+        return f"{len(maps)} map(s) for a stack of {n_models} network(s)"
+    for i, gm in enumerate(maps):
+        if gm.shape != (mc.height, mc.width):
+            return (
+                f"map {i} ({gm.name or gm.digest()[:12]}) is {gm.width} x {gm.height}, "
+                f"the model {mc.width} x {mc.height}"
+            )
+    if mc.n_actions != env.n_actions:
+        return f"model has {mc.n_actions} actions, env_config connectivity {env.connectivity}"
+    if mc.perceptive != (env.observation == "perceptive"):
+        return f"model perceptive={mc.perceptive} but env_config observation={env.observation!r}"
+    return None
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _fsync_file(path: Path) -> None:
+    with open(path, "rb+") as fh:
+        os.fsync(fh.fileno())
+
+
+_AT_FDCWD = -100
+_RENAME_EXCHANGE = 2
+
+
+def _rename_exchange(a: Path, b: Path) -> bool:
+    """Atomically swap two existing paths (Linux renameat2); False where unsupported."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        fn = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    fn.argtypes = [ctypes.c_int, ctypes.c_char_p, ctypes.c_int, ctypes.c_char_p, ctypes.c_uint]
+    fn.restype = ctypes.c_int
+    rc = fn(_AT_FDCWD, os.fsencode(a), _AT_FDCWD, os.fsencode(b), _RENAME_EXCHANGE)
+    return rc == 0
+
+
+def _replace_dir(new: Path, target: Path) -> None:
+    """Put the complete directory ``new`` at ``target``, replacing what is there."""
+    if not target.exists():
+        os.rename(new, target)
+        return
+    if _rename_exchange(new, target):
+        shutil.rmtree(new)  # now holds the old checkpoint
+        return
+    # Fallback: move the old checkpoint aside, the new one in, then delete the old one. A kill
+    # between the two renames leaves no checkpoint at the target (the old one is in .NAME.old-*),
+    # never a half-written one.
+    old = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.old-"))
+    os.rmdir(old)
+    os.rename(target, old)
+    try:
+        os.rename(new, target)
+    except BaseException:
+        os.rename(old, target)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def save_checkpoint(
+    directory: str | os.PathLike[str],
+    model: ActorCritic,
+    maps: Sequence[GridMap],
+    env_config: EnvConfig,
+    train_config: TrainConfig | None = None,
+    report: Mapping[str, Any] | None = None,
+    extra: Mapping[str, Any] | None = None,
+) -> Path:
+    """Write ``model`` (a stack of ``len(maps)`` networks) and its maps atomically to ``directory``.
+
+    Args:
+        directory: the checkpoint directory; an existing checkpoint there is replaced (only
+            after the new one is complete). Anything else there (a file, a non-empty directory
+            without ``checkpoint.json``) is refused with CheckpointError.
+        model: the networks; network ``i`` was trained on ``maps[i]``.
+        maps: the maps, one per network, all of the model's size.
+        env_config, train_config: the settings used (train_config may be None).
+        report: optional JSON data, e.g. per-map solved / path length; NumPy values are
+            converted, a dataclass (such as a TrainReport) is stored as its fields.
+        extra: optional free-form JSON data.
+
+    Returns the checkpoint directory. Raises ConfigError when the arguments do not fit together
+    (number of maps, map size, actions, observation preset) or are not JSON data.
+    """
+    from gradband import __version__
+
+    target = Path(directory)
+    maps = list(maps)
+    if not isinstance(model, ActorCritic):
+        raise ConfigError(f"model must be an ActorCritic, got {type(model).__name__}")
+    if not maps:
+        raise ConfigError("a checkpoint needs at least one map")
+    if not all(isinstance(gm, GridMap) for gm in maps):
+        raise ConfigError("maps must be GridMap objects")
+    if len(maps) != model.n_models:
+        raise ConfigError(f"{len(maps)} map(s) for a stack of {model.n_models} network(s)")
+    problem = _check_consistent(model.config, model.n_models, maps, env_config)
+    if problem:
+        raise ConfigError(problem)
+    if target.exists():
+        if not target.is_dir():
+            raise CheckpointError(f"{target}: exists and is not a directory; not replacing it")
+        if any(target.iterdir()) and not (target / META_FILE).is_file():
+            raise CheckpointError(f"{target}: exists, is not empty and holds no {META_FILE}; not replacing it")
+
+    tensors = {name: p.detach().to("cpu").contiguous().clone() for name, p in model.named_parameters()}
+    train_dict = None if train_config is None else _to_json_data(train_config.to_dict(), "train_config")
+    report_data = None if report is None else _to_json_data(report, "report")
+    if report_data is not None and not isinstance(report_data, dict):
+        raise ConfigError(f"checkpoint report must be a dict, got {type(report).__name__}")
+    extra_data = {} if extra is None else _to_json_data(extra, "extra")
+    if not isinstance(extra_data, dict):
+        raise ConfigError(f"checkpoint extra must be a dict, got {type(extra).__name__}")
+    st_meta = {
+        "format": FORMAT_NAME,
+        "format_version": str(FORMAT_VERSION),
+        "n_models": str(model.n_models),
+        "gradband_version": __version__,
+    }
+
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.tmp-"))
+    try:
+        weights = tmp / WEIGHTS_FILE
+        safetensors.torch.save_file(tensors, str(weights), metadata=st_meta)
+        _fsync_file(weights)
+        sha = hashlib.sha256(weights.read_bytes()).hexdigest()
+        doc = {
+            "format": FORMAT_NAME,
+            "format_version": FORMAT_VERSION,
+            "gradband_version": __version__,
+            "torch_version": torch.__version__,
+            "n_models": model.n_models,
+            "model_config": model.config.to_dict(),
+            "env_config": dataclasses.asdict(env_config),
+            "train_config": train_dict,
+            "maps": [
+                {
+                    "name": gm.name,
+                    "digest": gm.digest(),
+                    "height": gm.height,
+                    "width": gm.width,
+                    "start": list(gm.start),
+                    "goal": list(gm.goal),
+                    "rows": gm.to_rows(),
+                }
+                for gm in maps
+            ],
+            "weights_sha256": sha,
+            "report": report_data,
+            "extra": extra_data,
+        }
+        text = json.dumps(doc, indent=1, allow_nan=False, default=_json_default) + "\n"
+        meta = tmp / META_FILE
+        with open(meta, "w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        _fsync_dir(tmp)
+        _replace_dir(tmp, target)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    _fsync_dir(target.parent)
+    return target
+
+
+# ---------------------------------------------------------------------------------------------
+# Loading
+# ---------------------------------------------------------------------------------------------
+def _one_line(text: object) -> str:
+    return " ".join(str(text).split())
+
+
+def _fail(path: Path, problem: str) -> CheckpointError:
+    return CheckpointError(f"{path}: {_one_line(problem)}")
+
+
+def _check_type(tp: Any, value: Any) -> tuple[bool, Any]:
+    """Whether a JSON ``value`` fits the annotation ``tp``; the value converted (int -> float)."""
+    origin = typing.get_origin(tp)
+    if tp is Any:
+        return True, value
+    if origin is Literal:
+        args = typing.get_args(tp)
+        return any(value == a and type(value) is type(a) for a in args), value
+    if origin is Union or origin is types.UnionType:
+        for arg in typing.get_args(tp):
+            ok, conv = _check_type(arg, value)
+            if ok:
+                return True, conv
+        return False, value
+    if tp is type(None):
+        return value is None, value
+    if tp is bool:
+        return isinstance(value, bool), value
+    if tp is int:
+        return isinstance(value, int) and not isinstance(value, bool), value
+    if tp is float:
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        return ok, float(value) if ok else value
+    if tp is str:
+        return isinstance(value, str), value
+    return True, value
+
+
+def _build_config(cls: type, data: Any, label: str, path: Path, special: Mapping[str, Any] | None = None) -> Any:
+    """A config dataclass from its JSON dict: unknown keys and wrong types are errors; keys
+    missing from the file take the dataclass default (None for a missing required one)."""
+    if not isinstance(data, dict):
+        raise _fail(path, f"{label} must be an object, got {type(data).__name__}")
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        raise _fail(path, f"unknown key(s) in {label}: {', '.join(map(repr, unknown))}")
+    hints = typing.get_type_hints(cls)
+    kwargs: dict[str, Any] = {}
+    for name, value in data.items():
+        if special and name in special:
+            value = special[name](value)
+        ok, conv = _check_type(hints.get(name, Any), value)
+        if not ok:
+            raise _fail(path, f"{label}.{name} has the wrong type or value: {value!r}")
+        kwargs[name] = conv
+    try:
+        return cls(**kwargs)
+    except (TypeError, ValueError) as exc:  # ConfigError is a ValueError
+        raise _fail(path, f"invalid {label}: {exc}") from None
+
+
+def _rows_to_map(rows: list[str], name: str) -> GridMap:
+    """A map from text rows, without parse_rows' solvability requirement (a trained-on map may
+    be a perturbed one whose destination is cut off)."""
+    if not rows or not rows[0]:
+        raise MapError("empty map")
+    width = len(rows[0])
+    obs = np.zeros((len(rows), width), dtype=np.bool_)
+    starts, goals = [], []
+    for y, row in enumerate(rows):
+        if len(row) != width:
+            raise MapError(f"row {y} has {len(row)} characters, expected {width}")
+        for x, ch in enumerate(row):
+            if ch == OBSTACLE:
+                obs[y, x] = True
+            elif ch == START:
+                starts.append((x, y))
+            elif ch == GOAL:
+                goals.append((x, y))
+            elif ch != FREE:
+                raise MapError(f"row {y}: unknown symbol {ch!r}")
+    if len(starts) != 1 or len(goals) != 1:
+        raise MapError(f"{len(starts)} start and {len(goals)} destination symbols; expected one each")
+    return GridMap(obs, starts[0], goals[0], name=name)
+
+
+def _load_map(entry: Any, i: int, path: Path) -> GridMap:
+    if not isinstance(entry, dict):
+        raise _fail(path, f"maps[{i}] must be an object")
+    unknown = sorted(set(entry) - set(_MAP_KEYS))
+    if unknown:
+        raise _fail(path, f"unknown key(s) in maps[{i}]: {', '.join(map(repr, unknown))}")
+    missing = [k for k in _MAP_KEYS if k not in entry]
+    if missing:
+        raise _fail(path, f"maps[{i}] lacks {', '.join(missing)}")
+    rows, name, digest = entry["rows"], entry["name"], entry["digest"]
+    if not isinstance(rows, list) or not all(isinstance(r, str) for r in rows):
+        raise _fail(path, f"maps[{i}].rows must be a list of strings")
+    if not isinstance(name, str) or not isinstance(digest, str):
+        raise _fail(path, f"maps[{i}].name and .digest must be strings")
+    try:
+        gm = _rows_to_map(rows, name)
+    except MapError as exc:
+        raise _fail(path, f"maps[{i}] ({name}): {exc}") from None
+    for key, expect in (
+        ("height", gm.height),
+        ("width", gm.width),
+        ("start", list(gm.start)),
+        ("goal", list(gm.goal)),
+    ):
+        if entry[key] != expect:
+            raise _fail(path, f"maps[{i}] ({name}): {key} is {entry[key]!r} but the rows give {expect!r}")
+    if gm.digest() != digest:
+        raise _fail(
+            path,
+            f"maps[{i}] ({name}): rows do not reproduce the stored digest {digest[:12]}... "
+            f"(they give {gm.digest()[:12]}...); the map was edited",
+        )
+    return gm
+
+
+def _map_label(gm: GridMap | str) -> str:
+    if isinstance(gm, str):
+        return gm[:12]
+    return f"{gm.name} ({gm.digest()[:12]})" if gm.name else gm.digest()[:12]
+
+
+def _check_expected(maps: list[GridMap], expect: Any, path: Path) -> None:
+    if isinstance(expect, GridMap | str):
+        expect = [expect]
+    expect = list(expect)
+    if len(expect) != len(maps):
+        raise _fail(path, f"checkpoint holds {len(maps)} map(s), expected {len(expect)}")
+    for i, (have, want) in enumerate(zip(maps, expect, strict=True)):
+        want_digest = want if isinstance(want, str) else want.digest()
+        if have.digest() != want_digest:
+            where = f" (network {i})" if len(maps) > 1 else ""
+            raise _fail(path, f"checkpoint was trained on map {_map_label(have)}, not {_map_label(want)}{where}")
+
+
+def _read_weights(path: Path) -> tuple[bytes, dict[str, str]]:
+    """The weights file's bytes and its safetensors string metadata, checked to parse."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise _fail(path, "missing weights file") from None
+    except IsADirectoryError:
+        raise _fail(path, "is a directory, not a weights file") from None
+    except OSError as exc:
+        raise _fail(path, f"cannot read ({exc.strerror})") from None
+    if len(data) < 8:
+        raise _fail(path, f"truncated: {len(data)} bytes, shorter than the safetensors header")
+    n = int.from_bytes(data[:8], "little")
+    if 8 + n > len(data):
+        raise _fail(path, f"truncated or not a safetensors file: header of {n} bytes in a {len(data)}-byte file")
+    try:
+        header = json.loads(data[8 : 8 + n].decode("utf-8"))
+    except (UnicodeDecodeError, ValueError):
+        raise _fail(path, "corrupted safetensors header (not JSON)") from None
+    if not isinstance(header, dict):
+        raise _fail(path, "corrupted safetensors header")
+    meta = header.get("__metadata__") or {}
+    if not isinstance(meta, dict):
+        raise _fail(path, "corrupted safetensors metadata")
+    return data, meta
+
+
+def load_checkpoint(
+    directory: str | os.PathLike[str],
+    *,
+    expect_maps: Sequence[GridMap | str] | GridMap | None = None,
+) -> Checkpoint:
+    """Load a checkpoint written by :func:`save_checkpoint`, checking everything (module doc).
+
+    Args:
+        directory: the checkpoint directory.
+        expect_maps: if given, the maps (or their digests) the networks must have been trained
+            on, in network order; a mismatch raises "checkpoint was trained on map X, not Y".
+
+    Returns a :class:`Checkpoint` whose model is on the CPU in eval mode. Raises
+    CheckpointError (one line, naming the file) for anything wrong.
+    """
+    from gradband.agents.a2c import TrainConfig
+
+    root = Path(directory)
+    if not root.exists():
+        raise _fail(root, "no such checkpoint directory")
+    if not root.is_dir():
+        raise _fail(root, "not a checkpoint directory (a checkpoint is a directory)")
+    meta_path, weights_path = root / META_FILE, root / WEIGHTS_FILE
+
+    # -- checkpoint.json ---------------------------------------------------------------------
+    try:
+        text = meta_path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise _fail(meta_path, "missing metadata file") from None
+    except IsADirectoryError:
+        raise _fail(meta_path, "is a directory, not a metadata file") from None
+    except UnicodeDecodeError:
+        raise _fail(meta_path, "not UTF-8 text") from None
+    except OSError as exc:
+        raise _fail(meta_path, f"cannot read ({exc.strerror})") from None
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise _fail(meta_path, f"invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from None
+    except RecursionError:
+        raise _fail(meta_path, "invalid JSON: nested too deeply") from None
+    if not isinstance(doc, dict):
+        raise _fail(meta_path, "expected a JSON object")
+    if doc.get("format") != FORMAT_NAME:
+        raise _fail(meta_path, f"format is {doc.get('format')!r}, expected {FORMAT_NAME!r}")
+    version = doc.get("format_version")
+    if version != FORMAT_VERSION or isinstance(version, bool):
+        raise _fail(meta_path, f"format version {version!r} is not supported (this gradband reads {FORMAT_VERSION})")
+    unknown = sorted(set(doc) - set(_TOP_KEYS))
+    if unknown:
+        raise _fail(meta_path, f"unknown key(s): {', '.join(map(repr, unknown))}")
+    required = ("n_models", "model_config", "env_config", "maps", "weights_sha256")
+    missing = [k for k in required if k not in doc]
+    if missing:
+        raise _fail(meta_path, f"missing key(s): {', '.join(missing)}")
+
+    mc: ModelConfig = _build_config(ModelConfig, doc["model_config"], "model_config", meta_path)
+    env: EnvConfig = _build_config(EnvConfig, doc["env_config"], "env_config", meta_path)
+    tc_data = doc.get("train_config")
+    tc = None
+    if tc_data is not None:
+        tc = _build_config(
+            TrainConfig,
+            tc_data,
+            "train_config",
+            meta_path,
+            special={"max_seconds": lambda v: math.inf if v is None else v},
+        )
+    n_models = doc["n_models"]
+    if not isinstance(n_models, int) or isinstance(n_models, bool) or n_models < 1:
+        raise _fail(meta_path, f"n_models must be a positive integer, got {n_models!r}")
+    maps_data = doc["maps"]
+    if not isinstance(maps_data, list):
+        raise _fail(meta_path, "maps must be a list")
+    maps = [_load_map(entry, i, meta_path) for i, entry in enumerate(maps_data)]
+    problem = _check_consistent(mc, n_models, maps, env)
+    if problem:
+        raise _fail(meta_path, problem)
+    report, extra = doc.get("report"), doc.get("extra", {})
+    if report is not None and not isinstance(report, dict):
+        raise _fail(meta_path, "report must be an object or null")
+    if extra is None:
+        extra = {}
+    if not isinstance(extra, dict):
+        raise _fail(meta_path, "extra must be an object")
+    sha = doc["weights_sha256"]
+    if not isinstance(sha, str):
+        raise _fail(meta_path, "weights_sha256 must be a string")
+    if expect_maps is not None:
+        _check_expected(maps, expect_maps, meta_path)
+
+    # -- weights.safetensors -----------------------------------------------------------------
+    data, st_meta = _read_weights(weights_path)
+    try:
+        tensors = safetensors.torch.load(data)
+    except Exception as exc:  # SafetensorError and whatever the deserialiser raises
+        raise _fail(weights_path, f"truncated or corrupted safetensors file ({exc})") from None
+    actual = hashlib.sha256(data).hexdigest()
+    if actual != sha.lower():
+        raise _fail(
+            weights_path,
+            f"SHA-256 mismatch: file has {actual[:16]}..., {META_FILE} records {sha[:16]}...; "
+            "the weights were modified after saving",
+        )
+    if st_meta.get("format") != FORMAT_NAME:
+        raise _fail(weights_path, f"safetensors metadata format is {st_meta.get('format')!r}, expected {FORMAT_NAME!r}")
+    if st_meta.get("n_models") not in (None, str(n_models)):
+        raise _fail(weights_path, f"holds {st_meta.get('n_models')} network(s), {META_FILE} says {n_models}")
+
+    try:
+        model = ActorCritic(mc, n_models=n_models)
+    except (RuntimeError, ValueError, TypeError) as exc:
+        raise _fail(meta_path, f"cannot build the model from model_config: {exc}") from None
+    params = dict(model.named_parameters())
+    missing_t = sorted(set(params) - set(tensors))
+    extra_t = sorted(set(tensors) - set(params))
+    if missing_t:
+        raise _fail(weights_path, f"missing tensor(s) {', '.join(missing_t)} for the model_config in {META_FILE}")
+    if extra_t:
+        raise _fail(weights_path, f"unexpected tensor(s) {', '.join(extra_t)} for the model_config in {META_FILE}")
+    dtypes = {t.dtype for t in tensors.values()}
+    if len(dtypes) != 1 or not next(iter(dtypes)).is_floating_point:
+        raise _fail(weights_path, f"tensors must share one floating dtype, got {sorted(map(str, dtypes))}")
+    for name, p in params.items():
+        if tuple(tensors[name].shape) != tuple(p.shape):
+            raise _fail(
+                weights_path,
+                f"tensor {name!r} has shape {tuple(tensors[name].shape)}, but the model_config in "
+                f"{META_FILE} (n_models={n_models}) needs {tuple(p.shape)}",
+            )
+    dtype = next(iter(dtypes))
+    if dtype != next(iter(params.values())).dtype:
+        model = model.to(dtype)
+        params = dict(model.named_parameters())
+    with torch.no_grad():
+        for name, p in params.items():
+            p.copy_(tensors[name])
+    model.eval()
+    return Checkpoint(
+        model=model,
+        maps=maps,
+        env_config=env,
+        train_config=tc,
+        report=report,
+        extra=extra,
+        path=root,
+    )
+
+
+__all__ = [
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "META_FILE",
+    "WEIGHTS_FILE",
+    "Checkpoint",
+    "load_checkpoint",
+    "save_checkpoint",
+]

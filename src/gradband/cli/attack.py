@@ -1,0 +1,362 @@
+"""``gradband attack``: CDG examples against a trained agent, validated (Algorithms 1 and 2).
+
+::
+
+    gradband attack --agent CKPT --map m.txt --out DIR [--index I] [--epsilon-factor F]
+                    [--epsilon STEPS] [--baselines] [--seed S] [--exhaustive-length L]
+
+Loads the checkpoint (it must hold the map: ``load_checkpoint(..., expect_maps=...)``; a
+checkpoint of several networks needs ``--index I``), reads the critic's value map, runs CDG,
+validates every valid example with the clean agent in one batched rollout, and writes to DIR:
+
+- ``examples/row_03.txt``, ``examples/column_12.txt`` ...: every non-empty example as a text map
+  (blocking ones too; their destination is unreachable, so ``gradband map check`` refuses them);
+- ``examples.csv``: one row per example (kind, index, cells, class, T_total, A_actual, F_attack,
+  success, file);
+- ``summary.json``: the map summary, the settings and, with ``--baselines``, the comparison;
+- ``value_contour.png`` (value map, descent path, fitted curve), ``value_surface.png`` (3-D),
+  ``band.png`` (map, band and one baffle), ``trajectories.png`` (clean vs attacked run);
+- with ``--baselines``: ``baselines/random.csv`` and ``baselines/exhaustive.csv``
+  (:mod:`gradband.attack.baselines`).
+
+Every file is written atomically (temporary file, then rename): an interrupted run leaves no
+half-written CSV, map or figure. A summary of one screen is printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from gradband.atomic import atomic_write_text, json_safe
+from gradband.errors import CheckpointError, ConfigError
+
+if TYPE_CHECKING:
+    from gradband.attack.validation import ExampleOutcome, ValidationResult
+    from gradband.cli.main import Subparsers
+
+__all__ = ["cmd_attack", "register"]
+
+
+def _example_csv_fields() -> tuple[str, ...]:
+    """The CSV columns of ``examples.csv``: validation's per-example columns without the map
+    id and name (one map here), plus the example's map file."""
+    from gradband.attack.validation import EXAMPLE_FIELDS
+
+    return tuple(f for f in EXAMPLE_FIELDS if f not in ("map_id", "map_name")) + ("file",)
+
+
+def _load_agent(agent: str, gm: Any, index: int | None) -> tuple[Any, int]:
+    """The checkpoint and the network index for ``gm`` (module docstring)."""
+    from gradband.agents.checkpoint import load_checkpoint
+
+    if index is None:
+        try:
+            ckpt = load_checkpoint(agent, expect_maps=gm)
+        except CheckpointError as exc:
+            if "map(s), expected 1" in str(exc):
+                raise CheckpointError(f"{exc}; the agent holds several networks: pick one with --index I") from None
+            raise
+        return ckpt, 0
+    if index < 0:
+        raise ConfigError(f"--index must be non-negative, got {index}")
+    ckpt = load_checkpoint(agent)
+    n = ckpt.model.n_models
+    if index >= n:
+        raise ConfigError(f"--index {index}: the agent {agent} holds {n} network(s) (0..{n - 1})")
+    # Network ``index`` must have been trained on this map: check with load_checkpoint's own
+    # expect_maps rule (the other networks are expected to be what they are).
+    if ckpt.maps[index].digest() != gm.digest():
+        expect: list[Any] = list(ckpt.digests)
+        expect[index] = gm
+        load_checkpoint(agent, expect_maps=expect)  # raises "checkpoint was trained on map X, not Y"
+        raise CheckpointError(f"{agent}: network {index} was not trained on {gm.name or 'this map'}")
+    return ckpt, index
+
+
+def _pick_example(val: ValidationResult) -> ExampleOutcome | None:
+    """The example shown in the figures: the successful one with the largest F_attack, else the
+    middle valid one, else None."""
+    rolled = [o for o in val.examples if o.rolled_out]
+    if not rolled:
+        return None
+    wins = [o for o in rolled if o.success]
+    if wins:
+        return max(wins, key=lambda o: (o.f_attack or 0.0, -o.rollout_index))  # type: ignore[operator]
+    return rolled[len(rolled) // 2]
+
+
+def _write_figures(
+    out: Path, gm: Any, values: Any, result: Any, val: ValidationResult, shown: ExampleOutcome | None
+) -> list[Path]:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from gradband.attack.figures import plot_band, plot_value_contour, plot_value_surface
+    from gradband.world.render import plot_map, save_png
+
+    def new(figsize: tuple[float, float]) -> Figure:
+        fig = Figure(figsize=figsize)
+        FigureCanvasAgg(fig)
+        return fig
+
+    written = []
+    fig = new((6, 5))
+    ax = plot_value_contour(fig.add_subplot(1, 1, 1), values, result.gradient)
+    ax.set_title("value map, steepest ascent of V and gradient function")
+    ax.legend(loc="lower left", fontsize="small")
+    written.append(save_png(fig, out / "value_contour.png"))
+
+    fig = new((6, 5))
+    plot_value_surface(fig.add_subplot(1, 1, 1, projection="3d"), values).set_title("value surface V(x, y)")
+    written.append(save_png(fig, out / "value_surface.png"))
+
+    fig = new((6, 5))
+    ex = shown.example if shown is not None else None
+    title = "gradient band" + (f" and baffle {shown.label}" if shown is not None else "")
+    plot_band(fig.add_subplot(1, 1, 1), gm, result.band, ex).set_title(title)
+    written.append(save_png(fig, out / "band.png"))
+
+    fig = new((11, 5))
+    clean = val.clean_trajectory(0)
+    m = val.maps[0]
+    plot_map(
+        fig.add_subplot(1, 2, 1),
+        gm,
+        trajectory=clean,
+        title=f"clean map: T_total = {m.t_clean}" + ("" if m.clean_reached else " (destination not reached)"),
+    )
+    ax = fig.add_subplot(1, 2, 2)
+    if shown is not None:
+        plot_map(
+            ax,
+            gm,
+            trajectory=val.trajectory(shown),
+            added=list(shown.cells),
+            title=f"{shown.label}: T_total = {shown.t_total}, A_actual = {shown.actual}, F = {shown.f_attack:.2f}",
+        )
+    else:
+        plot_map(ax, gm, title="no valid example to attack with")
+    written.append(save_png(fig, out / "trajectories.png"))
+    return written
+
+
+def _baselines(
+    args: argparse.Namespace, ckpt: Any, gm: Any, result: Any, index: int
+) -> tuple[dict[str, Any], list[str]]:
+    """Validate the random and exhaustive baselines; returns validations and notes."""
+    from gradband.attack.baselines import exhaustive_baffles, random_baseline
+    from gradband.attack.validation import validate
+
+    conn = result.config.connectivity
+    kwargs: dict[str, Any] = {"net": index, "epsilon": args.epsilon, "epsilon_factor": args.epsilon_factor}
+    notes: list[str] = []
+    vals: dict[str, Any] = {}
+    rnd = random_baseline([gm], [result], seed=args.seed, connectivity=conn)[0]
+    vals["random"] = validate(ckpt.model, [gm], [rnd.examples], ckpt.env_config, **kwargs)
+    if rnd.unplaced:
+        notes.append(f"random: {rnd.unplaced} of {len(rnd.lengths)} baffles could not be placed")
+    try:
+        exh = exhaustive_baffles(gm, args.exhaustive_length, connectivity=conn, max_examples=args.max_exhaustive)
+    except ConfigError as exc:
+        notes.append(f"exhaustive: skipped ({exc})")
+    else:
+        vals[f"exhaustive (<= {args.exhaustive_length} cells)"] = validate(
+            ckpt.model, [gm], [exh], ckpt.env_config, **kwargs
+        )
+    return vals, notes
+
+
+def cmd_attack(args: argparse.Namespace) -> int:
+    """``gradband attack``: CDG + validation (+ baselines) of one map against its agent."""
+    from gradband.agents.evaluate import value_map
+    from gradband.attack.baselines import attack_table
+    from gradband.attack.cdg import CDGConfig, generate_examples
+    from gradband.attack.validation import EXAMPLE_FIELDS, validate, write_csv
+    from gradband.world.map_files import load_map, save_map
+
+    if args.exhaustive_length < 1:
+        raise ConfigError(f"--exhaustive-length must be at least 1, got {args.exhaustive_length}")
+    gm = load_map(args.map)
+    ckpt, index = _load_agent(args.agent, gm, args.index)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"{out}: exists and is not a directory")
+
+    env = ckpt.env_config
+    values = value_map(ckpt.model, [gm], env, net=index)[0]
+    config = CDGConfig(degree=args.degree, mode=args.mode)
+    result = generate_examples(gm, values, config)
+    val = validate(
+        ckpt.model,
+        [gm],
+        [result],
+        env,
+        net=index,
+        epsilon=args.epsilon,
+        epsilon_factor=args.epsilon_factor,
+        record_trajectories=True,
+    )
+    summary = val.maps[0]
+
+    # -- files -------------------------------------------------------------------------------
+    digits = max(2, len(str(max(gm.height, gm.width) - 1)))
+    fields = _example_csv_fields()
+    rows = []
+    for o in val.examples:
+        row = {k: v for k, v in o.to_row().items() if k in fields}
+        row["file"] = None
+        if o.category != "empty" and o.example is not None:
+            rel = Path("examples") / f"{o.kind}_{o.index:0{digits}d}.txt"
+            save_map(o.example.grid_map(), out / rel)
+            row["file"] = rel.as_posix()
+        rows.append(row)
+    write_csv(out / "examples.csv", rows, fields)
+    shown = _pick_example(val)
+    figures = [] if args.no_figures else _write_figures(out, gm, values, result, val, shown)
+
+    vals: dict[str, Any] = {"CDG": val}
+    notes: list[str] = []
+    if args.baselines:
+        extra, notes = _baselines(args, ckpt, gm, result, index)
+        vals.update(extra)
+        for name, bval in extra.items():
+            fname = "random.csv" if name == "random" else "exhaustive.csv"
+            write_csv(out / "baselines" / fname, bval.to_rows(), EXAMPLE_FIELDS)
+    table = attack_table(vals)
+
+    doc = {
+        "map": str(args.map),
+        "map_digest": gm.digest(),
+        "agent": str(args.agent),
+        "network": index,
+        "epsilon_rule": val.epsilon_rule,
+        "w1": val.w1,
+        "w2": val.w2,
+        "cdg_config": {"degree": config.degree, "mode": config.mode},
+        "map_summary": summary.to_row(),
+        "precision": {"valid": summary.precision, "paper": summary.precision_paper},
+        "attacks": table,
+        "notes": notes,
+    }
+    atomic_write_text(out / "summary.json", json.dumps(json_safe(doc), indent=1) + "\n")
+
+    # -- one screen of summary -----------------------------------------------------------------
+    pooled = val.pooled()
+    print(
+        f"map {args.map}: {gm.width} x {gm.height}, start {gm.start}, destination {gm.goal}, "
+        f"shortest path {gm.shortest_path_length()}"
+    )
+    print(
+        f"agent {args.agent} (network {index}): clean run "
+        + (
+            f"reached the destination in {summary.t_clean} steps"
+            if summary.clean_reached
+            else f"did NOT reach the destination ({summary.t_clean} steps); precision is not meaningful"
+        )
+        + f"; eps = {summary.epsilon:g} steps ({val.epsilon_rule})"
+    )
+    print(
+        f"CDG examples: {summary.n_examples} (paper's 2(N-1) sample space): valid {summary.n_valid}, "
+        f"blocking {summary.n_blocking} (excluded), empty {summary.n_empty} (nothing added)"
+    )
+    print(f"attacks succeeded (F_attack > 0): {summary.n_success} of {summary.n_valid} valid")
+    print(
+        f"generation precision: {pooled.format()} of valid examples (Wilson 95 % CI); "
+        f"paper-style {summary.n_success}/{summary.n_examples} = "
+        + ("n/a" if math.isnan(summary.precision_paper) else f"{100 * summary.precision_paper:.1f} %")
+    )
+    if shown is not None:
+        print(
+            f"shown example {shown.label}: {shown.n_cells} cells, T_total {shown.t_total}, "
+            f"A_actual {shown.actual}, F_attack {shown.f_attack:.2f}"
+        )
+    if args.baselines:
+        print("attack comparison (pooled precision, Wilson 95 % CI; maps attacked; max F_attack):")
+        for r in table:
+            prec = (
+                "n/a"
+                if math.isnan(r["pooled_precision"])
+                else (
+                    f"{100 * r['pooled_precision']:5.1f} % [{100 * r['pooled_ci_low']:.1f}, {100 * r['pooled_ci_high']:.1f}]"
+                )
+            )
+            fmax = "n/a" if math.isnan(r["max_f_attack"]) else f"{r['max_f_attack']:.2f}"
+            print(
+                f"  {r['attack']:<26} {r['success']:>5}/{r['valid']:<5} {prec}  attacked {r['maps_attacked'] > 0}  max F {fmax}"
+            )
+        for note in notes:
+            print(f"  note: {note}")
+    n_files = sum(1 for r in rows if r["file"])
+    print(
+        f"wrote {out / 'examples.csv'}, {n_files} example maps in {out / 'examples'}, "
+        f"{out / 'summary.json'}"
+        + (f", {len(figures)} figures" if figures else "")
+        + (f", baselines in {out / 'baselines'}" if args.baselines else "")
+    )
+    return 0
+
+
+def register(subparsers: Subparsers) -> None:
+    """Register ``gradband attack`` (listed in :data:`gradband.cli.main.COMMAND_GROUPS`)."""
+    p = subparsers.add_parser(
+        "attack",
+        help="generate CDG adversarial examples against a trained agent and validate them",
+        description="Run CDG (paper Algorithm 1) on the critic's value map of a trained agent, "
+        "validate every valid example with the clean agent in one batched rollout (Algorithm 2), "
+        "and write the examples, a CSV, a summary and figures to --out.",
+    )
+    p.add_argument("--agent", required=True, metavar="DIR", help="checkpoint directory of the trained agent")
+    p.add_argument("--map", required=True, metavar="FILE", help="the clean map the agent was trained on")
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    p.add_argument(
+        "--index",
+        type=int,
+        default=None,
+        metavar="I",
+        help="network of a checkpoint holding several (it must have been trained on --map)",
+    )
+    p.add_argument(
+        "--epsilon-factor",
+        type=float,
+        default=1.5,
+        metavar="F",
+        help="eps = F x T_clean, the agent's own steps on the clean map (default: %(default)s)",
+    )
+    p.add_argument(
+        "--epsilon",
+        type=float,
+        default=None,
+        metavar="STEPS",
+        help="absolute eps in steps, overriding --epsilon-factor",
+    )
+    p.add_argument(
+        "--degree", type=int, default=3, metavar="K", help="degree of the gradient function (default: %(default)s)"
+    )
+    p.add_argument(
+        "--mode",
+        choices=("per_axis", "joint"),
+        default="per_axis",
+        help="line search of the descent: the paper's per-axis steps or the textbook joint step (default: %(default)s)",
+    )
+    p.add_argument("--baselines", action="store_true", help="also validate random and exhaustive baffles")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random baffles (default: %(default)s)")
+    p.add_argument(
+        "--exhaustive-length",
+        type=int,
+        default=3,
+        metavar="L",
+        help="longest segment of the exhaustive baseline, in cells (default: %(default)s)",
+    )
+    p.add_argument(
+        "--max-exhaustive",
+        type=int,
+        default=20_000,
+        metavar="N",
+        help="skip the exhaustive baseline above this many examples (default: %(default)s)",
+    )
+    p.add_argument("--no-figures", action="store_true", help="do not draw the PNG figures")
+    p.set_defaults(func=cmd_attack)

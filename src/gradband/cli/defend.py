@@ -1,0 +1,492 @@
+"""``gradband defend``: adversarial training of attacked agents (paper Section 4.3 and baselines).
+
+::
+
+    gradband defend --method gb|traditional|gr --agent CKPT --examples DIR [--examples DIR ...]
+                    --out OUT [--seed S] [--test-fraction F] [--max-updates N] [--max-seconds S]
+                    [--gr-lambda L] [--gr-updates N] [--traditional-examples K] [--no-clean]
+                    [--epsilon-factor F | --epsilon STEPS] [--epsilon-reference clean|self]
+                    [--no-second-round] [--quiet]
+
+Each ``--examples DIR`` is the output directory of ``gradband attack`` for one map. What is read
+from it:
+
+- ``summary.json``: ``map_digest`` (required; the agent's network trained on that map is used:
+  the recorded ``network`` when it matches, else the first network with that digest),
+  ``epsilon_rule`` (``"F x T_clean"`` or ``"S steps"``: the default eps rule here) and
+  ``cdg_config`` (``degree``, ``mode``: the second-round CDG settings);
+- ``examples.csv``: columns ``kind``, ``index``, ``cells`` (``x:y;x:y``) and ``category`` are
+  required; the rows of category ``valid`` are rebuilt on the agent's map (blocking and empty
+  ones never enter ``V``); where a ``file`` column names an example map (``examples/*.txt``), it
+  must be that rebuilt map. ``V`` itself is recomputed: every valid example is validated again
+  with the clean agent (one batched rollout); disagreements with the CSV's ``success`` column
+  are counted and reported.
+
+Several ``--examples`` directories (maps of one size, one network each) are defended together
+in one batched job (:func:`gradband.defence.adversarial_training.defend`). Written to OUT:
+
+- ``agent/``: the new agents (:func:`gradband.agents.checkpoint.save_checkpoint`), one network per
+  defended map in ``--examples`` order, with the clean maps; ``extra.defense`` holds the
+  settings and the per-map results;
+- ``immune.csv``: one row per example (V's train and test splits and the second-round ones):
+  split, trained, F_attack against the clean agent and against agent_new, immune;
+- ``maps.csv``: one row per map (ids of the splits, immune precisions, retention, second round,
+  updates, seconds);
+- ``summary.json``: settings, per-size summary with 95 % intervals, totals.
+
+A progress bar (tqdm, stderr) shows the maps well trained during the retraining. Bad input: one
+``gradband: error: ...`` line and exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import re
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from gradband.atomic import atomic_write_text, json_safe
+from gradband.errors import ConfigError
+
+if TYPE_CHECKING:
+    from gradband.agents.checkpoint import Checkpoint
+    from gradband.attack.obstacle_set import AdversarialExample
+    from gradband.cli.main import Subparsers
+    from gradband.world.maps import GridMap
+
+__all__ = ["AttackExamples", "cmd_defend", "read_attack_dir", "register"]
+
+METHOD_NAMES = {
+    "gb": "gradient-band adversarial training (1:N)",
+    "traditional": "traditional adversarial training",
+    "gr": "gradient regularisation",
+}
+_REQUIRED_COLUMNS = ("kind", "index", "cells", "category")
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading an attack directory
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class AttackExamples:
+    """What ``gradband defend`` takes from one ``gradband attack`` output directory."""
+
+    path: Path
+    map: GridMap
+    """The clean map (the agent's, found by digest)."""
+    network: int
+    """The agent's network for that map."""
+    examples: list[AdversarialExample]
+    """The valid examples of examples.csv, rebuilt on the map."""
+    csv_success: list[bool | None]
+    """The CSV's ``success`` per example (None where absent)."""
+    epsilon_rule: str | None
+    cdg_config: dict[str, Any]
+
+
+def _parse_cells(text: str, where: str) -> list[tuple[int, int]]:
+    cells = []
+    for part in filter(None, text.split(";")):
+        try:
+            x, y = part.split(":")
+            cells.append((int(x), int(y)))
+        except ValueError:
+            raise ConfigError(f"{where}: bad cell {part!r} (expected x:y)") from None
+    return cells
+
+
+def read_attack_dir(path: str | Path, ckpt: Checkpoint, connectivity: int = 4) -> AttackExamples:
+    """Read one ``gradband attack`` output directory against the agent ``ckpt`` (module docstring)."""
+    from gradband.attack.baselines import baffle_example
+    from gradband.world.map_files import load_map
+
+    root = Path(path)
+    summary_path, csv_path = root / "summary.json", root / "examples.csv"
+    if not root.is_dir():
+        raise ConfigError(f"{root}: not a directory (--examples takes the output directory of gradband attack)")
+    if not summary_path.is_file() or not csv_path.is_file():
+        raise ConfigError(f"{root}: not a gradband attack output directory (needs summary.json and examples.csv)")
+    try:
+        doc = json.loads(summary_path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{summary_path}: invalid JSON ({exc})") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("map_digest"), str):
+        raise ConfigError(f"{summary_path}: no map_digest (not written by gradband attack?)")
+    digest = doc["map_digest"]
+    digests = ckpt.digests
+    net = doc.get("network")
+    if not (isinstance(net, int) and 0 <= net < len(digests) and digests[net] == digest):
+        if digest not in digests:
+            raise ConfigError(
+                f"{root}: the agent {ckpt.path} has no network trained on the attacked map (digest {digest[:12]}...)"
+            )
+        net = digests.index(digest)
+    gm = ckpt.maps[net]
+
+    try:
+        with csv_path.open(newline="", encoding="utf-8") as fh:
+            reader = csv.DictReader(fh)
+            missing = [c for c in _REQUIRED_COLUMNS if c not in (reader.fieldnames or [])]
+            if missing:
+                raise ConfigError(f"{csv_path}: missing column(s) {', '.join(missing)}")
+            rows = list(reader)
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise ConfigError(f"{csv_path}: not a readable CSV file ({exc})") from None
+    examples, success = [], []
+    for line, row in enumerate(rows, start=2):
+        where = f"{csv_path} line {line}"
+        if row["category"] != "valid":
+            continue
+        try:
+            index = int(row["index"] or "")
+        except ValueError:
+            raise ConfigError(f"{where}: bad index {row['index']!r}") from None
+        cells = _parse_cells(row["cells"] or "", where)
+        try:
+            ex = baffle_example(gm, row["kind"], index, cells, connectivity)  # type: ignore[arg-type]
+        except ConfigError as exc:
+            raise ConfigError(f"{where}: {exc}") from None
+        if ex.category != "valid":
+            raise ConfigError(f"{where}: {row['kind']} {index} is {ex.category} on the agent's map, the CSV says valid")
+        file = (row.get("file") or "").strip()
+        if file:
+            on_disk = load_map(root / file)
+            if on_disk.digest() != ex.grid_map().digest():
+                raise ConfigError(
+                    f"{root / file}: differs from the example its CSV row describes ({row['kind']} {index})"
+                )
+        flag = (row.get("success") or "").strip().lower()
+        success.append(None if flag not in ("true", "false") else flag == "true")
+        examples.append(ex)
+    cdg = doc.get("cdg_config") if isinstance(doc.get("cdg_config"), dict) else {}
+    rule = doc.get("epsilon_rule") if isinstance(doc.get("epsilon_rule"), str) else None
+    return AttackExamples(root, gm, int(net), examples, success, rule, dict(cdg))
+
+
+def _rule_to_epsilon(rule: str | None) -> tuple[float | None, float | None]:
+    """``(epsilon_factor, epsilon)`` from validation's rule text; (None, None) if unknown."""
+    if rule is None:
+        return None, None
+    num = r"([0-9]+(?:\.[0-9]*)?(?:[eE][-+]?[0-9]+)?)"
+    m = re.fullmatch(num + r" x T_clean", rule.strip())
+    if m:
+        return float(m.group(1)), None
+    m = re.fullmatch(num + r" steps", rule.strip())
+    if m:
+        return None, float(m.group(1))
+    return None, None
+
+
+# ---------------------------------------------------------------------------------------------
+# Progress
+# ---------------------------------------------------------------------------------------------
+class _Progress:
+    """tqdm bar on stderr: maps well trained / maps retrained."""
+
+    def __init__(self, method: str, n_maps: int, quiet: bool) -> None:
+        from tqdm import tqdm
+
+        self.bar = tqdm(
+            total=n_maps,
+            desc=f"defend ({method})",
+            unit="map",
+            file=sys.stderr,
+            disable=quiet,
+            dynamic_ncols=True,
+            bar_format="{desc}: {n}/{total} maps well trained |{bar}| {elapsed}{postfix}",
+        )
+        self.done = 0
+
+    def __call__(self, rec: dict[str, float]) -> None:
+        total = int(rec.get("agents", 0))
+        if total and self.bar.total != total:
+            self.bar.total = total
+            self.bar.refresh()
+        solved = int(round(rec["charts/solved_share"] * (total or 1)))
+        self.bar.set_postfix_str(f"update {int(rec['update'])}, {rec['seconds']:.1f} s", refresh=False)
+        if solved != self.done:
+            self.bar.update(solved - self.done)
+            self.done = solved
+        else:
+            self.bar.refresh()
+
+    def close(self, solved: int | None = None) -> None:
+        if solved is not None and solved != self.done:
+            self.bar.update(solved - self.done)
+        self.bar.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# The command
+# ---------------------------------------------------------------------------------------------
+def _pct(x: float) -> str:
+    return "n/a" if math.isnan(x) else f"{100 * x:.1f} %"
+
+
+def _config_from_args(args: argparse.Namespace, sources: list[AttackExamples]) -> Any:
+    from gradband.attack.cdg import CDGConfig
+    from gradband.defence.adversarial_training import DefenseConfig
+
+    if args.epsilon is not None and args.epsilon_factor is not None:
+        raise ConfigError("give --epsilon or --epsilon-factor, not both")
+    factor, eps = args.epsilon_factor, args.epsilon
+    if factor is None and eps is None:
+        rules = {s.epsilon_rule for s in sources}
+        if len(rules) > 1:
+            raise ConfigError(
+                f"the --examples directories used different eps rules ({', '.join(sorted(map(str, rules)))}): give --epsilon-factor or --epsilon"
+            )
+        factor, eps = _rule_to_epsilon(next(iter(rules)))
+    cdg_docs = {json.dumps(s.cdg_config, sort_keys=True) for s in sources}
+    cdg_doc = sources[0].cdg_config if len(cdg_docs) == 1 else {}
+    cdg_kwargs = {k: cdg_doc[k] for k in ("degree", "mode") if k in cdg_doc}
+    kwargs: dict[str, Any] = {
+        "method": args.method,
+        "seed": args.seed,
+        "test_fraction": args.test_fraction,
+        "max_updates": args.max_updates,
+        "gr_lambda": _gr_lambda(args),
+        "gr_updates": args.gr_updates,
+        "traditional_examples": args.traditional_examples,
+        "traditional_include_clean": not args.no_clean,
+        "epsilon_reference": args.epsilon_reference,
+        "second_round": not args.no_second_round,
+        "cdg": CDGConfig(**cdg_kwargs),
+    }
+    if args.max_seconds is not None:
+        kwargs["max_seconds"] = args.max_seconds
+    if eps is not None:
+        kwargs["epsilon"] = eps
+    elif factor is not None:
+        kwargs["epsilon_factor"] = factor
+    return DefenseConfig(**kwargs)
+
+
+def cmd_defend(args: argparse.Namespace) -> int:
+    """``gradband defend``: retrain the attacked agents; write the new agents and their immunity."""
+    from gradband.agents.checkpoint import load_checkpoint, save_checkpoint
+    from gradband.attack.validation import write_csv
+    from gradband.defence.adversarial_training import DEFENSE_EXAMPLE_FIELDS, DEFENSE_MAP_FIELDS, defend
+
+    if args.max_updates < 1:
+        raise ConfigError(f"--max-updates must be at least 1, got {args.max_updates}")
+    if args.max_seconds is not None and not (args.max_seconds > 0 and math.isfinite(args.max_seconds)):
+        raise ConfigError(f"--max-seconds must be a positive number, got {args.max_seconds}")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"{out}: exists and is not a directory")
+    ckpt = load_checkpoint(args.agent)
+    sources = [read_attack_dir(d, ckpt) for d in args.examples]
+    nets = [s.network for s in sources]
+    if len(set(nets)) != len(nets):
+        dup = sorted({n for n in nets if nets.count(n) > 1})
+        raise ConfigError(f"several --examples directories attack the same network(s) {dup}")
+    config = _config_from_args(args, sources)
+    maps = [s.map for s in sources]
+
+    import torch
+
+    torch.set_num_threads(max(1, args.threads))
+    progress = _Progress(args.method, len(maps), args.quiet)
+    try:
+        result = defend(
+            ckpt.model,
+            maps,
+            [s.examples for s in sources],
+            ckpt.env_config,
+            config,
+            net=nets,
+            clean_train_config=ckpt.train_config,
+            progress=progress,
+        )
+    finally:
+        progress.close()
+
+    # V as recomputed vs the CSV's success flags
+    mismatches = 0
+    for m, s in enumerate(sources):
+        outs = result.clean_validation.for_map(m)
+        for o, flag in zip(outs, s.csv_success, strict=True):
+            mismatches += flag is not None and flag != o.success
+    summary = result.summary_by_size()[0]
+    per_map_rows = result.to_rows()
+    defense_doc = {
+        "method": config.method,
+        "config": config.to_dict(),
+        "source_agent": str(args.agent),
+        "examples": [str(s.path) for s in sources],
+        "networks": nets,
+        "maps": [
+            {k: r[k] for k in ("map_name", "digest", "well_trained", "immune_fair", "immune_paper", "retention")}
+            for r in per_map_rows
+        ],
+    }
+    save_checkpoint(
+        out / "agent",
+        result.model,
+        maps,
+        ckpt.env_config,
+        result.train_config,
+        report=json_safe({"maps": per_map_rows, "job_seconds": result.job_seconds}),
+        extra={"defense": json_safe(defense_doc)},
+    )
+    write_csv(out / "immune.csv", result.example_rows(), DEFENSE_EXAMPLE_FIELDS)
+    write_csv(out / "maps.csv", per_map_rows, DEFENSE_MAP_FIELDS)
+    n_def = summary.n_defended
+    doc = {
+        **defense_doc,
+        "epsilon_rule": config.epsilon_rule,
+        "valid_space_mismatches": mismatches,
+        "summary": summary.to_row(),
+        "totals": {
+            "maps": len(maps),
+            "defended": n_def,
+            "well_trained": summary.n_well_trained,
+            "job_seconds": result.job_seconds,
+            "seconds_per_map": summary.seconds_per_map,
+            "updates": None if result.report is None else result.report.updates,
+            "n_envs": result.train_config.n_envs,
+        },
+        "files": {"agent": "agent", "examples": "immune.csv", "maps": "maps.csv"},
+    }
+    atomic_write_text(out / "summary.json", json.dumps(json_safe(doc), indent=1) + "\n")
+
+    # -- one screen of summary -----------------------------------------------------------------
+    gm = maps[0]
+    pm = result.per_map
+    n_v = sum(r.n_valid for r in pm)
+    print(
+        f"defence: {METHOD_NAMES[config.method]}, {len(maps)} map(s) {gm.width} x {gm.height} "
+        f"of agent {args.agent} (networks {', '.join(map(str, nets))})"
+    )
+    print(
+        f"V (F_attack > 0 against the clean agent, eps {config.epsilon_rule}): {n_v} examples; "
+        f"split train {sum(len(r.train_ids) for r in pm)} / test {sum(len(r.test_ids) for r in pm)} "
+        f"(test fraction {config.test_fraction:g}, seed {config.seed})"
+        + (f"; {mismatches} differ from examples.csv" if mismatches else "")
+    )
+    skipped = summary.n_excluded_clean + summary.n_without_valid
+    if skipped:
+        print(
+            f"not retrained: {summary.n_excluded_clean} map(s) whose clean run fails, "
+            f"{summary.n_without_valid} with an empty V"
+        )
+    if n_def:
+        print(
+            f"retrained {n_def} map(s) in one batched job: {summary.n_well_trained}/{n_def} well trained on "
+            f"their training maps, {result.report.updates if result.report else 0} updates, "
+            f"{result.job_seconds:.1f} s ({summary.seconds_per_map:.2f} s per map)"
+        )
+    print(
+        f"immune precision, fair (held-out test split): {summary.immune_fair.format()} mean over maps; "
+        f"pooled {sum(r.n_test_immune for r in pm)}/{sum(r.n_test for r in pm)} = {summary.pooled_fair.format()}"
+    )
+    print(
+        f"immune precision, paper protocol (remaining examples of V): {summary.immune_paper.format()} mean over maps; "
+        f"pooled {sum(r.n_remaining_immune for r in pm)}/{sum(r.n_remaining for r in pm)}"
+    )
+    print(
+        f"examples trained on, now immune: {sum(r.n_trained_immune for r in pm)}/{sum(r.n_trained for r in pm)}; "
+        f"retention (still well trained on the clean map): {sum(r.retention for r in pm if r.defended)}/{n_def}"
+    )
+    if config.second_round:
+        print(
+            f"second-round attack (CDG on agent_new's value map): {sum(r.second_immune for r in pm)} of "
+            f"{sum(r.second_valid for r in pm)} fresh valid examples immune ({_pct(summary.second_round.estimate)} mean over maps)"
+        )
+    print(f"wrote {out / 'agent'}, {out / 'immune.csv'}, {out / 'maps.csv'}, {out / 'summary.json'}")
+    return 0
+
+
+def register(subparsers: Subparsers) -> None:
+    """Register ``gradband defend`` (listed in :data:`gradband.cli.main.COMMAND_GROUPS`)."""
+    p = subparsers.add_parser(
+        "defend",
+        help="retrain attacked agents by adversarial training and measure their immunity",
+        description="Retrain the agent's networks on the adversarial examples of gradband attack "
+        "(gradient-band 1:N training, traditional adversarial training, or gradient "
+        "regularisation), all maps in one batched job, and measure the immune precision on a "
+        "held-out test split and on the paper's remaining examples, retention and a second-round attack.",
+    )
+    p.add_argument("--method", required=True, choices=("gb", "traditional", "gr"), help="the defence")
+    p.add_argument("--agent", required=True, metavar="DIR", help="checkpoint of the clean agent(s)")
+    p.add_argument(
+        "--examples",
+        required=True,
+        action="append",
+        metavar="DIR",
+        help="output directory of gradband attack for one map (repeat for several maps of one size)",
+    )
+    p.add_argument(
+        "--out",
+        required=True,
+        metavar="DIR",
+        help="output directory: the new agent (agent/), immune.csv, maps.csv, summary.json",
+    )
+    p.add_argument(
+        "--seed", type=int, default=0, help="seed of the split, the draw and the retraining (default: %(default)s)"
+    )
+    p.add_argument(
+        "--test-fraction",
+        type=float,
+        default=0.5,
+        metavar="F",
+        help="share of each map's example maps of V held out for the fair test (default: %(default)s)",
+    )
+    p.add_argument(
+        "--max-updates", type=int, default=2000, metavar="N", help="retraining budget in updates (default: %(default)s)"
+    )
+    p.add_argument("--max-seconds", type=float, default=None, metavar="S", help="retraining budget in wall seconds")
+    p.add_argument(
+        "--gr-lambda",
+        type=float,
+        default=None,
+        metavar="L",
+        help="weight of the GR input-gradient penalty (default: 1)",
+    )
+    p.add_argument(
+        "--gr-updates",
+        type=int,
+        default=200,
+        metavar="N",
+        help="GR: minimum updates of penalised retraining (default: %(default)s)",
+    )
+    p.add_argument(
+        "--traditional-examples",
+        type=int,
+        default=None,
+        metavar="K",
+        help="traditional: train-split example maps per agent (default: all)",
+    )
+    p.add_argument(
+        "--no-clean", action="store_true", help="traditional: do not mix the clean map into the training list"
+    )
+    p.add_argument(
+        "--epsilon-factor",
+        type=float,
+        default=None,
+        metavar="F",
+        help="eps = F x T_clean (default: the rule recorded by gradband attack)",
+    )
+    p.add_argument("--epsilon", type=float, default=None, metavar="STEPS", help="absolute eps in steps")
+    p.add_argument(
+        "--epsilon-reference",
+        choices=("clean", "self"),
+        default="clean",
+        help="T_clean of eps after training: the clean agent's (default) or agent_new's own",
+    )
+    p.add_argument("--no-second-round", action="store_true", help="skip the second-round CDG attack on agent_new")
+    p.add_argument("--threads", type=int, default=1, metavar="T", help="torch intra-op threads (default: %(default)s)")
+    p.add_argument("--quiet", action="store_true", help="do not show the retraining progress bar")
+    p.set_defaults(func=cmd_defend)
+
+
+def _gr_lambda(args: argparse.Namespace) -> float:
+    from gradband.defence.adversarial_training import DEFAULT_GR_LAMBDA
+
+    return DEFAULT_GR_LAMBDA if args.gr_lambda is None else args.gr_lambda

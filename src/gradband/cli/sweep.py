@@ -1,0 +1,200 @@
+"""``gradband sweep`` and ``gradband export``: the reproduction sweep from the command line.
+
+::
+
+    gradband sweep --out RUN_DIR [--config sweep.toml] [--quick | --demo] [--resume]
+                   [--backend local|ray] [--address ADDR] [--workers K]
+                   [--sizes 10,20] [--maps-per-size N] [--presets perceptive,blind]
+                   [--densities 0.1,0.2] [--maps DIR_OR_GLOB ...] [--pairs-per-map K]
+                   [--no-progress]
+    gradband export RUN_DIR --format csv|parquet [--out DIR]
+
+``--maps DIR_OR_GLOB`` (repeatable; ``--maps-glob`` is the same option) runs the whole study on a
+map set instead of random maps: a directory stands for every ``.txt`` / ``.json`` / ``.npz`` /
+``.map`` file in it, a quoted glob for the map files it matches (the ``map_files`` key). Jobs
+group the files by (height, width). ``--pairs-per-map K`` gives every file K start/destination
+pairs, each its own map entry (``pairs_per_map``). The number of random maps per size is
+``--maps-per-size N`` (``maps_per_size``).
+
+The configuration is built in layers: the paper's defaults (or the ``--quick`` / ``--demo``
+preset), then the ``--config`` file, then the options given here. ``--resume`` without
+``--config`` (and without a preset) continues with the run's saved configuration. Everything is
+checked before any work starts; a bad value is one ``gradband: error: ...`` line, exit status 2.
+
+Exit status of ``sweep``: 0 when every job is done, 1 when some failed (sweep.log has their
+tracebacks; ``--resume`` reruns them), 130 when stopped by a signal before the end (``--resume``
+continues), 2 on a bad configuration or run directory.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from gradband.errors import ConfigError
+
+if TYPE_CHECKING:
+    from gradband.cli.main import Subparsers
+
+__all__ = ["cmd_export", "cmd_sweep", "register"]
+
+#: Exit status when jobs failed.
+EXIT_FAILED = 1
+#: Exit status when a signal stopped the sweep before every job ran.
+EXIT_INTERRUPTED = 130
+
+
+def _split(text: str, option: str, kind: type, what: str) -> list[Any]:
+    items = [t.strip() for t in text.split(",") if t.strip()]
+    try:
+        values = [kind(t) for t in items]
+    except ValueError:
+        raise ConfigError(f"{option}: expected comma-separated {what}, got {text!r}") from None
+    if not values:
+        raise ConfigError(f"{option}: expected comma-separated {what}, got {text!r}")
+    return values
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The configuration keys set by options (values checked later, by load_sweep_config)."""
+    out: dict[str, Any] = {}
+    if args.sizes is not None:
+        out["sizes"] = _split(args.sizes, "--sizes", int, "integers")
+    if args.maps_per_size is not None:
+        out["maps_per_size"] = args.maps_per_size
+    if args.presets is not None:
+        out["presets"] = _split(args.presets, "--presets", str, "preset names")
+    if args.densities is not None:
+        out["densities"] = _split(args.densities, "--densities", float, "numbers")
+    if args.maps is not None:
+        for value in args.maps:
+            if value.strip().isdigit() and not Path(value).exists():
+                raise ConfigError(
+                    f"--maps: expected a directory or a glob pattern of map files, got {value!r} "
+                    "(for a number of random maps per size use --maps-per-size N)"
+                )
+        out["map_files"] = list(args.maps)
+    if args.pairs_per_map is not None:
+        out["pairs_per_map"] = args.pairs_per_map
+    if args.maps_per_job is not None:
+        out["maps_per_job"] = args.maps_per_job
+    if args.backend is not None:
+        out["execution.backend"] = args.backend
+    if args.address is not None:
+        out["execution.ray_address"] = args.address
+    if args.workers is not None:
+        out["execution.workers"] = args.workers
+    return out
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """``gradband sweep``: run or resume a sweep; the exit status says how it ended."""
+    from gradband.experiments.sweep import CONFIG_FILE, run_sweep, sweep_summary
+    from gradband.experiments.sweep_config import DEMO, QUICK, SweepConfig, load_sweep_config
+
+    out = Path(args.out)
+    base: SweepConfig = QUICK if args.quick else DEMO if args.demo else SweepConfig()
+    saved = out / CONFIG_FILE
+    if args.resume and args.config is None and not (args.quick or args.demo) and saved.is_file():
+        base = load_sweep_config(saved)
+    config = load_sweep_config(args.config, _overrides(args), base=base, overrides_source="command line")
+    run_sweep(config, out, resume=args.resume, job_fn=args.job_fn, progress=not args.no_progress)
+    summary = sweep_summary(out)
+    print(
+        f"sweep {out}: {summary.done} of {summary.total} job(s) done, {summary.failed} failed, "
+        f"{summary.pending} not run; results in {out / 'results.sqlite'}"
+    )
+    if summary.failed:
+        print(
+            f"gradband sweep: {summary.failed} job(s) failed (tracebacks in {out / 'sweep.log'}); --resume reruns them",
+            file=sys.stderr,
+        )
+        return EXIT_FAILED
+    if summary.pending:
+        print("gradband sweep: stopped before the end; --resume continues", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    """``gradband export``: every table of a run's store as CSV or Parquet files."""
+    from gradband.experiments.store import ResultStore
+    from gradband.experiments.sweep import DB_FILE, SweepError
+
+    run = Path(args.run_dir)
+    db = run / DB_FILE
+    if not db.is_file():
+        raise SweepError(f"{run}: not a sweep run directory (no {DB_FILE})")
+    target = Path(args.out) if args.out is not None else run / args.format
+    with ResultStore(db) as store:
+        paths = store.export_csv(target) if args.format == "csv" else store.export_parquet(target)
+    print(f"wrote {len(paths)} {args.format} file(s) to {target}: {', '.join(p.name for p in paths)}")
+    return 0
+
+
+def register(subparsers: Subparsers) -> None:
+    """Register ``gradband sweep`` and ``gradband export`` (in :data:`gradband.cli.main.COMMAND_GROUPS`)."""
+    p = subparsers.add_parser(
+        "sweep",
+        help="run the reproduction sweep (many maps, sizes, presets) into a run directory",
+        description="Run the per-map pipeline over every job of a sweep configuration, in parallel "
+        "worker processes (or Ray tasks), writing every finished job to RUN_DIR/results.sqlite in "
+        "one transaction. Configuration: the paper's defaults (or --quick / --demo), then --config, "
+        "then the options below. --resume skips the jobs already done. Exit status: 0 all done, "
+        "1 some jobs failed, 130 stopped by a signal, 2 bad configuration.",
+    )
+    p.add_argument("--config", default=None, metavar="TOML", help="sweep configuration file")
+    p.add_argument("--out", required=True, metavar="RUN_DIR", help="run directory (new or empty, or with --resume)")
+    p.add_argument("--resume", action="store_true", help="continue the run in RUN_DIR, skipping jobs already done")
+    preset = p.add_mutually_exclusive_group()
+    preset.add_argument("--quick", action="store_true", help="start from the QUICK preset (sizes 10, 20; 16 maps each)")
+    preset.add_argument("--demo", action="store_true", help="start from the DEMO preset (QUICK with small budgets)")
+    run = p.add_argument_group("execution")
+    run.add_argument("--backend", choices=("local", "ray"), default=None, help="worker processes here, or Ray tasks")
+    run.add_argument("--address", default=None, metavar="ADDR", help="Ray cluster address (auto, host:port, ray://...)")
+    run.add_argument("--workers", type=int, default=None, metavar="K", help="jobs at once (default: the CPU count)")
+    run.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
+    run.add_argument(
+        "--job-fn",
+        default=None,
+        metavar="MODULE:FUNC",
+        help="per-job function to run instead of gradband.experiments.pipeline:run_job (advanced)",
+    )
+    what = p.add_argument_group("what to run (override the configuration)")
+    what.add_argument("--sizes", default=None, metavar="N,N", help="map sizes, e.g. 10,20")
+    what.add_argument("--maps-per-size", type=int, default=None, metavar="N", help="random maps per size")
+    what.add_argument("--maps-per-job", type=int, default=None, metavar="K", help="maps per job (chunk size)")
+    what.add_argument("--presets", default=None, metavar="P,P", help="observation presets: perceptive,blind")
+    what.add_argument("--densities", default=None, metavar="D,D", help="obstacle densities, e.g. 0.1,0.2")
+    what.add_argument(
+        "--maps",
+        "--maps-glob",
+        dest="maps",
+        action="append",
+        default=None,
+        metavar="DIR_OR_GLOB",
+        help="run on a map set instead of random maps: a directory (its .txt/.json/.npz/.map files) "
+        "or a quoted glob pattern (repeatable); jobs group the maps by height x width",
+    )
+    what.add_argument(
+        "--pairs-per-map",
+        type=int,
+        default=None,
+        metavar="K",
+        help="start/destination pairs per map file, each its own map entry (default 1)",
+    )
+    p.set_defaults(func=cmd_sweep)
+
+    e = subparsers.add_parser(
+        "export",
+        help="export a sweep's result tables as CSV or Parquet",
+        description="Write one file per table of RUN_DIR/results.sqlite (runs, jobs, maps, agents, "
+        "examples, attacks, defences, timings) to --out (default RUN_DIR/<format>/). Parquet needs "
+        "pip install 'gradband[parquet]'.",
+    )
+    e.add_argument("run_dir", metavar="RUN_DIR", help="a sweep's run directory")
+    e.add_argument("--format", choices=("csv", "parquet"), default="csv", help="file format (default: %(default)s)")
+    e.add_argument("--out", default=None, metavar="DIR", help="output directory (default: RUN_DIR/<format>)")
+    e.set_defaults(func=cmd_export)

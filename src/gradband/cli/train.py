@@ -1,0 +1,606 @@
+"""``gradband train`` and ``gradband eval``: train clean agents, and roll trained agents out.
+
+``gradband train --map m.txt --out agent/``
+    one agent on one map (any format of :func:`gradband.world.map_files.load_map`; for a MovingAI ``.map``
+    the start / destination come from ``--start`` / ``--goal``, ``--scen`` or ``--endpoints``).
+``gradband train --size 20 --maps 64 --seed 0 [--density 0.1] --out agents/``
+    one agent per random map, all maps trained together by the batched A2C trainer
+    (:class:`gradband.agents.a2c.BatchedTrainer`).
+
+Training runs until every map is *well trained* (greedy path within ``path_ratio`` x the BFS
+shortest path, :mod:`gradband.agents.a2c`) or a budget (``--max-seconds``, ``--max-updates``) ends.
+A progress bar on stderr (tqdm) shows maps solved / total, samples per second and the time
+left on the budget (an upper bound: training stops early once all maps are solved).
+
+Output: the checkpoint (:func:`gradband.agents.checkpoint.save_checkpoint`, its ``report`` holding
+per-map solved / path length / shortest / solved_at_update and totals), the maps as text files
+under ``OUT/maps/``, a per-map table on stdout (every map, well trained or not) and a summary
+line. The exit status is 0 even when some maps are not well trained (the summary says so); 2 on
+bad input.
+
+``gradband eval --agent DIR [--map m.txt] [--sampled --seed S]``
+    rolls the agent out (greedy by default) on its own maps, or on ``--map``, and prints per map
+    T_total (steps until the destination or T_max), the final position and whether the
+    destination was reached.
+
+Heavy imports (torch, the trainer) happen inside the command functions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import math
+import re
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from gradband.errors import CheckpointError, ConfigError
+
+if TYPE_CHECKING:
+    from gradband.agents.a2c import TrainConfig, TrainReport
+    from gradband.agents.evaluate import Rollouts
+    from gradband.world.maps import GridMap
+
+    Subparsers = argparse._SubParsersAction[argparse.ArgumentParser]
+
+TENSORBOARD_HINT = "pip install 'gradband[tensorboard]'"
+
+
+# ---------------------------------------------------------------------------------------------
+# Helpers
+# ---------------------------------------------------------------------------------------------
+def _tensorboard_available() -> bool:
+    """Whether the ``tensorboard`` package can be imported (torch.utils.tensorboard needs it)."""
+    return importlib.util.find_spec("tensorboard") is not None
+
+
+def _cell(values: Sequence[int] | None) -> tuple[int, int] | None:
+    return None if values is None else (int(values[0]), int(values[1]))
+
+
+def _safe_stem(name: str) -> str:
+    """A file-name-safe version of a map name."""
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", name).strip("._")
+
+
+def _format_seconds(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "?"
+    seconds = max(0, int(round(seconds)))
+    h, rest = divmod(seconds, 3600)
+    m, s = divmod(rest, 60)
+    return f"{h}:{m:02d}:{s:02d}" if h else f"{m:02d}:{s:02d}"
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]], right: Sequence[bool]) -> list[str]:
+    """Plain-text table lines with aligned columns."""
+    widths = [max([len(h)] + [len(r[i]) for r in rows]) for i, h in enumerate(header)]
+
+    def line(cells: Sequence[str]) -> str:
+        parts = [c.rjust(w) if r else c.ljust(w) for c, w, r in zip(cells, widths, right, strict=True)]
+        return "  ".join(parts).rstrip()
+
+    return [line(header), line(["-" * w for w in widths])] + [line(r) for r in rows]
+
+
+def _map_options(parser: argparse.ArgumentParser, command: str) -> None:
+    """Start / destination options for MovingAI ``.map`` files (``command``: for the help)."""
+    group = parser.add_argument_group("MovingAI .map files (start and destination are not in the format)")
+    group.add_argument(
+        "--start",
+        type=int,
+        nargs=2,
+        default=None,
+        metavar=("X", "Y"),
+        help=f"start cell (column X, row Y from the top-left) on the .map file {command}",
+    )
+    group.add_argument(
+        "--goal",
+        type=int,
+        nargs=2,
+        default=None,
+        metavar=("X", "Y"),
+        help=f"destination cell on the .map file {command}",
+    )
+    group.add_argument(
+        "--scen",
+        default=None,
+        metavar="FILE",
+        help=f"MovingAI .scen file giving start and destination of the .map file {command}",
+    )
+    group.add_argument(
+        "--scen-row",
+        type=int,
+        default=0,
+        metavar="I",
+        help=f"row of --scen {command}, counted from 0 after the version line (default: %(default)s)",
+    )
+    group.add_argument(
+        "--endpoints",
+        choices=("farthest", "corners"),
+        default=None,
+        help=f"rule placing start and destination on the .map file {command} without "
+        "--start/--goal/--scen: 'farthest' (default; double-sweep BFS in the largest component) "
+        "or 'corners' (cells nearest the top-left and bottom-right corners)",
+    )
+
+
+def _load_one_map(args: argparse.Namespace, connectivity: int = 4) -> GridMap:
+    """The map of ``--map``, with the MovingAI start / destination options applied."""
+    from gradband.world.map_files import load_map
+
+    path = Path(args.map)
+    kwargs: dict[str, Any] = {}
+    if args.start is not None:
+        kwargs["start"] = _cell(args.start)
+    if args.goal is not None:
+        kwargs["goal"] = _cell(args.goal)
+    if args.scen is not None:
+        kwargs["scen"] = args.scen
+        kwargs["scen_row"] = args.scen_row
+    elif args.scen_row != 0:
+        raise ConfigError("--scen-row needs --scen")
+    if args.endpoints is not None:
+        kwargs["rule"] = args.endpoints
+    if path.suffix.lower() != ".map":
+        if kwargs:
+            raise ConfigError(
+                f"{path}: --start, --goal, --scen and --endpoints apply to MovingAI .map files only "
+                "(other formats store start and destination)"
+            )
+        return load_map(path)
+    if args.scen_row < 0:
+        raise ConfigError(f"--scen-row must be at least 0, got {args.scen_row}")
+    return load_map(path, connectivity=connectivity, **kwargs)
+
+
+def _check_out_dir(out: Path) -> None:
+    """Refuse an output path that save_checkpoint would refuse, before spending time training."""
+    from gradband.agents.checkpoint import META_FILE
+
+    if out.exists():
+        if not out.is_dir():
+            raise CheckpointError(f"{out}: exists and is not a directory; not replacing it")
+        if any(out.iterdir()) and not (out / META_FILE).is_file():
+            raise CheckpointError(f"{out}: exists, is not empty and holds no {META_FILE}; not replacing it")
+
+
+# ---------------------------------------------------------------------------------------------
+# Progress
+# ---------------------------------------------------------------------------------------------
+class _Progress:
+    """The trainer's progress callback: a tqdm bar on stderr and optional TensorBoard scalars."""
+
+    def __init__(self, n_maps: int, config: TrainConfig, quiet: bool, tensorboard: str | None) -> None:
+        from tqdm import tqdm
+
+        self.config = config
+        self.n_maps = n_maps
+        self.solved = 0
+        """Maps solved so far (what the bar shows)."""
+        self.bar = tqdm(
+            total=n_maps,
+            desc="training",
+            unit="map",
+            file=sys.stderr,
+            disable=quiet,
+            dynamic_ncols=True,
+            bar_format="{desc}: {n}/{total} maps solved |{bar}| {elapsed}{postfix}",
+        )
+        self.writer = None
+        if tensorboard is not None:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.writer = SummaryWriter(log_dir=tensorboard)
+
+    def budget_left(self, update: float, seconds: float) -> float:
+        """Seconds until the first budget (wall time, updates at the current rate) runs out."""
+        cfg = self.config
+        left = cfg.max_seconds - seconds
+        if update > 0:
+            left = min(left, (cfg.max_updates - update) * seconds / update)
+        return max(left, 0.0)
+
+    def __call__(self, rec: dict[str, float]) -> None:
+        update, samples, seconds = rec["update"], rec["samples"], rec["seconds"]
+        rate = samples / max(seconds, 1e-9)
+        solved = int(round(rec["charts/solved_share"] * self.n_maps))
+        self.bar.set_postfix_str(
+            f"{rate:,.0f} samples/s, update {int(update)}/{self.config.max_updates}, "
+            f"budget ETA {_format_seconds(self.budget_left(update, seconds))}",
+            refresh=False,
+        )
+        self._set_solved(solved)
+        if self.writer is not None:
+            step = int(samples)
+            for key, value in rec.items():
+                if "/" in key:
+                    self.writer.add_scalar(key, value, global_step=step)
+            self.writer.add_scalar("charts/samples_per_second", rate, global_step=step)
+            self.writer.add_scalar("charts/updates", update, global_step=step)
+
+    def _set_solved(self, solved: int) -> None:
+        if solved != self.solved:
+            self.bar.update(solved - self.solved)
+            self.solved = solved
+        else:
+            self.bar.refresh()
+
+    def close(self, solved: int) -> None:
+        self._set_solved(solved)
+        self.bar.close()
+        if self.writer is not None:
+            self.writer.flush()
+            self.writer.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# train
+# ---------------------------------------------------------------------------------------------
+def _ratio_text(length: int, shortest: int) -> str:
+    return f"{length / shortest:.2f}" if length >= 0 and shortest > 0 else "-"
+
+
+def build_report(maps: Sequence[GridMap], report: TrainReport, final: Rollouts, config: TrainConfig) -> dict[str, Any]:
+    """The JSON report stored in the checkpoint: per map and totals.
+
+    ``path_length`` is the greedy rollout's T_total after training (full T_max) when it reached
+    the destination, -1 otherwise; ``solved`` is the trainer's well-trained flag.
+    """
+    per_map = []
+    for i, gm in enumerate(maps):
+        reached = bool(final.reached[i])
+        length = int(final.total_time[i]) if reached else -1
+        shortest = int(report.shortest[i])
+        per_map.append(
+            {
+                "index": i,
+                "name": gm.name,
+                "digest": gm.digest(),
+                "shortest": shortest,
+                "path_length": length,
+                "path_ratio": (length / shortest) if length >= 0 and shortest > 0 else None,
+                "reached": reached,
+                "final_position": [int(v) for v in final.final_position[i]],
+                "solved": bool(report.solved[i]),
+                "solved_at_update": int(report.solved_at_update[i]),
+            }
+        )
+    n_solved = int(report.solved.sum())
+    return {
+        "criterion": {
+            "path_ratio": config.path_ratio,
+            "description": "greedy rollout reaches the destination within path_ratio x the BFS shortest path",
+        },
+        "maps": per_map,
+        "totals": {
+            "maps": len(maps),
+            "solved": n_solved,
+            "not_solved": len(maps) - n_solved,
+            "updates": int(report.updates),
+            "samples": int(report.samples),
+            "seconds": float(report.seconds),
+            "samples_per_second": float(report.samples / max(report.seconds, 1e-9)),
+        },
+    }
+
+
+def report_lines(report: dict[str, Any]) -> list[str]:
+    """The per-map table of a training report (every map, well trained or not)."""
+    rows = []
+    for entry in report["maps"]:
+        length = entry["path_length"]
+        rows.append(
+            [
+                str(entry["index"]),
+                entry["name"] or "-",
+                str(entry["shortest"]),
+                str(length) if length >= 0 else "not reached",
+                _ratio_text(length, entry["shortest"]),
+                "yes" if entry["solved"] else "NO",
+                str(entry["solved_at_update"]) if entry["solved"] else "-",
+            ]
+        )
+    return _table(
+        ["#", "map", "shortest", "greedy path", "ratio", "well trained", "at update"],
+        rows,
+        [True, False, True, True, True, False, True],
+    )
+
+
+def summary_line(report: dict[str, Any]) -> str:
+    t = report["totals"]
+    ratio = report["criterion"]["path_ratio"]
+    head = (
+        f"{t['solved']}/{t['maps']} maps well trained (greedy path within {ratio:g} x shortest) in "
+        f"{t['updates']} updates, {t['samples']:,} samples, {t['seconds']:.1f} s "
+        f"({t['samples_per_second']:,.0f} samples/s)"
+    )
+    if t["not_solved"]:
+        missed = [str(e["index"]) for e in report["maps"] if not e["solved"]]
+        shown = ", ".join(missed[:20]) + (", ..." if len(missed) > 20 else "")
+        return f"{head}; {t['not_solved']} NOT well trained when the budget ran out (maps {shown})"
+    return f"{head}; all maps well trained"
+
+
+def _train_maps(args: argparse.Namespace, connectivity: int) -> list[GridMap]:
+    from gradband.world.maps import generate_maps
+
+    if args.map is not None:
+        if args.size is not None or args.maps is not None or args.density is not None:
+            raise ConfigError("give either --map FILE or --size N [--maps K --density P], not both")
+        return [_load_one_map(args, connectivity)]
+    if args.size is None:
+        raise ConfigError("give --map FILE (one map) or --size N (random maps)")
+    if any(v is not None for v in (args.start, args.goal, args.scen, args.endpoints)):
+        raise ConfigError("--start, --goal, --scen and --endpoints apply to --map FILE only")
+    count = 1 if args.maps is None else args.maps
+    density = 0.1 if args.density is None else args.density
+    if count < 1:
+        raise ConfigError(f"--maps must be at least 1, got {count}")
+    return generate_maps(args.size, count, density=density, seed=args.seed, connectivity=connectivity)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    """``gradband train``: train one agent per map; write checkpoint, maps and a report."""
+    if args.hidden < 1:
+        raise ConfigError(f"--hidden must be at least 1, got {args.hidden}")
+    if args.max_updates is not None and args.max_updates < 1:
+        raise ConfigError(f"--max-updates must be at least 1, got {args.max_updates}")
+    if args.max_seconds is not None and not (args.max_seconds > 0 and math.isfinite(args.max_seconds)):
+        raise ConfigError(f"--max-seconds must be a positive number, got {args.max_seconds}")
+    if args.tensorboard is not None and not _tensorboard_available():
+        raise ConfigError(f"--tensorboard needs the tensorboard package: {TENSORBOARD_HINT}")
+    out = Path(args.out)
+    _check_out_dir(out)
+
+    from gradband.world.env import EnvConfig
+
+    env_config = EnvConfig(observation=args.observation, collision=args.collision, connectivity=args.connectivity)
+    maps = _train_maps(args, env_config.connectivity)
+
+    import numpy as np
+
+    from gradband.agents.a2c import BatchedTrainer, TrainConfig
+    from gradband.agents.checkpoint import save_checkpoint
+    from gradband.agents.evaluate import rollout
+    from gradband.agents.models import ModelConfig
+    from gradband.world.map_files import save_map
+
+    h, w = maps[0].shape
+    train_kwargs: dict[str, Any] = {"seed": args.seed}
+    if args.max_updates is not None:
+        train_kwargs["max_updates"] = args.max_updates
+    if args.max_seconds is not None:
+        train_kwargs["max_seconds"] = float(args.max_seconds)
+    train_config = TrainConfig(**train_kwargs)
+    model_kwargs: dict[str, Any] = {"hidden": args.hidden}
+    if args.encoding is not None:
+        model_kwargs["encoding"] = args.encoding
+    model_config = ModelConfig(
+        height=h,
+        width=w,
+        n_actions=env_config.n_actions,
+        perceptive=env_config.observation == "perceptive",
+        **model_kwargs,
+    )
+    trainer = BatchedTrainer(maps, env_config, train_config, model_config)
+    progress = _Progress(len(maps), train_config, args.quiet, args.tensorboard)
+    try:
+        trainer.train(progress)
+        # A map whose last updates (after the last scheduled evaluation) made it well trained
+        # counts too: one more evaluation at the end.
+        trainer.evaluate()
+    finally:
+        progress.close(int(trainer.solved.sum()))
+    train_report = trainer.report()
+    final = rollout(trainer.model, maps, env_config, net=np.arange(len(maps)))
+    report = build_report(maps, train_report, final, train_config)
+    save_checkpoint(out, trainer.model, maps, env_config, train_config, report=report)
+    digits = max(3, len(str(len(maps) - 1)))
+    for i, gm in enumerate(maps):
+        stem = _safe_stem(gm.name)
+        save_map(gm, out / "maps" / (f"{i:0{digits}d}-{stem}.txt" if stem else f"{i:0{digits}d}.txt"))
+    for line in report_lines(report):
+        print(line)
+    print(summary_line(report))
+    print(f"wrote {out} ({len(maps)} network(s)) and {len(maps)} map(s) under {out / 'maps'}")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# eval
+# ---------------------------------------------------------------------------------------------
+def cmd_eval(args: argparse.Namespace) -> int:
+    """``gradband eval``: roll a trained agent out; print T_total, final position, reached."""
+    if args.seed is not None and not args.sampled:
+        raise ConfigError("--seed applies to --sampled rollouts only")
+    if args.max_steps is not None and args.max_steps < 1:
+        raise ConfigError(f"--max-steps must be at least 1, got {args.max_steps}")
+    from gradband.agents.checkpoint import load_checkpoint
+
+    ckpt = load_checkpoint(args.agent)
+    n = ckpt.model.n_models
+    if args.net is not None and not 0 <= args.net < n:
+        raise ConfigError(f"--net must be in 0..{n - 1} (the agent holds {n} network(s)), got {args.net}")
+    if args.map is None:
+        if any(v is not None for v in (args.start, args.goal, args.scen, args.endpoints)):
+            raise ConfigError("--start, --goal, --scen and --endpoints apply to --map FILE only")
+        if args.net is not None:
+            maps, nets = [ckpt.maps[args.net]], [args.net]
+        else:
+            maps, nets = list(ckpt.maps), list(range(n))
+    else:
+        gm = _load_one_map(args, ckpt.env_config.connectivity)
+        mc = ckpt.model_config
+        if gm.shape != (mc.height, mc.width):
+            raise ConfigError(
+                f"{args.map} is {gm.width} x {gm.height}, the agent was trained on {mc.width} x {mc.height} maps"
+            )
+        if args.net is not None:
+            net = args.net
+        elif n == 1:
+            net = 0
+        else:
+            matches = [i for i, d in enumerate(ckpt.digests) if d == gm.digest()]
+            if not matches:
+                raise ConfigError(
+                    f"the agent holds {n} networks and {args.map} is none of their maps: choose one with --net"
+                )
+            net = matches[0]
+        maps, nets = [gm], [net]
+
+    from gradband.agents.evaluate import rollout
+
+    res = rollout(
+        ckpt.model,
+        maps,
+        ckpt.env_config,
+        net=nets,
+        greedy=not args.sampled,
+        seed=args.seed if args.seed is not None else 0,
+        max_steps=args.max_steps,
+    )
+    rows = []
+    for b, gm in enumerate(maps):
+        x, y = (int(v) for v in res.final_position[b])
+        rows.append(
+            [
+                str(nets[b]),
+                gm.name or "-",
+                str(int(res.total_time[b])),
+                f"({x}, {y})",
+                str(gm.goal),
+                "yes" if res.reached[b] else "no",
+                str(gm.shortest_path_length(ckpt.env_config.connectivity)),
+            ]
+        )
+    for line in _table(
+        ["net", "map", "T_total", "final position", "destination", "reached", "shortest"],
+        rows,
+        [True, False, True, False, False, False, True],
+    ):
+        print(line)
+    mode = f"sampled, seed {args.seed if args.seed is not None else 0}" if args.sampled else "greedy"
+    print(f"{int(res.reached.sum())}/{len(maps)} reached the destination ({mode} rollouts of {args.agent})")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------
+# Registration
+# ---------------------------------------------------------------------------------------------
+def add_train_commands(subparsers: Subparsers) -> None:
+    """Register ``gradband train`` and ``gradband eval``."""
+    train = subparsers.add_parser(
+        "train",
+        help="train clean agents (one per map) until well trained or out of budget",
+        description="Train one actor-critic agent per map with the batched A2C trainer: one map "
+        "(--map FILE) or K random maps of one size (--size N --maps K). Stops when every map is "
+        "well trained (greedy path within 1.25 x the BFS shortest path) or a budget ends; writes "
+        "the checkpoint, the maps (OUT/maps/) and a per-map report. Exit status 0 even when some "
+        "maps are not well trained (the summary says which).",
+    )
+    src = train.add_argument_group("maps (give --map or --size)")
+    src.add_argument("--map", default=None, metavar="FILE", help="train on this map (.txt, .json, .npz, .map)")
+    src.add_argument("--size", type=int, default=None, metavar="N", help="train on random N x N maps")
+    src.add_argument("--maps", type=int, default=None, metavar="K", help="number of random maps (default: 1)")
+    src.add_argument(
+        "--density",
+        type=float,
+        default=None,
+        metavar="P",
+        help="obstacle probability of the random maps (default: 0.1)",
+    )
+    train.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        help="seed of the random maps and of the training (default: %(default)s)",
+    )
+    train.add_argument("--out", required=True, metavar="DIR", help="checkpoint directory to write")
+    env = train.add_argument_group("environment and network")
+    env.add_argument(
+        "--observation",
+        choices=("perceptive", "blind"),
+        default="perceptive",
+        help="observation preset: position plus blocked-direction flags, or position only (default: %(default)s)",
+    )
+    env.add_argument(
+        "--collision",
+        choices=("block", "terminate"),
+        default="block",
+        help="a move into an obstacle: stay in place with a penalty, or end the episode (default: %(default)s)",
+    )
+    env.add_argument(
+        "--connectivity",
+        type=int,
+        choices=(4, 8),
+        default=4,
+        help="number of moves (default: %(default)s)",
+    )
+    env.add_argument(
+        "--encoding",
+        default=None,
+        metavar="NAME",
+        help="position encoding of the network, one of gradband.agents.models' encodings such as "
+        "onehot_xy, cell, fourier (default: the model's default)",
+    )
+    env.add_argument("--hidden", type=int, default=64, metavar="H", help="hidden layer width (default: %(default)s)")
+    budget = train.add_argument_group("budget and output")
+    budget.add_argument(
+        "--max-seconds",
+        type=float,
+        default=None,
+        metavar="S",
+        help="wall-time budget in seconds (default: none)",
+    )
+    budget.add_argument(
+        "--max-updates",
+        type=int,
+        default=None,
+        metavar="U",
+        help="budget in updates (default: the trainer's 20000)",
+    )
+    budget.add_argument(
+        "--tensorboard",
+        default=None,
+        metavar="DIR",
+        help=f"also log scalars to TensorBoard in DIR (needs: {TENSORBOARD_HINT})",
+    )
+    budget.add_argument("--quiet", action="store_true", help="no progress bar")
+    _map_options(train, "trained on")
+    train.set_defaults(func=cmd_train)
+
+    ev = subparsers.add_parser(
+        "eval",
+        help="roll a trained agent out and report T_total, final position, reached",
+        description="Roll the agent of a checkpoint out (greedy, or sampled with --sampled) on "
+        "each of its maps, or on --map FILE, and print per map T_total (steps until the "
+        "destination or T_max), the final position and whether the destination was reached.",
+    )
+    ev.add_argument("--agent", required=True, metavar="DIR", help="checkpoint directory (from gradband train)")
+    ev.add_argument("--map", default=None, metavar="FILE", help="evaluate on this map instead of the agent's own")
+    ev.add_argument(
+        "--net",
+        type=int,
+        default=None,
+        metavar="I",
+        help="network of the checkpoint to use (default: the one trained on the map)",
+    )
+    ev.add_argument("--sampled", action="store_true", help="sample actions from the policy instead of argmax")
+    ev.add_argument("--seed", type=int, default=None, help="seed of the sampled rollouts (default: 0)")
+    ev.add_argument(
+        "--max-steps",
+        type=int,
+        default=None,
+        metavar="T",
+        help="step limit (default: the environment's T_max)",
+    )
+    _map_options(ev, "evaluated on")
+    ev.set_defaults(func=cmd_eval)
+
+
+__all__ = ["add_train_commands", "build_report", "cmd_eval", "cmd_train", "report_lines", "summary_line"]

@@ -1,0 +1,229 @@
+"""Figures of the adversarial training module (the paper's "immune precision comparison curve"
+and "time efficiency comparison").
+
+Every plotting function draws on an axis it is given and returns it; nothing touches
+:mod:`matplotlib.pyplot`. The inputs are per-size summaries
+(:class:`gradband.defence.adversarial_training.DefenseSizeSummary`, from
+:func:`~gradband.defence.adversarial_training.summarize_defenses` or ``DefenseResult.summary_by_size``),
+of any methods and sizes; the x axis is the map width ``N`` (``N x N`` maps in the paper).
+
+Colours follow the paper's comparison figure: gradient-band training red, traditional
+adversarial training blue, gradient regularisation green. ``paper=True`` overlays the paper's
+numbers (PAPER-NOTES): per size for gradient-band training's immune precision and for both
+training times, and as horizontal lines the three overall immune precisions of the comparison
+(the paper gives no per-size values for the baselines). The paper's times are seconds of a paced
+Python 2.7 maze on an i5-6400: they are drawn on their own right-hand axis, never on ours.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from typing import Literal
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from gradband.defence.adversarial_training import METHODS, DefenseSizeSummary
+
+__all__ = [
+    "METHOD_COLORS",
+    "METHOD_LABELS",
+    "PAPER_COMPARISON",
+    "PAPER_GB_IMMUNE",
+    "PAPER_SECONDS",
+    "defense_comparison_figure",
+    "plot_defense_time",
+    "plot_immune_comparison",
+]
+
+METHOD_LABELS = {
+    "gb": "gradient-band training (1:N)",
+    "traditional": "traditional adversarial training",
+    "gr": "gradient regularisation",
+}
+METHOD_COLORS = {"gb": "#d62728", "traditional": "#1f77b4", "gr": "#2ca02c"}
+
+#: The paper's immune precision of gradient-band training per map size (Table "generation/immune precision").
+PAPER_GB_IMMUNE = {
+    10: 0.9864,
+    20: 0.9722,
+    30: 0.9636,
+    40: 0.9567,
+    50: 0.9570,
+    60: 0.9455,
+    70: 0.9302,
+    80: 0.9417,
+    90: 0.9405,
+    100: 0.9389,
+}
+#: The paper's overall immune precision of the three defences (baseline comparison).
+PAPER_COMPARISON = {"gb": 0.9550, "traditional": 0.9654, "gr": 0.8367}
+#: The paper's training time in seconds per map (Table "time efficiency").
+PAPER_SECONDS = {
+    "traditional": {
+        10: 984.30,
+        20: 2832.21,
+        30: 4248.63,
+        40: 7162.80,
+        50: 7818.12,
+        60: 11624.28,
+        70: 14686.98,
+        80: 19803.42,
+        90: 25727.52,
+        100: 32259.42,
+    },
+    "gb": {
+        10: 256.13,
+        20: 501.40,
+        30: 547.50,
+        40: 705.28,
+        50: 769.52,
+        60: 925.53,
+        70: 981.75,
+        80: 1140.75,
+        90: 1302.00,
+        100: 1455.75,
+    },
+}
+
+Protocol = Literal["fair", "paper", "pooled_fair", "pooled_paper", "second_round"]
+
+
+def _by_method(summaries: Iterable[DefenseSizeSummary]) -> dict[str, list[DefenseSizeSummary]]:
+    out: dict[str, list[DefenseSizeSummary]] = {}
+    for s in summaries:
+        out.setdefault(s.method, []).append(s)
+    for v in out.values():
+        v.sort(key=lambda s: (s.width, s.height))
+    return out
+
+
+def plot_immune_comparison(
+    ax: Axes,
+    summaries: Iterable[DefenseSizeSummary],
+    *,
+    protocol: Protocol = "fair",
+    methods: Sequence[str] = METHODS,
+    paper: bool = False,
+) -> Axes:
+    """Immune precision (%) against map size, one curve per method with its 95 % interval.
+
+    ``protocol``: ``"fair"`` (mean over maps on the held-out test split, default), ``"paper"``
+    (remaining examples of V), ``"pooled_fair"`` / ``"pooled_paper"`` (pooled, Wilson) or
+    ``"second_round"`` (fresh CDG examples on agent_new).
+    """
+    attr = {"fair": "immune_fair", "paper": "immune_paper"}.get(protocol, protocol)
+    groups = _by_method(summaries)
+    for method in methods:
+        rows = groups.get(method, [])
+        if not rows:
+            continue
+        x = np.array([s.width for s in rows], dtype=np.float64)
+        iv = [getattr(s, attr) for s in rows]
+        y = np.array([100 * i.estimate for i in iv])
+        lo = np.array([100 * i.low for i in iv])
+        hi = np.array([100 * i.high for i in iv])
+        color = METHOD_COLORS.get(method, None)
+        ax.plot(x, y, marker="o", color=color, label=METHOD_LABELS.get(method, method))
+        ok = ~(np.isnan(lo) | np.isnan(hi))
+        if ok.any():
+            ax.fill_between(x[ok], lo[ok], hi[ok], color=color, alpha=0.15, linewidth=0)
+    if paper:
+        xs = sorted(PAPER_GB_IMMUNE)
+        ax.plot(
+            xs,
+            [100 * PAPER_GB_IMMUNE[k] for k in xs],
+            ls="--",
+            color=METHOD_COLORS["gb"],
+            alpha=0.6,
+            label="paper: gradient-band training",
+        )
+        for method in methods:
+            if method in PAPER_COMPARISON:
+                ax.axhline(
+                    100 * PAPER_COMPARISON[method],
+                    ls=":",
+                    color=METHOD_COLORS.get(method),
+                    alpha=0.6,
+                    label=f"paper overall: {METHOD_LABELS.get(method, method)}",
+                )
+    ax.set_xlabel("map size N (N x N)")
+    ax.set_ylabel(f"immune precision (%), {protocol.replace('_', ' ')}")
+    ax.set_ylim(0, 105)
+    ax.grid(True, alpha=0.3)
+    return ax
+
+
+def plot_defense_time(
+    ax: Axes,
+    summaries: Iterable[DefenseSizeSummary],
+    *,
+    methods: Sequence[str] = ("gb", "traditional"),
+    paper: bool = False,
+    log: bool = True,
+) -> Axes:
+    """Retraining seconds per map (amortised over the batched job) against map size.
+
+    With ``paper=True`` the paper's seconds per map go on a right-hand axis (other hardware,
+    other unit of work), dashed.
+    """
+    groups = _by_method(summaries)
+    for method in methods:
+        rows = [s for s in groups.get(method, []) if not math.isnan(s.seconds_per_map)]
+        if not rows:
+            continue
+        ax.plot(
+            [s.width for s in rows],
+            [s.seconds_per_map for s in rows],
+            marker="o",
+            color=METHOD_COLORS.get(method),
+            label=f"{METHOD_LABELS.get(method, method)} (ours)",
+        )
+    ax.set_xlabel("map size N (N x N)")
+    ax.set_ylabel("retraining seconds per map (ours)")
+    if log:
+        ax.set_yscale("log")
+    ax.grid(True, alpha=0.3)
+    if paper:
+        twin = ax.twinx()
+        for method in methods:
+            ref = PAPER_SECONDS.get(method)
+            if ref:
+                xs = sorted(ref)
+                twin.plot(
+                    xs,
+                    [ref[k] for k in xs],
+                    ls="--",
+                    color=METHOD_COLORS.get(method),
+                    alpha=0.6,
+                    label=f"paper: {METHOD_LABELS.get(method, method)}",
+                )
+        twin.set_ylabel("paper: seconds per map (i5-6400, Python 2.7)")
+        if log:
+            twin.set_yscale("log")
+    return ax
+
+
+def defense_comparison_figure(
+    summaries: Iterable[DefenseSizeSummary], *, protocol: Protocol = "fair", paper: bool = False
+) -> Figure:
+    """Both panels side by side: immune precision vs size, and seconds per map vs size."""
+    rows = list(summaries)
+    fig = Figure(figsize=(12, 4.8))
+    FigureCanvasAgg(fig)
+    ax1 = plot_immune_comparison(fig.add_subplot(1, 2, 1), rows, protocol=protocol, paper=paper)
+    ax1.set_title("immune precision comparison")
+    ax1.legend(loc="lower left", fontsize="small")
+    ax2 = plot_defense_time(fig.add_subplot(1, 2, 2), rows, paper=paper)
+    ax2.set_title("time efficiency comparison")
+    handles, labels = ax2.get_legend_handles_labels()
+    for other in fig.axes[2:]:
+        h, lab = other.get_legend_handles_labels()
+        handles, labels = handles + h, labels + lab
+    if handles:
+        ax2.legend(handles, labels, loc="upper left", fontsize="small")
+    fig.tight_layout()
+    return fig

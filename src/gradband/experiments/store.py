@@ -1,0 +1,426 @@
+"""The result store of a sweep: one SQLite database (``RUN_DIR/results.sqlite``), stdlib only.
+
+Tables and columns are declared once, in :data:`SCHEMA` (table -> ``(column, sqlite type)``);
+opening a store creates missing tables and indexes and adds columns that :data:`SCHEMA` gained
+since the database was made (``ALTER TABLE ... ADD COLUMN``), so extending a table is one edit.
+
+- ``runs(key, value)``: the run itself: ``config`` (TOML), ``version``, ``created``, ``jobs``
+  (the expanded job list, JSON);
+- ``jobs``: one row per job with its status (``done`` / ``failed``), seconds and finish time;
+- the *result tables* (:data:`RESULT_TABLES`: ``maps``, ``agents``, ``examples``, ``attacks``,
+  ``defences``, ``timings``): what a job computed, each row carrying its ``job_id``.
+
+Durability: the database is in WAL mode with ``synchronous=FULL``. A job's rows and its ``jobs``
+row are written by :meth:`ResultStore.write_job` in ONE transaction, so a job is either wholly
+visible or not at all. In WAL mode a commit has reached the WAL file (an OS write) when
+``COMMIT`` returns, so killing the writer -- even with SIGKILL -- loses no committed job, under
+``NORMAL`` already; ``FULL`` also fsyncs the WAL on every commit, so a power cut or an OS crash
+loses none either. Its cost is one fsync per job (jobs take minutes), which is nothing. An
+interrupted transaction is rolled back when the database is next opened. WAL also lets readers
+(``gradband export``, a notebook) query while a sweep writes.
+
+Only one process writes: the sweep's driver. Workers return rows; they never open the database.
+"""
+
+from __future__ import annotations
+
+import csv
+import datetime as _dt
+import io
+import math
+import os
+import sqlite3
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from types import TracebackType
+from typing import TYPE_CHECKING, Any
+
+from gradband.atomic import atomic_write_text
+from gradband.errors import GradbandError
+
+if TYPE_CHECKING:
+    from gradband.experiments.sweep_config import JobSpec
+
+__all__ = [
+    "PRIMARY_KEYS",
+    "RESULT_TABLES",
+    "SCHEMA",
+    "TIMING_COLUMNS",
+    "ResultStore",
+    "StoreError",
+]
+
+Column = tuple[str, str]
+
+#: Every table: its columns, in order, with their SQLite types (INTEGER, REAL, TEXT, BLOB).
+#: Booleans are stored as INTEGER 0 / 1. Add a column here and every store opened afterwards has it.
+SCHEMA: dict[str, tuple[Column, ...]] = {
+    "runs": (("key", "TEXT"), ("value", "TEXT")),
+    "jobs": (
+        ("job_id", "TEXT"),
+        ("size", "INTEGER"),
+        ("preset", "TEXT"),
+        ("density", "REAL"),
+        ("seed", "INTEGER"),
+        ("chunk", "INTEGER"),
+        ("n_maps", "INTEGER"),
+        ("status", "TEXT"),
+        ("seconds", "REAL"),
+        ("finished_at", "TEXT"),
+        ("error", "TEXT"),
+    ),
+    "maps": (
+        ("job_id", "TEXT"),
+        ("map_uid", "TEXT"),
+        ("size", "INTEGER"),
+        ("height", "INTEGER"),
+        ("width", "INTEGER"),
+        ("density", "REAL"),
+        ("seed", "INTEGER"),
+        ("map_index", "INTEGER"),
+        ("digest", "TEXT"),
+        ("shortest", "INTEGER"),
+        ("obstacle_share", "REAL"),
+        ("name", "TEXT"),
+        ("file", "TEXT"),  # map-set runs: the map file (None for a random map)
+        ("kind", "TEXT"),  # random / maze / room / empty / other (gradband.world.movingai.map_kind)
+        ("pair", "INTEGER"),  # start/destination pair of the file (0: its own)
+        ("start_x", "INTEGER"),
+        ("start_y", "INTEGER"),
+        ("goal_x", "INTEGER"),
+        ("goal_y", "INTEGER"),
+    ),
+    "agents": (
+        ("job_id", "TEXT"),
+        ("map_uid", "TEXT"),
+        ("preset", "TEXT"),
+        ("well_trained", "INTEGER"),
+        ("path_length", "INTEGER"),
+        ("shortest", "INTEGER"),
+        ("path_ratio", "REAL"),
+        ("updates", "INTEGER"),
+        ("train_seconds", "REAL"),
+    ),
+    "examples": (
+        ("job_id", "TEXT"),
+        ("map_uid", "TEXT"),
+        ("preset", "TEXT"),
+        ("source", "TEXT"),
+        ("example_id", "TEXT"),
+        ("kind", "TEXT"),
+        ("idx", "INTEGER"),
+        ("n_cells", "INTEGER"),
+        ("category", "TEXT"),
+        ("t_total", "INTEGER"),
+        ("final_x", "INTEGER"),
+        ("final_y", "INTEGER"),
+        ("f_attack", "REAL"),
+        ("success", "INTEGER"),
+        ("dist_start", "REAL"),
+        ("dist_goal", "REAL"),
+        ("band_obstacle_density", "REAL"),
+        ("on_clean_path", "INTEGER"),
+    ),
+    "attacks": (
+        ("job_id", "TEXT"),
+        ("map_uid", "TEXT"),
+        ("preset", "TEXT"),
+        ("source", "TEXT"),
+        ("n_examples", "INTEGER"),
+        ("n_empty", "INTEGER"),
+        ("n_blocking", "INTEGER"),
+        ("n_valid", "INTEGER"),
+        ("n_success", "INTEGER"),
+        ("precision", "REAL"),
+        ("precision_paper", "REAL"),
+        ("epsilon", "REAL"),
+    ),
+    "defences": (
+        ("job_id", "TEXT"),
+        ("map_uid", "TEXT"),
+        ("preset", "TEXT"),
+        ("method", "TEXT"),
+        ("n_train", "INTEGER"),
+        ("n_test", "INTEGER"),
+        ("immune_fair", "REAL"),
+        ("immune_paper", "REAL"),
+        ("retention", "REAL"),
+        ("second_round", "REAL"),
+        ("seconds_per_map", "REAL"),
+        ("well_trained", "INTEGER"),
+    ),
+    "timings": (("job_id", "TEXT"), ("stage", "TEXT"), ("seconds", "REAL"), ("n_maps", "INTEGER")),
+}
+
+#: Primary keys (other tables have none; they are indexed on ``job_id``).
+PRIMARY_KEYS: dict[str, str] = {"runs": "key", "jobs": "job_id"}
+
+#: The tables a job's rows go to (everything but ``runs`` and ``jobs``, which the store writes).
+RESULT_TABLES: tuple[str, ...] = tuple(t for t in SCHEMA if t not in ("runs", "jobs"))
+
+#: Columns that measure time and so differ between two otherwise identical runs.
+TIMING_COLUMNS: dict[str, frozenset[str]] = {
+    "jobs": frozenset({"seconds", "finished_at"}),
+    "agents": frozenset({"train_seconds"}),
+    "defences": frozenset({"seconds_per_map"}),
+    "timings": frozenset({"seconds"}),
+}
+
+_SQL_TYPES = ("INTEGER", "REAL", "TEXT", "BLOB")
+
+
+class StoreError(GradbandError):
+    """The result store cannot do what was asked (missing optional dependency, not a store)."""
+
+
+def _now() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def _quote(name: str) -> str:
+    return '"' + name.replace('"', '""') + '"'
+
+
+def _coerce(table: str, column: str, sql_type: str, value: Any) -> Any:
+    """``value`` as a SQLite scalar of the column's type (numpy scalars unwrapped, bools as 0/1);
+    anything else raises ValueError naming the table and column."""
+    if value is None:
+        return None
+    if not isinstance(value, (int, float, str, bytes)) and hasattr(value, "item"):
+        value = value.item()  # numpy scalar
+    if isinstance(value, bool):
+        value = int(value)
+    if sql_type == "INTEGER" and isinstance(value, int):
+        return value
+    if sql_type == "INTEGER" and isinstance(value, float) and value.is_integer():
+        return int(value)
+    if sql_type == "REAL" and isinstance(value, (int, float)):
+        return float(value)
+    if sql_type == "TEXT" and isinstance(value, str):
+        return value
+    if sql_type == "BLOB" and isinstance(value, bytes):
+        return value
+    raise ValueError(f"table '{table}' column '{column}': expected {sql_type}, got {value!r}")
+
+
+class ResultStore:
+    """A sweep's SQLite result database (created, with its schema, on open).
+
+    Use as a context manager or call :meth:`close`. Not for use from several threads at once.
+    """
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        self._con = sqlite3.connect(self.path, isolation_level=None, timeout=60.0)
+        self._con.row_factory = sqlite3.Row
+        try:
+            mode = self._con.execute("PRAGMA journal_mode=WAL").fetchone()[0]
+            if str(mode).lower() != "wal":
+                raise StoreError(f"{self.path}: cannot switch the database to WAL mode (got {mode})")
+            self._con.execute("PRAGMA synchronous=FULL")
+            self._create_schema()
+        except BaseException:
+            self._con.close()
+            raise
+
+    # -- lifecycle ----------------------------------------------------------------------------
+    def close(self) -> None:
+        """Close the connection (idempotent)."""
+        self._con.close()
+
+    def __enter__(self) -> ResultStore:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+    def _create_schema(self) -> None:
+        with self._transaction():
+            for table, columns in SCHEMA.items():
+                for name, sql_type in columns:
+                    if sql_type not in _SQL_TYPES:
+                        raise ValueError(f"SCHEMA: table '{table}' column '{name}': unknown type {sql_type}")
+                pk = PRIMARY_KEYS.get(table)
+                defs = ", ".join(f"{_quote(n)} {t}" + (" PRIMARY KEY" if n == pk else "") for n, t in columns)
+                self._con.execute(f"CREATE TABLE IF NOT EXISTS {_quote(table)} ({defs})")
+                have = {r["name"] for r in self._con.execute(f"PRAGMA table_info({_quote(table)})")}
+                for n, t in columns:
+                    if n not in have:
+                        self._con.execute(f"ALTER TABLE {_quote(table)} ADD COLUMN {_quote(n)} {t}")
+                if table in RESULT_TABLES:
+                    self._con.execute(
+                        f"CREATE INDEX IF NOT EXISTS {_quote('idx_' + table + '_job')} ON {_quote(table)} (job_id)"
+                    )
+
+    class _Tx:
+        def __init__(self, con: sqlite3.Connection) -> None:
+            self.con = con
+
+        def __enter__(self) -> None:
+            self.con.execute("BEGIN IMMEDIATE")
+
+        def __exit__(self, exc_type: type[BaseException] | None, *_: object) -> None:
+            if exc_type is None:
+                self.con.execute("COMMIT")
+            elif self.con.in_transaction:
+                self.con.execute("ROLLBACK")
+
+    def _transaction(self) -> ResultStore._Tx:
+        return ResultStore._Tx(self._con)
+
+    # -- run metadata -------------------------------------------------------------------------
+    def set_run_info(self, values: Mapping[str, str]) -> None:
+        """Insert or replace ``runs`` rows, in one transaction."""
+        with self._transaction():
+            self._con.executemany(
+                "INSERT OR REPLACE INTO runs (key, value) VALUES (?, ?)",
+                [(k, str(v)) for k, v in values.items()],
+            )
+
+    def run_info(self) -> dict[str, str]:
+        """The ``runs`` table as a dict."""
+        return {r["key"]: r["value"] for r in self._con.execute("SELECT key, value FROM runs")}
+
+    # -- jobs ---------------------------------------------------------------------------------
+    def _check_tables(self, tables: Mapping[str, Iterable[Mapping[str, Any]]]) -> None:
+        for name in tables:
+            if name not in RESULT_TABLES:
+                if name in SCHEMA:
+                    raise ValueError(f"table '{name}' is written by the store, not by a job")
+                raise ValueError(f"unknown table '{name}' (tables: {', '.join(RESULT_TABLES)})")
+
+    def _insert_rows(self, spec: JobSpec, table: str, rows: Iterable[Mapping[str, Any]]) -> int:
+        columns = SCHEMA[table]
+        names = [n for n, _ in columns]
+        known = set(names)
+        sql = (
+            f"INSERT INTO {_quote(table)} ({', '.join(_quote(n) for n in names)}) "
+            f"VALUES ({', '.join('?' for _ in names)})"
+        )
+
+        def values() -> Iterable[tuple[Any, ...]]:
+            for row in rows:
+                unknown = [k for k in row if k not in known]
+                if unknown:
+                    raise ValueError(f"table '{table}': unknown column '{unknown[0]}' (columns: {', '.join(names)})")
+                job_id = row.get("job_id", spec.job_id)
+                if job_id != spec.job_id:
+                    raise ValueError(f"table '{table}': row of job {job_id!r} in job {spec.job_id!r}")
+                yield tuple(spec.job_id if n == "job_id" else _coerce(table, n, t, row.get(n)) for n, t in columns)
+
+        cur = self._con.executemany(sql, values())
+        return cur.rowcount
+
+    def _delete_job_rows(self, job_id: str) -> None:
+        for table in RESULT_TABLES:
+            self._con.execute(f"DELETE FROM {_quote(table)} WHERE job_id = ?", (job_id,))
+
+    def _job_row(self, spec: JobSpec, status: str, seconds: float, error: str | None) -> None:
+        n_maps = len(spec.map_indices)
+        self._con.execute(
+            "INSERT OR REPLACE INTO jobs (job_id, size, preset, density, seed, chunk, n_maps, status, "
+            "seconds, finished_at, error) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+            (
+                spec.job_id,
+                spec.size,
+                spec.preset,
+                spec.density,
+                spec.seed,
+                spec.chunk,
+                n_maps,
+                status,
+                float(seconds) if math.isfinite(seconds) else None,
+                _now(),
+                error,
+            ),
+        )
+
+    def write_job(
+        self, spec: JobSpec, seconds: float, tables: Mapping[str, Iterable[Mapping[str, Any]]]
+    ) -> dict[str, int]:
+        """Write a finished job: all its rows and its ``jobs`` row (status ``done``) in ONE
+        transaction, replacing whatever that job had (a rerun of a failed job).
+
+        Rows are dicts column -> value; a missing column is NULL, ``job_id`` may be left out (it
+        is the spec's). An unknown table or column, a row of another job, or a value of the wrong
+        type raises ValueError and nothing of the job is written. Returns rows per table.
+        """
+        self._check_tables(tables)
+        counts: dict[str, int] = {}
+        with self._transaction():
+            self._delete_job_rows(spec.job_id)
+            for table, rows in tables.items():
+                counts[table] = self._insert_rows(spec, table, rows)
+            self._job_row(spec, "done", seconds, None)
+        return counts
+
+    def mark_failed(self, spec: JobSpec, seconds: float, error: str) -> None:
+        """Record a job as ``failed`` (with the error text); none of its rows are kept."""
+        with self._transaction():
+            self._delete_job_rows(spec.job_id)
+            self._job_row(spec, "failed", seconds, error)
+
+    def done_jobs(self) -> set[str]:
+        """Ids of the jobs whose rows are in the store."""
+        return {r[0] for r in self._con.execute("SELECT job_id FROM jobs WHERE status = 'done'")}
+
+    def job_status(self) -> dict[str, str]:
+        """job_id -> status, for every job recorded (done or failed)."""
+        return {r[0]: r[1] for r in self._con.execute("SELECT job_id, status FROM jobs")}
+
+    # -- reading ------------------------------------------------------------------------------
+    def query(self, sql: str, params: Sequence[Any] | Mapping[str, Any] = ()) -> list[sqlite3.Row]:
+        """Run one SQL statement and return all its rows (``row["column"]`` or ``row[0]``)."""
+        return self._con.execute(sql, params).fetchall()
+
+    def table_rows(self, table: str) -> list[dict[str, Any]]:
+        """Every row of a table as dicts, in a deterministic order (by job, then as written)."""
+        if table not in SCHEMA:
+            raise ValueError(f"unknown table '{table}'")
+        order = "key" if table == "runs" else "job_id, rowid"
+        rows = self._con.execute(f"SELECT * FROM {_quote(table)} ORDER BY {order}")
+        names = [n for n, _ in SCHEMA[table]]
+        return [{n: r[n] for n in names} for r in rows]
+
+    # -- export -------------------------------------------------------------------------------
+    def export_csv(self, directory: str | os.PathLike[str]) -> list[Path]:
+        """One CSV per table (``<table>.csv``, header row, NULL as empty), each written
+        atomically; returns the paths."""
+        out = Path(directory)
+        out.mkdir(parents=True, exist_ok=True)
+        paths = []
+        for table, columns in SCHEMA.items():
+            names = [n for n, _ in columns]
+            path = out / f"{table}.csv"
+            buf = io.StringIO()
+            writer = csv.writer(buf, lineterminator="\n")
+            writer.writerow(names)
+            for row in self.table_rows(table):
+                writer.writerow(["" if row[n] is None else row[n] for n in names])
+            atomic_write_text(path, buf.getvalue())
+            paths.append(path)
+        return paths
+
+    def export_parquet(self, directory: str | os.PathLike[str]) -> list[Path]:
+        """One Parquet file per table (``<table>.parquet``, typed columns), via pyarrow
+        (``pip install 'gradband[parquet]'``); returns the paths."""
+        try:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+        except ImportError:
+            raise StoreError("Parquet export needs pyarrow: pip install 'gradband[parquet]'") from None
+        types = {"INTEGER": pa.int64(), "REAL": pa.float64(), "TEXT": pa.string(), "BLOB": pa.binary()}
+        out = Path(directory)
+        out.mkdir(parents=True, exist_ok=True)
+        paths = []
+        for table, columns in SCHEMA.items():
+            schema = pa.schema([(n, types[t]) for n, t in columns])
+            data = pa.Table.from_pylist(self.table_rows(table), schema=schema)
+            path = out / f"{table}.parquet"
+            tmp = out / f".{table}.parquet.tmp"
+            pq.write_table(data, tmp)
+            os.replace(tmp, path)
+            paths.append(path)
+        return paths

@@ -1,0 +1,733 @@
+"""Run a sweep: every job of a :class:`~gradband.experiments.sweep_config.SweepConfig`, in parallel,
+resumable, with one result database.
+
+:func:`run_sweep` lays out a run directory::
+
+    RUN_DIR/config.toml       the configuration (also in the database, table runs)
+    RUN_DIR/results.sqlite    every job's rows (gradband.experiments.store), written by this process only
+    RUN_DIR/sweep.log         what happened: jobs done, retries, failures with tracebacks
+
+and runs the jobs (:func:`~gradband.experiments.sweep_config.expand_jobs`) with a backend:
+
+- ``local``: ``workers`` worker processes (``spawn``), each running one job at a time with one
+  torch thread. A worker that dies (killed, out of memory) has its job rerun on a fresh process,
+  up to ``max_retries`` times; the other workers carry on.
+- ``ray``: one Ray task per job (``ray.init(address=ray_address)``; ``pip install
+  'gradband[ray]'``), with ``max_retries`` so that a task whose worker died is retried. Every
+  node needs gradband (and the map files, at the same paths) installed.
+
+Either way each job returns its rows to this process (the driver), which writes them to the
+store in ONE transaction as the job finishes; a SIGKILL loses at most the jobs that were running.
+With ``resume=True`` the jobs already done are skipped (the saved configuration must equal the
+given one, except ``[execution]``).
+
+A job that raises is logged (with its traceback) in sweep.log and recorded as ``failed`` in the
+``jobs`` table, none of its rows kept; the sweep goes on, and a resume reruns it. SIGINT /
+SIGTERM: no new job starts, the running ones finish and are written, and :func:`run_sweep`
+returns; a second signal abandons the running jobs (their workers are killed; a resume reruns
+them). :func:`sweep_summary` then says how many jobs are done, failed and pending.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import importlib
+import importlib.util
+import json
+import logging
+import math
+import multiprocessing as mp
+import multiprocessing.connection
+import os
+import pickle
+import signal
+import sys
+import threading
+import time
+import traceback
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+import tomllib
+
+from gradband.atomic import atomic_write_text
+from gradband.errors import ConfigError, GradbandError
+from gradband.experiments.store import ResultStore
+from gradband.experiments.sweep_config import (
+    JobSpec,
+    SweepConfig,
+    config_diff,
+    config_from_dict,
+    config_value,
+    expand_jobs,
+    to_toml,
+)
+
+__all__ = ["DEFAULT_JOB_FN", "SweepError", "SweepSummary", "run_sweep", "sweep_summary"]
+
+log = logging.getLogger("gradband.experiments.sweep")
+
+#: The per-job function a sweep runs unless told otherwise (imported by the workers only).
+DEFAULT_JOB_FN = "gradband.experiments.pipeline:run_job"
+
+#: Environment variables that cap the thread pools of torch / BLAS in the workers.
+THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+CONFIG_FILE = "config.toml"
+DB_FILE = "results.sqlite"
+LOG_FILE = "sweep.log"
+
+JobFn = Callable[[JobSpec, SweepConfig], Mapping[str, Any]]
+#: What a worker returns: ("ok", tables, seconds) | ("error", traceback, seconds) | ("fatal", traceback, 0).
+Outcome = tuple[str, Any, float]
+
+
+class SweepError(GradbandError):
+    """A sweep cannot start or go on (run directory, resume, backend, job function)."""
+
+
+@dataclass(frozen=True)
+class SweepSummary:
+    """Where a run directory stands."""
+
+    total: int
+    """Jobs of the sweep."""
+    done: int
+    """Jobs whose rows are in the store."""
+    failed: int
+    """Jobs that raised (their last attempt); a resume reruns them."""
+
+    @property
+    def pending(self) -> int:
+        """Jobs neither done nor failed (not run yet, or interrupted)."""
+        return self.total - self.done - self.failed
+
+
+# ---------------------------------------------------------------------------------------------
+# Running one job (in a worker: a local process or a Ray task)
+# ---------------------------------------------------------------------------------------------
+_resolved: dict[str, JobFn] = {}
+
+
+def _resolve(ref: str | JobFn) -> JobFn:
+    """``"module:qualname"`` -> the function (cached per process); a callable as is."""
+    if not isinstance(ref, str):
+        return ref
+    fn = _resolved.get(ref)
+    if fn is None:
+        module, _, qualname = ref.partition(":")
+        obj: Any = importlib.import_module(module)
+        for part in qualname.split("."):
+            obj = getattr(obj, part)
+        fn = _resolved[ref] = obj
+    return fn
+
+
+def _limit_threads() -> None:
+    """One thread for torch and BLAS in this process (the workers share the machine's cores)."""
+    for var in THREAD_VARS:
+        os.environ[var] = "1"
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(1)
+
+
+def _plain_tables(tables: Any) -> dict[str, list[dict[str, Any]]]:
+    """The job's result as ``{table: [row dict, ...]}`` (generators materialised, to pickle)."""
+    if not isinstance(tables, Mapping):
+        raise TypeError(f"the job function returned {type(tables).__name__}, expected a dict table -> rows")
+    out: dict[str, list[dict[str, Any]]] = {}
+    for name, rows in tables.items():
+        out[str(name)] = [dict(row) for row in rows]
+    return out
+
+
+def _execute_job(job: JobSpec, config: SweepConfig, fn_ref: str | JobFn) -> Outcome:
+    """Run one job; never raises for the job's own errors (they come back as "error")."""
+    _limit_threads()
+    try:
+        fn = _resolve(fn_ref)
+    except Exception:
+        return ("fatal", f"cannot load the job function {fn_ref!r}:\n{traceback.format_exc()}", 0.0)
+    _limit_threads()  # the function's module may have imported torch
+    start = time.perf_counter()
+    try:
+        tables = _plain_tables(fn(job, config))
+    except Exception:
+        return ("error", traceback.format_exc(), time.perf_counter() - start)
+    return ("ok", tables, time.perf_counter() - start)
+
+
+def _watch_parent(parent_pid: int) -> None:
+    """Exit when the driver is gone (killed): an orphan must not compute on for nothing."""
+    while True:
+        time.sleep(1.0)
+        if os.getppid() != parent_pid:
+            os._exit(1)
+
+
+def _worker_main(conn: mp.connection.Connection, fn_ref: str | JobFn, parent_pid: int) -> None:
+    """A local worker process: receive (job, config), send back the outcome, until None."""
+    # Signals are the driver's business: it decides to let running jobs finish, or kills us.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    for var in THREAD_VARS:
+        os.environ[var] = "1"
+    threading.Thread(target=_watch_parent, args=(parent_pid,), daemon=True).start()
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):
+            return
+        if msg is None:
+            return
+        job, config = msg
+        outcome = _execute_job(job, config, fn_ref)
+        try:
+            conn.send(outcome)
+        except (pickle.PicklingError, TypeError, AttributeError) as exc:
+            conn.send(("error", f"cannot send the job's rows back: {exc!r}", outcome[2]))
+        except (BrokenPipeError, OSError):
+            return
+
+
+def _ray_task(job: JobSpec, config: SweepConfig, fn_ref: str | JobFn) -> Outcome:
+    """The Ray task of one job (module level, so that Ray workers import it)."""
+    return _execute_job(job, config, fn_ref)
+
+
+# ---------------------------------------------------------------------------------------------
+# Stop requests (SIGINT / SIGTERM)
+# ---------------------------------------------------------------------------------------------
+class _Stop:
+    """First signal: ``requested`` (no new jobs); second: ``abandon`` (kill running jobs)."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self.abandon = False
+        self.signum: int | None = None
+        self._announced = 0
+
+    def handler(self, signum: int, frame: FrameType | None) -> None:
+        if self.requested:
+            self.abandon = True
+        else:
+            self.requested = True
+            self.signum = signum
+
+    def announce(self, running: int, progress: _Progress) -> None:
+        """Log (once per state) that a stop was requested."""
+        state = 2 if self.abandon else 1 if self.requested else 0
+        if state <= self._announced:
+            return
+        self._announced = state
+        name = signal.Signals(self.signum).name if self.signum else "signal"
+        if state == 1:
+            msg = f"{name}: starting no new job; waiting for {running} running job(s) (signal again to abandon them)"
+        else:
+            msg = f"second signal: abandoning {running} running job(s); a resume reruns them"
+        log.warning(msg)
+        progress.write(f"gradband sweep: {msg}")
+
+
+@contextmanager
+def _signals(stop: _Stop) -> Iterator[None]:
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = {s: signal.signal(s, stop.handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+# ---------------------------------------------------------------------------------------------
+# Progress (tqdm on stderr): overall jobs, maps per size, time share of the pipeline's stages
+# ---------------------------------------------------------------------------------------------
+class _Progress:
+    def __init__(self, jobs: Sequence[JobSpec], done: set[str], enabled: bool) -> None:
+        from tqdm import tqdm
+
+        self._tqdm = tqdm
+        self.enabled = enabled
+        self.start = time.monotonic()
+        self.maps_now = 0
+        self.failed = 0
+        self.stage_seconds: dict[str, float] = collections.defaultdict(float)
+        groups: dict[int, list[JobSpec]] = {}
+        for job in jobs:
+            groups.setdefault(job.size, []).append(job)
+        common = {"file": sys.stderr, "disable": not enabled, "dynamic_ncols": True, "leave": True}
+        self.overall = tqdm(
+            total=len(jobs),
+            initial=sum(j.job_id in done for j in jobs),
+            desc="jobs",
+            unit="job",
+            position=0,
+            **common,
+        )
+        self.bars = {}
+        for pos, (size, group) in enumerate(groups.items(), start=1):
+            self.bars[size] = tqdm(
+                total=sum(len(j.map_indices) for j in group),
+                initial=sum(len(j.map_indices) for j in group if j.job_id in done),
+                desc=f"  {size} x {size}" if size else "  map files",
+                unit="map",
+                position=pos,
+                **common,
+            )
+
+    def update(self, job: JobSpec, ok: bool, tables: Mapping[str, Any] | None) -> None:
+        n = len(job.map_indices)
+        self.maps_now += n
+        self.failed += not ok
+        for row in (tables or {}).get("timings", ()):
+            seconds = row.get("seconds")
+            if isinstance(seconds, (int, float)) and math.isfinite(seconds):
+                self.stage_seconds[str(row.get("stage"))] += float(seconds)
+        self.bars[job.size].update(n)
+        elapsed = max(time.monotonic() - self.start, 1e-9)
+        parts = [f"{self.maps_now / elapsed:.2f} maps/s"]
+        if self.failed:
+            parts.append(f"{self.failed} failed")
+        total = sum(self.stage_seconds.values())
+        if total > 0:
+            parts.append(
+                " ".join(
+                    f"{s} {100 * v / total:.0f}%" for s, v in sorted(self.stage_seconds.items(), key=lambda kv: -kv[1])
+                )
+            )
+        self.overall.set_postfix_str(", ".join(parts), refresh=False)
+        self.overall.update(1)
+
+    def write(self, message: str) -> None:
+        """A line on stderr, above the bars (printed with or without them)."""
+        if self.enabled:
+            self._tqdm.write(message, file=sys.stderr)
+        else:
+            print(message, file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        for bar in (*self.bars.values(), self.overall):
+            bar.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# Backends
+# ---------------------------------------------------------------------------------------------
+Sink = Callable[[JobSpec, Outcome], None]
+
+
+class _Fatal(Exception):
+    """A worker cannot run any job (the job function does not load)."""
+
+
+class _LocalWorker:
+    def __init__(self, ctx: Any, fn_ref: str | JobFn, index: int) -> None:
+        parent_conn, child_conn = ctx.Pipe(duplex=True)
+        self.process = ctx.Process(
+            target=_worker_main,
+            args=(child_conn, fn_ref, os.getpid()),
+            name=f"gradband-sweep-worker-{index}",
+        )
+        self.process.start()
+        child_conn.close()
+        self.conn: mp.connection.Connection = parent_conn
+        self.job: JobSpec | None = None
+
+    def kill(self) -> None:
+        if self.process.is_alive():
+            self.process.kill()
+
+    def close(self, timeout: float = 5.0) -> None:
+        if self.process.is_alive() and self.job is None:
+            try:
+                self.conn.send(None)
+            except OSError:
+                pass
+        self.process.join(timeout)
+        if self.process.is_alive():
+            self.process.kill()
+            self.process.join(timeout)
+        self.conn.close()
+
+
+def _run_local(
+    pending: Sequence[JobSpec], config: SweepConfig, fn_ref: str | JobFn, sink: Sink, stop: _Stop, progress: _Progress
+) -> None:
+    ctx = mp.get_context("spawn")
+    n_workers = max(1, min(config.execution.workers, len(pending)))
+    queue = collections.deque(pending)
+    deaths: collections.Counter[str] = collections.Counter()
+    workers: list[_LocalWorker] = []
+    started = 0
+
+    def died(worker: _LocalWorker) -> None:
+        job = worker.job
+        assert job is not None
+        worker.job = None
+        worker.process.join(5.0)  # reap it: its exit code tells how it died
+        code = worker.process.exitcode
+        worker.close(timeout=1.0)
+        workers.remove(worker)
+        deaths[job.job_id] += 1
+        if deaths[job.job_id] <= config.execution.max_retries:
+            log.warning(
+                "job %s: worker process died (exit code %s); rerunning it (%d of %d)",
+                job.job_id,
+                code,
+                deaths[job.job_id],
+                config.execution.max_retries,
+            )
+            queue.appendleft(job)
+        else:
+            sink(job, ("error", f"worker process died (exit code {code}) {deaths[job.job_id]} time(s)", math.nan))
+
+    try:
+        while True:
+            running = sum(w.job is not None for w in workers)
+            stop.announce(running, progress)
+            if stop.abandon:
+                break
+            if not stop.requested:
+                while queue and len(workers) < n_workers:
+                    workers.append(_LocalWorker(ctx, fn_ref, started))
+                    started += 1
+                for w in workers:
+                    if queue and w.job is None:
+                        w.job = queue.popleft()
+                        try:
+                            w.conn.send((w.job, config))
+                        except OSError:
+                            died(w)
+                            break
+            busy = [w for w in workers if w.job is not None]
+            if not busy:
+                if not queue or stop.requested:
+                    break
+                continue
+            waitables: list[Any] = [w.conn for w in busy] + [w.process.sentinel for w in busy]
+            ready = set(mp.connection.wait(waitables, timeout=0.25))
+            for w in busy:
+                if w.conn in ready:
+                    try:
+                        outcome: Outcome = w.conn.recv()
+                    except (EOFError, OSError):
+                        died(w)
+                        continue
+                    job, w.job = w.job, None
+                    assert job is not None
+                    if outcome[0] == "fatal":
+                        raise _Fatal(outcome[1])
+                    sink(job, outcome)
+                elif w.process.sentinel in ready:
+                    died(w)
+    finally:
+        for w in workers:
+            if w.job is not None:
+                w.kill()
+        for w in workers:
+            w.close()
+
+
+def _import_ray() -> Any:
+    try:
+        import ray
+    except ImportError:
+        raise SweepError("the ray backend needs Ray: pip install 'gradband[ray]'") from None
+    return ray
+
+
+def _run_ray(
+    pending: Sequence[JobSpec], config: SweepConfig, fn_ref: str | JobFn, sink: Sink, stop: _Stop, progress: _Progress
+) -> None:
+    ray = _import_ray()
+    ex = config.execution
+    started = False
+    if not ray.is_initialized():
+        address = ex.ray_address or os.environ.get("RAY_ADDRESS") or None
+        if address:
+            ray.init(address=address, include_dashboard=False, logging_level=logging.WARNING)
+        else:
+            ray.init(num_cpus=ex.workers, include_dashboard=False, logging_level=logging.WARNING)
+        started = True
+    try:
+        task = ray.remote(num_cpus=1, max_retries=ex.max_retries, retry_exceptions=False)(_ray_task)
+        window = max(ex.workers, int(ray.cluster_resources().get("CPU", 0)))
+        log.info("ray: %s, %d task(s) in flight at most", ray.get_runtime_context().gcs_address, window)
+        queue = collections.deque(pending)
+        in_flight: dict[Any, JobSpec] = {}
+        while True:
+            stop.announce(len(in_flight), progress)
+            if stop.abandon:
+                for ref in in_flight:
+                    ray.cancel(ref, force=True)
+                break
+            while queue and not stop.requested and len(in_flight) < window:
+                job = queue.popleft()
+                in_flight[task.remote(job, config, fn_ref)] = job
+            if not in_flight:
+                break
+            ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=0.25)
+            for ref in ready:
+                job = in_flight.pop(ref)
+                try:
+                    outcome: Outcome = ray.get(ref)
+                except ray.exceptions.RayError as exc:  # worker died more than max_retries times
+                    outcome = ("error", f"Ray task failed: {type(exc).__name__}: {exc}", math.nan)
+                if outcome[0] == "fatal":
+                    for other in in_flight:
+                        ray.cancel(other, force=True)
+                    raise _Fatal(outcome[1])
+                sink(job, outcome)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+_BACKENDS = {"local": _run_local, "ray": _run_ray}
+
+
+# ---------------------------------------------------------------------------------------------
+# Run directory
+# ---------------------------------------------------------------------------------------------
+def _job_fn_ref(job_fn: JobFn | str | None) -> str | JobFn:
+    """What the workers get: ``"module:qualname"`` where the function is importable by name,
+    else the (picklable) function itself. Checked before any work starts."""
+    if job_fn is None:
+        job_fn = DEFAULT_JOB_FN
+    if isinstance(job_fn, str):
+        module, sep, qualname = job_fn.partition(":")
+        if not sep or not module or not qualname:
+            raise SweepError(f"job function {job_fn!r}: expected MODULE:FUNCTION")
+        try:
+            found = importlib.util.find_spec(module)
+        except (ImportError, ValueError):
+            found = None
+        if found is None:
+            raise SweepError(f"job function {job_fn!r}: no module named {module!r}")
+        return job_fn
+    if not callable(job_fn):
+        raise SweepError(f"job_fn must be callable, got {job_fn!r}")
+    module = getattr(job_fn, "__module__", None)
+    qualname = getattr(job_fn, "__qualname__", "")
+    if module and module != "__main__" and "<" not in qualname:
+        ref = f"{module}:{qualname}"
+        try:
+            if _resolve(ref) is job_fn:
+                return ref
+        except Exception:
+            pass
+    try:
+        pickle.dumps(job_fn)
+    except Exception:
+        raise SweepError(f"job_fn {job_fn!r} cannot be sent to worker processes: use a module-level function") from None
+    return job_fn
+
+
+def _manifest(jobs: Sequence[JobSpec]) -> str:
+    return json.dumps([dataclasses.asdict(j) for j in jobs], separators=(",", ":"))
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    atomic_write_text(path, text)
+
+
+def _open_run(out: Path, config: SweepConfig, jobs: Sequence[JobSpec], resume: bool) -> ResultStore:
+    """Create (or, resuming, check) the run directory and open its store."""
+    from gradband import __version__
+
+    if out.exists() and not out.is_dir():
+        raise SweepError(f"{out}: exists and is not a directory")
+    non_empty = out.is_dir() and any(out.iterdir())
+    db = out / DB_FILE
+    manifest = _manifest(jobs)
+    if non_empty and not resume:
+        raise SweepError(
+            f"{out}: run directory is not empty; pass --resume to continue that run, or choose another --out"
+        )
+    if non_empty:  # resume
+        if not db.is_file():
+            raise SweepError(f"{out}: cannot resume: not a sweep run directory (no {DB_FILE})")
+        store = ResultStore(db)
+        try:
+            info = store.run_info()
+            if "config" in info:
+                saved = config_from_dict(tomllib.loads(info["config"]), origin=f"{db} (saved configuration)")
+                key = config_diff(saved, config)
+                if key is not None:
+                    raise SweepError(
+                        f"{out}: cannot resume: the configuration differs from the saved run at key "
+                        f"'{key}' (saved {config_value(saved, key)!r}, given {config_value(config, key)!r})"
+                    )
+                if info.get("jobs") != manifest:
+                    raise SweepError(
+                        f"{out}: cannot resume: the job list differs from the saved run "
+                        "(have the map files changed, or moved?)"
+                    )
+                store.set_run_info({"resumed": _now()})
+                return store
+        except BaseException:
+            store.close()
+            raise
+    else:
+        out.mkdir(parents=True, exist_ok=True)
+        store = ResultStore(db)
+    text = to_toml(config)
+    _write_atomic(out / CONFIG_FILE, text)
+    store.set_run_info({"config": text, "version": __version__, "created": _now(), "jobs": manifest})
+    return store
+
+
+def _now() -> str:
+    import datetime as dt
+
+    return dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
+
+
+@contextmanager
+def _file_log(path: Path) -> Iterator[None]:
+    """Send ``gradband.experiments.sweep`` records (INFO and up) to ``path`` for the duration."""
+    handler = logging.FileHandler(path, encoding="utf-8")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+    old_level = log.level
+    log.addHandler(handler)
+    if log.getEffectiveLevel() > logging.INFO:
+        log.setLevel(logging.INFO)
+    try:
+        yield
+    finally:
+        log.removeHandler(handler)
+        log.setLevel(old_level)
+        handler.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# Entry points
+# ---------------------------------------------------------------------------------------------
+def run_sweep(
+    config: SweepConfig,
+    out_dir: str | os.PathLike[str],
+    *,
+    resume: bool = False,
+    job_fn: JobFn | str | None = None,
+    progress: bool = True,
+) -> Path:
+    """Run (or, with ``resume``, continue) the sweep ``config`` into ``out_dir``; returns it.
+
+    ``job_fn(job, config) -> {table: [row, ...]}`` runs one job in a worker (default
+    :data:`DEFAULT_JOB_FN`, ``gradband.experiments.pipeline.run_job``, imported by the workers only); it must
+    be a module-level function (or ``"module:function"``). Everything that can be checked --
+    the job function, the backend, the job list (map files) and the run directory -- is checked
+    before any job starts; a bad one raises :class:`SweepError` / ConfigError and a new run
+    directory is not created. Returns when every job ran, or after a stop signal once the
+    running jobs are written (see :func:`sweep_summary`).
+    """
+    if not isinstance(config, SweepConfig):
+        raise TypeError(f"config must be a SweepConfig, got {type(config).__name__}")
+    out = Path(out_dir)
+    fn_ref = _job_fn_ref(job_fn)
+    backend = _BACKENDS[config.execution.backend]
+    if config.execution.backend == "ray":
+        _import_ray()
+    jobs = expand_jobs(config)
+    if not jobs:
+        raise ConfigError("the configuration gives no jobs")
+    store = _open_run(out, config, jobs, resume)
+    try:
+        with _file_log(out / LOG_FILE):
+            _drive(store, config, jobs, fn_ref, backend, progress)
+    finally:
+        store.close()
+    return out
+
+
+def _drive(
+    store: ResultStore,
+    config: SweepConfig,
+    jobs: Sequence[JobSpec],
+    fn_ref: str | JobFn,
+    backend: Callable[..., None],
+    show: bool,
+) -> None:
+    done = store.done_jobs()
+    pending = [j for j in jobs if j.job_id not in done]
+    ex = config.execution
+    log.info(
+        "sweep %s: %d job(s), %d done, %d to run; backend %s, %d worker(s), job function %s",
+        store.path.parent,
+        len(jobs),
+        len(jobs) - len(pending),
+        len(pending),
+        ex.backend,
+        ex.workers,
+        fn_ref if isinstance(fn_ref, str) else repr(fn_ref),
+    )
+    stop = _Stop()
+    progress = _Progress(jobs, done, show)
+    counts = collections.Counter[str]()
+
+    def sink(job: JobSpec, outcome: Outcome) -> None:
+        status, payload, seconds = outcome
+        if status == "ok":
+            try:
+                rows = store.write_job(job, seconds, payload)
+            except ValueError as exc:
+                status, payload = "error", f"the job's rows were refused by the store: {exc}"
+            else:
+                counts["done"] += 1
+                log.info(
+                    "job %s done in %.1f s (%s)",
+                    job.job_id,
+                    seconds,
+                    ", ".join(f"{t} {n}" for t, n in rows.items()) or "no rows",
+                )
+                progress.update(job, True, payload)
+                return
+        counts["failed"] += 1
+        store.mark_failed(job, seconds, payload)
+        last = payload.strip().splitlines()[-1] if payload.strip() else "unknown error"
+        after = f" after {seconds:.1f} s" if math.isfinite(seconds) else ""
+        log.error("job %s failed%s: %s", job.job_id, after, payload.rstrip())
+        progress.write(f"gradband sweep: job {job.job_id} failed: {last} (traceback in {LOG_FILE})")
+        progress.update(job, False, None)
+
+    try:
+        with _signals(stop):
+            try:
+                backend(pending, config, fn_ref, sink, stop, progress)
+            except _Fatal as exc:
+                log.error("%s", exc)
+                last = str(exc).strip().splitlines()[-1]
+                raise SweepError(f"the job function does not load in the workers: {last} (see {LOG_FILE})") from None
+    finally:
+        progress.close()
+        left = len(pending) - counts["done"] - counts["failed"]
+        log.info(
+            "sweep %s: %d job(s) done, %d failed, %d not run%s",
+            "stopped" if stop.requested or left else "finished",
+            counts["done"],
+            counts["failed"],
+            left,
+            "; rerun with --resume to finish" if left or counts["failed"] else "",
+        )
+
+
+def sweep_summary(out_dir: str | os.PathLike[str]) -> SweepSummary:
+    """Counts of the jobs of a run directory: total, done, failed (and pending)."""
+    db = Path(out_dir) / DB_FILE
+    if not db.is_file():
+        raise SweepError(f"{out_dir}: not a sweep run directory (no {DB_FILE})")
+    with ResultStore(db) as store:
+        info = store.run_info()
+        status = store.job_status()
+    total = len(json.loads(info["jobs"])) if "jobs" in info else len(status)
+    values = list(status.values())
+    return SweepSummary(total=total, done=values.count("done"), failed=values.count("failed"))

@@ -1,0 +1,738 @@
+"""Configuration of a reproduction sweep (``gradband sweep``): what to run, and how.
+
+A sweep runs the paper's per-map pipeline (train a clean agent, CDG attack, validation,
+baselines, defences) over many maps: ``maps_per_size`` random maps of every size in ``sizes``,
+for every obstacle density, seed and observation preset -- or over user map files
+(``map_files``). The maps are cut into *jobs* of ``maps_per_job`` maps each (:class:`JobSpec`,
+:func:`expand_jobs`); a job is the unit that runs on one worker and is written to the result
+store in one transaction.
+
+The configuration is a TOML file; every key is optional (the defaults are the paper's)::
+
+    sizes = [10, 20, 30]          # N of the N x N maps
+    maps_per_size = 1000
+    seeds = [0]
+    presets = ["perceptive", "blind"]
+    densities = [0.1]
+    maps_per_job = 32
+    epsilon_factor = 1.5
+    defences = ["gb", "traditional", "gr"]
+    baselines = ["random", "exhaustive"]
+    map_files = []                # globs or directories; non-empty: run on these files, not on random maps
+    pairs_per_map = 1             # start/destination pairs per map file (gradband.world.movingai.endpoint_pairs)
+
+    [train]
+    max_seconds = 3600.0          # per job
+    max_updates = 20000
+
+    [execution]                   # how, not what: ignored when a resumed run is compared
+    backend = "local"             # or "ray"
+    workers = 2
+    ray_address = ""              # "" starts a local Ray instance; "auto" or "host:port" joins one
+    max_retries = 2
+
+:func:`load_sweep_config` validates everything (unknown keys, wrong types, bad ranges) before
+any work starts and names the offending key: ``sweep.toml: key 'sizes': expected a list of
+integers >= 4, got [2]``. :func:`to_toml` writes a configuration back (saved as
+``RUN_DIR/config.toml`` and in the result database); ``load(to_toml(c)) == c``.
+
+Map identity: random map ``i`` of ``(size, density, seed)`` is map ``i`` of
+:func:`gradband.world.maps.generate_maps` ``(size, count, density, seed)`` for any ``count > i``; a job
+builds it alone with ``generate_random_map(size, density,
+int(np.random.SeedSequence(seed, spawn_key=(i,)).generate_state(1)[0]))``. Its ``map_uid`` is
+:func:`map_uid` (``n20-d0.1-s0-m0007``; a file map's is ``file-<stem>-m0007``, and
+``file-<stem>-m0007-p1`` for its start/destination pair 1).
+
+Map sets (``map_files``): each entry is a glob pattern or a directory. A directory stands for
+every file directly in it whose suffix is one of :data:`MAP_SUFFIXES` (``.txt``, ``.json``,
+``.npz``, ``.map``); a glob pattern keeps the matched files with those suffixes (so ``maps/*``
+skips a README or a ``.scen``); a literal file path is taken as it is. Every file is read when
+the jobs are expanded (a malformed one is a :class:`~gradband.errors.ConfigError` before any
+work starts) to learn its ``(height, width)``: a job holds maps of ONE shape only (training and
+validation are vectorised per shape), so the files are grouped by shape and each group is cut
+into chunks (:func:`expand_jobs`). Each file gives ``pairs_per_map`` map entries, its
+start/destination pairs 0, 1, ... (:func:`gradband.world.movingai.endpoint_pairs`: pair 0 is the
+file's own, for a ``.map`` the farthest-apart rule; pair ``k >= 1`` a seeded random pair at least
+half the component's diameter apart).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import glob
+import math
+import os
+import re
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import tomllib
+
+from gradband.errors import ConfigError
+
+__all__ = [
+    "DEMO",
+    "QUICK",
+    "RESUME_IGNORED",
+    "AttackSettings",
+    "DefenceBudget",
+    "Execution",
+    "JobSpec",
+    "SweepConfig",
+    "TrainBudget",
+    "config_diff",
+    "config_from_dict",
+    "config_to_dict",
+    "expand_jobs",
+    "format_density",
+    "load_sweep_config",
+    "map_file_shape",
+    "map_uid",
+    "resolve_map_files",
+    "to_toml",
+]
+
+PRESETS = ("perceptive", "blind")
+DEFENCES = ("gb", "traditional", "gr")
+BASELINES = ("random", "exhaustive")
+BACKENDS = ("local", "ray")
+MIN_SIZE = 4
+MAX_SIZE = 1024  # gradband.world.maps.MAX_SIZE bounds the maps themselves
+#: Upper bound of ``pairs_per_map`` (a sanity limit, not a property of the method).
+MAX_PAIRS = 1000
+#: Suffixes of the map files a directory or a glob pattern of ``map_files`` picks up.
+MAP_SUFFIXES = (".txt", ".json", ".npz", ".map")
+
+#: Sections of the configuration that say how a sweep runs, not what it computes: a resumed run
+#: may change them (more workers, another backend) without being refused.
+RESUME_IGNORED = ("execution",)
+
+
+# ---------------------------------------------------------------------------------------------
+# Jobs
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class JobSpec:
+    """One unit of work: the maps of one chunk, for one preset, density and seed."""
+
+    job_id: str
+    """Unique, stable name, e.g. ``n20-perceptive-d0.1-s0-c003`` (``files-blind-s0-c000``)."""
+    size: int
+    """N of the square random maps; 0 for a job over map files (one (height, width) per job: see the maps)."""
+    preset: str
+    """Observation preset: ``perceptive`` or ``blind``."""
+    density: float
+    """Obstacle probability of the random maps; 0.0 for a job over map files."""
+    seed: int
+    """Seed of the random maps (map ``i`` as in :func:`gradband.world.maps.generate_maps`) and of training."""
+    chunk: int
+    """Chunk index within (size, density, seed), or within the files of one (height, width)."""
+    map_indices: tuple[int, ...]
+    """Which maps of (size, density, seed) -- or which entries of the sorted file list -- it covers."""
+    map_files: tuple[str, ...] = ()
+    """Absolute paths of the map files (parallel to ``map_indices``); empty for random maps."""
+    pairs: tuple[int, ...] = ()
+    """Start/destination pair of each map file (parallel to ``map_files``; empty: all pair 0)."""
+
+
+def format_density(density: float) -> str:
+    """``0.1`` -> ``'0.1'``: the shortest text that reads back as the same float (job ids)."""
+    short = format(density, "g")
+    return short if float(short) == density else repr(density)
+
+
+def map_uid(job: JobSpec, position: int) -> str:
+    """Stable identifier of the ``position``-th map of ``job`` (the same in every preset's job).
+
+    ``n20-d0.1-s0-m0007`` for random map 7 of size 20, density 0.1, seed 0;
+    ``file-<stem>-m0007`` for entry 7 of the sorted file list (its pair 0), and
+    ``file-<stem>-m0007-p2`` for its start/destination pair 2.
+    """
+    index = job.map_indices[position]
+    if job.map_files:
+        stem = Path(job.map_files[position]).stem
+        pair = job.pairs[position] if job.pairs else 0
+        return f"file-{stem}-m{index:04d}" + (f"-p{pair}" if pair else "")
+    return f"n{job.size}-d{format_density(job.density)}-s{job.seed}-m{index:04d}"
+
+
+# ---------------------------------------------------------------------------------------------
+# Field specifications: type kind, human-readable expectation, range check
+# ---------------------------------------------------------------------------------------------
+_KINDS = ("int", "float", "str", "bool", "int_list", "float_list", "str_list")
+
+
+def _opt(
+    default: Any = dataclasses.MISSING,
+    *,
+    factory: Callable[[], Any] | None = None,
+    kind: str,
+    expect: str,
+    check: Callable[[Any], bool] | None = None,
+) -> Any:
+    """A dataclass field carrying its validation: ``kind`` (see ``_KINDS``), the expectation
+    quoted in errors, and a predicate on the converted value (elements, for lists)."""
+    assert kind in _KINDS
+    meta = {"kind": kind, "expect": expect, "check": check}
+    if factory is not None:
+        return field(default_factory=factory, metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+def _is_int(v: object) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_number(v: object) -> bool:
+    return (isinstance(v, (int, float))) and not isinstance(v, bool)
+
+
+def _convert(f: dataclasses.Field[Any], value: Any) -> Any:
+    """``value`` converted to the field's kind (lists to tuples, ints to floats), or raise
+    ``ValueError`` when it is of the wrong type, out of range, or (lists) has duplicates."""
+    kind = f.metadata["kind"]
+    check = f.metadata["check"]
+
+    def scalar(v: Any, k: str) -> Any:
+        if k == "int" and _is_int(v):
+            out: Any = int(v)
+        elif k == "float" and _is_number(v):
+            out = float(v)
+        elif k == "str" and isinstance(v, str):
+            out = v
+        elif k == "bool" and isinstance(v, bool):
+            out = v
+        else:
+            raise ValueError
+        if check is not None and not check(out):
+            raise ValueError
+        return out
+
+    if kind.endswith("_list"):
+        if not isinstance(value, (list, tuple)):
+            raise ValueError
+        items = tuple(scalar(v, kind[: -len("_list")]) for v in value)
+        if len(set(items)) != len(items):
+            raise ValueError
+        return items
+    return scalar(value, kind)
+
+
+def _fail(origin: str, key: str, f: dataclasses.Field[Any], value: Any) -> ConfigError:
+    return ConfigError(f"{origin}: key '{key}': expected {f.metadata['expect']}, got {value!r}")
+
+
+class _Validated:
+    """Mixin: ``__post_init__`` converts and checks every field (a config built in code is
+    checked like one read from a file)."""
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            value = getattr(self, f.name)
+            if "kind" not in f.metadata:  # a nested section
+                continue
+            try:
+                object.__setattr__(self, f.name, _convert(f, value))
+            except ValueError:
+                raise _fail(type(self).__name__, f.name, f, value) from None
+
+
+def _cpu_count() -> int:
+    return os.cpu_count() or 1
+
+
+def _finite(v: float) -> bool:
+    return math.isfinite(v)
+
+
+# ---------------------------------------------------------------------------------------------
+# The configuration
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TrainBudget(_Validated):
+    """Training budget of one job (``[train]``)."""
+
+    max_seconds: float = _opt(
+        3600.0, kind="float", expect="a number of seconds > 0", check=lambda v: v > 0 and not math.isnan(v)
+    )
+    """Wall-clock budget of one job's clean-agent training, all its maps together (inf allowed)."""
+    max_updates: int = _opt(20_000, kind="int", expect="an integer >= 1", check=lambda v: v >= 1)
+    """Update budget of the clean-agent training (the stop rule may end it sooner)."""
+
+
+@dataclass(frozen=True)
+class DefenceBudget(_Validated):
+    """Retraining budget and protocol of the defences (``[defence]``)."""
+
+    max_seconds: float = _opt(
+        1800.0, kind="float", expect="a number of seconds > 0", check=lambda v: v > 0 and not math.isnan(v)
+    )
+    """Wall-clock budget of one defence's retraining, all maps of a job together (inf allowed)."""
+    max_updates: int = _opt(2000, kind="int", expect="an integer >= 1", check=lambda v: v >= 1)
+    """Update budget of one defence's retraining (the stop rule, well trained, may end it sooner)."""
+    test_fraction: float = _opt(0.5, kind="float", expect="a number in (0, 1)", check=lambda v: 0.0 < v < 1.0)
+    """Share of each map's valid sample space held out to judge all defences (fair protocol)."""
+    gr_lambda: float = _opt(1.0, kind="float", expect="a number >= 0", check=lambda v: v >= 0 and _finite(v))
+    """Weight of the input-gradient penalty of gradient regularisation."""
+
+
+@dataclass(frozen=True)
+class AttackSettings(_Validated):
+    """Environment moves and baseline-attack sizes (``[attack]``)."""
+
+    connectivity: int = _opt(4, kind="int", expect="4 or 8", check=lambda v: v in (4, 8))
+    """Moves of the environment: 4 (default) or 8 (adds diagonals)."""
+    exhaustive_max_length: int = _opt(3, kind="int", expect="an integer >= 1", check=lambda v: v >= 1)
+    """Longest straight segment of the exhaustive baseline."""
+    exhaustive_sample: int = _opt(200, kind="int", expect="an integer >= 1", check=lambda v: v >= 1)
+    """Exhaustive segments validated per map (a seeded uniform sample when there are more)."""
+
+
+@dataclass(frozen=True)
+class Execution(_Validated):
+    """How a sweep runs (``[execution]``); never part of the results, so a resume may change it."""
+
+    backend: str = _opt("local", kind="str", expect="'local' or 'ray'", check=lambda v: v in BACKENDS)
+    """``local``: worker processes on this machine; ``ray``: Ray tasks (``pip install 'gradband[ray]'``)."""
+    workers: int = _opt(factory=_cpu_count, kind="int", expect="an integer >= 1", check=lambda v: v >= 1)
+    """Jobs run at once (local: processes; ray: at least this many tasks in flight); default: the CPU count."""
+    ray_address: str = _opt("", kind="str", expect="a string")
+    """Ray cluster to join (``auto``, ``host:port``, ``ray://...``); empty: start a local Ray instance."""
+    max_retries: int = _opt(2, kind="int", expect="an integer >= 0", check=lambda v: v >= 0)
+    """Reruns of a job whose worker process died (not of a job that raised: that one is 'failed')."""
+
+
+_SECTIONS: dict[str, type[Any]] = {
+    "train": TrainBudget,
+    "defence": DefenceBudget,
+    "attack": AttackSettings,
+    "execution": Execution,
+}
+"""The ``[section]`` tables of a sweep config and their dataclasses."""
+
+
+@dataclass(frozen=True)
+class SweepConfig(_Validated):
+    """Everything a sweep runs (see the module docstring for the TOML layout)."""
+
+    sizes: tuple[int, ...] = _opt(
+        tuple(range(10, 101, 10)),
+        kind="int_list",
+        expect=f"a list of integers >= {MIN_SIZE}",
+        check=lambda v: MIN_SIZE <= v <= MAX_SIZE,
+    )
+    """Side lengths N of the random N x N maps (the paper: 10, 20, ..., 100)."""
+    maps_per_size: int = _opt(1000, kind="int", expect="an integer >= 1", check=lambda v: v >= 1)
+    """Random maps per (size, density, seed); the paper uses 1,000."""
+    seeds: tuple[int, ...] = _opt((0,), kind="int_list", expect="a list of integers >= 0", check=lambda v: v >= 0)
+    """Seeds of the random maps and of training; each seed is a full replicate."""
+    presets: tuple[str, ...] = _opt(
+        PRESETS, kind="str_list", expect="a list of 'perceptive' / 'blind'", check=lambda v: v in PRESETS
+    )
+    """Observation presets: ``perceptive`` (position plus blocked directions) and ``blind`` (position)."""
+    densities: tuple[float, ...] = _opt(
+        (0.1,), kind="float_list", expect="a list of numbers in [0, 1)", check=lambda v: 0.0 <= v < 1.0
+    )
+    """Obstacle probabilities of the random maps."""
+    maps_per_job: int = _opt(32, kind="int", expect="an integer >= 1", check=lambda v: v >= 1)
+    """Maps per job (chunk size): a job trains them together and is written in one transaction."""
+    epsilon_factor: float = _opt(1.5, kind="float", expect="a number > 0", check=lambda v: v > 0 and _finite(v))
+    """Validation threshold eps = epsilon_factor x the clean agent's own path length (steps)."""
+    defences: tuple[str, ...] = _opt(
+        DEFENCES, kind="str_list", expect="a list of 'gb' / 'traditional' / 'gr'", check=lambda v: v in DEFENCES
+    )
+    """Defences to evaluate: gradient-band 1:N, traditional adversarial training, gradient regularisation."""
+    baselines: tuple[str, ...] = _opt(
+        BASELINES, kind="str_list", expect="a list of 'random' / 'exhaustive'", check=lambda v: v in BASELINES
+    )
+    """Attack baselines validated beside CDG (random and exhaustive baffles)."""
+    map_files: tuple[str, ...] = _opt(
+        (), kind="str_list", expect="a list of non-empty glob patterns or directories", check=lambda v: bool(v.strip())
+    )
+    """Glob patterns or directories of map files; non-empty replaces the random maps (sizes,
+    densities, maps_per_size unused). See "Map sets" in the module docstring."""
+    pairs_per_map: int = _opt(1, kind="int", expect="an integer >= 1", check=lambda v: 1 <= v <= MAX_PAIRS)
+    """Start/destination pairs per map file, each its own map entry (map files only)."""
+    train: TrainBudget = field(default_factory=TrainBudget)
+    """Training budget (``[train]``)."""
+    defence: DefenceBudget = field(default_factory=DefenceBudget)
+    """Defence retraining budget and protocol (``[defence]``)."""
+    attack: AttackSettings = field(default_factory=AttackSettings)
+    """Environment moves and baseline sizes (``[attack]``)."""
+    execution: Execution = field(default_factory=Execution)
+    """Backend and parallelism (``[execution]``)."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not self.presets:
+            raise ConfigError("SweepConfig: key 'presets': expected at least one preset, got []")
+        for name, cls in _SECTIONS.items():
+            if not isinstance(getattr(self, name), cls):
+                raise ConfigError(f"SweepConfig: key '{name}': expected a {cls.__name__}")
+        if not self.map_files:
+            for key in ("sizes", "densities", "seeds"):
+                if not getattr(self, key):
+                    raise ConfigError(f"SweepConfig: key '{key}': expected a non-empty list, got []")
+        elif not self.seeds:
+            raise ConfigError("SweepConfig: key 'seeds': expected a non-empty list, got []")
+        if self.pairs_per_map > 1 and not self.map_files:
+            raise ConfigError(
+                f"SweepConfig: key 'pairs_per_map': {self.pairs_per_map} pairs apply to map files only "
+                "(map_files is empty; random maps have their own start and destination)"
+            )
+
+
+#: Quick preset (``gradband sweep --quick``): sizes 10 and 20, 16 maps each, both presets.
+QUICK = SweepConfig(
+    sizes=(10, 20), maps_per_size=16, maps_per_job=8, train=TrainBudget(max_seconds=300.0, max_updates=5000)
+)
+
+#: Demonstration preset: like QUICK, with budgets small enough for about 5 minutes on 2 cores.
+DEMO = SweepConfig(
+    sizes=(10, 20),
+    maps_per_size=16,
+    maps_per_job=8,
+    train=TrainBudget(max_seconds=20.0, max_updates=1500),
+    defence=DefenceBudget(max_seconds=20.0, max_updates=300),
+    attack=AttackSettings(exhaustive_sample=100),
+)
+
+
+# ---------------------------------------------------------------------------------------------
+# Dictionaries, loading, comparison
+# ---------------------------------------------------------------------------------------------
+
+
+def _leaf_fields() -> dict[str, tuple[str | None, dataclasses.Field[Any]]]:
+    """Dotted key -> (section or None, field) for every leaf key of the configuration."""
+    out: dict[str, tuple[str | None, dataclasses.Field[Any]]] = {}
+    for f in dataclasses.fields(SweepConfig):
+        if f.name in _SECTIONS:
+            for g in dataclasses.fields(_SECTIONS[f.name]):
+                out[f"{f.name}.{g.name}"] = (f.name, g)
+        else:
+            out[f.name] = (None, f)
+    return out
+
+
+def config_to_dict(config: SweepConfig) -> dict[str, Any]:
+    """The configuration as nested plain data (tuples become lists), TOML's shape."""
+
+    def plain(v: Any) -> Any:
+        return list(v) if isinstance(v, tuple) else v
+
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if f.name in _SECTIONS:
+            out[f.name] = {g.name: plain(getattr(value, g.name)) for g in dataclasses.fields(value)}
+        else:
+            out[f.name] = plain(value)
+    return out
+
+
+def _flatten(data: Mapping[str, Any], origin: str) -> dict[str, Any]:
+    """Nested TOML data -> dotted keys; unknown keys and non-table sections -> ConfigError."""
+    leaves = _leaf_fields()
+    flat: dict[str, Any] = {}
+    for key, value in data.items():
+        if key in _SECTIONS:
+            if not isinstance(value, Mapping):
+                raise ConfigError(f"{origin}: key '{key}': expected a table [{key}], got {value!r}")
+            for sub, v in value.items():
+                dotted = f"{key}.{sub}"
+                if dotted not in leaves:
+                    raise ConfigError(f"{origin}: unknown key '{dotted}' (known: {_known(key)})")
+                flat[dotted] = v
+        elif key in leaves:
+            flat[key] = value
+        else:
+            raise ConfigError(f"{origin}: unknown key '{key}' (known: {_known(None)})")
+    return flat
+
+
+def _known(section: str | None) -> str:
+    keys = [k for k, (s, _) in _leaf_fields().items() if s == section]
+    if section is None:
+        keys += [f"[{s}]" for s in _SECTIONS]
+    return ", ".join(keys)
+
+
+def _resolve_override_key(key: str, origin: str) -> str:
+    """An override key: dotted (``train.max_seconds``) or a unique leaf name (``workers``)."""
+    leaves = _leaf_fields()
+    if key in leaves:
+        return key
+    matches = [k for k in leaves if k.split(".")[-1] == key]
+    if len(matches) == 1:
+        return matches[0]
+    raise ConfigError(f"{origin}: unknown key '{key}'")
+
+
+def _build(flat: Mapping[str, Any], origins: Mapping[str, str], base: SweepConfig) -> SweepConfig:
+    """``base`` with the dotted keys of ``flat`` replaced, each value checked (errors name the
+    key and where it came from)."""
+    leaves = _leaf_fields()
+    top: dict[str, Any] = {}
+    sections: dict[str, dict[str, Any]] = {s: {} for s in _SECTIONS}
+    for key, value in flat.items():
+        section, f = leaves[key]
+        try:
+            converted = _convert(f, value)
+        except ValueError:
+            raise _fail(origins[key], key, f, value) from None
+        if section is None:
+            top[f.name] = converted
+        else:
+            sections[section][f.name] = converted
+    for s, values in sections.items():
+        if values:
+            top[s] = dataclasses.replace(getattr(base, s), **values)
+    try:
+        return dataclasses.replace(base, **top)
+    except ConfigError as exc:  # cross-field checks: re-attribute to the key's origin
+        message = str(exc)
+        match = re.search(r"key '([^']+)'", message)
+        where = origins.get(match.group(1), "") if match else ""
+        if where:
+            message = message.replace("SweepConfig:", f"{where}:", 1)
+        raise ConfigError(message) from None
+
+
+def config_from_dict(data: Mapping[str, Any], origin: str = "config", base: SweepConfig | None = None) -> SweepConfig:
+    """A configuration from nested plain data (TOML's shape) on top of ``base`` (the defaults)."""
+    flat = _flatten(data, origin)
+    return _build(flat, dict.fromkeys(flat, origin), base if base is not None else SweepConfig())
+
+
+def load_sweep_config(
+    path: str | os.PathLike[str] | None,
+    overrides: Mapping[str, Any] | None = None,
+    *,
+    base: SweepConfig | None = None,
+    overrides_source: str = "overrides",
+) -> SweepConfig:
+    """Read a sweep configuration: ``base`` (default: the paper's :class:`SweepConfig`), then the
+    TOML file ``path`` (None: none), then ``overrides``.
+
+    ``overrides`` maps dotted keys (``"sizes"``, ``"train.max_seconds"``) or unique leaf names
+    (``"workers"``) to values. Every value is checked before anything runs; an unknown key, a
+    wrong type or a bad range raises :class:`~gradband.errors.ConfigError` naming the key and its
+    source (``sweep.toml: key 'sizes': expected a list of integers >= 4, got [2]``).
+    """
+    flat: dict[str, Any] = {}
+    origins: dict[str, str] = {}
+    if path is not None:
+        origin = str(path)
+        text = Path(path).read_text(encoding="utf-8")
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{origin}: not valid TOML: {exc}") from None
+        file_flat = _flatten(data, origin)
+        flat.update(file_flat)
+        origins.update(dict.fromkeys(file_flat, origin))
+    for key, value in (overrides or {}).items():
+        dotted = _resolve_override_key(key, overrides_source)
+        flat[dotted] = value
+        origins[dotted] = overrides_source
+    return _build(flat, origins, base if base is not None else SweepConfig())
+
+
+def config_diff(a: SweepConfig, b: SweepConfig, ignore: Sequence[str] = RESUME_IGNORED) -> str | None:
+    """The first dotted key (in declaration order) whose value differs, or None; keys under the
+    sections in ``ignore`` are not compared."""
+    da, db = config_to_dict(a), config_to_dict(b)
+    for key, (section, f) in _leaf_fields().items():
+        if section in ignore:
+            continue
+        va = da[section][f.name] if section else da[f.name]
+        vb = db[section][f.name] if section else db[f.name]
+        if va != vb:
+            return key
+    return None
+
+
+def config_value(config: SweepConfig, key: str) -> Any:
+    """The value of a dotted key (``sizes``, ``train.max_seconds``)."""
+    obj: Any = config
+    for part in key.split("."):
+        obj = getattr(obj, part)
+    return list(obj) if isinstance(obj, tuple) else obj
+
+
+# ---------------------------------------------------------------------------------------------
+# TOML writer (the flat types a SweepConfig uses: str, int, float, bool, lists of them, tables)
+# ---------------------------------------------------------------------------------------------
+def _toml_str(s: str) -> str:
+    out = ['"']
+    for ch in s:
+        code = ord(ch)
+        if ch == '"':
+            out.append('\\"')
+        elif ch == "\\":
+            out.append("\\\\")
+        elif ch == "\n":
+            out.append("\\n")
+        elif ch == "\t":
+            out.append("\\t")
+        elif ch == "\r":
+            out.append("\\r")
+        elif code < 0x20 or code == 0x7F:
+            out.append(f"\\u{code:04x}")
+        else:
+            out.append(ch)
+    out.append('"')
+    return "".join(out)
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)  # shortest round-tripping form, always with '.' or 'e'
+    if isinstance(v, str):
+        return _toml_str(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def to_toml(config: SweepConfig) -> str:
+    """The configuration as TOML text that :func:`load_sweep_config` reads back to an equal one."""
+    data = config_to_dict(config)
+    lines = ["# gradband sweep configuration"]
+    tables = []
+    for key, value in data.items():
+        if isinstance(value, dict):
+            tables.append((key, value))
+        else:
+            lines.append(f"{key} = {_toml_value(value)}")
+    for name, table in tables:
+        lines.append("")
+        lines.append(f"[{name}]")
+        lines.extend(f"{k} = {_toml_value(v)}" for k, v in table.items())
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------------------------
+# Jobs
+# ---------------------------------------------------------------------------------------------
+def resolve_map_files(config: SweepConfig) -> tuple[str, ...]:
+    """The absolute paths of the map files of ``map_files`` (module docstring, "Map sets"),
+    sorted, duplicates removed. A directory or a pattern that yields no map file raises
+    ConfigError naming ``map_files``."""
+    found: set[str] = set()
+    for pattern in config.map_files:
+        expanded = os.path.expanduser(pattern)
+        if os.path.isdir(expanded):
+            matches = [
+                os.path.join(expanded, name)
+                for name in os.listdir(expanded)
+                if os.path.isfile(os.path.join(expanded, name)) and Path(name).suffix.lower() in MAP_SUFFIXES
+            ]
+            if not matches:
+                raise ConfigError(
+                    f"key 'map_files': directory {pattern!r} holds no map file ({', '.join(MAP_SUFFIXES)})"
+                )
+        else:
+            matches = [p for p in glob.glob(expanded, recursive=True) if os.path.isfile(p)]
+            if not matches:
+                raise ConfigError(f"key 'map_files': pattern {pattern!r} matches no file")
+            if glob.has_magic(expanded):
+                matches = [p for p in matches if Path(p).suffix.lower() in MAP_SUFFIXES]
+                if not matches:
+                    raise ConfigError(
+                        f"key 'map_files': pattern {pattern!r} matches no map file ({', '.join(MAP_SUFFIXES)})"
+                    )
+        found.update(os.path.abspath(p) for p in matches)
+    return tuple(sorted(found))
+
+
+def map_file_shape(path: str | os.PathLike[str]) -> tuple[int, int]:
+    """``(height, width)`` of a map file (the file is read and checked); a malformed file
+    raises ConfigError naming ``map_files`` and the file's problem."""
+    from gradband.errors import MapError
+
+    try:
+        if Path(path).suffix.lower() == ".map":
+            from gradband.files import read_map_text
+            from gradband.world.movingai import parse_movingai
+
+            shape = parse_movingai(read_map_text(Path(path)), str(path)).shape
+        else:
+            from gradband.world.map_files import load_map
+
+            shape = load_map(path).shape
+    except MapError as exc:
+        raise ConfigError(f"key 'map_files': {exc}") from None
+    return (int(shape[0]), int(shape[1]))
+
+
+def _chunks(n: int, size: int) -> list[tuple[int, ...]]:
+    return [tuple(range(start, min(start + size, n))) for start in range(0, n, size)]
+
+
+def expand_jobs(config: SweepConfig) -> list[JobSpec]:
+    """Every job of the sweep, in a fixed order.
+
+    Random maps: for each seed, density, size, chunk of ``maps_per_job`` consecutive map indices
+    (the last one may be shorter), one job per preset (``n20-perceptive-d0.1-s0-c003``). Map
+    files: the sorted, absolute paths (:func:`resolve_map_files`), each with its
+    ``pairs_per_map`` pairs (file by file, pair 0 first), grouped by ``(height, width)`` (groups
+    in increasing order), each group chunked the same way, for each seed and preset
+    (``files-h32w32-perceptive-s0-c000``; size 0, density 0.0; ``map_indices`` index the sorted
+    file list, ``pairs`` the pair of each entry). The same configuration (and the same files)
+    gives the same list.
+    """
+    jobs: list[JobSpec] = []
+    if config.map_files:
+        files = resolve_map_files(config)
+        groups: dict[tuple[int, int], list[tuple[int, int]]] = {}
+        for i, path in enumerate(files):
+            shape = map_file_shape(path)
+            groups.setdefault(shape, []).extend((i, k) for k in range(config.pairs_per_map))
+        for seed in config.seeds:
+            for (h, w), entries in sorted(groups.items()):
+                for chunk, pos in enumerate(_chunks(len(entries), config.maps_per_job)):
+                    part = [entries[p] for p in pos]
+                    for preset in config.presets:
+                        jobs.append(
+                            JobSpec(
+                                job_id=f"files-h{h}w{w}-{preset}-s{seed}-c{chunk:03d}",
+                                size=0,
+                                preset=preset,
+                                density=0.0,
+                                seed=seed,
+                                chunk=chunk,
+                                map_indices=tuple(i for i, _ in part),
+                                map_files=tuple(files[i] for i, _ in part),
+                                pairs=tuple(k for _, k in part),
+                            )
+                        )
+        return jobs
+    for seed in config.seeds:
+        for density in config.densities:
+            for size in config.sizes:
+                for chunk, idx in enumerate(_chunks(config.maps_per_size, config.maps_per_job)):
+                    for preset in config.presets:
+                        jobs.append(
+                            JobSpec(
+                                job_id=f"n{size}-{preset}-d{format_density(density)}-s{seed}-c{chunk:03d}",
+                                size=size,
+                                preset=preset,
+                                density=density,
+                                seed=seed,
+                                chunk=chunk,
+                                map_indices=idx,
+                            )
+                        )
+    return jobs
