@@ -1,4 +1,4 @@
-"""Tests of gradband.defence.adversarial_training (paper Section 4.3 and its baselines) and defense_figures."""
+"""Tests of gradband.defence.adversarial_training (paper Section 4.3 and its baselines) and defence_figures."""
 
 from __future__ import annotations
 
@@ -21,15 +21,15 @@ from gradband.attack.validation import validate
 from gradband.defence.adversarial_training import (
     DEFENSE_EXAMPLE_FIELDS,
     DEFENSE_MAP_FIELDS,
-    DefenseConfig,
-    DefenseResult,
+    DefenceConfig,
+    DefenceResult,
     GradientRegularizedTrainer,
     RetrainTrainer,
-    compare_defenses,
+    compare_defences,
     defend,
     forward_with_code,
     split_valid_space,
-    summarize_defenses,
+    summarize_defences,
 )
 from gradband.errors import ConfigError
 from gradband.world.env import EnvConfig
@@ -98,10 +98,10 @@ def path_examples(path: list[tuple[int, int]]) -> list[AdversarialExample]:
 
 
 @pytest.fixture(scope="module")
-def compared(clean_agent: tuple[ActorCritic, list[tuple[int, int]]]) -> dict[str, DefenseResult]:
+def compared(clean_agent: tuple[ActorCritic, list[tuple[int, int]]]) -> dict[str, DefenceResult]:
     model, path = clean_agent
-    config = DefenseConfig(max_updates=600, seed=0)
-    return compare_defenses(model, [CLEAN], [path_examples(path)], BLIND, config)
+    config = DefenceConfig(max_updates=600, seed=0)
+    return compare_defences(model, [CLEAN], [path_examples(path)], BLIND, config)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -117,7 +117,7 @@ def test_gb_removes_the_failure_of_a_hand_made_baffle(clean_agent: tuple[ActorCr
     # well trained on the example (<= 1.25 x BFS) implies arrival within eps: F_attack = 0
     assert 1.25 * ex_map.shortest_path_length() <= eps
 
-    res = defend(model, [CLEAN], [[ex]], BLIND, DefenseConfig(method="gb", max_updates=1500, second_round=False))
+    res = defend(model, [CLEAN], [[ex]], BLIND, DefenceConfig(method="gb", max_updates=1500, second_round=False))
     md = res.per_map[0]
     assert md.defended and md.well_trained and md.n_valid == 1
     assert md.trained_ids == (f"row_{ex.index:02d}",) and md.test_ids == ()
@@ -134,7 +134,7 @@ def test_gb_removes_the_failure_of_a_hand_made_baffle(clean_agent: tuple[ActorCr
 # ---------------------------------------------------------------------------------------------
 # The fair protocol: one split for all methods, the test split never trained on
 # ---------------------------------------------------------------------------------------------
-def test_test_split_never_leaks_into_training(compared: dict[str, DefenseResult]) -> None:
+def test_test_split_never_leaks_into_training(compared: dict[str, DefenceResult]) -> None:
     splits = set()
     for method, res in compared.items():
         md = res.per_map[0]
@@ -165,7 +165,7 @@ def test_test_split_never_leaks_into_training(compared: dict[str, DefenseResult]
     assert len(splits) == 1  # every method judged on the same held-out examples
 
 
-def test_protocols_and_records(compared: dict[str, DefenseResult]) -> None:
+def test_protocols_and_records(compared: dict[str, DefenceResult]) -> None:
     for method, res in compared.items():
         md = res.per_map[0]
         v = [e for e in res.examples if e.split != "second"]
@@ -188,11 +188,11 @@ def test_protocols_and_records(compared: dict[str, DefenseResult]) -> None:
         assert s.seconds_per_map == pytest.approx(md.seconds)
     # GR is matched to gradient-band training's updates (same compute)
     assert compared["gr"].per_map[0].updates >= compared["gb"].per_map[0].updates
-    rows = summarize_defenses(compared.values())
+    rows = summarize_defences(compared.values())
     assert [r.method for r in rows] == ["gb", "traditional", "gr"]
 
 
-def test_each_defence_checkpoint_loads_back_identically(compared: dict[str, DefenseResult], tmp_path: Path) -> None:
+def test_each_defence_checkpoint_loads_back_identically(compared: dict[str, DefenceResult], tmp_path: Path) -> None:
     h, w = CLEAN.shape
     cells = np.arange(h * w)
     obs = torch.from_numpy(np.stack([cells % w, cells // w], axis=1)).unsqueeze(0)
@@ -289,12 +289,12 @@ def test_many_maps_are_one_batched_job(
 
     monkeypatch.setattr(RetrainTrainer, "__init__", counting)
     ex = hand_baffle(path)[0]
-    res = defend(two, [CLEAN, CLEAN], [[ex], []], BLIND, DefenseConfig(max_updates=600, second_round=False))
+    res = defend(two, [CLEAN, CLEAN], [[ex], []], BLIND, DefenceConfig(max_updates=600, second_round=False))
     assert built == [1]  # the map with an empty V is not retrained
     assert [m.defended for m in res.per_map] == [True, False] and res.per_map[1].n_valid == 0
     assert math.isnan(res.per_map[1].seconds) and math.isnan(res.per_map[1].immune_paper)
     built.clear()
-    res = defend(two, [CLEAN, CLEAN], [[ex], [ex]], BLIND, DefenseConfig(max_updates=600, second_round=False))
+    res = defend(two, [CLEAN, CLEAN], [[ex], [ex]], BLIND, DefenceConfig(max_updates=600, second_round=False))
     assert built == [2] and res.report is not None and res.report.solved.shape == (2,)
     assert res.per_map[0].seconds == pytest.approx(res.job_seconds / 2)
     (s,) = res.summary_by_size()
@@ -325,11 +325,11 @@ def test_config_and_input_errors(clean_agent: tuple[ActorCritic, list[tuple[int,
         {"epsilon_reference": "other"},
     ):
         with pytest.raises(ConfigError):
-            DefenseConfig(**bad)  # type: ignore[arg-type]
-    cfg = DefenseConfig(max_updates=7, seed=3)
+            DefenceConfig(**bad)  # type: ignore[arg-type]
+    cfg = DefenceConfig(max_updates=7, seed=3)
     tc = cfg.train_config(TrainConfig(lr=0.5))
     assert (tc.lr, tc.max_updates, tc.seed) == (0.5, 7, 3)
-    assert DefenseConfig(epsilon=30).epsilon_rule == "30 steps"
+    assert DefenceConfig(epsilon=30).epsilon_rule == "30 steps"
     model, _ = clean_agent
     with pytest.raises(ConfigError, match="one size"):
         defend(model, [CLEAN, parse_rows(["S..", "..G"])], [[], []], BLIND)
@@ -337,17 +337,17 @@ def test_config_and_input_errors(clean_agent: tuple[ActorCritic, list[tuple[int,
         defend(model, [CLEAN], [], BLIND)
 
 
-def test_figures(compared: dict[str, DefenseResult], tmp_path: Path) -> None:
+def test_figures(compared: dict[str, DefenceResult], tmp_path: Path) -> None:
     from matplotlib.figure import Figure
 
-    from gradband.defence.figures import defense_comparison_figure, plot_defense_time, plot_immune_comparison
+    from gradband.defence.figures import defence_comparison_figure, plot_defence_time, plot_immune_comparison
     from gradband.world.render import save_png
 
-    rows = summarize_defenses(compared.values())
+    rows = summarize_defences(compared.values())
     fig = Figure()
     ax = plot_immune_comparison(fig.add_subplot(1, 2, 1), rows, paper=True)
     assert len([ln for ln in ax.get_lines() if ln.get_marker() == "o"]) == 3
-    ax = plot_defense_time(fig.add_subplot(1, 2, 2), rows)
+    ax = plot_defence_time(fig.add_subplot(1, 2, 2), rows)
     assert len(ax.get_lines()) == 2  # GB and traditional
-    fig = defense_comparison_figure(rows, protocol="paper", paper=True)
+    fig = defence_comparison_figure(rows, protocol="paper", paper=True)
     assert save_png(fig, tmp_path / "cmp.png").read_bytes()[:4] == b"\x89PNG"

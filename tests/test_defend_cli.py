@@ -108,7 +108,7 @@ def test_defend_writes_everything_and_the_checkpoint_loads_back(
     assert code == 0, err
     assert "maps well trained" in err  # the progress bar
     ck = load_checkpoint(out / "agent", expect_maps=[CLEAN])
-    assert ck.extra["defense"]["method"] == method and ck.train_config is not None
+    assert ck.extra["defence"]["method"] == method and ck.train_config is not None
     rows = read_csv(out / "immune.csv")
     assert rows and {r["split"] for r in rows} >= {"train", "test"}
     assert all(r["method"] == method for r in rows)
@@ -156,7 +156,7 @@ def test_several_maps_in_one_job(capsys: CapSys, attacked: dict[str, Path], tmp_
     assert code == 0, err
     assert err == ""  # --quiet
     ck = load_checkpoint(out / "agent")
-    assert ck.model.n_models == 2 and ck.extra["defense"]["networks"] == [1, 0]
+    assert ck.model.n_models == 2 and ck.extra["defence"]["networks"] == [1, 0]
     doc = json.loads((out / "summary.json").read_text())
     assert doc["totals"]["defended"] == 2 and "second-round" not in stdout
     # the two attack outputs used different eps rules: without an explicit one, refused

@@ -26,7 +26,7 @@ Several ``--examples`` directories (maps of one size, one network each) are defe
 in one batched job (:func:`gradband.defence.adversarial_training.defend`). Written to OUT:
 
 - ``agent/``: the new agents (:func:`gradband.agents.checkpoint.save_checkpoint`), one network per
-  defended map in ``--examples`` order, with the clean maps; ``extra.defense`` holds the
+  defended map in ``--examples`` order, with the clean maps; ``extra.defence`` holds the
   settings and the per-map results;
 - ``immune.csv``: one row per example (V's train and test splits and the second-round ones):
   split, trained, F_attack against the clean agent and against agent_new, immune;
@@ -230,7 +230,7 @@ def _pct(x: float) -> str:
 
 def _config_from_args(args: argparse.Namespace, sources: list[AttackExamples]) -> Any:
     from gradband.attack.cdg import CDGConfig
-    from gradband.defence.adversarial_training import DefenseConfig
+    from gradband.defence.adversarial_training import DefenceConfig
 
     if args.epsilon is not None and args.epsilon_factor is not None:
         raise ConfigError("give --epsilon or --epsilon-factor, not both")
@@ -264,7 +264,7 @@ def _config_from_args(args: argparse.Namespace, sources: list[AttackExamples]) -
         kwargs["epsilon"] = eps
     elif factor is not None:
         kwargs["epsilon_factor"] = factor
-    return DefenseConfig(**kwargs)
+    return DefenceConfig(**kwargs)
 
 
 def cmd_defend(args: argparse.Namespace) -> int:
@@ -315,7 +315,7 @@ def cmd_defend(args: argparse.Namespace) -> int:
             mismatches += flag is not None and flag != o.success
     summary = result.summary_by_size()[0]
     per_map_rows = result.to_rows()
-    defense_doc = {
+    defence_doc = {
         "method": config.method,
         "config": config.to_dict(),
         "source_agent": str(args.agent),
@@ -333,13 +333,13 @@ def cmd_defend(args: argparse.Namespace) -> int:
         ckpt.env_config,
         result.train_config,
         report=json_safe({"maps": per_map_rows, "job_seconds": result.job_seconds}),
-        extra={"defense": json_safe(defense_doc)},
+        extra={"defence": json_safe(defence_doc)},
     )
     write_csv(out / "immune.csv", result.example_rows(), DEFENSE_EXAMPLE_FIELDS)
     write_csv(out / "maps.csv", per_map_rows, DEFENSE_MAP_FIELDS)
     n_def = summary.n_defended
     doc = {
-        **defense_doc,
+        **defence_doc,
         "epsilon_rule": config.epsilon_rule,
         "valid_space_mismatches": mismatches,
         "summary": summary.to_row(),

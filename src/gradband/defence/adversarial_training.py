@@ -13,7 +13,7 @@ taking any modification" of network or algorithm):
     budget ends.
 ``"traditional"`` — traditional ("brute-force") adversarial training
     Agent ``m`` trains on mixed episodes over the list ``[clean map] + its train-split examples``
-    (one map per distinct example map; ``DefenseConfig.traditional_examples`` caps how many,
+    (one map per distinct example map; ``DefenceConfig.traditional_examples`` caps how many,
     default all; ``traditional_include_clean=False`` drops the clean map). Environment ``j`` of
     agent ``m`` walks list entry ``j mod K_m``; when the list is longer than ``n_envs`` the
     number of environments per agent is raised to the longest list so that every example gets
@@ -25,11 +25,11 @@ taking any modification" of network or algorithm):
     (:class:`GradientRegularizedTrainer`; ``z`` is the network's continuous first-layer code, see
     there). The clean agent is already well trained on its map, so the stop rule alone would end
     the job at update 0: GR trains at least ``gr_updates`` updates before the stop rule applies
-    (:func:`compare_defenses` matches this, per map, to the updates gradient-band training used,
+    (:func:`compare_defences` matches this, per map, to the updates gradient-band training used,
     so both get the same compute).
 
-Protocols (``DefenseConfig.test_fraction``)
-    *Fair*: each map's ``V`` is split (seeded by ``DefenseConfig.seed`` and the map's digest, so
+Protocols (``DefenceConfig.test_fraction``)
+    *Fair*: each map's ``V`` is split (seeded by ``DefenceConfig.seed`` and the map's digest, so
     every method, call and batch composition gets the same split) into a train and a disjoint
     test part. The split is made over distinct example *maps* (digests): two examples that add
     the same cells (a one-cell row and column baffle) are one map and always fall on the same
@@ -39,7 +39,7 @@ Protocols (``DefenseConfig.test_fraction``)
     except the example maps the method trained on (for GB the train split's other examples
     and the whole test split; for traditional training the test split and any unused train
     examples; GR trains on no example, so all of ``V``).
-``eps`` of ``F_attack`` after training (``DefenseConfig.epsilon_reference``)
+``eps`` of ``F_attack`` after training (``DefenceConfig.epsilon_reference``)
     ``"clean"`` (default): the clean agent's threshold, ``epsilon_factor x T_clean`` with
     ``T_clean`` the *clean* agent's greedy time on the clean map (as
     :func:`gradband.attack.validation.validate` sets it for the first validation): an example is
@@ -55,7 +55,7 @@ Also reported
     the final stop-rule evaluation; not the immunity evaluation) divided by the number of maps in
     it (amortised seconds per map), plus the updates each map needed. A process's one-time
     torch initialisation is done before the clock starts (``_warm_up``), so the defences timed
-    one after the other in one run (:func:`compare_defenses`) are comparable.
+    one after the other in one run (:func:`compare_defences`) are comparable.
 Maps left out
     A map whose clean run fails (``MapSummary.clean_ok`` False: every example would "succeed")
     or whose ``V`` is empty is not retrained (its new network is the clean one) and has no
@@ -106,18 +106,18 @@ __all__ = [
     "DEFENSE_EXAMPLE_FIELDS",
     "DEFENSE_MAP_FIELDS",
     "METHODS",
-    "DefenseConfig",
-    "DefenseResult",
-    "DefenseSizeSummary",
+    "DefenceConfig",
+    "DefenceResult",
+    "DefenceSizeSummary",
     "ExampleImmunity",
     "GradientRegularizedTrainer",
-    "MapDefense",
+    "MapDefence",
     "RetrainTrainer",
-    "compare_defenses",
+    "compare_defences",
     "defend",
     "forward_with_code",
     "split_valid_space",
-    "summarize_defenses",
+    "summarize_defences",
 ]
 
 Method = Literal["gb", "traditional", "gr"]
@@ -132,7 +132,7 @@ METHODS: tuple[Method, ...] = ("gb", "traditional", "gr")
 #: (up to ~90 % on a 20 x 20 blind map). ``lambda = 1`` thus makes the penalty a sizeable but not
 #: dominant part of the update (the gradient is clipped to ``max_grad_norm`` afterwards as
 #: usual). Ross and Doshi-Velez sweep lambda over orders of magnitude; so can
-#: ``DefenseConfig.gr_lambda``.
+#: ``DefenceConfig.gr_lambda``.
 DEFAULT_GR_LAMBDA = 1.0
 
 
@@ -140,7 +140,7 @@ DEFAULT_GR_LAMBDA = 1.0
 # Configuration
 # ---------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
-class DefenseConfig:
+class DefenceConfig:
     """Settings of one defence (module docstring); every choice the paper leaves open."""
 
     method: Method = "gb"
@@ -158,7 +158,7 @@ class DefenseConfig:
     gr_lambda: float = DEFAULT_GR_LAMBDA
     """Weight lambda of the GR input-gradient penalty (DEFAULT_GR_LAMBDA, documented there)."""
     gr_updates: int = 200
-    """GR trains at least this many updates before the stop rule may end it (compare_defenses matches GB)."""
+    """GR trains at least this many updates before the stop rule may end it (compare_defences matches GB)."""
     traditional_examples: int | None = None
     """Traditional training: train-split example maps per agent (None: all of the train split)."""
     traditional_include_clean: bool = True
@@ -343,7 +343,7 @@ class GradientRegularizedTrainer(RetrainTrainer):
 # ---------------------------------------------------------------------------------------------
 # Records
 # ---------------------------------------------------------------------------------------------
-#: Column order of :meth:`DefenseResult.example_rows`.
+#: Column order of :meth:`DefenceResult.example_rows`.
 DEFENSE_EXAMPLE_FIELDS = (
     "method",
     "map_id",
@@ -367,7 +367,7 @@ DEFENSE_EXAMPLE_FIELDS = (
     "immune",
 )
 
-#: Column order of :meth:`DefenseResult.to_rows`.
+#: Column order of :meth:`DefenceResult.to_rows`.
 DEFENSE_MAP_FIELDS = (
     "method",
     "map_id",
@@ -468,7 +468,7 @@ def _share(k: int, n: int) -> float:
 
 
 @dataclass(frozen=True)
-class MapDefense:
+class MapDefence:
     """Per-map outcome of one defence."""
 
     map_id: int
@@ -502,7 +502,7 @@ class MapDefense:
     epsilon: float
     """eps of the first validation (clean agent)."""
     epsilon_new: float
-    """eps used against agent_new (DefenseConfig.epsilon_reference)."""
+    """eps used against agent_new (DefenceConfig.epsilon_reference)."""
     clean_t_total_new: int
     """agent_new's greedy T_total on the clean map."""
     shortest: int
@@ -546,7 +546,7 @@ class MapDefense:
 
 
 @dataclass(frozen=True)
-class DefenseSizeSummary:
+class DefenceSizeSummary:
     """One defence on one map size: means over maps with 95 % intervals (validation's helpers)."""
 
     method: str
@@ -609,15 +609,15 @@ class DefenseSizeSummary:
 
 
 @dataclass(eq=False)
-class DefenseResult:
+class DefenceResult:
     """Output of :func:`defend`: the new agents and what they resist."""
 
     method: str
-    config: DefenseConfig
+    config: DefenceConfig
     model: ActorCritic
     """The new stack, network ``i`` for ``maps[i]`` (clean copy where not defended)."""
     maps: tuple[GridMap, ...]
-    per_map: tuple[MapDefense, ...]
+    per_map: tuple[MapDefence, ...]
     examples: tuple[ExampleImmunity, ...]
     """Every example of V of every defended map, then the second-round ones, against agent_new."""
     clean_validation: ValidationResult
@@ -641,17 +641,17 @@ class DefenseResult:
         """One dict per example (keys :data:`DEFENSE_EXAMPLE_FIELDS`)."""
         return [e.to_row(self.method) for e in self.examples]
 
-    def summary_by_size(self, confidence: float = 0.95) -> list[DefenseSizeSummary]:
-        return summarize_defenses([self], confidence)
+    def summary_by_size(self, confidence: float = 0.95) -> list[DefenceSizeSummary]:
+        return summarize_defences([self], confidence)
 
     def training_digests(self, map_id: int) -> set[str]:
         """Digests of every map the trainer of ``map_id`` walked."""
         return {gm.digest() for gm in self.training_maps[map_id]}
 
 
-def summarize_defenses(results: Iterable[DefenseResult], confidence: float = 0.95) -> list[DefenseSizeSummary]:
-    """One :class:`DefenseSizeSummary` per (method, size), over any number of results."""
-    groups: dict[tuple[str, int, int], list[tuple[DefenseResult, MapDefense]]] = {}
+def summarize_defences(results: Iterable[DefenceResult], confidence: float = 0.95) -> list[DefenceSizeSummary]:
+    """One :class:`DefenceSizeSummary` per (method, size), over any number of results."""
+    groups: dict[tuple[str, int, int], list[tuple[DefenceResult, MapDefence]]] = {}
     seconds: dict[tuple[str, int, int], float] = {}
     for res in results:
         for md in res.per_map:
@@ -668,7 +668,7 @@ def summarize_defenses(results: Iterable[DefenseResult], confidence: float = 0.9
         ok = [m for m in mds if m.clean_ok]
         d = [m for m in ok if m.defended]
         out.append(
-            DefenseSizeSummary(
+            DefenceSizeSummary(
                 method=method,
                 height=h,
                 width=w,
@@ -782,7 +782,7 @@ def _plan(
     method: Method,
     gm: GridMap,
     valid: list[tuple[str, AdversarialExample, str, float]],
-    config: DefenseConfig,
+    config: DefenceConfig,
     defended: bool,
 ) -> _MapPlan:
     rng = _map_rng(config.seed, gm)
@@ -810,14 +810,14 @@ def defend(
     maps: Sequence[GridMap],
     examples: Sequence[CDGResult | Sequence[AdversarialExample]],
     env_config: EnvConfig | None = None,
-    config: DefenseConfig | None = None,
+    config: DefenceConfig | None = None,
     *,
     net: int | Sequence[int] | NDArray[np.integer] | None = None,
     clean_train_config: TrainConfig | None = None,
     validation: ValidationResult | None = None,
     gr_updates: Sequence[int] | NDArray[np.integer] | None = None,
     progress: ProgressFn | None = None,
-) -> DefenseResult:
+) -> DefenceResult:
     """Run one defence (``config.method``) for every map, as one batched job (module docstring).
 
     Args:
@@ -827,16 +827,16 @@ def defend(
             :class:`~gradband.attack.obstacle_set.AdversarialExample` built on it; ``V`` is the part
             with ``F_attack > 0`` against the clean agent.
         env_config: the environment the agents were trained in.
-        config: the defence; default ``DefenseConfig()`` (gradient band).
+        config: the defence; default ``DefenceConfig()`` (gradient band).
         net: the clean network of each map (as in :func:`gradband.attack.validation.validate`).
         clean_train_config: the clean agent's TrainConfig (used when ``config.train`` is None).
         validation: the clean agent's validation of exactly these maps and examples (same eps
-            rule), to skip recomputing it (:func:`compare_defenses` shares one).
+            rule), to skip recomputing it (:func:`compare_defences` shares one).
         gr_updates: GR only: per map, the minimum updates (overrides ``config.gr_updates``).
         progress: the trainer's progress callback; its records carry ``"agents"``, the number
             of maps in the batched job, besides the trainer's keys.
     """
-    cfg = config if config is not None else DefenseConfig()
+    cfg = config if config is not None else DefenceConfig()
     env = env_config if env_config is not None else EnvConfig()
     maps = list(maps)
     if not maps:
@@ -995,7 +995,7 @@ def defend(
         second_recs[m].append(rec)
 
     path_ratio = tc.path_ratio
-    per_map: list[MapDefense] = []
+    per_map: list[MapDefence] = []
     n_active = len(active)
     for m, gm in enumerate(maps):
         p, recs = plans[m], by_map[m]
@@ -1008,7 +1008,7 @@ def defend(
         ids_of = lambda digests, p=p: tuple(i for i, _, d, _ in p.valid if d in digests)  # noqa: E731
         sec = second_recs[m]
         per_map.append(
-            MapDefense(
+            MapDefence(
                 map_id=m,
                 map_name=gm.name,
                 digest=gm.digest(),
@@ -1040,7 +1040,7 @@ def defend(
                 seconds=job_seconds / n_active if defended else math.nan,
             )
         )
-    return DefenseResult(
+    return DefenceResult(
         method=cfg.method,
         config=cfg,
         model=new,
@@ -1056,26 +1056,26 @@ def defend(
     )
 
 
-def compare_defenses(
+def compare_defences(
     model: ActorCritic,
     maps: Sequence[GridMap],
     examples: Sequence[CDGResult | Sequence[AdversarialExample]],
     env_config: EnvConfig | None = None,
-    config: DefenseConfig | None = None,
+    config: DefenceConfig | None = None,
     *,
     methods: Sequence[Method] = METHODS,
     net: int | Sequence[int] | NDArray[np.integer] | None = None,
     clean_train_config: TrainConfig | None = None,
     gr_match_gb: bool = True,
     progress: ProgressFn | None = None,
-) -> dict[str, DefenseResult]:
+) -> dict[str, DefenceResult]:
     """Run several defences on the same maps, splits and clean validation, timed in one run.
 
     ``config`` gives everything but the method (its ``method`` is replaced per entry of
     ``methods``). With ``gr_match_gb`` (default) and ``"gb"`` run before ``"gr"``, GR trains
     each map at least as many updates as gradient-band training needed on it (same compute).
     """
-    base = config if config is not None else DefenseConfig()
+    base = config if config is not None else DefenceConfig()
     if not methods or any(m not in METHODS for m in methods):
         raise ConfigError(f"methods must be a non-empty selection of {', '.join(METHODS)}")
     env = env_config if env_config is not None else EnvConfig()
@@ -1091,7 +1091,7 @@ def compare_defenses(
         w1=base.w1,
         w2=base.w2,
     )
-    out: dict[str, DefenseResult] = {}
+    out: dict[str, DefenceResult] = {}
     for method in methods:
         gr_min = None
         if method == "gr" and gr_match_gb and "gb" in out:

@@ -3,8 +3,8 @@ and "time efficiency comparison").
 
 Every plotting function draws on an axis it is given and returns it; nothing touches
 :mod:`matplotlib.pyplot`. The inputs are per-size summaries
-(:class:`gradband.defence.adversarial_training.DefenseSizeSummary`, from
-:func:`~gradband.defence.adversarial_training.summarize_defenses` or ``DefenseResult.summary_by_size``),
+(:class:`gradband.defence.adversarial_training.DefenceSizeSummary`, from
+:func:`~gradband.defence.adversarial_training.summarize_defences` or ``DefenceResult.summary_by_size``),
 of any methods and sizes; the x axis is the map width ``N`` (``N x N`` maps in the paper).
 
 Colours follow the paper's comparison figure: gradient-band training red, traditional
@@ -26,7 +26,7 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from gradband.defence.adversarial_training import METHODS, DefenseSizeSummary
+from gradband.defence.adversarial_training import METHODS, DefenceSizeSummary
 
 __all__ = [
     "METHOD_COLORS",
@@ -34,8 +34,8 @@ __all__ = [
     "PAPER_COMPARISON",
     "PAPER_GB_IMMUNE",
     "PAPER_SECONDS",
-    "defense_comparison_figure",
-    "plot_defense_time",
+    "defence_comparison_figure",
+    "plot_defence_time",
     "plot_immune_comparison",
 ]
 
@@ -92,8 +92,8 @@ PAPER_SECONDS = {
 Protocol = Literal["fair", "paper", "pooled_fair", "pooled_paper", "second_round"]
 
 
-def _by_method(summaries: Iterable[DefenseSizeSummary]) -> dict[str, list[DefenseSizeSummary]]:
-    out: dict[str, list[DefenseSizeSummary]] = {}
+def _by_method(summaries: Iterable[DefenceSizeSummary]) -> dict[str, list[DefenceSizeSummary]]:
+    out: dict[str, list[DefenceSizeSummary]] = {}
     for s in summaries:
         out.setdefault(s.method, []).append(s)
     for v in out.values():
@@ -103,7 +103,7 @@ def _by_method(summaries: Iterable[DefenseSizeSummary]) -> dict[str, list[Defens
 
 def plot_immune_comparison(
     ax: Axes,
-    summaries: Iterable[DefenseSizeSummary],
+    summaries: Iterable[DefenceSizeSummary],
     *,
     protocol: Protocol = "fair",
     methods: Sequence[str] = METHODS,
@@ -157,9 +157,9 @@ def plot_immune_comparison(
     return ax
 
 
-def plot_defense_time(
+def plot_defence_time(
     ax: Axes,
-    summaries: Iterable[DefenseSizeSummary],
+    summaries: Iterable[DefenceSizeSummary],
     *,
     methods: Sequence[str] = ("gb", "traditional"),
     paper: bool = False,
@@ -207,8 +207,8 @@ def plot_defense_time(
     return ax
 
 
-def defense_comparison_figure(
-    summaries: Iterable[DefenseSizeSummary], *, protocol: Protocol = "fair", paper: bool = False
+def defence_comparison_figure(
+    summaries: Iterable[DefenceSizeSummary], *, protocol: Protocol = "fair", paper: bool = False
 ) -> Figure:
     """Both panels side by side: immune precision vs size, and seconds per map vs size."""
     rows = list(summaries)
@@ -217,7 +217,7 @@ def defense_comparison_figure(
     ax1 = plot_immune_comparison(fig.add_subplot(1, 2, 1), rows, protocol=protocol, paper=paper)
     ax1.set_title("immune precision comparison")
     ax1.legend(loc="lower left", fontsize="small")
-    ax2 = plot_defense_time(fig.add_subplot(1, 2, 2), rows, paper=paper)
+    ax2 = plot_defence_time(fig.add_subplot(1, 2, 2), rows, paper=paper)
     ax2.set_title("time efficiency comparison")
     handles, labels = ax2.get_legend_handles_labels()
     for other in fig.axes[2:]:

@@ -358,11 +358,11 @@ def _defence_rows(
     settings: PipelineSettings,
     rows: Rows,
 ) -> list[dict[str, Any]]:
-    """The three defences on the same held-out split (:func:`compare_defenses`), one batched
+    """The three defences on the same held-out split (:func:`compare_defences`), one batched
     retraining job per defence."""
-    from gradband.defence.adversarial_training import DefenseConfig, compare_defenses
+    from gradband.defence.adversarial_training import DefenceConfig, compare_defences
 
-    config = DefenseConfig(
+    config = DefenceConfig(
         max_updates=settings.defence_max_updates,
         max_seconds=settings.defence_max_seconds,
         test_fraction=settings.test_fraction,
@@ -372,7 +372,7 @@ def _defence_rows(
         cdg=settings.cdg,
     )
     order = [m for m in ("gb", "traditional", "gr") if m in settings.defences]  # GR matches GB's updates
-    results = compare_defenses(model, list(maps), list(cdg), env_config, config, methods=order)
+    results = compare_defences(model, list(maps), list(cdg), env_config, config, methods=order)
     out: list[dict[str, Any]] = []
     for method, result in results.items():
         rows["timings"].append(
