@@ -488,31 +488,20 @@ def _read_weights(path: Path) -> tuple[bytes, dict[str, str]]:
     return data, meta
 
 
-def load_checkpoint(
-    directory: str | os.PathLike[str],
-    *,
-    expect_maps: Sequence[GridMap | str] | GridMap | None = None,
-) -> Checkpoint:
-    """Load a checkpoint written by :func:`save_checkpoint`, checking everything (module doc).
+@dataclass(frozen=True)
+class _Contents:
+    """What ``checkpoint.json`` holds besides the configs, checked."""
 
-    Args:
-        directory: the checkpoint directory.
-        expect_maps: if given, the maps (or their digests) the networks must have been trained
-            on, in network order; a mismatch raises "checkpoint was trained on map X, not Y".
+    n_models: int
+    maps: list[GridMap]
+    report: dict | None
+    extra: dict
+    weights_sha256: str
 
-    Returns a :class:`Checkpoint` whose model is on the CPU in eval mode. Raises
-    CheckpointError (one line, naming the file) for anything wrong.
-    """
-    from gradband.agents.a2c import TrainConfig
 
-    root = Path(directory)
-    if not root.exists():
-        raise _fail(root, "no such checkpoint directory")
-    if not root.is_dir():
-        raise _fail(root, "not a checkpoint directory (a checkpoint is a directory)")
-    meta_path, weights_path = root / META_FILE, root / WEIGHTS_FILE
-
-    # -- checkpoint.json ---------------------------------------------------------------------
+def _read_metadata(meta_path: Path) -> dict[str, Any]:
+    """``checkpoint.json`` as a JSON object of this format and version, with no unknown and no
+    missing top-level key (the values are checked by the functions below)."""
     try:
         text = meta_path.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -543,6 +532,12 @@ def load_checkpoint(
     missing = [k for k in required if k not in doc]
     if missing:
         raise _fail(meta_path, f"missing key(s): {', '.join(missing)}")
+    return doc
+
+
+def _build_configs(doc: Mapping[str, Any], meta_path: Path) -> tuple[ModelConfig, EnvConfig, TrainConfig | None]:
+    """The model, environment and (if saved) training configs of the metadata ``doc``."""
+    from gradband.agents.a2c import TrainConfig
 
     mc: ModelConfig = _build_config(ModelConfig, doc["model_config"], "model_config", meta_path)
     env: EnvConfig = _build_config(EnvConfig, doc["env_config"], "env_config", meta_path)
@@ -556,6 +551,18 @@ def load_checkpoint(
             meta_path,
             special={"max_seconds": lambda v: math.inf if v is None else v},
         )
+    return mc, env, tc
+
+
+def _check_contents(
+    doc: Mapping[str, Any],
+    mc: ModelConfig,
+    env: EnvConfig,
+    meta_path: Path,
+    expect_maps: Sequence[GridMap | str] | GridMap | None,
+) -> _Contents:
+    """The network count, maps (each reproducing its digest, fitting the configs and, if given,
+    ``expect_maps``), report, extra data and weights digest of the metadata ``doc``."""
     n_models = doc["n_models"]
     if not isinstance(n_models, int) or isinstance(n_models, bool) or n_models < 1:
         raise _fail(meta_path, f"n_models must be a positive integer, got {n_models!r}")
@@ -578,8 +585,12 @@ def load_checkpoint(
         raise _fail(meta_path, "weights_sha256 must be a string")
     if expect_maps is not None:
         _check_expected(maps, expect_maps, meta_path)
+    return _Contents(n_models=n_models, maps=maps, report=report, extra=extra, weights_sha256=sha)
 
-    # -- weights.safetensors -----------------------------------------------------------------
+
+def _load_weights(weights_path: Path, sha: str, n_models: int) -> dict[str, torch.Tensor]:
+    """The tensors of ``weights.safetensors``, checked against the SHA-256 ``sha`` recorded in
+    the metadata and against the file's own safetensors metadata (format, ``n_models``)."""
     data, st_meta = _read_weights(weights_path)
     try:
         tensors = safetensors.torch.load(data)
@@ -596,7 +607,14 @@ def load_checkpoint(
         raise _fail(weights_path, f"safetensors metadata format is {st_meta.get('format')!r}, expected {FORMAT_NAME!r}")
     if st_meta.get("n_models") not in (None, str(n_models)):
         raise _fail(weights_path, f"holds {st_meta.get('n_models')} network(s), {META_FILE} says {n_models}")
+    return tensors
 
+
+def _build_model(
+    mc: ModelConfig, n_models: int, tensors: Mapping[str, torch.Tensor], meta_path: Path, weights_path: Path
+) -> ActorCritic:
+    """The stack of ``n_models`` networks of config ``mc`` holding ``tensors`` (exactly its
+    parameters: same names, shapes, one floating dtype), on the CPU in eval mode."""
     try:
         model = ActorCritic(mc, n_models=n_models)
     except (RuntimeError, ValueError, TypeError) as exc:
@@ -626,13 +644,43 @@ def load_checkpoint(
         for name, p in params.items():
             p.copy_(tensors[name])
     model.eval()
+    return model
+
+
+def load_checkpoint(
+    directory: str | os.PathLike[str],
+    *,
+    expect_maps: Sequence[GridMap | str] | GridMap | None = None,
+) -> Checkpoint:
+    """Load a checkpoint written by :func:`save_checkpoint`, checking everything (module doc).
+
+    Args:
+        directory: the checkpoint directory.
+        expect_maps: if given, the maps (or their digests) the networks must have been trained
+            on, in network order; a mismatch raises "checkpoint was trained on map X, not Y".
+
+    Returns a :class:`Checkpoint` whose model is on the CPU in eval mode. Raises
+    CheckpointError (one line, naming the file) for anything wrong. The metadata is checked in
+    full before the weights are read.
+    """
+    root = Path(directory)
+    if not root.exists():
+        raise _fail(root, "no such checkpoint directory")
+    if not root.is_dir():
+        raise _fail(root, "not a checkpoint directory (a checkpoint is a directory)")
+    meta_path, weights_path = root / META_FILE, root / WEIGHTS_FILE
+    doc = _read_metadata(meta_path)
+    mc, env, tc = _build_configs(doc, meta_path)
+    contents = _check_contents(doc, mc, env, meta_path, expect_maps)
+    tensors = _load_weights(weights_path, contents.weights_sha256, contents.n_models)
+    model = _build_model(mc, contents.n_models, tensors, meta_path, weights_path)
     return Checkpoint(
         model=model,
-        maps=maps,
+        maps=contents.maps,
         env_config=env,
         train_config=tc,
-        report=report,
-        extra=extra,
+        report=contents.report,
+        extra=contents.extra,
         path=root,
     )
 
