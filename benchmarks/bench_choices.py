@@ -9,8 +9,8 @@ not depend on machine load (seconds do).
 
 from __future__ import annotations
 
+import argparse
 import json
-import sys
 
 import torch
 
@@ -20,11 +20,15 @@ from gradband.world.maps import generate_maps
 
 
 def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("n", type=int, metavar="N", help="map size (N x N)")
+    p.add_argument("maps", type=int, metavar="MAPS", help="number of maps")
+    for name, cls in (("train", "TrainConfig"), ("env", "EnvConfig"), ("model", "ModelConfig")):
+        p.add_argument(name, type=json.loads, nargs="?", default={}, help=f"{cls} overrides as a JSON object")
+    args = p.parse_args()
     torch.set_num_threads(1)
-    n, m = int(sys.argv[1]), int(sys.argv[2])
-    train_kw = json.loads(sys.argv[3]) if len(sys.argv) > 3 else {}
-    env_kw = json.loads(sys.argv[4]) if len(sys.argv) > 4 else {}
-    model_kw = json.loads(sys.argv[5]) if len(sys.argv) > 5 else {}
+    n, m = args.n, args.maps
+    train_kw, env_kw, model_kw = args.train, args.env, args.model
     maps = generate_maps(n, m, seed=0)
     env = EnvConfig(**env_kw)
     base = default_model_config(n, n, env)

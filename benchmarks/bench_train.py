@@ -2,6 +2,7 @@
 
     python benchmarks/bench_train.py throughput            # samples/s at N=20 + dense matmul GFLOP/s
     python benchmarks/bench_train.py well-trained --sizes 10,20,50,100 --maps 16
+    python benchmarks/bench_train.py well-trained --out     # also benchmarks/results/<date>-<commit>-well-trained-density0.1.txt
 
 Throughput: one process, one torch thread (the trainer's unit of work in a sweep: the local
 backend runs one such process per core), and two such processes at once (this 2-core machine's
@@ -21,8 +22,9 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
-import platform
 import time
+
+from _results import Output, add_out_argument, out_path
 
 
 def matmul_gflops(threads: int, n: int = 1024, reps: int = 20) -> float:
@@ -138,7 +140,7 @@ def _well_trained_worker(args: tuple[int, str, int, float, int, float]) -> dict[
     }
 
 
-def well_trained(args: argparse.Namespace) -> list[dict[str, object]]:
+def well_trained(args: argparse.Namespace, out: Output) -> list[dict[str, object]]:
     ctx = mp.get_context("spawn")
     rows = []
     with ctx.Pool(2) as pool:
@@ -146,7 +148,7 @@ def well_trained(args: argparse.Namespace) -> list[dict[str, object]]:
             budget = args.budget if n < 70 else args.budget_large
             jobs = [(n, p, args.maps, budget, 0, args.density) for p in ("perceptive", "blind")]
             rows += pool.map(_well_trained_worker, jobs)
-            print(json.dumps(rows[-2:]), flush=True)
+            out.print(json.dumps(rows[-2:]))
     return rows
 
 
@@ -158,6 +160,7 @@ def main() -> None:
     t.add_argument("--maps", type=int, default=64)
     t.add_argument("--envs", type=int, default=16)
     t.add_argument("--updates", type=int, default=20)
+    add_out_argument(t, "throughput")
     w = sub.add_parser("well-trained")
     w.add_argument("--sizes", default="10,20,30,40,50,60,70,80,90,100")
     w.add_argument("--maps", type=int, default=16)
@@ -166,10 +169,12 @@ def main() -> None:
         "--budget-large", type=float, default=320.0, help="seconds per job from N = 70 (20 s per map for 16 maps)"
     )
     w.add_argument("--density", type=float, default=0.1)
+    add_out_argument(w, "well-trained-density<density>")
     args = p.parse_args()
-    print(f"# {platform.processor() or platform.machine()}, {mp.cpu_count()} cores, {time.strftime('%Y-%m-%d')}")
-    res = throughput(args) if args.what == "throughput" else well_trained(args)
-    print(json.dumps(res, indent=1))
+    name = "throughput" if args.what == "throughput" else f"well-trained-density{args.density:g}"
+    with Output(out_path(args.out, name)) as out:
+        res = throughput(args) if args.what == "throughput" else well_trained(args, out)
+        out.print(json.dumps(res, indent=1))
 
 
 if __name__ == "__main__":

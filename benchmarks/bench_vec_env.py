@@ -9,20 +9,22 @@ speed-up column.
 
     python benchmarks/bench_vec_env.py                       # N = 20 and 100, 256 maps x 16 envs
     python benchmarks/bench_vec_env.py --json bench.json     # also write the table as JSON
+    python benchmarks/bench_vec_env.py --out                 # also benchmarks/results/<date>-<commit>-vec-env.txt
 """
 
 from __future__ import annotations
 
 import argparse
+import datetime
 import json
 import os
-import platform
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from _results import Output, add_out_argument, machine, out_path, revision
 from gradband.world.env import EnvConfig, GridPathEnv
 from gradband.world.maps import generate_maps
 from gradband.world.vec_env import VecGridEnv
@@ -99,13 +101,9 @@ def run(args: argparse.Namespace) -> dict[str, object]:
             "repeats": args.repeats,
         },
         "target_env_steps_per_s": TARGET,
-        "machine": {
-            "python": sys.version.split()[0],
-            "numpy": np.__version__,
-            "platform": platform.platform(),
-            "processor": platform.processor() or platform.machine(),
-            "cpu_count": os.cpu_count(),
-        },
+        "date": datetime.date.today().isoformat(),
+        "revision": revision(),
+        "machine": machine(),
         "command": " ".join([Path(sys.executable).name, *sys.argv]),
         "rows": rows,
     }
@@ -136,13 +134,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--density", type=float, default=0.1, help="obstacle density (default 0.1)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", type=Path, default=None, metavar="PATH", help="also write the result as JSON")
+    add_out_argument(p, "vec-env")
     args = p.parse_args(argv)
-    result = run(args)
-    print(markdown(result))
-    print(
-        f"\n(best of {args.repeats}; {args.steps} vectorised steps, {args.single_steps} single-env steps; "
-        f"perceptive preset, 4 moves, block; numpy {np.__version__}, {os.cpu_count()} CPUs)"
-    )
+    with Output(out_path(args.out, "vec-env")) as out:
+        result = run(args)
+        out.print(markdown(result))
+        out.print(
+            f"\n(best of {args.repeats}; {args.steps} vectorised steps, {args.single_steps} single-env steps; "
+            f"perceptive preset, 4 moves, block; numpy {np.__version__}, {os.cpu_count()} CPUs)"
+        )
     if args.json is not None:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=2) + "\n")

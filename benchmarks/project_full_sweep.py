@@ -10,17 +10,22 @@ The full sweep's wall time = sum over sizes and presets of 1,000 x cost / worker
 
 from __future__ import annotations
 
+import argparse
 import sqlite3
-import sys
 from collections import defaultdict
 
 import numpy as np
 
 
 def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument(
+        "runs", nargs="+", metavar="RUN", help="a finished sweep's output directory (holding results.sqlite)"
+    )
+    args = p.parse_args()
     cost: dict[tuple[str, int], list[float]] = defaultdict(list)
     workers = 2
-    for run in sys.argv[1:]:
+    for run in args.runs:
         con = sqlite3.connect(f"file:{run}/results.sqlite?mode=ro", uri=True)
         for size, preset, seconds, n in con.execute(
             "SELECT size, preset, seconds, n_maps FROM jobs WHERE status='done'"
