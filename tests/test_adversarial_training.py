@@ -340,7 +340,7 @@ def test_config_and_input_errors(clean_agent: tuple[ActorCritic, list[tuple[int,
 def test_figures(compared: dict[str, DefenceResult], tmp_path: Path) -> None:
     from matplotlib.figure import Figure
 
-    from gradband.defence.figures import defence_comparison_figure, plot_defence_time, plot_immune_comparison
+    from gradband.report.defence_figures import defence_comparison_figure, plot_defence_time, plot_immune_comparison
     from gradband.world.render import save_png
 
     rows = summarize_defences(compared.values())

@@ -36,7 +36,8 @@ from gradband.experiments.sweep_config import (
     resolve_map_files,
     to_toml,
 )
-from gradband.report.markdown import per_kind_table, structure_findings, write_report
+from gradband.report.markdown import structure_findings, write_report
+from gradband.report.queries import per_kind_table
 from gradband.world.map_files import load_map, save_map
 from gradband.world.maps import GridMap, bfs_distance, parse_rows
 from gradband.world.movingai import (
@@ -185,7 +186,9 @@ def test_report_groups_a_map_set_run_per_map_and_per_kind(swept: tuple[Path, Pat
 def test_a_random_map_run_has_no_per_map_section(tmp_path: Path) -> None:
     from gradband.experiments.store import ResultStore
     from gradband.experiments.sweep_config import JobSpec
-    from gradband.report.markdown import _connect, is_map_set_run, map_set_markdown, per_map_table
+    from gradband.report.markdown import map_set_markdown
+    from gradband.report.queries import connect as _connect
+    from gradband.report.queries import is_map_set_run, per_map_table
 
     spec = JobSpec("n8-blind-d0.1-s0-c000", 8, "blind", 0.1, 0, 0, (0,))
     with ResultStore(tmp_path / "results.sqlite") as store:

@@ -1,16 +1,21 @@
-"""Tests of gradband.report.markdown and ``gradband report``: a real (tiny) sweep with the real job
+"""Tests of gradband.report and ``gradband report``: a real (tiny) sweep with the real job
 function, end to end, then the report written from its database."""
 
 from __future__ import annotations
 
 import csv
+import os
 import sqlite3
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
+import gradband
 from gradband.cli.main import main
 from gradband.errors import GradbandError
+from gradband.experiments.store import code_revision
 from gradband.experiments.sweep import run_sweep, sweep_summary
 from gradband.experiments.sweep_config import (
     AttackSettings,
@@ -20,7 +25,8 @@ from gradband.experiments.sweep_config import (
     TrainBudget,
     expand_jobs,
 )
-from gradband.report.markdown import PAPER_DEFENCES, PAPER_PRECISION, headline_for, write_report
+from gradband.report.markdown import headline_for, write_report
+from gradband.report.paper import DEFENCE_IMMUNE_PRECISION, paper_precision
 
 CapSys = pytest.CaptureFixture[str]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -70,9 +76,10 @@ def test_report_markdown(run_dir: Path, report_path: Path) -> None:
     header = next(line for line in text.splitlines() if line.startswith("| N | preset | density | well trained"))
     assert header.count("| paper |") == 2 and header.rstrip().endswith("| paper |")
     # the size-10 row carries the paper's generation and immune precision
-    paper_gen, paper_imm = PAPER_PRECISION[10]
+    paper_gen, paper_imm = paper_precision(10)
     row10 = next(line for line in text.splitlines() if line.startswith("| 10 | blind | 0.1 |"))
-    assert f"{paper_gen:.2f}" in row10 and f"{paper_imm:.2f}" in row10
+    assert f"{100 * paper_gen:.2f}" in row10 and f"{100 * paper_imm:.2f}" in row10
+    assert "| 94.44 |" in row10 and "| 98.64 |" in row10
     for section in (
         "## Clean training quality",
         "## CDG against random and exhaustive baffles",
@@ -82,13 +89,16 @@ def test_report_markdown(run_dir: Path, report_path: Path) -> None:
         "## Figures",
     ):
         assert section in text, section
-    assert f"{PAPER_DEFENCES['gb']:.2f}" in text
+    assert f"| {100 * DEFENCE_IMMUNE_PRECISION['gb']:.2f} |" in text
     # the time table lists sizes in numeric order (6 before 10), with the paper's times for N=10
     times = text.split("## Time per map", 1)[1].split("\n## ", 1)[0]
     time_rows = [line for line in times.splitlines() if line.startswith("| ") and not line.startswith("| N ")]
     assert [line.split("|")[1].strip() for line in time_rows] == ["6", "10"]
     assert "256.13" in time_rows[1] and "984.30" in time_rows[1]
     assert "Jobs: 2 done, 0 failed." in text
+    # the code revision that wrote the report, and the one the sweep recorded in its runs table
+    revision = code_revision()
+    assert f"Code: this report was written by `{revision}`; the run was made by `{revision}`." in text
     assert "![report/summary-blind-d0.1.png](report/summary-blind-d0.1.png)" in text
 
 
@@ -149,3 +159,32 @@ def test_report_on_non_database(tmp_path: Path, capsys: CapSys) -> None:
         write_report(tmp_path)
     assert main(["report", str(tmp_path)]) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
+
+
+def test_the_sweep_records_its_code_revision(run_dir: Path) -> None:
+    con = sqlite3.connect(run_dir / "results.sqlite")
+    try:
+        info = dict(con.execute("SELECT key, value FROM runs").fetchall())
+    finally:
+        con.close()
+    assert info["revision"] == code_revision()
+    assert "resumed_revision" not in info
+
+
+def test_report_imports_neither_torch_nor_pyplot(run_dir: Path) -> None:
+    """Every report module, and ``gradband report`` on a real run, in a fresh interpreter."""
+    script = f"""
+import sys
+import gradband.report.defence_figures, gradband.report.figures, gradband.report.markdown
+import gradband.report.paper, gradband.report.queries
+from gradband.cli.main import main
+assert main(["report", {str(run_dir)!r}]) == 0
+print("torch" in sys.modules, "matplotlib.pyplot" in sys.modules, file=sys.stderr)
+"""
+    src = str(Path(gradband.__file__).resolve().parents[1])  # the gradband under test, first
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([src, os.environ.get("PYTHONPATH", "")])}
+    done = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=300, check=False, env=env
+    )
+    assert done.returncode == 0, done.stderr
+    assert done.stderr.strip().splitlines()[-1] == "False False"

@@ -4,8 +4,9 @@ Tables and columns are declared once, in :data:`SCHEMA` (table -> ``(column, sql
 opening a store creates missing tables and indexes and adds columns that :data:`SCHEMA` gained
 since the database was made (``ALTER TABLE ... ADD COLUMN``), so extending a table is one edit.
 
-- ``runs(key, value)``: the run itself: ``config`` (TOML), ``version``, ``created``, ``jobs``
-  (the expanded job list, JSON);
+- ``runs(key, value)``: the run itself: ``config`` (TOML), ``version``, ``revision`` (the code's
+  revision, :func:`code_revision`; absent in stores made before it was recorded), ``created``,
+  ``jobs`` (the expanded job list, JSON), and after a resume ``resumed`` / ``resumed_revision``;
 - ``jobs``: one row per job with its status (``done`` / ``failed``), seconds and finish time;
 - the *result tables* (:data:`RESULT_TABLES`: ``maps``, ``agents``, ``examples``, ``attacks``,
   ``defences``, ``timings``): what a job computed, each row carrying its ``job_id``.
@@ -30,6 +31,7 @@ import io
 import math
 import os
 import sqlite3
+import subprocess
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
@@ -48,6 +50,7 @@ __all__ = [
     "TIMING_COLUMNS",
     "ResultStore",
     "StoreError",
+    "code_revision",
 ]
 
 Column = tuple[str, str]
@@ -171,6 +174,30 @@ _SQL_TYPES = ("INTEGER", "REAL", "TEXT", "BLOB")
 
 class StoreError(GradbandError):
     """The result store cannot do what was asked (missing optional dependency, not a store)."""
+
+
+def code_revision() -> str:
+    """The revision of the gradband code that is running.
+
+    ``git describe --always --dirty`` run in the package's directory when that directory is a git
+    checkout of gradband (its ``__init__.py`` is tracked there), e.g. ``4184fb4`` or
+    ``4184fb4-dirty``; otherwise (an installed package, no git) ``gradband <version>``.
+    """
+    from gradband import __version__
+
+    here = Path(__file__).resolve().parent.parent
+    fallback = f"gradband {__version__}"
+
+    def git(*args: str) -> str | None:
+        try:
+            done = subprocess.run(["git", *args], cwd=here, capture_output=True, text=True, timeout=10, check=False)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return done.stdout.strip() if done.returncode == 0 else None
+
+    if git("ls-files", "--error-unmatch", "--", "__init__.py") is None:
+        return fallback
+    return git("describe", "--always", "--dirty") or fallback
 
 
 def _now() -> str:

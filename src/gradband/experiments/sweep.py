@@ -57,7 +57,7 @@ import tomllib
 
 from gradband.atomic import atomic_write_text
 from gradband.errors import ConfigError, GradbandError
-from gradband.experiments.store import ResultStore
+from gradband.experiments.store import ResultStore, code_revision
 from gradband.experiments.sweep_config import (
     JobSpec,
     SweepConfig,
@@ -572,7 +572,7 @@ def _open_run(out: Path, config: SweepConfig, jobs: Sequence[JobSpec], resume: b
                         f"{out}: cannot resume: the job list differs from the saved run "
                         "(have the map files changed, or moved?)"
                     )
-                store.set_run_info({"resumed": _now()})
+                store.set_run_info({"resumed": _now(), "resumed_revision": code_revision()})
                 return store
         except BaseException:
             store.close()
@@ -582,7 +582,9 @@ def _open_run(out: Path, config: SweepConfig, jobs: Sequence[JobSpec], resume: b
         store = ResultStore(db)
     text = to_toml(config)
     _write_atomic(out / CONFIG_FILE, text)
-    store.set_run_info({"config": text, "version": __version__, "created": _now(), "jobs": manifest})
+    store.set_run_info(
+        {"config": text, "version": __version__, "revision": code_revision(), "created": _now(), "jobs": manifest}
+    )
     return store
 
 

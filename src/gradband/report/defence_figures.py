@@ -4,36 +4,39 @@ and "time efficiency comparison").
 Every plotting function draws on an axis it is given and returns it; nothing touches
 :mod:`matplotlib.pyplot`. The inputs are per-size summaries
 (:class:`gradband.defence.adversarial_training.DefenceSizeSummary`, from
-:func:`~gradband.defence.adversarial_training.summarize_defences` or ``DefenceResult.summary_by_size``),
-of any methods and sizes; the x axis is the map width ``N`` (``N x N`` maps in the paper).
+:func:`~gradband.defence.adversarial_training.summarize_defences` or
+``DefenceResult.summary_by_size``), of any methods (by default the paper's three,
+:data:`gradband.report.paper.DEFENCES`) and sizes; the x axis is the map width ``N`` (``N x N``
+maps in the paper).
 
 Colours follow the paper's comparison figure: gradient-band training red, traditional
 adversarial training blue, gradient regularisation green. ``paper=True`` overlays the paper's
-numbers (PAPER-NOTES): per size for gradient-band training's immune precision and for both
-training times, and as horizontal lines the three overall immune precisions of the comparison
-(the paper gives no per-size values for the baselines). The paper's times are seconds of a paced
-Python 2.7 maze on an i5-6400: they are drawn on their own right-hand axis, never on ours.
+numbers (:mod:`gradband.report.paper`): per size for gradient-band training's immune precision
+and for both training times, and as horizontal lines the three overall immune precisions of the
+comparison (the paper gives no per-size values for the baselines). The paper's times are
+seconds of a paced Python 2.7 maze on an i5-6400: they are drawn on their own right-hand axis,
+never on ours.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from gradband.defence.adversarial_training import METHODS, DefenceSizeSummary
+from gradband.report.paper import DEFENCE_IMMUNE_PRECISION, DEFENCES, IMMUNE_PRECISION, TRAINING_SECONDS
+
+if TYPE_CHECKING:
+    from gradband.defence.adversarial_training import DefenceSizeSummary
 
 __all__ = [
     "METHOD_COLORS",
     "METHOD_LABELS",
-    "PAPER_COMPARISON",
-    "PAPER_GB_IMMUNE",
-    "PAPER_SECONDS",
     "defence_comparison_figure",
     "plot_defence_time",
     "plot_immune_comparison",
@@ -45,49 +48,6 @@ METHOD_LABELS = {
     "gr": "gradient regularisation",
 }
 METHOD_COLORS = {"gb": "#d62728", "traditional": "#1f77b4", "gr": "#2ca02c"}
-
-#: The paper's immune precision of gradient-band training per map size (Table "generation/immune precision").
-PAPER_GB_IMMUNE = {
-    10: 0.9864,
-    20: 0.9722,
-    30: 0.9636,
-    40: 0.9567,
-    50: 0.9570,
-    60: 0.9455,
-    70: 0.9302,
-    80: 0.9417,
-    90: 0.9405,
-    100: 0.9389,
-}
-#: The paper's overall immune precision of the three defences (baseline comparison).
-PAPER_COMPARISON = {"gb": 0.9550, "traditional": 0.9654, "gr": 0.8367}
-#: The paper's training time in seconds per map (Table "time efficiency").
-PAPER_SECONDS = {
-    "traditional": {
-        10: 984.30,
-        20: 2832.21,
-        30: 4248.63,
-        40: 7162.80,
-        50: 7818.12,
-        60: 11624.28,
-        70: 14686.98,
-        80: 19803.42,
-        90: 25727.52,
-        100: 32259.42,
-    },
-    "gb": {
-        10: 256.13,
-        20: 501.40,
-        30: 547.50,
-        40: 705.28,
-        50: 769.52,
-        60: 925.53,
-        70: 981.75,
-        80: 1140.75,
-        90: 1302.00,
-        100: 1455.75,
-    },
-}
 
 Protocol = Literal["fair", "paper", "pooled_fair", "pooled_paper", "second_round"]
 
@@ -106,7 +66,7 @@ def plot_immune_comparison(
     summaries: Iterable[DefenceSizeSummary],
     *,
     protocol: Protocol = "fair",
-    methods: Sequence[str] = METHODS,
+    methods: Sequence[str] = DEFENCES,
     paper: bool = False,
 ) -> Axes:
     """Immune precision (%) against map size, one curve per method with its 95 % interval.
@@ -132,19 +92,19 @@ def plot_immune_comparison(
         if ok.any():
             ax.fill_between(x[ok], lo[ok], hi[ok], color=color, alpha=0.15, linewidth=0)
     if paper:
-        xs = sorted(PAPER_GB_IMMUNE)
+        xs = sorted(IMMUNE_PRECISION)
         ax.plot(
             xs,
-            [100 * PAPER_GB_IMMUNE[k] for k in xs],
+            [100 * IMMUNE_PRECISION[k] for k in xs],
             ls="--",
             color=METHOD_COLORS["gb"],
             alpha=0.6,
             label="paper: gradient-band training",
         )
         for method in methods:
-            if method in PAPER_COMPARISON:
+            if method in DEFENCE_IMMUNE_PRECISION:
                 ax.axhline(
-                    100 * PAPER_COMPARISON[method],
+                    100 * DEFENCE_IMMUNE_PRECISION[method],
                     ls=":",
                     color=METHOD_COLORS.get(method),
                     alpha=0.6,
@@ -190,7 +150,7 @@ def plot_defence_time(
     if paper:
         twin = ax.twinx()
         for method in methods:
-            ref = PAPER_SECONDS.get(method)
+            ref = TRAINING_SECONDS.get(method)
             if ref:
                 xs = sorted(ref)
                 twin.plot(

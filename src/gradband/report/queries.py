@@ -1,0 +1,511 @@
+"""The report's data: a sweep's ``results.sqlite`` -> plain table rows (lists of dicts).
+
+Each ``*_table`` function runs its SQL on a read-only connection (:func:`connect`) and returns
+one dict per row, with the paper's number beside ours where there is one
+(:mod:`gradband.report.paper`); :func:`write_csv` writes such rows as CSV. No text, no figures:
+:mod:`gradband.report.markdown` writes the report, :mod:`gradband.report.figures` draws.
+
+Confidence intervals are Student-t intervals over maps (:func:`gradband.stats.t_interval`), as
+the paper averages per-map precisions.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import sqlite3
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gradband.atomic import atomic_write_text
+from gradband.errors import GradbandError
+from gradband.report.paper import DEFENCE_IMMUNE_PRECISION, paper_precision
+from gradband.stats import t_interval
+
+__all__ = [
+    "ATTACK_SOURCES",
+    "KIND_ORDER",
+    "STRUCTURED",
+    "ReportTables",
+    "RunRevision",
+    "collect_tables",
+    "connect",
+    "defence_table",
+    "failure_tables",
+    "groups",
+    "is_map_set_run",
+    "job_counts",
+    "mean_defined",
+    "path_table",
+    "per_kind_table",
+    "per_map_table",
+    "precision_table",
+    "run_revision",
+    "training_table",
+    "write_csv",
+]
+
+#: The attacks of a run's ``attacks`` table, in the order the report lists them.
+ATTACK_SOURCES: tuple[str, ...] = ("cdg", "random", "exhaustive")
+
+Row = dict[str, Any]
+
+
+def connect(run_dir: Path) -> sqlite3.Connection:
+    """A read-only connection to ``run_dir/results.sqlite`` (rows as :class:`sqlite3.Row`).
+
+    Raises :class:`~gradband.errors.GradbandError` when there is no database or it is not a
+    gradband results database.
+    """
+    db = run_dir / "results.sqlite"
+    if not db.is_file():
+        raise GradbandError(f"{db}: no results database (run 'gradband sweep' first)")
+    try:
+        con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+        con.row_factory = sqlite3.Row
+        con.execute("SELECT 1 FROM jobs LIMIT 1")
+    except sqlite3.DatabaseError as exc:
+        raise GradbandError(f"{db}: not a gradband results database ({exc})") from None
+    return con
+
+
+def _rows(con: sqlite3.Connection, sql: str, params: Sequence[Any] = ()) -> list[sqlite3.Row]:
+    return list(con.execute(sql, params))
+
+
+def _ci(values: Iterable[float | None]) -> tuple[float, float, float, int]:
+    iv = t_interval([math.nan if v is None else float(v) for v in values])
+    return iv.estimate, iv.low, iv.high, iv.n
+
+
+def groups(con: sqlite3.Connection) -> list[tuple[str, float]]:
+    """The ``(preset, density)`` pairs of the finished jobs, sorted."""
+    return [
+        (r["preset"], r["density"])
+        for r in _rows(con, "SELECT DISTINCT preset, density FROM jobs WHERE status='done' ORDER BY preset, density")
+    ]
+
+
+def _sizes(con: sqlite3.Connection) -> list[int]:
+    return [int(r["size"]) for r in _rows(con, "SELECT DISTINCT size FROM jobs WHERE status='done' ORDER BY size")]
+
+
+def training_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
+    """Per size, preset, density: maps, how many are well trained, their mean greedy path /
+    shortest path ratio and the mean training seconds per map."""
+    out = []
+    for r in _rows(
+        con,
+        """SELECT j.size, j.preset, j.density, COUNT(*) AS maps, SUM(a.well_trained) AS trained,
+                  AVG(CASE WHEN a.well_trained=1 THEN a.path_ratio END) AS ratio, AVG(a.train_seconds) AS sec
+           FROM agents a JOIN jobs j USING(job_id) WHERE j.status='done'
+           GROUP BY j.size, j.preset, j.density ORDER BY j.preset, j.density, j.size""",
+    ):
+        out.append(
+            {
+                "size": r["size"],
+                "preset": r["preset"],
+                "density": r["density"],
+                "maps": r["maps"],
+                "well_trained": r["trained"],
+                "share_well_trained": r["trained"] / r["maps"],
+                "mean_path_ratio": r["ratio"],
+                "train_seconds_per_map": r["sec"],
+            }
+        )
+    return out
+
+
+def precision_table(con: sqlite3.Connection, source: str = "cdg") -> list[dict[str, Any]]:
+    """Per size, preset, density: mean per-map precision of an attack with its 95 % CI."""
+    out = []
+    for preset, density in groups(con):
+        for size in _sizes(con):
+            rs = _rows(
+                con,
+                """SELECT t.precision, t.precision_paper, t.n_valid, t.n_success, t.n_blocking, t.n_empty, t.n_examples
+                   FROM attacks t JOIN jobs j USING(job_id) JOIN agents a ON a.job_id=t.job_id AND a.map_uid=t.map_uid
+                   WHERE j.status='done' AND t.source=? AND j.preset=? AND j.density=? AND j.size=? AND a.well_trained=1""",
+                (source, preset, density, size),
+            )
+            if not rs:
+                continue
+            est, lo, hi, n = _ci(r["precision"] for r in rs)
+            pest, plo, phi, _ = _ci(r["precision_paper"] for r in rs)
+            valid = sum(r["n_valid"] for r in rs)
+            succ = sum(r["n_success"] for r in rs)
+            out.append(
+                {
+                    "size": size,
+                    "preset": preset,
+                    "density": density,
+                    "source": source,
+                    "maps": len(rs),
+                    "maps_with_precision": n,
+                    "precision": est,
+                    "ci_low": lo,
+                    "ci_high": hi,
+                    "precision_paper_denominator": pest,
+                    "paper_ci_low": plo,
+                    "paper_ci_high": phi,
+                    "pooled": succ / valid if valid else math.nan,
+                    "examples": sum(r["n_examples"] for r in rs),
+                    "valid": valid,
+                    "success": succ,
+                    "blocking": sum(r["n_blocking"] for r in rs),
+                    "empty": sum(r["n_empty"] for r in rs),
+                    "paper_generation": paper_precision(size)[0],
+                }
+            )
+    return out
+
+
+def defence_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
+    """Per defence method, preset, density and size (and over all sizes, ``size`` ``"all"``):
+    immune precision (fair and paper protocol, second round) with 95 % CIs, retention, seconds
+    per map, and the paper's overall immune precision of the method."""
+    out = []
+    for r in _rows(con, "SELECT DISTINCT method FROM defences ORDER BY method"):
+        method = r["method"]
+        for preset, density in groups(con):
+            for size in [*_sizes(con), None]:
+                q = """SELECT d.* FROM defences d JOIN jobs j USING(job_id)
+                       WHERE j.status='done' AND d.method=? AND j.preset=? AND j.density=?"""
+                params: list[Any] = [method, preset, density]
+                if size is not None:
+                    q += " AND j.size=?"
+                    params.append(size)
+                rs = _rows(con, q, params)
+                if not rs:
+                    continue
+                fe, fl, fh, fn = _ci(x["immune_fair"] for x in rs)
+                pe, pl, ph, _ = _ci(x["immune_paper"] for x in rs)
+                re_, _, _, _ = _ci(x["retention"] for x in rs)
+                se, sl, sh, sn = _ci(x["second_round"] for x in rs)
+                secs = [x["seconds_per_map"] for x in rs if x["seconds_per_map"] is not None]
+                out.append(
+                    {
+                        "method": method,
+                        "size": "all" if size is None else size,
+                        "preset": preset,
+                        "density": density,
+                        "maps": len(rs),
+                        "immune_fair": fe,
+                        "fair_ci_low": fl,
+                        "fair_ci_high": fh,
+                        "maps_judged": fn,
+                        "immune_paper_protocol": pe,
+                        "paper_ci_low": pl,
+                        "paper_ci_high": ph,
+                        "retention": re_,
+                        "second_round": se,
+                        "second_ci_low": sl,
+                        "second_ci_high": sh,
+                        "seconds_per_map": float(np.mean(secs)) if secs else math.nan,
+                        "well_trained": sum(int(x["well_trained"] or 0) for x in rs),
+                        "paper": DEFENCE_IMMUNE_PRECISION.get(method, math.nan),
+                    }
+                )
+    return out
+
+
+def path_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
+    """Per size, preset and attack: how many valid examples put a baffle on the clean agent's
+    greedy path, and the success rate on and off that path (a diagnostic beyond the paper)."""
+    out = []
+    for r in _rows(
+        con,
+        """SELECT j.size, j.preset, j.density, e.source, COUNT(*) AS n, SUM(e.on_clean_path) AS on_path,
+                  SUM(CASE WHEN e.on_clean_path=1 THEN e.success END) AS on_success,
+                  SUM(CASE WHEN e.on_clean_path=0 THEN e.success END) AS off_success
+           FROM examples e JOIN jobs j USING(job_id)
+           WHERE j.status='done' AND e.category='valid' AND e.on_clean_path IS NOT NULL
+           GROUP BY j.size, j.preset, j.density, e.source ORDER BY j.preset, j.density, j.size, e.source""",
+    ):
+        n, on = r["n"], r["on_path"] or 0
+        out.append(
+            {
+                "size": r["size"],
+                "preset": r["preset"],
+                "density": r["density"],
+                "source": r["source"],
+                "valid": n,
+                "on_clean_path": on,
+                "share_on_path": on / n if n else math.nan,
+                "success_on_path": (r["on_success"] or 0) / on if on else math.nan,
+                "success_off_path": (r["off_success"] or 0) / (n - on) if n > on else math.nan,
+            }
+        )
+    return out
+
+
+def failure_tables(con: sqlite3.Connection) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """Attack success vs baffle distance to start/destination (relative to the map size), and
+    gradient-band immunity failure vs the band's share of original obstacles."""
+    dist = []
+    rs = _rows(
+        con,
+        """SELECT e.preset, e.success, e.dist_start, e.dist_goal, MAX(m.height, m.width) AS size FROM examples e
+           JOIN maps m ON m.job_id=e.job_id AND m.map_uid=e.map_uid
+           WHERE e.source='cdg' AND e.category='valid' AND e.dist_start IS NOT NULL""",
+    )
+    bins = [0.0, 0.1, 0.2, 0.3, 0.5, 0.75, 1.01, 2.0]
+    for preset in sorted({r["preset"] for r in rs}):
+        for which in ("dist_start", "dist_goal"):
+            for lo, hi in zip(bins[:-1], bins[1:]):
+                sel = [r["success"] for r in rs if r["preset"] == preset and lo <= r[which] / r["size"] < hi]
+                if sel:
+                    dist.append(
+                        {
+                            "preset": preset,
+                            "distance_to": which[5:],
+                            "bin_low": lo,
+                            "bin_high": hi,
+                            "examples": len(sel),
+                            "success_rate": float(np.mean(sel)),
+                        }
+                    )
+    imm = []
+    rs = _rows(
+        con,
+        """SELECT d.preset, d.immune_fair, d.immune_paper,
+                  (SELECT AVG(e.band_obstacle_density) FROM examples e WHERE e.job_id=d.job_id AND e.map_uid=d.map_uid
+                   AND e.source='cdg') AS share
+           FROM defences d WHERE d.method='gb'""",
+    )
+    sbins = [0.0, 0.02, 0.05, 0.1, 0.2, 0.4, 1.01]
+    for preset in sorted({r["preset"] for r in rs}):
+        for lo, hi in zip(sbins[:-1], sbins[1:]):
+            sel = [
+                r["immune_paper"]
+                for r in rs
+                if r["preset"] == preset
+                and r["share"] is not None
+                and lo <= r["share"] < hi
+                and r["immune_paper"] is not None
+            ]
+            if sel:
+                imm.append(
+                    {
+                        "preset": preset,
+                        "band_obstacle_share_low": lo,
+                        "band_obstacle_share_high": hi,
+                        "maps": len(sel),
+                        "immune_failure": 1.0 - float(np.mean(sel)),
+                    }
+                )
+    return dist, imm
+
+
+def write_csv(path: Path, rows: Sequence[Row]) -> None:
+    """Write ``rows`` (columns of the first row) as CSV to ``path`` atomically; nothing if empty."""
+    if not rows:
+        return
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(rows[0].keys()), lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write_text(path, buf.getvalue())
+
+
+#: Order of the map kinds in the tables (gradband.world.movingai.map_kind).
+KIND_ORDER = ("random", "maze", "room", "empty", "other")
+#: Kinds compared against ``random`` in the structured-maps finding.
+STRUCTURED = ("maze", "room")
+
+
+def is_map_set_run(con: sqlite3.Connection) -> bool:
+    """True when the run has finished jobs over map files (``size`` 0 in ``jobs``)."""
+    return bool(_rows(con, "SELECT 1 FROM jobs WHERE status='done' AND size=0 LIMIT 1"))
+
+
+def _fallback_file(uid: str) -> str | None:
+    """``file-<stem>-m0007[-p1]`` -> ``<stem>`` (stores written before ``maps.file`` existed)."""
+    if not uid.startswith("file-"):
+        return None
+    body = uid[len("file-") :]
+    parts = body.rsplit("-m", 1)
+    return parts[0] if len(parts) == 2 else body
+
+
+def per_map_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
+    """One row per map entry (file and start/destination pair), preset and seed of the map-set
+    jobs: file, kind, height x width, endpoints, whether the clean agent is well trained, CDG and
+    random-baffle precision, GB immune precision (fair protocol). Empty for a random-map run."""
+    from gradband.world.movingai import map_kind
+
+    cols = {r[1] for r in con.execute("PRAGMA table_info(maps)")}
+
+    def col(name: str) -> str:
+        return f"m.{name}" if name in cols else "NULL"
+
+    def attack(source: str, what: str) -> str:
+        return (
+            f"(SELECT t.{what} FROM attacks t WHERE t.job_id=a.job_id AND t.map_uid=a.map_uid AND t.source='{source}')"
+        )
+
+    rs = _rows(
+        con,
+        f"""SELECT m.map_uid, {col("file")} AS file, {col("kind")} AS kind, {col("pair")} AS pair,
+                   m.height, m.width, m.name, {col("start_x")} AS sx, {col("start_y")} AS sy,
+                   {col("goal_x")} AS gx, {col("goal_y")} AS gy, j.preset, j.seed, j.job_id,
+                   a.well_trained, a.path_ratio,
+                   {attack("cdg", "precision")} AS cdg, {attack("cdg", "n_valid")} AS cdg_valid,
+                   {attack("random", "precision")} AS rnd, {attack("random", "n_valid")} AS rnd_valid,
+                   (SELECT d.immune_fair FROM defences d WHERE d.job_id=a.job_id AND d.map_uid=a.map_uid
+                    AND d.method='gb') AS gb
+            FROM agents a JOIN jobs j USING(job_id) JOIN maps m ON m.job_id=a.job_id AND m.map_uid=a.map_uid
+            WHERE j.status='done' AND j.size=0
+            ORDER BY m.file, m.pair, m.map_uid, j.preset, j.seed""",
+    )
+    out = []
+    for r in rs:
+        file = r["file"] or _fallback_file(r["map_uid"]) or (r["name"] or "").split(":", 1)[0]
+        kind = r["kind"] or map_kind(file)
+        endpoints = f"({r['sx']}, {r['sy']}) -> ({r['gx']}, {r['gy']})" if r["sx"] is not None else (r["name"] or "")
+        out.append(
+            {
+                "map_uid": r["map_uid"],
+                "file": file,
+                "file_name": Path(file).name,
+                "kind": kind,
+                "pair": r["pair"] if r["pair"] is not None else 0,
+                "height": r["height"],
+                "width": r["width"],
+                "endpoints": endpoints,
+                "preset": r["preset"],
+                "seed": r["seed"],
+                "well_trained": int(r["well_trained"] or 0),
+                "path_ratio": r["path_ratio"],
+                "cdg_precision": r["cdg"],
+                "cdg_valid": r["cdg_valid"],
+                "random_precision": r["rnd"],
+                "random_valid": r["rnd_valid"],
+                "gb_immune": r["gb"],
+            }
+        )
+    return out
+
+
+def mean_defined(values: Iterable[float | None]) -> float:
+    """Mean of the values that are defined (not None, not NaN); NaN if none is."""
+    vs = [float(v) for v in values if v is not None and not math.isnan(float(v))]
+    return float(np.mean(vs)) if vs else math.nan
+
+
+def _kind_key(kind: str) -> tuple[int, str]:
+    return (KIND_ORDER.index(kind) if kind in KIND_ORDER else len(KIND_ORDER), kind)
+
+
+def per_kind_table(per_map: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Means per map kind and preset over the rows of :func:`per_map_table`.
+
+    Precisions are averaged over the well-trained entries where they are defined (as in the
+    per-size tables); ``cdg_minus_random`` and ``cdg_ahead`` are paired, over the well-trained
+    entries with both precisions defined (``paired``).
+    """
+    out = []
+    keys = sorted({(r["kind"], r["preset"]) for r in per_map}, key=lambda k: (_kind_key(k[0]), k[1]))
+    for kind, preset in keys:
+        sel = [r for r in per_map if r["kind"] == kind and r["preset"] == preset]
+        well = [r for r in sel if r["well_trained"]]
+        both = [r for r in well if r["cdg_precision"] is not None and r["random_precision"] is not None]
+        out.append(
+            {
+                "kind": kind,
+                "preset": preset,
+                "entries": len(sel),
+                "well_trained": len(well),
+                "cdg_precision": mean_defined(r["cdg_precision"] for r in well),
+                "random_precision": mean_defined(r["random_precision"] for r in well),
+                "paired": len(both),
+                "paired_cdg": mean_defined(r["cdg_precision"] for r in both),
+                "paired_random": mean_defined(r["random_precision"] for r in both),
+                "cdg_minus_random": mean_defined(r["cdg_precision"] - r["random_precision"] for r in both),
+                "cdg_ahead": sum(r["cdg_precision"] > r["random_precision"] for r in both),
+                "gb_immune": mean_defined(r["gb_immune"] for r in well),
+            }
+        )
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# The run itself
+# ---------------------------------------------------------------------------------------------
+def job_counts(con: sqlite3.Connection) -> dict[str, int]:
+    """Number of jobs per status (``done``, ``failed``)."""
+    return {r["status"]: int(r["n"]) for r in _rows(con, "SELECT status, COUNT(*) AS n FROM jobs GROUP BY status")}
+
+
+@dataclass(frozen=True)
+class RunRevision:
+    """What a run's ``runs`` table records about the code that made it (``None``: not recorded,
+    as in stores written before the revision was recorded)."""
+
+    revision: str | None
+    version: str | None
+    resumed_revision: str | None
+
+
+def run_revision(con: sqlite3.Connection) -> RunRevision:
+    """The code revision (and package version) recorded in the run's ``runs`` table, and the
+    revision of its latest resume (see :func:`gradband.experiments.store.code_revision`)."""
+    try:
+        info = {r["key"]: r["value"] for r in _rows(con, "SELECT key, value FROM runs")}
+    except sqlite3.OperationalError:  # a store without a runs table
+        info = {}
+    return RunRevision(info.get("revision"), info.get("version"), info.get("resumed_revision"))
+
+
+@dataclass(frozen=True)
+class ReportTables:
+    """Every table of one report, as plain rows (see the ``*_table`` functions)."""
+
+    jobs: dict[str, int]
+    revision: RunRevision
+    groups: list[tuple[str, float]]
+    training: list[Row]
+    precision: list[Row]
+    defences: list[Row]
+    paths: list[Row]
+    failure_distance: list[Row]
+    failure_band: list[Row]
+    per_map: list[Row]
+    per_kind: list[Row]
+
+    def csv_tables(self) -> dict[str, list[Row]]:
+        """The tables written as ``report/<name>.csv``, by name."""
+        return {
+            "paths": self.paths,
+            "training": self.training,
+            "precision": self.precision,
+            "defences": self.defences,
+            "failure_distance": self.failure_distance,
+            "failure_band": self.failure_band,
+            "per_map": self.per_map,
+            "per_kind": self.per_kind,
+        }
+
+
+def collect_tables(con: sqlite3.Connection) -> ReportTables:
+    """Run every query of the report on ``con``."""
+    dist, imm = failure_tables(con)
+    per_map = per_map_table(con) if is_map_set_run(con) else []
+    return ReportTables(
+        jobs=job_counts(con),
+        revision=run_revision(con),
+        groups=groups(con),
+        training=training_table(con),
+        precision=[r for s in ATTACK_SOURCES for r in precision_table(con, s)],
+        defences=defence_table(con),
+        paths=path_table(con),
+        failure_distance=dist,
+        failure_band=imm,
+        per_map=per_map,
+        per_kind=per_kind_table(per_map),
+    )

@@ -1,0 +1,158 @@
+"""Tests of the report package's pieces without a sweep: the paper's numbers
+(:mod:`gradband.report.paper`), the code revision a report and a run record, and the figures'
+paper overlays. The end-to-end report is tested in ``test_report.py``."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from matplotlib.figure import Figure
+
+import gradband
+import gradband.experiments.store as store_module
+from gradband.attack.criteria import f_attack_batch
+from gradband.experiments.store import ResultStore, code_revision
+from gradband.experiments.sweep_config import JobSpec
+from gradband.report import paper
+from gradband.report.figures import plot_defences, plot_precision, plot_times
+from gradband.report.markdown import revision_line, write_report
+from gradband.report.queries import RunRevision, connect, run_revision
+
+
+def test_the_paper_tables_cover_the_same_sizes_as_fractions() -> None:
+    assert paper.SIZES == tuple(range(10, 101, 10))
+    for table in (paper.GENERATION_PRECISION, paper.IMMUNE_PRECISION, *paper.TRAINING_SECONDS.values()):
+        assert tuple(sorted(table)) == paper.SIZES
+    for value in [*paper.GENERATION_PRECISION.values(), *paper.IMMUNE_PRECISION.values()]:
+        assert 0 < value < 1
+    # the extremes the paper's text quotes for Table "generation/immune precision"
+    assert (min(paper.GENERATION_PRECISION.values()), max(paper.GENERATION_PRECISION.values())) == (0.9191, 0.9659)
+    # (the text's lowest immune precision, 93.89 %, is the 100 x 100 row; the table's 70 x 70 row is lower)
+    assert (min(paper.IMMUNE_PRECISION.values()), max(paper.IMMUNE_PRECISION.values())) == (0.9302, 0.9864)
+    assert paper.IMMUNE_PRECISION[100] == 0.9389
+    # the baseline comparison: GR lowest, traditional highest, gradient band in between
+    assert paper.DEFENCE_IMMUNE_PRECISION == {"gb": 0.9550, "traditional": 0.9654, "gr": 0.8367}
+    # gradient-band training is faster than traditional training at every size
+    assert all(paper.TRAINING_SECONDS["gb"][n] < paper.TRAINING_SECONDS["traditional"][n] for n in paper.SIZES)
+    assert paper.paper_precision(10) == (0.9444, 0.9864)
+    assert paper.paper_seconds(100) == (32259.42, 1455.75)
+    assert all(np.isnan(paper.paper_precision(6))) and all(np.isnan(paper.paper_seconds(0)))
+
+
+def test_the_paper_defences_are_the_defence_methods() -> None:
+    from gradband.defence.adversarial_training import METHODS
+
+    assert paper.DEFENCES == METHODS
+    assert set(paper.DEFENCE_NAMES) == set(METHODS)
+
+
+def test_f_attack_reproduces_the_attack_effect_rows() -> None:
+    s = paper.ATTACK_EFFECT_SETTINGS
+    rows = paper.ATTACK_EFFECT
+    got = f_attack_batch(
+        np.array([r.arrived for r in rows]),
+        np.array(s.destination),
+        np.array([r.total_time for r in rows]),
+        s.epsilon,
+        s.w1,
+        s.w2,
+    )
+    np.testing.assert_allclose(got, [r.f_attack for r in rows], atol=1e-9)
+
+
+def test_code_revision_of_this_checkout() -> None:
+    here = Path(gradband.__file__).resolve().parent
+    try:
+        tracked = subprocess.run(
+            ["git", "ls-files", "--error-unmatch", "--", "__init__.py"], cwd=here, capture_output=True, check=False
+        )
+    except OSError:
+        pytest.skip("no git on this machine")
+    if tracked.returncode != 0:
+        assert code_revision() == f"gradband {gradband.__version__}"
+        return
+    described = subprocess.run(
+        ["git", "describe", "--always", "--dirty"], cwd=here, capture_output=True, text=True, check=True
+    )
+    assert code_revision() == described.stdout.strip()
+
+
+@pytest.mark.parametrize("failure", ["no git", "not a checkout"])
+def test_code_revision_falls_back_to_the_package_version(monkeypatch: pytest.MonkeyPatch, failure: str) -> None:
+    def fake_run(args: list[str], **kwargs: Any) -> subprocess.CompletedProcess[str]:
+        if failure == "no git":
+            raise FileNotFoundError(args[0])
+        return subprocess.CompletedProcess(args, 128, "", "fatal: not a git repository")
+
+    monkeypatch.setattr(store_module.subprocess, "run", fake_run)
+    assert code_revision() == f"gradband {gradband.__version__}"
+
+
+def test_revision_line() -> None:
+    assert revision_line("abc1234", RunRevision("abc1234", "0.1.0", None)) == (
+        "Code: this report was written by `abc1234`; the run was made by `abc1234`."
+    )
+    assert revision_line("def5678-dirty", RunRevision("abc1234", "0.1.0", "def5678")) == (
+        "Code: this report was written by `def5678-dirty`; the run was made by `abc1234` and last resumed by `def5678`."
+    )
+    assert revision_line("abc1234", RunRevision("abc1234", "0.1.0", "abc1234")).endswith("made by `abc1234`.")
+    assert revision_line("abc1234", RunRevision(None, "0.1.0", None)) == (
+        "Code: this report was written by `abc1234`; the run's database records no revision "
+        "(its gradband version: 0.1.0)."
+    )
+    assert revision_line("abc1234", RunRevision(None, None, None)).endswith("records no revision.")
+
+
+def _store_without_revision(run_dir: Path) -> None:
+    """A store as written before runs recorded their revision: ``version`` only."""
+    spec = JobSpec("n8-blind-d0.1-s0-c000", 8, "blind", 0.1, 0, 0, (0,))
+    with ResultStore(run_dir / "results.sqlite") as store:
+        store.set_run_info({"version": "0.0.9"})
+        store.write_job(
+            spec,
+            1.0,
+            {
+                "maps": [{"map_uid": "m", "size": 8, "height": 8, "width": 8}],
+                "agents": [
+                    {"map_uid": "m", "preset": "blind", "well_trained": 1, "path_ratio": 1.0, "train_seconds": 1.0}
+                ],
+                "defences": [{"map_uid": "m", "method": "gb", "preset": "blind", "immune_fair": 1.0}],
+            },
+        )
+
+
+def test_a_store_without_a_revision_still_reports(tmp_path: Path) -> None:
+    _store_without_revision(tmp_path)
+    con = connect(tmp_path)
+    try:
+        assert run_revision(con) == RunRevision(None, "0.0.9", None)
+    finally:
+        con.close()
+    text = write_report(tmp_path).read_text()
+    assert f"Code: this report was written by `{code_revision()}`; the run's database records no revision" in text
+    assert "(its gradband version: 0.0.9)." in text
+
+
+def test_figures_draw_the_paper_numbers() -> None:
+    fig = Figure()
+    ax = plot_precision(fig.add_subplot(1, 3, 1), [], "blind", 0.1)
+    (line,) = ax.get_lines()
+    assert list(line.get_xdata()) == list(paper.SIZES)
+    np.testing.assert_allclose(line.get_ydata(), [100 * paper.GENERATION_PRECISION[n] for n in paper.SIZES])
+    rows = [
+        {"method": m, "preset": "blind", "density": 0.1, "size": 10, "immune_fair": 0.5, "seconds_per_map": 1.0}
+        for m in paper.DEFENCES
+    ]
+    ax = plot_defences(fig.add_subplot(1, 3, 2), rows, "blind", 0.1)
+    levels = sorted(float(ln.get_ydata()[0]) for ln in ax.get_lines() if len(set(ln.get_ydata())) == 1)
+    np.testing.assert_allclose(levels[-3:], sorted(100 * v for v in paper.DEFENCE_IMMUNE_PRECISION.values()))
+    ax = plot_times(fig.add_subplot(1, 3, 3), rows, "blind", 0.1)
+    paper_lines = [ln for ln in ax.get_lines() if str(ln.get_label()).startswith("paper: ")]
+    assert [list(ln.get_ydata()) for ln in paper_lines] == [
+        [paper.TRAINING_SECONDS["gb"][n] for n in paper.SIZES],
+        [paper.TRAINING_SECONDS["traditional"][n] for n in paper.SIZES],
+    ]
