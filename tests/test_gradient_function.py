@@ -50,7 +50,7 @@ def test_preprocess_rejects_bad_maps(bad: np.ndarray) -> None:
         preprocess(bad)
 
 
-@pytest.mark.parametrize("interpolation", ["cubic", "linear"])
+@pytest.mark.parametrize("interpolation", ["makima", "catmull_rom", "pchip", "cubic", "linear"])
 def test_surface_interpolates_cell_values(interpolation: str) -> None:
     rng = np.random.default_rng(0)
     v = rng.normal(size=(6, 7))
@@ -283,6 +283,9 @@ def test_curve_points_cover_the_map_extent() -> None:
         {"tol": -1.0},
         {"max_iter": -2},
         {"interpolation": "quintic"},
+        {"line_samples": -1},
+        {"line_samples": 2.5},
+        {"line_brackets": 0},
         {"frame": "polar"},
         {"line_xtol": 0.0},
         {"connectivity": 6},
@@ -312,25 +315,27 @@ def test_pchip_slopes_match_scipy() -> None:
             np.testing.assert_allclose(_pchip_slopes(z, axis), ref, atol=1e-12)
 
 
-def test_pchip_does_not_ring_at_a_corner_start() -> None:
+@pytest.mark.parametrize("interpolation", ["makima", "catmull_rom", "pchip"])
+def test_hermite_does_not_ring_at_a_corner_start(interpolation: str) -> None:
     # V rises towards (5, 5); two low obstacle values 3 cells from the start. The global cubic
     # spline rings: its gradient at (0, 0) points out of the map and the descent stops at once.
+    # The local Hermite surfaces leave the start and reach (5, 5).
     ys, xs = np.mgrid[0:6, 0:6]
     v = (xs + ys - 10.0).astype(float)
     v[0, 3] = v[3, 0] = -20.0
     cubic = steepest_descent(ValueSurface(preprocess(v), "cubic"), (0, 0))
-    pchip = steepest_descent(ValueSurface(preprocess(v), "pchip"), (0, 0))
+    hermite = steepest_descent(ValueSurface(preprocess(v), interpolation), (0, 0))  # type: ignore[arg-type]
     assert len(cubic.points) == 1
-    np.testing.assert_allclose(pchip.points[-1], (5, 5), atol=1e-6)
+    np.testing.assert_allclose(hermite.points[-1], (5, 5), atol=1e-6)
 
 
-@pytest.mark.parametrize("interpolation", ["pchip", "cubic", "linear"])
+@pytest.mark.parametrize("interpolation", ["makima", "catmull_rom", "pchip", "cubic", "linear"])
 def test_every_interpolation_gives_y_equals_x_on_the_plane(interpolation: str) -> None:
     g = gradient_function(plane(8, 8), (0, 0), (7, 7), CDGConfig(interpolation=interpolation))  # type: ignore[arg-type]
     np.testing.assert_allclose(g(np.arange(8.0)), np.arange(8.0), atol=1e-9)
 
 
-@pytest.mark.parametrize("interpolation", ["pchip", "cubic", "linear"])
+@pytest.mark.parametrize("interpolation", ["makima", "catmull_rom", "pchip", "cubic", "linear"])
 def test_two_row_map(interpolation: str) -> None:
     # an axis of 2 cells has spline degree 1: its derivative is the cell slope
     s = ValueSurface(plane(2, 6, 1.0, 3.0), interpolation)  # type: ignore[arg-type]
@@ -339,9 +344,10 @@ def test_two_row_map(interpolation: str) -> None:
     np.testing.assert_allclose(path.points[-1], (5, 1), atol=1e-6)
 
 
-def test_pchip_surface_values_vectorised() -> None:
+@pytest.mark.parametrize("interpolation", ["makima", "catmull_rom", "pchip"])
+def test_hermite_surface_values_vectorised(interpolation: str) -> None:
     rng = np.random.default_rng(2)
-    s = ValueSurface(rng.normal(size=(5, 6)))
+    s = ValueSurface(rng.normal(size=(5, 6)), interpolation)  # type: ignore[arg-type]
     x, y = rng.uniform(0, 5, 20), rng.uniform(0, 4, 20)
     np.testing.assert_allclose(s.values(x, y), [s.value(a, b) for a, b in zip(x, y)])
 
@@ -355,3 +361,125 @@ def test_per_axis_safeguard_when_the_combined_step_goes_up() -> None:
     assert len(path.points) == 2
     assert min(np.hypot(*(path.points[1] - c)) for c in ((2, 2), (0, 0))) < 1e-3
     assert path.values[-1] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_makima_slopes_match_scipy_where_the_end_guard_is_idle() -> None:
+    from scipy.interpolate import Akima1DInterpolator
+
+    from gradband.attack.gradient_function import _makima_slopes
+
+    rng = np.random.default_rng(0)
+    for shape in [(3, 5), (7, 4), (9, 9)]:
+        z = rng.normal(size=shape)
+        for axis in (0, 1):
+            nodes = np.arange(shape[axis], dtype=float)
+            ref = Akima1DInterpolator(nodes, z, axis=axis, method="makima").derivative()(nodes)
+            got = _makima_slopes(z, axis)
+            zz, rr, gg = (np.moveaxis(a, axis, 0) for a in (z, ref, got))
+            np.testing.assert_allclose(gg[1:-1], rr[1:-1], atol=1e-12)
+            for end, secant in ((0, zz[1] - zz[0]), (-1, zz[-1] - zz[-2])):
+                same = np.sign(rr[end]) == np.sign(secant)
+                np.testing.assert_allclose(gg[end][same], rr[end][same], atol=1e-12)
+                np.testing.assert_allclose(gg[end][~same], secant[~same], atol=1e-12)
+
+
+def test_catmull_rom_is_exact_on_a_quadratic() -> None:
+    xs, ys = grid(6, 7)
+    # away from the border cells (their end slopes may be guarded, see _end_sign_guard)
+    s = ValueSurface(0.3 * xs**2 - 0.2 * xs * ys + 0.1 * ys**2 + xs, "catmull_rom")
+    for x, y in [(1.5, 1.5), (2.3, 3.7), (4.9, 3.2)]:
+        assert s.value(x, y) == pytest.approx(0.3 * x * x - 0.2 * x * y + 0.1 * y * y + x, abs=1e-12)
+        gx, gy = s.gradient(x, y)
+        assert (gx, gy) == pytest.approx((0.6 * x - 0.2 * y + 1.0, -0.2 * x + 0.2 * y), abs=1e-12)
+
+
+def test_end_slope_keeps_the_direction_of_the_data() -> None:
+    # V_new falls from the start with curvature: the second secant is more than 3 times the
+    # first. PCHIP's end slope is 0 there (and a three-point extrapolation has the wrong sign),
+    # so its descent cannot leave the start; the guarded end slope follows the first secant.
+    prof = np.array([[1.0, 0.95, 0.76, 0.6, 0.76]])
+    assert ValueSurface(prof, "pchip").gradient(0.0, 0.0) == (0.0, 0.0)
+    for interpolation in ("makima", "catmull_rom"):
+        gx, _ = ValueSurface(prof, interpolation).gradient(0.0, 0.0)  # type: ignore[arg-type]
+        assert gx == pytest.approx(-0.05)
+
+
+# -- exact CDG: analytic surfaces on which the former defaults (PCHIP + Brent alone) fail ---------
+#: The former defaults, for the record: each test below fails with them.
+OLD_DEFAULTS = CDGConfig(interpolation="pchip", line_samples=0)
+
+
+#: 2 sigma^2 of the ridge's Gaussian cross-section (sigma = 2.5 cells). On a much narrower ridge
+#: the paper's per-axis descent zigzags in ever shorter steps and meets its stopping threshold
+#: before the top, whatever the interpolation.
+RIDGE_WIDTH = 12.5
+
+
+def curved_ridge() -> np.ndarray:
+    """10 x 10: V rises slowly towards (9, 9) along the ridge y = 9 (x / 9)^2 and falls off it."""
+    xs, ys = grid(10, 10)
+    return (xs + ys) / 18.0 + np.exp(-((ys - 9.0 * (xs / 9.0) ** 2) ** 2) / RIDGE_WIDTH)
+
+
+def test_descent_follows_a_curved_ridge_to_its_top() -> None:
+    # PCHIP snaps every line search onto a cell that is a peak along its row or column, where its
+    # gradient is exactly 0: the former defaults stop at (3, 1).
+    g = gradient_function(curved_ridge(), (0, 0), (9, 9), CDGConfig())
+    path = g.descent.points
+    assert np.hypot(*(path[-1] - (9.0, 9.0))) < 0.5
+    # it follows the ridge: every iterate within one cell of the ridge line (measured: 0.87)
+    assert np.max(np.abs(path[:, 1] - 9.0 * (path[:, 0] / 9.0) ** 2)) < 1.0
+    assert len(path) > 10
+
+
+def test_descent_reaches_a_bump_between_cells() -> None:
+    # a Gaussian bump whose top (6.4, 4.4) lies between cells; PCHIP's surface peaks at the cell
+    # (6, 4), 0.57 cell away (its slopes vanish at every discrete maximum)
+    xs, ys = grid(10, 10)
+    top = (6.4, 4.4)
+    v = np.exp(-((xs - top[0]) ** 2 + (ys - top[1]) ** 2) / (2 * 2.5**2))
+    for mode in ("per_axis", "joint"):
+        g = gradient_function(v, (0, 0), (9, 9), CDGConfig(mode=mode))  # type: ignore[arg-type]
+        assert np.hypot(*(g.descent.points[-1] - top)) < 0.5
+
+
+def test_line_search_finds_the_global_minimum_along_the_segment() -> None:
+    from gradband.attack.gradient_function import _line_minimum
+
+    # phi falls from t = 0 into a shallow basin at t = 3, rises, then falls into a deeper one at 9
+    def phi(t: float) -> float:
+        return float(1.0 - 0.4 * np.exp(-((t - 3.0) ** 2) / 2) - np.exp(-((t - 9.0) ** 2) / 2))
+
+    def phis(ts: np.ndarray) -> np.ndarray:
+        return np.array([phi(t) for t in ts])
+
+    t, f = _line_minimum(phi, phis, 11.0, phi(0.0), 1e-6, 88, 3)
+    assert t == pytest.approx(9.0, abs=1e-4) and f == pytest.approx(phi(9.0), abs=1e-9)
+    # Brent alone over the whole segment stops in the shallow basin
+    t_local, _ = _line_minimum(phi, phis, 11.0, phi(0.0), 1e-6, 0, 3)
+    assert t_local == pytest.approx(3.0, abs=1e-3)
+    # the same profile as a 1-row map: one iteration of the descent jumps to the deeper basin
+    prof = np.array([[phi(float(x)) for x in range(12)]])
+    g = gradient_function(-prof, (0, 0), (11, 0), CDGConfig(max_iter=1))
+    assert g.descent.points[-1, 0] == pytest.approx(9.0, abs=0.05)
+
+
+def test_gradient_is_not_zero_at_non_stationary_cells_of_a_smooth_surface() -> None:
+    # PCHIP's gradient is exactly (0, 0) at the ridge cells that are peaks along both their row
+    # and column, e.g. (3, 1), and has a zero component at every peak along one axis.
+    v = curved_ridge()
+    s = ValueSurface(v, CDGConfig().interpolation)
+    xs, ys = grid(10, 10)
+    r = 9.0 * (xs / 9.0) ** 2
+    bump = np.exp(-((ys - r) ** 2) / RIDGE_WIDTH)
+    true_gy = 1.0 / 18.0 - bump * 2.0 * (ys - r) / RIDGE_WIDTH
+    true_gx = 1.0 / 18.0 + bump * 2.0 * (ys - r) / RIDGE_WIDTH * 2.0 * xs / 9.0
+    checked = 0
+    for y in range(1, 9):
+        for x in range(1, 9):
+            gx, gy = s.gradient(float(x), float(y))
+            for got, true in ((gx, true_gx[y, x]), (gy, true_gy[y, x])):
+                if abs(true) > 0.02:  # non-stationary along this axis
+                    checked += 1
+                    assert got != 0.0 and np.sign(got) == np.sign(true)
+    assert checked > 80

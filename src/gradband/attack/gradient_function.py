@@ -10,18 +10,48 @@ agent standing on cell ``(x, y)``, see :mod:`gradband.world.maps` for the coordi
    ``(x, y)`` of the plane; the surface is defined on the rectangle ``[0, W-1] x [0, H-1]`` of the
    cell centres. Interpolation (the paper does not say how V is evaluated between cells):
 
-   - ``"pchip"`` (default): piecewise bicubic Hermite interpolation whose nodal derivatives
-     ``V_x``, ``V_y``, ``V_xy`` are Fritsch-Carlson (PCHIP) estimates along the rows and
-     columns. It interpolates every cell value, is C1 (continuous gradient, what the exact line
-     searches need), is exact on planes, and is local: along rows and columns it does not
-     overshoot next to the sharp value drops at obstacles, where a global spline rings -- enough
-     to turn the gradient at a corner start cell outwards, so the descent stops at once
-     (see the test ``test_pchip_does_not_ring_at_a_corner_start``).
+   The three Hermite methods are piecewise bicubic Hermite interpolation whose nodal derivatives
+   ``V_x``, ``V_y``, ``V_xy`` come from 1-D slope estimates along the rows and columns (``V_xy``:
+   the estimate along y of ``V_x``). They interpolate every cell value, are C1 (continuous
+   gradient, what the exact line searches need), exact on planes, and local (a 4 x 4 stencil), so
+   an obstacle's value drop only shapes the cells next to it.
+
+   - ``"makima"`` (default): the modified Akima slopes (:class:`scipy.interpolate.Akima1DInterpolator`,
+     ``method="makima"``): a weighted mean of the two neighbouring secants, each weighted by how
+     little the secants on the *other* side change. On smooth data it is close to the central
+     difference, so it does not force a zero slope where a cell is a peak along its row or column
+     (on a smooth ridge the gradient stays non-zero and the descent can climb it); next to a sharp
+     drop it leans on the smooth side, so it overshoots far less than Catmull-Rom.
+   - ``"catmull_rom"``: central differences (Keys' cubic convolution, ``a = -1/2``): exact on
+     quadratics, the most accurate on smooth surfaces, but it undershoots next to obstacles.
+   - ``"pchip"`` (the former default): Fritsch-Carlson (PCHIP) slopes. Monotone along rows and
+     columns, hence no overshoot at all, but it sets the slope to exactly 0 at every cell that is
+     a peak along its row or column (and at a border cell whose second secant exceeds 3 times the
+     first): on a smooth ridge the descent lands on such a cell and stops there.
    - ``"cubic"``: the interpolating tensor-product bicubic spline
      (:class:`scipy.interpolate.RectBivariateSpline`, smoothing ``s = 0``): C2, but global, so it
-     rings near obstacles.
+     rings near obstacles -- enough to turn the gradient at a corner start cell outwards, so the
+     descent stops at once (see the test ``test_hermite_does_not_ring_at_a_corner_start``).
+     :class:`scipy.interpolate.RegularGridInterpolator`'s ``"cubic"`` gives the same surface on
+     these maps and its ``"quintic"`` rings more (measured, not offered).
    - ``"linear"``: bilinear interpolation (the same spline class with degree 1); its gradient is
      piecewise constant and jumps across cell centres.
+
+   Why makima (measured on these candidates; per-axis descent, global line search): on 40 smooth
+   random 20 x 20 surfaces PCHIP's gradient had an exactly zero component at 2,202 of 25,920
+   interior (cell, axis) pairs, both components zero at 122 of 12,960 cells; every other method
+   at none. On a Gaussian ridge (sigma 2.5 cells) rising along ``y = 9 (x / 9)^2`` PCHIP with the
+   former Brent search stops at (5, 3), makima climbs to the top (9, 9) (the test
+   ``test_descent_follows_a_curved_ridge_to_its_top``). A Gaussian bump's top between cells is
+   reached within 0.06 cell by makima and Catmull-Rom, 0.5-0.57 cell by PCHIP (its nearest cell).
+   Near obstacles (30 random maps per size, density 0.1, the stand-in critic "minus the BFS
+   distance", obstacle cells below every free cell) the descent ends within half a cell of the
+   destination on 30 / 30 maps of 10 x 10 / 20 x 20 with PCHIP, 27 / 28 with makima, 27 / 24 with
+   Catmull-Rom and 26 / 10 with the spline: a non-monotone surface dips next to an obstacle's
+   drop, and the dip can be the lowest point of a line search (largest dip below a cell's lowest
+   corner: PCHIP 0, makima 8 %, Catmull-Rom 10 %, spline 45 % of the value range; cells dipping
+   by more than 0.1 %: 0, 432, 2,612, 3,188 over 20 maps of 20 x 20). Makima is the trade-off:
+   none of PCHIP's zero slopes, most of its robustness at obstacles.
 
    The splines use degree ``min(k, n - 1)`` on an axis of ``n < 4`` cells; an axis with a single
    cell (a 1-row or 1-column map) is constant (zero derivative) for every method.
@@ -34,12 +64,17 @@ agent standing on cell ``(x, y)``, see :mod:`gradband.world.maps` for the coordi
      ``X^{k+1} = X^k - alpha_x dV/dX``, ``Y^{k+1} = Y^k - alpha_y dV/dY``.
    - ``"joint"`` (textbook steepest descent): one ``alpha`` along the whole gradient.
 
-   Each line search is Brent's bounded scalar minimiser (``scipy.optimize.minimize_scalar``,
-   ``method="bounded"``) over the step lengths that keep the point inside the map, plus the far
-   end of that interval (Brent never evaluates the interval ends). The descent stops when one
-   iteration lowers ``V_new`` by less than ``tol * (V_max - V_min)`` (the paper's "descending
-   height ... less than the predefined threshold"), at a zero gradient, when no step lowers
-   ``V_new``, or after ``max_iter`` iterations. The recorded points are the start point followed by
+   Each line search is global over its segment, as the paper's ``alpha_J = argmin V(...)`` asks
+   (:func:`_line_minimum`): the segment (the step lengths that keep the point inside the map, as
+   before; it may cross obstacle cells) is sampled ``line_samples`` times per cell crossed, then
+   Brent's bounded method (``scipy.optimize.minimize_scalar``, ``method="bounded"``) refines the
+   ``line_brackets`` lowest sampled local minima. Brent alone over the whole segment
+   (``line_samples = 0``, the former search) finds *a* local minimum: on 30 random 10 x 10 maps
+   with the stand-in critic it missed the lowest one in 9 of 90 per-axis line searches (PCHIP) and
+   12 of 94 (Catmull-Rom), the sampled search in none (each checked against 400 samples per cell).
+   The descent stops when one iteration lowers ``V_new`` by less than ``tol * (V_max - V_min)``
+   (the paper's "descending height ... less than the predefined threshold"), at a zero gradient,
+   when no step lowers ``V_new``, or after ``max_iter`` iterations. The recorded points are the start point followed by
    every accepted iterate.
 4. **Least-squares polynomial fit** (paper eqs. for ``R^2`` and the Vandermonde system):
    :func:`fit_polynomial`, ``v = a_0 + a_1 u + ... + a_k u^k`` in a working :class:`Frame`
@@ -66,8 +101,10 @@ from scipy.optimize import minimize_scalar
 from gradband.errors import ConfigError
 
 DescentMode = Literal["per_axis", "joint"]
-Interpolation = Literal["pchip", "cubic", "linear"]
-INTERPOLATIONS: tuple[str, ...] = ("pchip", "cubic", "linear")
+Interpolation = Literal["makima", "catmull_rom", "pchip", "cubic", "linear"]
+INTERPOLATIONS: tuple[str, ...] = ("makima", "catmull_rom", "pchip", "cubic", "linear")
+#: The interpolations built as bicubic Hermite patches from nodal slope estimates.
+HERMITE_INTERPOLATIONS: tuple[str, ...] = ("makima", "catmull_rom", "pchip")
 FrameKind = Literal["xy", "axis", "auto"]
 Point = tuple[float, float]
 
@@ -94,8 +131,8 @@ class CDGConfig:
     """Stop the descent when one iteration lowers V_new by less than tol * (V_max - V_min)."""
     max_iter: int = 100
     """Maximum number of descent iterations."""
-    interpolation: Interpolation = "pchip"
-    """Surface between cell centres: "pchip" (bicubic Hermite), "cubic" (spline) or "linear"."""
+    interpolation: Interpolation = "makima"
+    """Surface between cell centres: "makima" (bicubic Hermite), "catmull_rom", "pchip", "cubic", "linear"."""
     frame: FrameKind = "auto"
     """Fit frame: "xy" (y = p(x)), "axis" (start->destination axis) or "auto" (see choose_frame)."""
     include_destination: bool = True
@@ -114,12 +151,16 @@ class CDGConfig:
     """Baffle cells of a row/column: "centre" (centre in the band) or "segment" (cell meets it)."""
     reachability: Literal["label", "bfs"] = "label"
     """Blocking check: "label" (scipy.ndimage.label, fast) or "bfs" (maps.bfs_distance); same answer."""
+    line_samples: int = 8
+    """Samples per cell crossed in the dense bracketing of each line search; 0 = Brent alone (local)."""
+    line_brackets: int = 3
+    """Number of best sampled brackets of each line search refined with Brent's method (>= 1)."""
 
     def __post_init__(self) -> None:
         for name, allowed in _CHOICES.items():
             if getattr(self, name) not in allowed:
                 raise ConfigError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
-        for name in ("degree", "max_iter"):
+        for name in ("degree", "max_iter", "line_samples", "line_brackets"):
             value = getattr(self, name)
             if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 0:
                 raise ConfigError(f"{name} must be a non-negative integer, got {value!r}")
@@ -129,6 +170,8 @@ class CDGConfig:
                 raise ConfigError(f"{name} must be a finite non-negative number, got {value!r}")
         if self.line_xtol <= 0:
             raise ConfigError(f"line_xtol must be positive, got {self.line_xtol!r}")
+        if self.line_brackets < 1:
+            raise ConfigError(f"line_brackets must be at least 1, got {self.line_brackets!r}")
 
 
 #: Allowed values of the CDGConfig fields that name a choice.
@@ -191,6 +234,85 @@ def _pchip_slopes(z: NDArray[np.float64], axis: int) -> NDArray[np.float64]:
     return np.moveaxis(d, 0, axis)
 
 
+def _end_sign_guard(d: NDArray[np.float64], zz: NDArray[np.float64]) -> NDArray[np.float64]:
+    """End slopes ``d[0]``, ``d[-1]`` (axis 0) replaced by the end secant where their sign differs from it.
+
+    A slope extrapolated from three or more nodes (the one-sided three-point formula, makima's
+    extended secants) takes the wrong sign at an end where the data curve sharply, e.g. the
+    second secant more than 3 times the first with the same sign: the surface then has a false
+    extremum on the map border, which turns the gradient out of the map (the start cell is a map
+    corner, so the descent stops at once). PCHIP sets such a slope to 0, which stops it as well;
+    the end secant keeps the data's direction (first-order accurate there) and is 0 only on
+    flat data. Our choice; the paper does not interpolate.
+    """
+    for end, nxt in ((0, 1), (-1, -2)):
+        secant = zz[nxt] - zz[end] if end == 0 else zz[end] - zz[nxt]
+        wrong = np.sign(d[end]) != np.sign(secant)
+        d[end] = np.where(wrong, secant, d[end])
+    return d
+
+
+def _catmull_rom_slopes(z: NDArray[np.float64], axis: int) -> NDArray[np.float64]:
+    """Catmull-Rom / Keys (a = -1/2) derivative estimates at the nodes of ``z`` along ``axis`` (unit spacing).
+
+    Central differences ``(z[i+1] - z[i-1]) / 2`` inside; at the ends the one-sided three-point
+    formula ``(-3 z[0] + 4 z[1] - z[2]) / 2``, which is Keys' (1981) boundary condition (the
+    extrapolated node ``3 z[0] - 3 z[1] + z[2]``), guarded by :func:`_end_sign_guard`. Exact on
+    quadratics away from a guarded end; two nodes give the secant.
+    """
+    zz = np.moveaxis(np.asarray(z, dtype=np.float64), axis, 0)
+    n = zz.shape[0]
+    d = np.empty_like(zz)
+    if n == 2:
+        d[:] = zz[1] - zz[0]
+        return np.moveaxis(d, 0, axis)
+    d[1:-1] = 0.5 * (zz[2:] - zz[:-2])
+    d[0] = 0.5 * (-3.0 * zz[0] + 4.0 * zz[1] - zz[2])
+    d[-1] = 0.5 * (3.0 * zz[-1] - 4.0 * zz[-2] + zz[-3])
+    return np.moveaxis(_end_sign_guard(d, zz), 0, axis)
+
+
+def _makima_slopes(z: NDArray[np.float64], axis: int) -> NDArray[np.float64]:
+    """Modified Akima ("makima") derivative estimates at the nodes of ``z`` along ``axis`` (unit spacing).
+
+    The formulas of :class:`scipy.interpolate.Akima1DInterpolator` with ``method="makima"``:
+    the slope is a weighted mean of the two neighbouring secants, weights
+    ``|d[i+1] - d[i]| + |d[i+1] + d[i]| / 2`` and ``|d[i-1] - d[i-2]| + |d[i-1] + d[i-2]| / 2``,
+    the secants extended linearly by two beyond each end; vectorised over the other axis. The end
+    slopes are guarded by :func:`_end_sign_guard` (a deviation from scipy's formula there).
+    """
+    zz = np.moveaxis(np.asarray(z, dtype=np.float64), axis, 0)
+    n = zz.shape[0]
+    if n == 2:
+        d = np.empty_like(zz)
+        d[:] = zz[1] - zz[0]
+        return np.moveaxis(d, 0, axis)
+    m = np.empty((n + 3, *zz.shape[1:]))
+    m[2:-2] = np.diff(zz, axis=0)
+    m[1] = 2.0 * m[2] - m[3]
+    m[0] = 2.0 * m[1] - m[2]
+    m[-2] = 2.0 * m[-3] - m[-4]
+    m[-1] = 2.0 * m[-2] - m[-3]
+    dm = np.abs(np.diff(m, axis=0))
+    pm = np.abs(m[1:] + m[:-1])
+    f1 = dm[2:] + 0.5 * pm[2:]
+    f2 = dm[:-2] + 0.5 * pm[:-2]
+    f12 = f1 + f2
+    fill = 0.5 * (m[3:] + m[:-3])  # scipy's value where both weights vanish
+    defined = f12 > 1e-9 * (f12.max() if f12.size else 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        slope = m[1:-2] + (f2 / f12) * (m[2:-1] - m[1:-2])
+    return np.moveaxis(_end_sign_guard(np.where(defined, slope, fill), zz), 0, axis)
+
+
+#: Nodal slope estimates of the bicubic Hermite interpolations.
+_SLOPES: dict[str, Callable[[NDArray[np.float64], int], NDArray[np.float64]]] = {
+    "makima": _makima_slopes,
+    "catmull_rom": _catmull_rom_slopes,
+    "pchip": _pchip_slopes,
+}
+
+
 def _powers(t: float, derivative: bool = False) -> NDArray[np.float64]:
     """``(1, t, t^2, t^3)`` or its derivative ``(0, 1, 2t, 3t^2)``."""
     if derivative:
@@ -207,7 +329,7 @@ class ValueSurface:
     surface is constant along it and its derivative there is 0.
     """
 
-    def __init__(self, values: ArrayLike, interpolation: Interpolation = "pchip") -> None:
+    def __init__(self, values: ArrayLike, interpolation: Interpolation = "makima") -> None:
         if interpolation not in INTERPOLATIONS:
             raise ConfigError(f"interpolation must be one of {INTERPOLATIONS}, got {interpolation!r}")
         z = _as_value_map(values)
@@ -221,9 +343,11 @@ class ValueSurface:
         if self.width == 1:
             z = np.hstack([z, z])
         self._nx, self._ny = z.shape[1], z.shape[0]
-        if interpolation == "pchip":
-            fx, fy = _pchip_slopes(z, 1), _pchip_slopes(z, 0)
-            fxy = _pchip_slopes(fx, 0)
+        self._hermite = interpolation in HERMITE_INTERPOLATIONS
+        if self._hermite:
+            slopes = _SLOPES[interpolation]
+            fx, fy = slopes(z, 1), slopes(z, 0)
+            fxy = slopes(fx, 0)
 
             # Nodal matrix per cell [j, i] (x first index, y second):
             # [[f00, f01, fy00, fy01], [f10, f11, fy10, fy11], [fx00, fx01, fxy00, fxy01], [fx10, ...]]
@@ -251,7 +375,7 @@ class ValueSurface:
     def value(self, x: float, y: float) -> float:
         """Surface value at ``(x, y)`` (clamped into the map)."""
         x, y = self.clamp(x, y)
-        if self.interpolation != "pchip":
+        if not self._hermite:
             return float(self._spline.ev(y, x))
         a, t, s = self._patch(x, y)
         return float(_powers(t) @ a @ _powers(s))
@@ -260,7 +384,7 @@ class ValueSurface:
         """Vectorised :meth:`value`."""
         xs = np.clip(np.asarray(x, dtype=np.float64), 0.0, self.x_max)
         ys = np.clip(np.asarray(y, dtype=np.float64), 0.0, self.y_max)
-        if self.interpolation != "pchip":
+        if not self._hermite:
             return np.asarray(self._spline.ev(ys, xs), dtype=np.float64)
         xs, ys = np.broadcast_arrays(xs, ys)
         i = np.minimum(xs.astype(np.int64), self._nx - 2)
@@ -279,7 +403,7 @@ class ValueSurface:
         has no derivative of the order of the spline's degree.
         """
         x, y = self.clamp(x, y)
-        if self.interpolation == "pchip":
+        if self._hermite:
             a, t, s = self._patch(x, y)
             gx = float(_powers(t, derivative=True) @ a @ _powers(s))
             gy = float(_powers(t) @ a @ _powers(s, derivative=True))
@@ -321,24 +445,68 @@ class DescentPath:
     mode: DescentMode
 
 
-def _line_minimum(phi: Callable[[float], float], t_max: float, f0: float, xtol: float) -> tuple[float, float]:
+def _line_minimum(
+    phi: Callable[[float], float],
+    phis: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+    t_max: float,
+    f0: float,
+    xtol: float,
+    n_samples: int,
+    brackets: int,
+) -> tuple[float, float]:
     """Exact line search: ``argmin_{0 <= t <= t_max} phi(t)`` -> ``(t, phi(t))``; ``(0, f0)`` if none is lower.
 
-    Brent's bounded method finds an interior minimum; the far end ``t_max`` is tried as well
-    because the bounded method never evaluates the interval ends (on a monotone ray, e.g. a plane,
-    the exact minimiser is the map border).
+    The paper asks for the minimum along the whole line (``alpha_J = argmin V(J - alpha_J dV/dJ)``),
+    the global one, not the first local one. With ``n_samples > 0``: ``phi`` is sampled at
+    ``n_samples + 1`` equally spaced points of ``[0, t_max]`` (``phis``, vectorised; the callers
+    ask for several samples per cell crossed, so every basin of the piecewise-cubic surface wider
+    than two sample spacings holds a sample lower than both its neighbours), then Brent's bounded
+    method refines each of the ``brackets`` lowest discrete local minima inside its two
+    neighbouring intervals; the answer is the lowest of those and of all samples (the far end
+    ``t_max`` included: on a monotone ray, e.g. a plane, the exact minimiser is the map border).
+    What this can miss is a basin narrower than two sample spacings, whose depth below its
+    neighbouring samples is then tiny (a cubic's dip over a sub-cell interval).
+
+    ``n_samples = 0`` is the former, local search: Brent over the whole interval, plus ``t_max``;
+    it finds *a* local minimum, not necessarily the lowest one.
     """
     best_t, best_f = 0.0, f0
     if t_max <= 0.0:
         return best_t, best_f
-    candidates: list[tuple[float, float]] = [(t_max, phi(t_max))]
-    if t_max > xtol:
-        res = minimize_scalar(phi, bounds=(0.0, t_max), method="bounded", options={"xatol": xtol})
-        candidates.append((float(res.x), float(res.fun)))
+    candidates: list[tuple[float, float]] = []
+    if n_samples <= 0:
+        candidates.append((t_max, phi(t_max)))
+        if t_max > xtol:
+            res = minimize_scalar(phi, bounds=(0.0, t_max), method="bounded", options={"xatol": xtol})
+            candidates.append((float(res.x), float(res.fun)))
+    else:
+        ts = np.linspace(0.0, t_max, n_samples + 1)
+        fs = np.asarray(phis(ts), dtype=np.float64)
+        fs[0] = f0
+        k = int(np.argmin(fs))
+        candidates.append((float(ts[k]), float(fs[k])))
+        # discrete local minima, the two ends included: t = 0 is one when the basin the gradient
+        # points into is narrower than one sample spacing (close to the minimum), t_max when the
+        # minimum lies just short of the border
+        lower_left = np.concatenate([[True], fs[1:] <= fs[:-1]])
+        lower_right = np.concatenate([fs[:-1] <= fs[1:], [True]])
+        minima = np.flatnonzero(lower_left & lower_right)
+        if ts[1] > xtol:
+            for i in minima[np.argsort(fs[minima], kind="stable")[:brackets]]:
+                lo, hi = ts[max(i - 1, 0)], ts[min(i + 1, n_samples)]
+                res = minimize_scalar(phi, bounds=(lo, hi), method="bounded", options={"xatol": xtol})
+                candidates.append((float(res.x), float(res.fun)))
     for t, f in candidates:
         if f < best_f:
             best_t, best_f = t, f
     return best_t, best_f
+
+
+def _n_samples(length: float, samples_per_cell: int) -> int:
+    """Sample intervals for a search over ``length`` cells (0 when bracketing is off)."""
+    if samples_per_cell <= 0 or not np.isfinite(length):
+        return 0
+    return max(int(np.ceil(length * samples_per_cell)), 2)
 
 
 def _max_step(p: float, d: float, hi: float) -> float:
@@ -366,30 +534,50 @@ def _projected_direction(surface: ValueSurface, x: float, y: float) -> tuple[flo
 
 
 def _axis_search(
-    surface: ValueSurface, x: float, y: float, axis: int, d: float, f: float, xtol: float
+    surface: ValueSurface, x: float, y: float, axis: int, d: float, f: float, search: _Search
 ) -> tuple[float, float]:
     """Exact 1-D line search along x (``axis=0``) or y (``axis=1``) in the direction of sign ``d``.
 
     Returns the signed step in cells and the value there (``(0, f)`` when ``d == 0``). The search
-    is parametrised by the step length in cells (``alpha_J = t_J / |dV/dJ|``), so the Brent
-    tolerance is in cells; the minimiser is the paper's ``alpha_J``.
+    is parametrised by the step length in cells (``alpha_J = t_J / |dV/dJ|``), so the tolerance
+    and the bracketing density are in cells; the minimiser is the paper's ``alpha_J``. The segment
+    is bounded by the map only (it may cross obstacle cells: the paper's line search knows the
+    value surface, not the obstacles).
     """
     if d == 0.0:
         return 0.0, f
     sign = 1.0 if d > 0 else -1.0
     if axis == 0:
-        t, fv = _line_minimum(lambda t: surface.value(x + sign * t, y), _max_step(x, sign, surface.x_max), f, xtol)
+        t_max = _max_step(x, sign, surface.x_max)
+        t, fv = _line_minimum(
+            lambda t: surface.value(x + sign * t, y),
+            lambda ts: surface.values(x + sign * ts, np.full_like(ts, y)),
+            t_max,
+            f,
+            search.xtol,
+            _n_samples(t_max, search.samples),
+            search.brackets,
+        )
     else:
-        t, fv = _line_minimum(lambda t: surface.value(x, y + sign * t), _max_step(y, sign, surface.y_max), f, xtol)
+        t_max = _max_step(y, sign, surface.y_max)
+        t, fv = _line_minimum(
+            lambda t: surface.value(x, y + sign * t),
+            lambda ts: surface.values(np.full_like(ts, x), y + sign * ts),
+            t_max,
+            f,
+            search.xtol,
+            _n_samples(t_max, search.samples),
+            search.brackets,
+        )
     return sign * t, fv
 
 
 def _step_per_axis(
-    surface: ValueSurface, x: float, y: float, f: float, dx: float, dy: float, xtol: float
+    surface: ValueSurface, x: float, y: float, f: float, dx: float, dy: float, search: _Search
 ) -> tuple[float, float, float]:
     """Paper's update: ``alpha_x`` and ``alpha_y`` from separate 1-D line searches, applied together."""
-    tx, fx = _axis_search(surface, x, y, 0, dx, f, xtol)
-    ty, fy = _axis_search(surface, x, y, 1, dy, f, xtol)
+    tx, fx = _axis_search(surface, x, y, 0, dx, f, search)
+    ty, fy = _axis_search(surface, x, y, 1, dy, f, search)
     nx, ny = surface.clamp(x + tx, y + ty)
     fn = surface.value(nx, ny)
     if fn >= f and min(fx, fy) < f:
@@ -402,15 +590,34 @@ def _step_per_axis(
 
 
 def _step_joint(
-    surface: ValueSurface, x: float, y: float, f: float, dx: float, dy: float, xtol: float
+    surface: ValueSurface, x: float, y: float, f: float, dx: float, dy: float, search: _Search
 ) -> tuple[float, float, float]:
     """Textbook update: one exact line search along the (projected) negative gradient."""
     norm = float(np.hypot(dx, dy))
     ux, uy = dx / norm, dy / norm
     t_max = min(_max_step(x, ux, surface.x_max), _max_step(y, uy, surface.y_max))
-    t, _ = _line_minimum(lambda s: surface.value(x + s * ux, y + s * uy), t_max, f, xtol)
+    # cells crossed along the segment: the x and y cell boundaries it passes, about t (|ux| + |uy|)
+    n = _n_samples(t_max * (abs(ux) + abs(uy)), search.samples)
+    t, _ = _line_minimum(
+        lambda s: surface.value(x + s * ux, y + s * uy),
+        lambda ss: surface.values(x + ss * ux, y + ss * uy),
+        t_max,
+        f,
+        search.xtol,
+        n,
+        search.brackets,
+    )
     nx, ny = surface.clamp(x + t * ux, y + t * uy)
     return nx, ny, surface.value(nx, ny)
+
+
+@dataclass(frozen=True)
+class _Search:
+    """Line-search settings: Brent tolerance (cells), samples per cell crossed, brackets refined."""
+
+    xtol: float
+    samples: int
+    brackets: int
 
 
 def steepest_descent(
@@ -421,6 +628,8 @@ def steepest_descent(
     tol: float = 1e-4,
     max_iter: int = 100,
     line_xtol: float = 1e-3,
+    line_samples: int = 8,
+    line_brackets: int = 3,
 ) -> DescentPath:
     """Steepest descent of ``surface`` from ``start`` with exact line searches (paper Section 4.1.1).
 
@@ -432,6 +641,9 @@ def steepest_descent(
             iteration with a positive but too small decrease still records its point.
         max_iter: iteration bound.
         line_xtol: Brent tolerance in cells.
+        line_samples: samples per cell crossed of the dense bracketing of each line search
+            (0: Brent alone, a local search); see :func:`_line_minimum`.
+        line_brackets: number of the lowest sampled brackets refined with Brent's method.
 
     Flat and degenerate surfaces (zero gradient, constant map, 1-row maps) stop immediately or
     after a few points; the start point is always recorded.
@@ -439,6 +651,7 @@ def steepest_descent(
     if mode not in ("per_axis", "joint"):
         raise ConfigError(f"mode must be 'per_axis' or 'joint', got {mode!r}")
     step = _step_per_axis if mode == "per_axis" else _step_joint
+    search = _Search(float(line_xtol), int(line_samples), max(int(line_brackets), 1))
     threshold = tol * surface.values_range
     # Gradient components below this are numerical noise of the spline (a constant map).
     grad_floor = 1e-12 * max(surface.values_range, 1e-300)
@@ -458,7 +671,7 @@ def steepest_descent(
         if dx == 0.0 and dy == 0.0:
             reason = "flat"
             break
-        nx, ny, fn = step(surface, x, y, f, dx, dy, line_xtol)
+        nx, ny, fn = step(surface, x, y, f, dx, dy, search)
         decrease = f - fn
         if decrease <= 0.0:
             reason = "no_decrease"
@@ -714,7 +927,14 @@ def gradient_function(
     v_new = preprocess(value_map)
     surface = ValueSurface(v_new, cfg.interpolation)
     descent = steepest_descent(
-        surface, start, mode=cfg.mode, tol=cfg.tol, max_iter=cfg.max_iter, line_xtol=cfg.line_xtol
+        surface,
+        start,
+        mode=cfg.mode,
+        tol=cfg.tol,
+        max_iter=cfg.max_iter,
+        line_xtol=cfg.line_xtol,
+        line_samples=cfg.line_samples,
+        line_brackets=cfg.line_brackets,
     )
     pts = fit_points(descent, destination, cfg.include_destination, cfg.sample_step)
     frame = choose_frame(
