@@ -1,31 +1,202 @@
 """gradband: dominant adversarial attacks on A3C path finding and gradient-band adversarial training.
 
-Implements Chen et al., "Gradient Band-based Adversarial Training for Generalized Attack Immunity
-of A3C Path Finding". Each step of the paper lives in a module named after it:
+Implements Tong Chen, Wenjia Niu, Yingxiao Xiang, Xiaoxuan Bai, Jiqiang Liu, Zhen Han and Gang Li,
+"Gradient Band-based Adversarial Training for Generalized Attack Immunity of A3C Path Finding"
+(Beijing Jiaotong University and Deakin University; an Elsevier ``elsarticle`` preprint whose
+source names no journal and no year). ``docs/paper.md`` says what the paper specifies, what it
+leaves open and which module implements each step.
 
-- :mod:`gradband.world.maps` — grid maps, generation, formats, BFS distances;
-- :mod:`gradband.world.env` / :mod:`gradband.world.vec_env` — the path-finding environment (single, batched);
-- :mod:`gradband.world.render` — matplotlib and ASCII drawings of maps.
+The front door
+--------------
+Every name below is an attribute of this package, imported on first use (PEP 562), so
+``import gradband`` imports neither PyTorch nor matplotlib; ``gradband.train_agents`` imports
+PyTorch, ``gradband.write_report`` matplotlib, ``gradband.GridMap`` only NumPy. By pipeline step:
 
-Importing the package has no side effects; the Gymnasium id ``gradband/GridPath-v0`` is
-registered by :func:`gradband.world.env.register_envs`, or by ``gymnasium.make("gradband.world.registration:gradband/GridPath-v0")``.
+1. Maps (:mod:`gradband.world.maps`, :mod:`gradband.world.map_files`):
+   :class:`GridMap`, :func:`generate_random_map`, :func:`generate_maps` (seeded N x N maps,
+   start (0, 0), destination (N-1, N-1)), :func:`load_map`, :func:`save_map` (``.txt``,
+   ``.json``, ``.npz``, Moving AI ``.map``).
+2. The robot's world (:mod:`gradband.world.env`): :class:`EnvConfig` (observation, moves,
+   rewards, T_max), :class:`GridPathEnv` (the Gymnasium environment), :data:`ENV_ID`.
+3. Clean agents (:mod:`gradband.agents.a2c`, :mod:`gradband.agents.models`):
+   :func:`train_agents` (one actor-critic per map, batched, until "well trained"),
+   :class:`TrainConfig`, :class:`TrainReport`, :class:`ModelConfig`, :class:`ActorCritic`.
+4. The white-box value map and rollouts (:mod:`gradband.agents.evaluate`): :func:`value_map`
+   (V(x, y) of every cell, ``(B, H, W)``), :func:`rollout`.
+5. Checkpoints (:mod:`gradband.agents.checkpoint`): :func:`save_checkpoint`,
+   :func:`load_checkpoint`, :class:`Checkpoint` (safetensors weights plus JSON; never unpickled).
+6. CDG, the generation module (:mod:`gradband.attack.cdg`, Algorithm 1): :func:`generate_examples`,
+   :class:`CDGConfig`, :class:`CDGResult`.
+7. Validation (:mod:`gradband.attack.validation`, Algorithm 2; :mod:`gradband.attack.criteria`):
+   :func:`validate` (F_attack of every example, valid sample space, generation precision),
+   :class:`ValidationResult`, :func:`f_attack`.
+8. Defences (:mod:`gradband.defence.adversarial_training`): :func:`defend` (one method: "gb"
+   1:N gradient band, "traditional", "gr" gradient regularisation), :func:`compare_defences`
+   (all three on the same splits), :class:`DefenceConfig`, :class:`DefenceResult`.
+9. Sweeps (:mod:`gradband.experiments.sweep`, :mod:`gradband.experiments.sweep_config`):
+   :func:`run_sweep`, :func:`sweep_summary`, :class:`SweepConfig`, :func:`load_sweep_config`.
+10. Report (:mod:`gradband.report.markdown`): :func:`write_report` (``report.md`` and figures of a
+    sweep directory).
+
+Errors (:mod:`gradband.errors`, imported with the package): :class:`GradbandError`, the base of
+every error a user's input can cause, and its subclasses :class:`MapError`,
+:class:`CheckpointError`, :class:`ConfigError`; plus :class:`SweepError` and :class:`StoreError`
+(sweeps and their results store, imported on first use).
+
+Gymnasium registration
+----------------------
+Importing the package registers the Gymnasium id ``gradband/GridPath-v0``, as Minigrid does:
+``import gradband; gymnasium.make("gradband/GridPath-v0", size=20)``. This is the package's one
+import effect (:mod:`gradband.world.registration`; idempotent, so never a re-registration
+warning). It imports Gymnasium, which imports NumPy; the environment module itself is imported
+only by ``gymnasium.make``. Measured on the project's 2-core machine: ``import gymnasium`` costs
+about 0.16 s, of which NumPy, needed by every step above, is about half; PyTorch (about 2 s) and
+matplotlib are not imported. Gymnasium's plugin entry points (``gymnasium.envs``) are not used:
+Gymnasium 1.0 removed the loader that read them, so ``gymnasium.make`` cannot find the id without
+this import. ``gymnasium.make("gradband.world.registration:gradband/GridPath-v0")`` also works
+(Gymnasium imports the module named before the colon).
 """
 
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from gradband.errors import CheckpointError, ConfigError, GradbandError, MapError
-from gradband.world.map_files import load_map, save_map
-from gradband.world.maps import GridMap, generate_maps, generate_random_map
+from gradband.world.registration import register_envs as _register_envs
 
 __version__ = "0.1.0"
 
+_register_envs()  # gradband/GridPath-v0; the one import effect (module docstring)
+
+#: Public name -> the module that defines it; imported on first attribute access.
+_LAZY: dict[str, str] = {
+    # 1. maps
+    "GridMap": "gradband.world.maps",
+    "generate_random_map": "gradband.world.maps",
+    "generate_maps": "gradband.world.maps",
+    "load_map": "gradband.world.map_files",
+    "save_map": "gradband.world.map_files",
+    # 2. the robot's world
+    "ENV_ID": "gradband.world.registration",
+    "EnvConfig": "gradband.world.env",
+    "GridPathEnv": "gradband.world.env",
+    # 3. clean agents
+    "train_agents": "gradband.agents.a2c",
+    "TrainConfig": "gradband.agents.a2c",
+    "TrainReport": "gradband.agents.a2c",
+    "ModelConfig": "gradband.agents.models",
+    "ActorCritic": "gradband.agents.models",
+    # 4. value map and rollouts
+    "value_map": "gradband.agents.evaluate",
+    "rollout": "gradband.agents.evaluate",
+    # 5. checkpoints
+    "save_checkpoint": "gradband.agents.checkpoint",
+    "load_checkpoint": "gradband.agents.checkpoint",
+    "Checkpoint": "gradband.agents.checkpoint",
+    # 6. CDG
+    "generate_examples": "gradband.attack.cdg",
+    "CDGConfig": "gradband.attack.cdg",
+    "CDGResult": "gradband.attack.cdg",
+    # 7. validation
+    "validate": "gradband.attack.validation",
+    "ValidationResult": "gradband.attack.validation",
+    "f_attack": "gradband.attack.criteria",
+    # >>> ValidationConfig: being added to gradband.attack.validation (or .criteria) on another
+    # >>> branch. When it lands, add its entry here, e.g.
+    # >>>     "ValidationConfig": "gradband.attack.validation",
+    # >>> and the same name to the TYPE_CHECKING imports, to __all__ and to step 7 of the
+    # >>> docstring; tests/test_front_door.py then checks it resolves.
+    # 8. defences
+    "defend": "gradband.defence.adversarial_training",
+    "compare_defences": "gradband.defence.adversarial_training",
+    "DefenceConfig": "gradband.defence.adversarial_training",
+    "DefenceResult": "gradband.defence.adversarial_training",
+    # 9. sweeps
+    "run_sweep": "gradband.experiments.sweep",
+    "sweep_summary": "gradband.experiments.sweep",
+    "SweepConfig": "gradband.experiments.sweep_config",
+    "load_sweep_config": "gradband.experiments.sweep_config",
+    # 10. report
+    "write_report": "gradband.report.markdown",
+    # errors raised by the upper layers
+    "SweepError": "gradband.experiments.sweep",
+    "StoreError": "gradband.experiments.store",
+}
+
 __all__ = [
+    "__version__",
+    # errors (imported with the package)
     "CheckpointError",
     "ConfigError",
     "GradbandError",
-    "GridMap",
     "MapError",
-    "__version__",
-    "generate_maps",
+    # the lazy names, in pipeline order (the keys of _LAZY)
+    "GridMap",
     "generate_random_map",
+    "generate_maps",
     "load_map",
     "save_map",
+    "ENV_ID",
+    "EnvConfig",
+    "GridPathEnv",
+    "train_agents",
+    "TrainConfig",
+    "TrainReport",
+    "ModelConfig",
+    "ActorCritic",
+    "value_map",
+    "rollout",
+    "save_checkpoint",
+    "load_checkpoint",
+    "Checkpoint",
+    "generate_examples",
+    "CDGConfig",
+    "CDGResult",
+    "validate",
+    "ValidationResult",
+    "f_attack",
+    "defend",
+    "compare_defences",
+    "DefenceConfig",
+    "DefenceResult",
+    "run_sweep",
+    "sweep_summary",
+    "SweepConfig",
+    "load_sweep_config",
+    "write_report",
+    "SweepError",
+    "StoreError",
 ]
+
+if TYPE_CHECKING:
+    from gradband.agents.a2c import TrainConfig, TrainReport, train_agents
+    from gradband.agents.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+    from gradband.agents.evaluate import rollout, value_map
+    from gradband.agents.models import ActorCritic, ModelConfig
+    from gradband.attack.cdg import CDGConfig, CDGResult, generate_examples
+    from gradband.attack.criteria import f_attack
+    from gradband.attack.validation import ValidationResult, validate
+    from gradband.defence.adversarial_training import DefenceConfig, DefenceResult, compare_defences, defend
+    from gradband.experiments.store import StoreError
+    from gradband.experiments.sweep import SweepError, run_sweep, sweep_summary
+    from gradband.experiments.sweep_config import SweepConfig, load_sweep_config
+    from gradband.report.markdown import write_report
+    from gradband.world.env import EnvConfig, GridPathEnv
+    from gradband.world.map_files import load_map, save_map
+    from gradband.world.maps import GridMap, generate_maps, generate_random_map
+    from gradband.world.registration import ENV_ID
+
+
+def __getattr__(name: str) -> Any:
+    """Import a public name's module on first access (PEP 562) and keep the value."""
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -46,8 +46,8 @@ from numpy.typing import NDArray
 
 from gradband.errors import ConfigError
 from gradband.world.maps import GridMap, generate_random_map, moves_for
-
-ENV_ID = "gradband/GridPath-v0"
+from gradband.world.registration import ENV_ID as ENV_ID  # re-exported: the id lives with the registration
+from gradband.world.registration import register_envs as _register_envs
 
 ObservationPreset = Literal["perceptive", "blind"]
 CollisionRule = Literal["block", "terminate"]
@@ -252,8 +252,7 @@ class GridPathEnv(gym.Env[NDArray[np.int64], np.int64]):
 def register_envs() -> None:
     """Register ``gradband/GridPath-v0`` with Gymnasium (idempotent).
 
-    Called explicitly, or through ``gymnasium.make("gradband.world.registration:gradband/GridPath-v0")``;
-    importing :mod:`gradband` alone registers nothing.
+    ``import gradband`` already did (through :mod:`gradband.world.registration`, which holds the
+    registration); calling this again is harmless and never re-registers.
     """
-    if ENV_ID not in gym.registry:
-        gym.register(id=ENV_ID, entry_point="gradband.world.env:GridPathEnv")
+    _register_envs()
