@@ -49,11 +49,15 @@ Importing the package registers the Gymnasium id ``gradband/GridPath-v0``, as Mi
 ``import gradband; gymnasium.make("gradband/GridPath-v0", size=20)``. This is the package's one
 import effect (:mod:`gradband.world.registration`; idempotent, so never a re-registration
 warning). It imports Gymnasium, which imports NumPy; the environment module itself is imported
-only by ``gymnasium.make``. Measured on the project's 2-core machine: ``import gymnasium`` costs
-about 0.16 s, of which NumPy, needed by every step above, is about half; PyTorch (about 2 s) and
-matplotlib are not imported. Gymnasium's plugin entry points (``gymnasium.envs``) are not used:
-Gymnasium 1.0 removed the loader that read them, so ``gymnasium.make`` cannot find the id without
-this import. ``gymnasium.make("gradband.world.registration:gradband/GridPath-v0")`` also works
+only by ``gymnasium.make``. Measured (CPU time, medians, the project's 2-core machine):
+``import gradband`` 0.17 s, nearly all of it Gymnasium (0.18 s alone) and the NumPy it loads
+(0.11 s alone), which every step above needs anyway; the front door alone, without the
+registration, would take 0.014 s; PyTorch (1.4 s) and matplotlib's pyplot (0.5 s) are not
+imported. Registering only when Gymnasium is already loaded would be free but would miss
+``import gradband`` written before ``import gymnasium`` (the alphabetical order import sorters
+produce), and Gymnasium's plugin entry points (``gymnasium.envs``) are no alternative: Gymnasium
+1.x no longer reads them (its plugin loader was dropped for 1.0; 1.4 has none), so
+``gymnasium.make`` cannot find the id without this import. ``gymnasium.make("gradband.world.registration:gradband/GridPath-v0")`` also works
 (Gymnasium imports the module named before the colon).
 """
 

@@ -11,8 +11,9 @@ Also keeps the explicit form ``gymnasium.make("gradband.world.registration:gradb
 gm=...)`` working: Gymnasium imports the module named before the colon, which registers the id.
 
 Why not Gymnasium's plugin entry points (``[project.entry-points."gymnasium.envs"]``)? Gymnasium
-1.0 removed the loader that read them (there is no ``load_plugin_envs`` in the versions this
-package supports, ``gymnasium>=1.0``), so such an entry point would never be called.
+dropped the loader that read them for 1.0 (there is no ``load_plugin_envs`` in the versions this
+package supports, ``gymnasium>=1.0``; 1.4 was checked), so such an entry point would never be
+called.
 """
 
 from __future__ import annotations
