@@ -4,7 +4,7 @@
 and ``w1 + w2 = 1``. ``F_attack > 0``: the attack succeeded (the agent is late, or never arrives);
 ``F_attack = 0``: it failed. Time is counted in environment steps (the paper reports seconds).
 The defaults ``w1 = 0.25``, ``w2 = 0.75`` reproduce the paper's "attack effect" table with
-``eps = 30`` (PAPER-NOTES).
+``eps = 30`` (docs/paper.md).
 """
 
 from __future__ import annotations

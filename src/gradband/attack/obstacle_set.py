@@ -19,7 +19,7 @@ Every example is classified:
   there are obstacles, the start or the destination): nothing is added;
 - ``"blocking"``: with the baffle the destination is unreachable from the start. The paper's
   dominant examples "do not block the path of robot at all", so these are flagged to be excluded
-  (PAPER-NOTES, "What the paper leaves open");
+  (docs/paper.md, "What the paper leaves open");
 - ``"valid"``: something is added and a path remains.
 """
 

@@ -12,7 +12,7 @@ of every map, each entry walked by its map's network (``net``). All maps of one 
 one size (one vectorised environment); call it once per size and combine the per-map summaries
 with :func:`summarize_by_size`.
 
-Choices the paper leaves open (PAPER-NOTES, "What the paper leaves open"):
+Choices the paper leaves open (docs/paper.md, "What the paper leaves open"):
 
 ``eps``, the "threshold for normal time"
     Default: ``eps = epsilon_factor * T_clean`` per map, ``epsilon_factor = 1.5``

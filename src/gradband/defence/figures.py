@@ -9,7 +9,7 @@ of any methods and sizes; the x axis is the map width ``N`` (``N x N`` maps in t
 
 Colours follow the paper's comparison figure: gradient-band training red, traditional
 adversarial training blue, gradient regularisation green. ``paper=True`` overlays the paper's
-numbers (PAPER-NOTES): per size for gradient-band training's immune precision and for both
+numbers (docs/paper.md): per size for gradient-band training's immune precision and for both
 training times, and as horizontal lines the three overall immune precisions of the comparison
 (the paper gives no per-size values for the baselines). The paper's times are seconds of a paced
 Python 2.7 maze on an i5-6400: they are drawn on their own right-hand axis, never on ours.

@@ -5,7 +5,7 @@
 
 The paper (Sections 3.1 and 5.1) has an A3C robot walk from a start to a destination on an N x N
 grid with obstacles. It leaves the observation, the collision rule and the rewards open
-(`PAPER-NOTES.md`); each is an :class:`EnvConfig` field here.
+(`docs/paper.md`); each is an :class:`EnvConfig` field here.
 
 Observation (``EnvConfig.observation``)
     ``"perceptive"`` (default): ``[x, y, b_0, ..., b_{A-1}]`` as int64, where ``b_i`` is 1 when the
