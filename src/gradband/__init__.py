@@ -2,9 +2,9 @@
 
 Implements Tong Chen, Wenjia Niu, Yingxiao Xiang, Xiaoxuan Bai, Jiqiang Liu, Zhen Han and Gang Li,
 "Gradient Band-based Adversarial Training for Generalized Attack Immunity of A3C Path Finding"
-(Beijing Jiaotong University and Deakin University; an Elsevier ``elsarticle`` preprint whose
-source names no journal and no year). ``docs/paper.md`` says what the paper specifies, what it
-leaves open and which module implements each step.
+(Beijing Jiaotong University and Deakin University), arXiv:1807.06752, 2018.
+``docs/paper.md`` says what the paper specifies, what it leaves open and which module implements
+each step.
 
 The front door
 --------------
