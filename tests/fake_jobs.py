@@ -100,7 +100,7 @@ def fake_job(job: JobSpec, config: SweepConfig) -> Rows:
                 "n_success": n_success,
                 "precision": n_success / 4,
                 "precision_paper": n_success / 4,
-                "epsilon": config.epsilon_factor * 2 * (size - 1),
+                "epsilon": config.validation.epsilon_factor * 2 * (size - 1),
             }
         )
         for method in config.defences:

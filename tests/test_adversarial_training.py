@@ -17,7 +17,7 @@ from gradband.agents.evaluate import rollout
 from gradband.agents.models import ActorCritic, ModelConfig
 from gradband.attack.baselines import baffle_example
 from gradband.attack.obstacle_set import AdversarialExample
-from gradband.attack.validation import validate
+from gradband.attack.validation import ValidationConfig, validate
 from gradband.defence.adversarial_training import (
     DEFENSE_EXAMPLE_FIELDS,
     DEFENSE_MAP_FIELDS,
@@ -126,7 +126,7 @@ def test_gb_removes_the_failure_of_a_hand_made_baffle(clean_agent: tuple[ActorCr
     assert rec.f_attack == 0.0 and rec.immune and rec.reached
     assert res.training_maps[0] == (ex_map,)
     # an independent check with the validation module on the new agent
-    assert validate(res.model, [CLEAN], [[ex]], BLIND, epsilon=eps).examples[0].f_attack == 0.0
+    assert validate(res.model, [CLEAN], [[ex]], BLIND, config=ValidationConfig(epsilon=eps)).examples[0].f_attack == 0.0
     # the clean agent itself is untouched
     assert all(torch.equal(before[k], v) for k, v in model.state_dict().items())
 
@@ -319,8 +319,7 @@ def test_config_and_input_errors(clean_agent: tuple[ActorCritic, list[tuple[int,
         {"test_fraction": -0.1},
         {"gr_lambda": -1.0},
         {"max_updates": 0},
-        {"epsilon_factor": 0.5},
-        {"epsilon": -1.0},
+        {"validation": 1.5},
         {"traditional_examples": 0},
         {"epsilon_reference": "other"},
     ):
@@ -329,7 +328,8 @@ def test_config_and_input_errors(clean_agent: tuple[ActorCritic, list[tuple[int,
     cfg = DefenceConfig(max_updates=7, seed=3)
     tc = cfg.train_config(TrainConfig(lr=0.5))
     assert (tc.lr, tc.max_updates, tc.seed) == (0.5, 7, 3)
-    assert DefenceConfig(epsilon=30).epsilon_rule == "30 steps"
+    assert DefenceConfig(validation=ValidationConfig(epsilon=30)).epsilon_rule == "30 steps"
+    assert DefenceConfig(epsilon_reference="self").epsilon_rule == "1.5 x T_clean (agent_new)"
     model, _ = clean_agent
     with pytest.raises(ConfigError, match="one size"):
         defend(model, [CLEAN, parse_rows(["S..", "..G"])], [[], []], BLIND)

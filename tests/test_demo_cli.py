@@ -9,9 +9,12 @@ from pathlib import Path
 import pytest
 
 import gradband.experiments.sweep_config
+from gradband.agents.a2c import TrainConfig
+from gradband.attack.baselines import BaselineConfig
 from gradband.cli.main import main
+from gradband.defence.adversarial_training import DefenceConfig
 from gradband.experiments.sweep import sweep_summary
-from gradband.experiments.sweep_config import AttackSettings, DefenceBudget, Execution, SweepConfig, TrainBudget
+from gradband.experiments.sweep_config import Execution, SweepConfig
 from gradband.report.markdown import headline_for
 
 CapSys = pytest.CaptureFixture[str]
@@ -21,9 +24,9 @@ TINY_DEMO = SweepConfig(
     maps_per_size=2,
     maps_per_job=2,
     presets=("blind",),
-    train=TrainBudget(max_seconds=5.0, max_updates=800),
-    defence=DefenceBudget(max_seconds=2.0, max_updates=60),
-    attack=AttackSettings(exhaustive_sample=20),
+    train=TrainConfig(max_seconds=5.0, max_updates=800),
+    defence=DefenceConfig(max_seconds=2.0, max_updates=60),
+    baseline=BaselineConfig(exhaustive_sample=20),
     execution=Execution(workers=1, max_retries=0),
 )
 

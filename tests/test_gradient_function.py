@@ -285,7 +285,6 @@ def test_curve_points_cover_the_map_extent() -> None:
         {"interpolation": "quintic"},
         {"frame": "polar"},
         {"line_xtol": 0.0},
-        {"connectivity": 6},
         {"cross_section": "edge"},
         {"reachability": "dfs"},
         {"sample_step": float("nan")},

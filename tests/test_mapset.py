@@ -20,16 +20,16 @@ import numpy as np
 import pytest
 import tomllib
 
+from gradband.agents.a2c import TrainConfig
+from gradband.attack.baselines import BaselineConfig
 from gradband.cli.main import main
+from gradband.defence.adversarial_training import DefenceConfig
 from gradband.errors import ConfigError, MapError
 from gradband.experiments.pipeline import job_maps
 from gradband.experiments.sweep import run_sweep, sweep_summary
 from gradband.experiments.sweep_config import (
-    AttackSettings,
-    DefenceBudget,
     Execution,
     SweepConfig,
-    TrainBudget,
     expand_jobs,
     load_sweep_config,
     map_uid,
@@ -94,9 +94,9 @@ def tiny_config(map_dir: Path, **changes: Any) -> SweepConfig:
         presets=("perceptive",),
         pairs_per_map=2,
         maps_per_job=8,
-        train=TrainBudget(max_seconds=6.0, max_updates=400),
-        defence=DefenceBudget(max_seconds=3.0, max_updates=30),
-        attack=AttackSettings(exhaustive_sample=10),
+        train=TrainConfig(max_seconds=6.0, max_updates=400),
+        defence=DefenceConfig(max_seconds=3.0, max_updates=30),
+        baseline=BaselineConfig(exhaustive_sample=10),
         execution=Execution(workers=1, max_retries=0),
     )
     return dataclasses.replace(config, **changes)

@@ -12,8 +12,10 @@ from typing import Any
 import numpy as np
 import pytest
 
+from gradband.agents.a2c import TrainConfig
+from gradband.attack.baselines import BaselineConfig
+from gradband.defence.adversarial_training import DefenceConfig
 from gradband.experiments.pipeline import (
-    PipelineSettings,
     Rows,
     band_obstacle_share,
     exhaustive_sample,
@@ -23,11 +25,8 @@ from gradband.experiments.pipeline import (
 )
 from gradband.experiments.store import RESULT_TABLES, SCHEMA, ResultStore
 from gradband.experiments.sweep_config import (
-    AttackSettings,
-    DefenceBudget,
     JobSpec,
     SweepConfig,
-    TrainBudget,
     expand_jobs,
     map_uid,
 )
@@ -35,14 +34,16 @@ from gradband.experiments.sweep_config import (
 SOURCES = ("cdg", "random", "exhaustive")
 DEFENCES = ("gb", "traditional", "gr")
 
-#: Small budgets: a 6 x 6 map trains in well under a second.
-SMALL = dict(
-    train_max_seconds=10.0,
-    train_max_updates=1500,
-    exhaustive_sample=20,
-    defence_max_seconds=3.0,
-    defence_max_updates=100,
-)
+
+def small(**kw: Any) -> SweepConfig:
+    """The settings of one job with small budgets: a 6 x 6 map trains in well under a second."""
+    base: dict[str, Any] = dict(
+        train=TrainConfig(max_seconds=10.0, max_updates=1500),
+        baseline=BaselineConfig(exhaustive_sample=20),
+        defence=DefenceConfig(max_seconds=3.0, max_updates=100),
+    )
+    base.update(kw)
+    return SweepConfig(**base)
 
 
 def tiny_maps() -> list[Any]:
@@ -56,13 +57,13 @@ def uids_for(n: int) -> list[str]:
 @pytest.fixture(scope="module")
 def with_defences() -> Rows:
     maps = tiny_maps()
-    return run_pipeline("job-a", maps, uids_for(len(maps)), "blind", 0, PipelineSettings(**SMALL))
+    return run_pipeline("job-a", maps, uids_for(len(maps)), "blind", 0, small())
 
 
 @pytest.fixture(scope="module")
 def without_defences() -> Rows:
     maps = tiny_maps()
-    return run_pipeline("job-b", maps, uids_for(len(maps)), "perceptive", 0, PipelineSettings(defences=(), **SMALL))
+    return run_pipeline("job-b", maps, uids_for(len(maps)), "perceptive", 0, small(defences=()))
 
 
 def spec_for(job_id: str, n_maps: int) -> JobSpec:
@@ -114,7 +115,7 @@ def check_counts(rows: Rows, n_maps: int, sources: tuple[str, ...], job_id: str,
     # the exhaustive baseline only keeps valid examples, at most the sample size
     for u in uids:
         ex = per[(u, "exhaustive")]
-        assert len(ex) <= SMALL["exhaustive_sample"]
+        assert len(ex) <= small().baseline.exhaustive_sample
         assert all(e["category"] == "valid" for e in ex)
 
 
@@ -197,7 +198,7 @@ def test_agents_and_maps_rows(with_defences: Rows) -> None:
 
 def test_no_baselines() -> None:
     maps = job_maps(6, 0.1, 0, [0, 1])
-    settings = PipelineSettings(baselines=(), defences=(), **SMALL)
+    settings = small(baselines=(), defences=())
     rows = run_pipeline("job-c", maps, uids_for(2), "blind", 1, settings)
     assert {a["source"] for a in rows["attacks"]} == {"cdg"}
     assert len(rows["attacks"]) == 2
@@ -207,9 +208,7 @@ def test_no_baselines() -> None:
 def test_unknown_baseline_raises() -> None:
     maps = job_maps(6, 0.1, 0, [0])
     with pytest.raises(ValueError, match="unknown baseline"):
-        run_pipeline(
-            "job-d", maps, uids_for(1), "blind", 0, PipelineSettings(baselines=("nope",), defences=(), **SMALL)
-        )
+        run_pipeline("job-d", maps, uids_for(1), "blind", 0, small(baselines=("nope",), defences=()))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -219,9 +218,9 @@ def tiny_config(**kw: Any) -> SweepConfig:
         maps_per_size=2,
         maps_per_job=2,
         presets=("blind",),
-        train=TrainBudget(max_seconds=10.0, max_updates=1500),
-        defence=DefenceBudget(max_seconds=3.0, max_updates=100),
-        attack=AttackSettings(exhaustive_sample=20),
+        train=TrainConfig(max_seconds=10.0, max_updates=1500),
+        defence=DefenceConfig(max_seconds=3.0, max_updates=100),
+        baseline=BaselineConfig(exhaustive_sample=20),
     )
     base.update(kw)
     return SweepConfig(**base)

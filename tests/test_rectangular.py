@@ -13,9 +13,12 @@ import torch
 
 from gradband.agents.a2c import TrainConfig, train_agents
 from gradband.agents.evaluate import value_map
+from gradband.attack.baselines import BaselineConfig
 from gradband.attack.cdg import generate_examples, synthetic_value_map
+from gradband.defence.adversarial_training import DefenceConfig
 from gradband.errors import ConfigError
-from gradband.experiments.pipeline import PipelineSettings, run_pipeline
+from gradband.experiments.pipeline import run_pipeline
+from gradband.experiments.sweep_config import SweepConfig
 from gradband.world.env import EnvConfig, GridPathEnv
 from gradband.world.maps import GridMap, moves_for, parse_rows
 from gradband.world.vec_env import VecGridEnv
@@ -160,12 +163,10 @@ def test_cdg_has_one_example_per_row_and_column(gm: GridMap) -> None:
 # ---------------------------------------------------------------------------------------------
 # The whole pipeline
 # ---------------------------------------------------------------------------------------------
-SMALL = PipelineSettings(
-    train_max_seconds=8.0,
-    train_max_updates=400,
-    exhaustive_sample=10,
-    defence_max_seconds=3.0,
-    defence_max_updates=30,
+SMALL = SweepConfig(
+    train=TrainConfig(max_seconds=8.0, max_updates=400),
+    baseline=BaselineConfig(exhaustive_sample=10),
+    defence=DefenceConfig(max_seconds=3.0, max_updates=30),
 )
 
 

@@ -9,15 +9,15 @@ from pathlib import Path
 
 import pytest
 
+from gradband.agents.a2c import TrainConfig
+from gradband.attack.baselines import BaselineConfig
 from gradband.cli.main import main
+from gradband.defence.adversarial_training import DefenceConfig
 from gradband.errors import GradbandError
 from gradband.experiments.sweep import run_sweep, sweep_summary
 from gradband.experiments.sweep_config import (
-    AttackSettings,
-    DefenceBudget,
     Execution,
     SweepConfig,
-    TrainBudget,
     expand_jobs,
 )
 from gradband.report.markdown import PAPER_DEFENCES, PAPER_PRECISION, headline_for, write_report
@@ -31,9 +31,9 @@ TINY = SweepConfig(
     maps_per_size=3,
     maps_per_job=3,
     presets=("blind",),
-    train=TrainBudget(max_seconds=5.0, max_updates=800),
-    defence=DefenceBudget(max_seconds=2.0, max_updates=60),
-    attack=AttackSettings(exhaustive_sample=20),
+    train=TrainConfig(max_seconds=5.0, max_updates=800),
+    defence=DefenceConfig(max_seconds=2.0, max_updates=60),
+    baseline=BaselineConfig(exhaustive_sample=20),
     execution=Execution(workers=1, max_retries=0),
 )
 

@@ -19,6 +19,7 @@ from typing import Any
 import pytest
 
 import fake_jobs
+from gradband.agents.a2c import TrainConfig
 from gradband.cli.main import main
 from gradband.errors import ConfigError
 from gradband.experiments.store import RESULT_TABLES, SCHEMA, TIMING_COLUMNS, ResultStore
@@ -29,7 +30,6 @@ from gradband.experiments.sweep_config import (
     Execution,
     JobSpec,
     SweepConfig,
-    TrainBudget,
     config_diff,
     expand_jobs,
     load_sweep_config,
@@ -106,7 +106,7 @@ def test_defaults_are_the_papers() -> None:
         SweepConfig(
             map_files=('dir "x"/*.map', "tab\there\\ü", "~/maps/**/*.txt"),
             densities=(0.1, 0.25, 1 / 3),
-            train=TrainBudget(max_seconds=math.inf, max_updates=7),
+            train=TrainConfig(max_seconds=math.inf, max_updates=7),
             execution=Execution(backend="ray", workers=3, ray_address="ray://h:10001", max_retries=0),
         ),
     ],
@@ -125,7 +125,7 @@ def test_config_file_and_overrides(tmp_path: Path) -> None:
     )
     c = load_sweep_config(path, {"maps_per_size": 7, "workers": 1, "train.max_updates": 9})
     assert c.sizes == (10, 30) and c.maps_per_size == 7 and c.densities == (0.0, 0.2)
-    assert c.train == TrainBudget(max_seconds=10.0, max_updates=9)
+    assert c.train == TrainConfig(max_seconds=10.0, max_updates=9)
     assert c.execution.workers == 1
     # Layers: base < file < overrides.
     c = load_sweep_config(None, {"sizes": [12]}, base=QUICK)
@@ -194,7 +194,7 @@ def test_config_built_in_code_is_checked() -> None:
 def test_config_diff() -> None:
     assert config_diff(SMALL, SMALL) is None
     assert config_diff(SMALL, dataclasses.replace(SMALL, maps_per_size=5)) == "maps_per_size"
-    other = dataclasses.replace(SMALL, train=TrainBudget(max_updates=3))
+    other = dataclasses.replace(SMALL, train=TrainConfig(max_updates=3))
     assert config_diff(SMALL, other) == "train.max_updates"
     faster = dataclasses.replace(SMALL, execution=Execution(workers=7, backend="ray"))
     assert config_diff(SMALL, faster) is None  # [execution] is how, not what

@@ -18,7 +18,7 @@ from gradband.agents.evaluate import rollout, value_map
 from gradband.agents.models import ActorCritic, ModelConfig
 from gradband.attack.baselines import baffle_example
 from gradband.attack.cdg import generate_examples
-from gradband.attack.criteria import f_attack
+from gradband.attack.criteria import ValidationConfig, f_attack
 from gradband.attack.validation import (
     EXAMPLE_FIELDS,
     MAP_FIELDS,
@@ -127,25 +127,40 @@ def test_trap_succeeds_and_harmless_example_fails(corridor_agent: ActorCritic) -
 def test_absolute_epsilon_and_late_arrival(corridor_agent: ActorCritic) -> None:
     ex = corridor_examples()
     # eps below the clean time: the clean run itself "succeeds", so the map is flagged
-    val = validate(corridor_agent, [CORRIDOR], [[ex["harmless"]]], BLIND, epsilon=5)
+    val = validate(corridor_agent, [CORRIDOR], [[ex["harmless"]]], BLIND, config=ValidationConfig(epsilon=5))
     m = val.maps[0]
     assert val.epsilon_rule == "5 steps" and m.epsilon == 5.0
     assert m.clean_f_attack == pytest.approx(0.25 * 2) and not m.clean_ok
     assert val.examples[0].f_attack == pytest.approx(0.5) and val.examples[0].success
     assert summarize_by_size(val.maps)[0].n_excluded_clean == 1
     # eps above: late by nothing
-    val = validate(corridor_agent, [CORRIDOR], [[ex["harmless"]]], BLIND, epsilon=30)
+    val = validate(corridor_agent, [CORRIDOR], [[ex["harmless"]]], BLIND, config=ValidationConfig(epsilon=30))
     assert val.maps[0].clean_ok and not val.examples[0].success
 
 
-def test_factor_must_keep_clean_run_unattacked(corridor_agent: ActorCritic) -> None:
+def test_factor_must_keep_clean_run_unattacked() -> None:
     for bad in (0.5, math.inf, math.nan):
         with pytest.raises(ConfigError, match="epsilon_factor"):
-            validate(corridor_agent, [CORRIDOR], [[]], BLIND, epsilon_factor=bad)
+            ValidationConfig(epsilon_factor=bad)
     with pytest.raises(ConfigError, match="epsilon"):
-        validate(corridor_agent, [CORRIDOR], [[]], BLIND, epsilon=-1)
-    with pytest.raises(ValueError, match="w2 > w1"):
-        validate(corridor_agent, [CORRIDOR], [[corridor_examples()["trap"]]], BLIND, w1=0.75, w2=0.25)
+        ValidationConfig(epsilon=-1)
+    with pytest.raises(ConfigError, match="epsilon"):
+        ValidationConfig(epsilon=math.inf)
+    with pytest.raises(ConfigError, match="w2 > w1"):
+        ValidationConfig(w1=0.75, w2=0.25)
+    with pytest.raises(ConfigError, match="w1 \\+ w2 = 1"):
+        ValidationConfig(w1=0.25, w2=0.8)
+    # an absolute eps makes the factor irrelevant
+    assert ValidationConfig(epsilon_factor=0.5, epsilon=30).rule == "30 steps"
+    assert ValidationConfig().rule == "1.5 x T_clean"
+    assert ValidationConfig(epsilon_factor=2).thresholds([10, 4]).tolist() == [20.0, 8.0]
+
+
+def test_weights_reach_f_attack(corridor_agent: ActorCritic) -> None:
+    trap = corridor_examples()["trap"]
+    a = validate(corridor_agent, [CORRIDOR], [[trap]], BLIND).examples[0]
+    b = validate(corridor_agent, [CORRIDOR], [[trap]], BLIND, config=ValidationConfig(w1=0.4, w2=0.6)).examples[0]
+    assert a.success and b.success and a.f_attack != b.f_attack
 
 
 def test_net_picks_each_maps_network() -> None:

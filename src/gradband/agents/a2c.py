@@ -54,7 +54,11 @@ from gradband.world.vec_env import VecGridEnv
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Hyper-parameters of the actor-critic training (shared by A2C and A3C)."""
+    """Hyper-parameters of the actor-critic training (shared by A2C and A3C).
+
+    The budgets' defaults (20,000 updates, no wall-clock limit) are the only ones: a sweep's
+    ``[train]`` section and ``gradband train`` take theirs from here.
+    """
 
     n_envs: int = 16
     """Environments per map (A3C: actor-learner threads of one agent), for maps of up to
@@ -126,6 +130,8 @@ class TrainConfig:
             raise ConfigError(f"explore_start_prob must be in [0, 1], got {self.explore_start_prob}")
         if self.path_ratio < 1.0:
             raise ConfigError(f"path_ratio must be at least 1, got {self.path_ratio}")
+        if not self.max_seconds > 0:  # NaN fails too
+            raise ConfigError(f"max_seconds must be a positive number of seconds (inf allowed), got {self.max_seconds}")
         if self.kernels not in ("fused", "torch"):
             raise ConfigError(f"kernels must be 'fused' or 'torch', got {self.kernels!r}")
 

@@ -43,6 +43,7 @@ from gradband.errors import ConfigError
 from gradband.world.maps import Cell, GridMap
 
 __all__ = [
+    "BaselineConfig",
     "DEFAULT_MAX_EXAMPLES",
     "DEFAULT_MAX_LENGTH",
     "DEFAULT_MAX_TRIES",
@@ -62,6 +63,22 @@ DEFAULT_MAX_LENGTH = 3
 DEFAULT_MAX_EXAMPLES = 20_000
 #: Draws per random baffle before it is given up.
 DEFAULT_MAX_TRIES = 100
+
+
+@dataclass(frozen=True)
+class BaselineConfig:
+    """Settings of the baseline attacks (a sweep's ``[baseline]`` section, ``gradband attack --baselines``)."""
+
+    exhaustive_max_length: int = DEFAULT_MAX_LENGTH
+    """Longest straight segment of the exhaustive baseline, in cells."""
+    exhaustive_sample: int = 200
+    """Exhaustive segments validated per map in a sweep (a seeded uniform sample when there are more)."""
+
+    def __post_init__(self) -> None:
+        for name in ("exhaustive_max_length", "exhaustive_sample"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ConfigError(f"{name} must be an integer >= 1, got {value!r}")
 
 
 def allowed_cells(gm: GridMap) -> np.ndarray:
@@ -204,7 +221,7 @@ def random_baseline(
     """Per map, random baffles matched to its CDG result: one per ``valid`` example, same length.
 
     Map ``i`` draws from ``default_rng([seed, i])``. ``connectivity`` defaults to the CDG
-    result's (its blocking rule). Pass ``[r.examples for r in out]`` to
+    result's (its blocking rule, the environment's moves). Pass ``[r.examples for r in out]`` to
     :func:`gradband.attack.validation.validate`.
     """
     if len(maps) != len(results):
@@ -212,7 +229,7 @@ def random_baseline(
     out = []
     for i, (gm, res) in enumerate(zip(maps, results, strict=True)):
         lengths = [len(e.cells) for e in res.valid]
-        conn = res.config.connectivity if connectivity is None else connectivity
+        conn = res.connectivity if connectivity is None else connectivity
         out.append(random_baffles(gm, lengths, seed=[seed, i], max_tries=max_tries, connectivity=conn))
     return out
 

@@ -7,7 +7,9 @@
 2. :mod:`gradband.attack.gradient_band` — obstacle edge points, perpendicular distances, the band;
 3. :mod:`gradband.attack.obstacle_set` — one baffle per row and per column cross-section of the band.
 
-Everything is deterministic: the same map, value map and config give the same examples. The
+Everything is deterministic: the same map, value map, config and connectivity give the same
+examples. The blocking check uses the environment's moves (``EnvConfig.connectivity``, passed as
+``connectivity``): an 8-move agent walks through a diagonal gap that 4 moves cannot. The
 validation module (rollouts, ``F_attack``, see :mod:`gradband.attack.criteria`) is not part of CDG.
 """
 
@@ -22,6 +24,9 @@ from numpy.typing import ArrayLike, NDArray
 from gradband.attack.gradient_band import GradientBand, gradient_band
 from gradband.attack.gradient_function import CDGConfig, GradientFunction, gradient_function
 from gradband.attack.obstacle_set import AdversarialExample, ExampleClass, obstacle_function_set
+from gradband.errors import ConfigError
+from gradband.settings import field_default
+from gradband.world.env import EnvConfig
 from gradband.world.maps import GridMap
 
 __all__ = ["CDGConfig", "CDGResult", "generate_examples", "synthetic_value_map"]
@@ -36,12 +41,14 @@ class CDGResult:
         gradient: the descent path and the fitted gradient function.
         band: the gradient band.
         examples: the ``(H - 1) + (W - 1)`` examples, rows first (paper's ``O_baffle`` order).
+        connectivity: the moves (4 or 8) of the blocking check (the environment's).
     """
 
     config: CDGConfig
     gradient: GradientFunction
     band: GradientBand
     examples: tuple[AdversarialExample, ...]
+    connectivity: int
 
     def by_category(self, category: ExampleClass) -> tuple[AdversarialExample, ...]:
         """The examples of one category (``"valid"``, ``"blocking"`` or ``"empty"``)."""
@@ -58,7 +65,9 @@ class CDGResult:
         return {k: c.get(k, 0) for k in ("valid", "blocking", "empty")}
 
 
-def generate_examples(gm: GridMap, value_map: ArrayLike, config: CDGConfig | None = None) -> CDGResult:
+def generate_examples(
+    gm: GridMap, value_map: ArrayLike, config: CDGConfig | None = None, *, connectivity: int | None = None
+) -> CDGResult:
     """Run CDG (paper Algorithm 1) on ``gm`` with the critic's value map.
 
     Args:
@@ -66,18 +75,23 @@ def generate_examples(gm: GridMap, value_map: ArrayLike, config: CDGConfig | Non
         value_map: ``V`` of shape ``(H, W)``, ``V[y, x]`` the critic's value at cell ``(x, y)``
             (obstacle cells included; their values enter the interpolated surface).
         config: :class:`CDGConfig`; defaults if ``None``.
+        connectivity: the environment's moves, 4 or 8 (``EnvConfig.connectivity``), for the
+            blocking check; None: ``EnvConfig``'s default.
 
     Raises:
         ValueError: the value map's shape differs from the map's, or it has NaN/inf values.
     """
     cfg = config or CDGConfig()
+    conn = int(field_default(EnvConfig, "connectivity") if connectivity is None else connectivity)
+    if conn not in (4, 8):
+        raise ConfigError(f"connectivity must be 4 or 8, got {connectivity!r}")
     values = np.asarray(value_map, dtype=np.float64)
     if values.shape != gm.shape:
         raise ValueError(f"value map shape {values.shape} differs from the map's {gm.shape} (H, W)")
     grad = gradient_function(values, gm.start, gm.goal, cfg)
     band = gradient_band(gm, grad)
-    examples = obstacle_function_set(gm, band, cfg.connectivity, cfg.reachability, cfg.cross_section)
-    return CDGResult(cfg, grad, band, tuple(examples))
+    examples = obstacle_function_set(gm, band, conn, cfg.reachability, cfg.cross_section)
+    return CDGResult(cfg, grad, band, tuple(examples), conn)
 
 
 def synthetic_value_map(gm: GridMap, connectivity: int = 4) -> NDArray[np.float64]:

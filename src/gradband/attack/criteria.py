@@ -9,11 +9,61 @@ The defaults ``w1 = 0.25``, ``w2 = 0.75`` reproduce the paper's "attack effect" 
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from gradband.errors import ConfigError
+
+__all__ = ["WEIGHT_SUM_TOL", "ValidationConfig", "f_attack", "f_attack_batch"]
+
 #: Tolerance of the check ``w1 + w2 == 1``.
 WEIGHT_SUM_TOL = 1e-9
+
+
+@dataclass(frozen=True)
+class ValidationConfig:
+    """The validation module's settings (paper Algorithm 2): the eps rule and the weights of F_attack.
+
+    ``eps`` is ``epsilon_factor x T_clean`` per map (``T_clean``: the clean agent's own steps on
+    the clean map, :mod:`gradband.attack.validation`), or the absolute ``epsilon`` when it is set.
+    """
+
+    epsilon_factor: float = 1.5
+    """eps = epsilon_factor x T_clean (>= 1, so the clean run never counts as attacked)."""
+    epsilon: float | None = None
+    """Absolute eps in steps for every map, overriding epsilon_factor (None: the factor rule)."""
+    w1: float = 0.25
+    """Weight of the lateness term ReLU(T_total - eps) of F_attack."""
+    w2: float = 0.75
+    """Weight of the distance term ||A_actual - D||_2 of F_attack (paper: w2 > w1, w1 + w2 = 1)."""
+
+    def __post_init__(self) -> None:
+        if self.epsilon is None:
+            if not (math.isfinite(self.epsilon_factor) and self.epsilon_factor >= 1.0):
+                raise ConfigError(f"epsilon_factor must be a finite number >= 1, got {self.epsilon_factor!r}")
+        elif not (math.isfinite(self.epsilon) and self.epsilon >= 0):
+            raise ConfigError(f"epsilon must be a finite number of steps >= 0, got {self.epsilon!r}")
+        try:
+            _check(0.0, self.w1, self.w2)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+
+    @property
+    def rule(self) -> str:
+        """How eps is set: ``"1.5 x T_clean"`` or ``"30 steps"``."""
+        if self.epsilon is not None:
+            return f"{float(self.epsilon):g} steps"
+        return f"{self.epsilon_factor:g} x T_clean"
+
+    def thresholds(self, t_clean: ArrayLike) -> NDArray[np.float64]:
+        """eps per map from the clean agents' ``T_clean`` (steps), by this rule."""
+        t = np.asarray(t_clean, dtype=np.float64)
+        if self.epsilon is not None:
+            return np.full(t.shape, float(self.epsilon))
+        return self.epsilon_factor * t
 
 
 def _check(epsilon: float, w1: float, w2: float) -> None:

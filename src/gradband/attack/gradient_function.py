@@ -108,8 +108,6 @@ class CDGConfig:
     """frame="auto": use the axis frame when the fit points span less than this in x (cells)."""
     auto_max_slope: float = 5.0
     """frame="auto": use the axis frame when the y-spread exceeds this times the x-spread."""
-    connectivity: int = 4
-    """Move connectivity (4 or 8) of the reachability check that flags blocking examples."""
     cross_section: Literal["centre", "segment"] = "centre"
     """Baffle cells of a row/column: "centre" (centre in the band) or "segment" (cell meets it)."""
     reachability: Literal["label", "bfs"] = "label"
@@ -138,7 +136,6 @@ _CHOICES: dict[str, tuple[object, ...]] = {
     "frame": ("xy", "axis", "auto"),
     "cross_section": ("centre", "segment"),
     "reachability": ("label", "bfs"),
-    "connectivity": (4, 8),
 }
 
 

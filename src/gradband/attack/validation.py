@@ -14,13 +14,12 @@ with :func:`summarize_by_size`.
 
 Choices the paper leaves open (PAPER-NOTES, "What the paper leaves open"):
 
-``eps``, the "threshold for normal time"
-    Default: ``eps = epsilon_factor * T_clean`` per map, ``epsilon_factor = 1.5``
-    (:data:`DEFAULT_EPSILON_FACTOR`), where ``T_clean`` is the same agent's ``T_total`` on the
+``eps``, the "threshold for normal time" (:class:`~gradband.attack.criteria.ValidationConfig`)
+    Default: ``eps = epsilon_factor * T_clean`` per map, ``epsilon_factor = 1.5``, where ``T_clean`` is the same agent's ``T_total`` on the
     clean map, measured in the same rollout call (same greedy/seeded policy). An example then
     succeeds when the agent misses the destination (the distance term) or arrives more than 50 %
     later than on the clean map. The factor must be >= 1 so that the clean run itself never
-    counts as attacked. ``epsilon=`` gives an absolute threshold in steps instead, for every map
+    counts as attacked. ``ValidationConfig.epsilon`` gives an absolute threshold in steps instead, for every map
     (the paper's attack-effect table is reproduced by ``eps = 30`` on 20 x 20 maps).
 Which examples are rolled out
     Only ``"valid"`` ones (non-empty, non-blocking; :mod:`gradband.attack.obstacle_set`). An ``"empty"``
@@ -64,7 +63,7 @@ from gradband.agents.evaluate import Rollouts, network_index, rollout
 from gradband.agents.models import ActorCritic
 from gradband.atomic import atomic_write_text
 from gradband.attack.cdg import CDGResult
-from gradband.attack.criteria import f_attack_batch
+from gradband.attack.criteria import ValidationConfig, f_attack_batch
 from gradband.attack.obstacle_set import AdversarialExample
 from gradband.errors import ConfigError
 from gradband.stats import Interval, t_interval, wilson_interval
@@ -72,13 +71,13 @@ from gradband.world.env import EnvConfig
 from gradband.world.maps import Cell, GridMap
 
 __all__ = [
-    "DEFAULT_EPSILON_FACTOR",
     "EXAMPLE_FIELDS",
     "MAP_FIELDS",
     "ExampleOutcome",
     "Interval",
     "MapSummary",
     "SizeSummary",
+    "ValidationConfig",
     "ValidationResult",
     "summarize_by_size",
     "t_interval",
@@ -86,9 +85,6 @@ __all__ = [
     "wilson_interval",
     "write_csv",
 ]
-
-#: Default ``eps = DEFAULT_EPSILON_FACTOR * T_clean`` (module docstring).
-DEFAULT_EPSILON_FACTOR = 1.5
 
 #: Column order of :meth:`ValidationResult.to_rows` (one row per example).
 EXAMPLE_FIELDS = (
@@ -402,10 +398,7 @@ def validate(
     env_config: EnvConfig | None = None,
     *,
     net: int | Sequence[int] | NDArray[np.integer] | None = None,
-    epsilon: float | None = None,
-    epsilon_factor: float = DEFAULT_EPSILON_FACTOR,
-    w1: float = 0.25,
-    w2: float = 0.75,
+    config: ValidationConfig | None = None,
     greedy: bool = True,
     seed: int | None = None,
     max_steps: int | None = None,
@@ -422,19 +415,18 @@ def validate(
         net: the network of each map (as in :func:`gradband.agents.evaluate.rollout`, one entry per
             map; default: network 0 for a single network, network ``i`` for map ``i`` when the
             stack has one per map).
-        epsilon: absolute ``eps`` in steps for every map; None (default): per map
-            ``epsilon_factor * T_clean``.
-        epsilon_factor: the multiple of ``T_clean`` (>= 1) used when ``epsilon`` is None.
-        w1, w2: the weights of ``F_attack`` (paper: ``w2 > w1``, ``w1 + w2 = 1``).
+        config: the eps rule and the weights of ``F_attack``
+            (:class:`~gradband.attack.criteria.ValidationConfig`; default ``ValidationConfig()``).
         greedy: argmax actions (default); else sampled with ``seed``.
         max_steps: step limit (default the environment's ``T_max``).
         record_trajectories: keep the visited cells (for figures).
 
     Raises:
         ConfigError: maps of several sizes, ``len(results) != len(maps)``, an example built on
-            another map, bad ``net``, ``epsilon_factor < 1`` or a negative ``epsilon``.
-        ValueError: bad weights (from :func:`gradband.attack.criteria.f_attack_batch`).
+            another map, or bad ``net`` (a bad eps rule or bad weights are refused by
+            :class:`~gradband.attack.criteria.ValidationConfig` itself).
     """
+    cfg = config if config is not None else ValidationConfig()
     maps = list(maps)
     results = list(results)
     if not maps:
@@ -447,11 +439,6 @@ def validate(
             f"validate runs one vectorised rollout: all maps must share one size, got "
             f"{sorted(f'{w} x {h}' for h, w in shapes)}; call it once per size"
         )
-    if epsilon is None:
-        if not (math.isfinite(epsilon_factor) and epsilon_factor >= 1.0):
-            raise ConfigError(f"epsilon_factor must be a finite number >= 1, got {epsilon_factor!r}")
-    elif not (math.isfinite(epsilon) and epsilon >= 0):
-        raise ConfigError(f"epsilon must be a finite number of steps >= 0, got {epsilon!r}")
     n_maps = len(maps)
     map_net = network_index(net, n_maps, model)
 
@@ -482,12 +469,8 @@ def validate(
     )
 
     t_clean = ro.total_time[:n_maps].astype(np.int64)
-    if epsilon is None:
-        eps = epsilon_factor * t_clean.astype(np.float64)
-        rule = f"{epsilon_factor:g} x T_clean"
-    else:
-        eps = np.full(n_maps, float(epsilon))
-        rule = f"{float(epsilon):g} steps"
+    eps = cfg.thresholds(t_clean)
+    rule = cfg.rule
 
     # F_attack, map by map (each map has its own eps and destination).
     row_map = np.concatenate([np.arange(n_maps), np.asarray([m for m, _ in rolled], dtype=np.int64)])
@@ -495,7 +478,7 @@ def validate(
     for m, gm in enumerate(maps):
         rows = np.flatnonzero(row_map == m)
         f_all[rows] = f_attack_batch(
-            ro.final_position[rows], np.asarray(gm.goal), ro.total_time[rows], float(eps[m]), w1, w2
+            ro.final_position[rows], np.asarray(gm.goal), ro.total_time[rows], float(eps[m]), cfg.w1, cfg.w2
         )
 
     where = {key: n_maps + i for i, key in enumerate(rolled)}
@@ -552,7 +535,7 @@ def validate(
                 max_f_attack=max_f,
             )
         )
-    return ValidationResult(tuple(outcomes), tuple(summaries), ro, w1, w2, rule, greedy)
+    return ValidationResult(tuple(outcomes), tuple(summaries), ro, cfg.w1, cfg.w2, rule, greedy)
 
 
 # ---------------------------------------------------------------------------------------------

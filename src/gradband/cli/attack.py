@@ -145,14 +145,14 @@ def _write_figures(
 
 
 def _baselines(
-    args: argparse.Namespace, ckpt: Any, gm: Any, result: Any, index: int
+    args: argparse.Namespace, ckpt: Any, gm: Any, result: Any, index: int, validation: Any
 ) -> tuple[dict[str, Any], list[str]]:
     """Validate the random and exhaustive baselines; returns validations and notes."""
     from gradband.attack.baselines import exhaustive_baffles, random_baseline
     from gradband.attack.validation import validate
 
-    conn = result.config.connectivity
-    kwargs: dict[str, Any] = {"net": index, "epsilon": args.epsilon, "epsilon_factor": args.epsilon_factor}
+    conn = result.connectivity
+    kwargs: dict[str, Any] = {"net": index, "config": validation}
     notes: list[str] = []
     vals: dict[str, Any] = {}
     rnd = random_baseline([gm], [result], seed=args.seed, connectivity=conn)[0]
@@ -175,11 +175,14 @@ def cmd_attack(args: argparse.Namespace) -> int:
     from gradband.agents.evaluate import value_map
     from gradband.attack.baselines import attack_table
     from gradband.attack.cdg import CDGConfig, generate_examples
-    from gradband.attack.validation import EXAMPLE_FIELDS, validate, write_csv
+    from gradband.attack.validation import EXAMPLE_FIELDS, ValidationConfig, validate, write_csv
+    from gradband.settings import to_dict
     from gradband.world.map_files import load_map, save_map
 
     if args.exhaustive_length < 1:
         raise ConfigError(f"--exhaustive-length must be at least 1, got {args.exhaustive_length}")
+    validation = ValidationConfig(epsilon_factor=args.epsilon_factor, epsilon=args.epsilon)
+    config = CDGConfig(degree=args.degree, mode=args.mode)
     gm = load_map(args.map)
     ckpt, index = _load_agent(args.agent, gm, args.index)
     out = Path(args.out)
@@ -188,18 +191,9 @@ def cmd_attack(args: argparse.Namespace) -> int:
 
     env = ckpt.env_config
     values = value_map(ckpt.model, [gm], env, net=index)[0]
-    config = CDGConfig(degree=args.degree, mode=args.mode)
-    result = generate_examples(gm, values, config)
-    val = validate(
-        ckpt.model,
-        [gm],
-        [result],
-        env,
-        net=index,
-        epsilon=args.epsilon,
-        epsilon_factor=args.epsilon_factor,
-        record_trajectories=True,
-    )
+    # CDG's blocking check walks with the agent's own moves.
+    result = generate_examples(gm, values, config, connectivity=env.connectivity)
+    val = validate(ckpt.model, [gm], [result], env, net=index, config=validation, record_trajectories=True)
     summary = val.maps[0]
 
     # -- files -------------------------------------------------------------------------------
@@ -221,7 +215,7 @@ def cmd_attack(args: argparse.Namespace) -> int:
     vals: dict[str, Any] = {"CDG": val}
     notes: list[str] = []
     if args.baselines:
-        extra, notes = _baselines(args, ckpt, gm, result, index)
+        extra, notes = _baselines(args, ckpt, gm, result, index, validation)
         vals.update(extra)
         for name, bval in extra.items():
             fname = "random.csv" if name == "random" else "exhaustive.csv"
@@ -236,7 +230,8 @@ def cmd_attack(args: argparse.Namespace) -> int:
         "epsilon_rule": val.epsilon_rule,
         "w1": val.w1,
         "w2": val.w2,
-        "cdg_config": {"degree": config.degree, "mode": config.mode},
+        "connectivity": env.connectivity,
+        "cdg_config": to_dict(config),
         "map_summary": summary.to_row(),
         "precision": {"valid": summary.precision, "paper": summary.precision_paper},
         "attacks": table,
@@ -248,7 +243,7 @@ def cmd_attack(args: argparse.Namespace) -> int:
     pooled = val.pooled()
     print(
         f"map {args.map}: {gm.width} x {gm.height}, start {gm.start}, destination {gm.goal}, "
-        f"shortest path {gm.shortest_path_length()}"
+        f"shortest path {gm.shortest_path_length(env.connectivity)} ({env.connectivity} moves)"
     )
     print(
         f"agent {args.agent} (network {index}): clean run "

@@ -14,7 +14,8 @@ from it:
 - ``summary.json``: ``map_digest`` (required; the agent's network trained on that map is used:
   the recorded ``network`` when it matches, else the first network with that digest),
   ``epsilon_rule`` (``"F x T_clean"`` or ``"S steps"``: the default eps rule here) and
-  ``cdg_config`` (``degree``, ``mode``: the second-round CDG settings);
+  ``cdg_config`` (fields of ``CDGConfig``: the second-round CDG settings; its moves, like the
+  blocking check of the examples read, are the agent's ``EnvConfig.connectivity``);
 - ``examples.csv``: columns ``kind``, ``index``, ``cells`` (``x:y;x:y``) and ``category`` are
   required; the rows of category ``valid`` are rebuilt on the agent's map (blocking and empty
   ones never enter ``V``); where a ``file`` column names an example map (``examples/*.txt``), it
@@ -100,11 +101,15 @@ def _parse_cells(text: str, where: str) -> list[tuple[int, int]]:
     return cells
 
 
-def read_attack_dir(path: str | Path, ckpt: Checkpoint, connectivity: int = 4) -> AttackExamples:
-    """Read one ``gradband attack`` output directory against the agent ``ckpt`` (module docstring)."""
+def read_attack_dir(path: str | Path, ckpt: Checkpoint, connectivity: int | None = None) -> AttackExamples:
+    """Read one ``gradband attack`` output directory against the agent ``ckpt`` (module docstring).
+
+    The examples are classified (valid / blocking) with ``connectivity`` moves; None: the
+    agent's own (``ckpt.env_config.connectivity``)."""
     from gradband.attack.baselines import baffle_example
     from gradband.world.map_files import load_map
 
+    conn = ckpt.env_config.connectivity if connectivity is None else connectivity
     root = Path(path)
     summary_path, csv_path = root / "summary.json", root / "examples.csv"
     if not root.is_dir():
@@ -148,7 +153,7 @@ def read_attack_dir(path: str | Path, ckpt: Checkpoint, connectivity: int = 4) -
             raise ConfigError(f"{where}: bad index {row['index']!r}") from None
         cells = _parse_cells(row["cells"] or "", where)
         try:
-            ex = baffle_example(gm, row["kind"], index, cells, connectivity)  # type: ignore[arg-type]
+            ex = baffle_example(gm, row["kind"], index, cells, conn)  # type: ignore[arg-type]
         except ConfigError as exc:
             raise ConfigError(f"{where}: {exc}") from None
         if ex.category != "valid":
@@ -228,8 +233,25 @@ def _pct(x: float) -> str:
     return "n/a" if math.isnan(x) else f"{100 * x:.1f} %"
 
 
-def _config_from_args(args: argparse.Namespace, sources: list[AttackExamples]) -> Any:
+def _cdg_config(sources: list[AttackExamples]) -> Any:
+    """The second round's CDGConfig: the attacks' recorded settings when they agree (fields of
+    CDGConfig only; a bad value names its summary.json), else the defaults."""
     from gradband.attack.cdg import CDGConfig
+    from gradband.settings import SettingError, replace_checked, settable_fields
+
+    cdg_docs = {json.dumps(s.cdg_config, sort_keys=True) for s in sources}
+    if len(cdg_docs) != 1:
+        return CDGConfig()
+    known = set(settable_fields(CDGConfig))
+    doc = {k: v for k, v in sources[0].cdg_config.items() if k in known}
+    try:
+        return replace_checked(CDGConfig(), doc)
+    except SettingError as exc:
+        raise ConfigError(f"{sources[0].path / 'summary.json'}: cdg_config: {exc}") from None
+
+
+def _config_from_args(args: argparse.Namespace, sources: list[AttackExamples]) -> Any:
+    from gradband.attack.criteria import ValidationConfig
     from gradband.defence.adversarial_training import DefenceConfig
 
     if args.epsilon is not None and args.epsilon_factor is not None:
@@ -242,28 +264,27 @@ def _config_from_args(args: argparse.Namespace, sources: list[AttackExamples]) -
                 f"the --examples directories used different eps rules ({', '.join(sorted(map(str, rules)))}): give --epsilon-factor or --epsilon"
             )
         factor, eps = _rule_to_epsilon(next(iter(rules)))
-    cdg_docs = {json.dumps(s.cdg_config, sort_keys=True) for s in sources}
-    cdg_doc = sources[0].cdg_config if len(cdg_docs) == 1 else {}
-    cdg_kwargs = {k: cdg_doc[k] for k in ("degree", "mode") if k in cdg_doc}
+    eps_rule: dict[str, Any] = {}
+    if eps is not None:
+        eps_rule["epsilon"] = eps
+    elif factor is not None:
+        eps_rule["epsilon_factor"] = factor
     kwargs: dict[str, Any] = {
         "method": args.method,
         "seed": args.seed,
         "test_fraction": args.test_fraction,
         "max_updates": args.max_updates,
-        "gr_lambda": _gr_lambda(args),
+        "gr_lambda": args.gr_lambda,
         "gr_updates": args.gr_updates,
         "traditional_examples": args.traditional_examples,
         "traditional_include_clean": not args.no_clean,
+        "validation": ValidationConfig(**eps_rule),
         "epsilon_reference": args.epsilon_reference,
         "second_round": not args.no_second_round,
-        "cdg": CDGConfig(**cdg_kwargs),
+        "cdg": _cdg_config(sources),
     }
     if args.max_seconds is not None:
         kwargs["max_seconds"] = args.max_seconds
-    if eps is not None:
-        kwargs["epsilon"] = eps
-    elif factor is not None:
-        kwargs["epsilon_factor"] = factor
     return DefenceConfig(**kwargs)
 
 
@@ -445,9 +466,9 @@ def register(subparsers: Subparsers) -> None:
     p.add_argument(
         "--gr-lambda",
         type=float,
-        default=None,
+        default=1.0,
         metavar="L",
-        help="weight of the GR input-gradient penalty (default: 1)",
+        help="weight of the GR input-gradient penalty (default: %(default)s)",
     )
     p.add_argument(
         "--gr-updates",
@@ -484,9 +505,3 @@ def register(subparsers: Subparsers) -> None:
     p.add_argument("--threads", type=int, default=1, metavar="T", help="torch intra-op threads (default: %(default)s)")
     p.add_argument("--quiet", action="store_true", help="do not show the retraining progress bar")
     p.set_defaults(func=cmd_defend)
-
-
-def _gr_lambda(args: argparse.Namespace) -> float:
-    from gradband.defence.adversarial_training import DEFAULT_GR_LAMBDA
-
-    return DEFAULT_GR_LAMBDA if args.gr_lambda is None else args.gr_lambda

@@ -348,7 +348,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     """``gradband train``: train one agent per map; write checkpoint, maps and a report."""
     if args.hidden < 1:
         raise ConfigError(f"--hidden must be at least 1, got {args.hidden}")
-    if args.max_updates is not None and args.max_updates < 1:
+    if args.max_updates < 1:
         raise ConfigError(f"--max-updates must be at least 1, got {args.max_updates}")
     if args.max_seconds is not None and not (args.max_seconds > 0 and math.isfinite(args.max_seconds)):
         raise ConfigError(f"--max-seconds must be a positive number, got {args.max_seconds}")
@@ -371,21 +371,17 @@ def cmd_train(args: argparse.Namespace) -> int:
     from gradband.world.map_files import save_map
 
     h, w = maps[0].shape
-    train_kwargs: dict[str, Any] = {"seed": args.seed}
-    if args.max_updates is not None:
-        train_kwargs["max_updates"] = args.max_updates
+    train_kwargs: dict[str, Any] = {"seed": args.seed, "max_updates": args.max_updates}
     if args.max_seconds is not None:
         train_kwargs["max_seconds"] = float(args.max_seconds)
     train_config = TrainConfig(**train_kwargs)
-    model_kwargs: dict[str, Any] = {"hidden": args.hidden}
-    if args.encoding is not None:
-        model_kwargs["encoding"] = args.encoding
     model_config = ModelConfig(
         height=h,
         width=w,
         n_actions=env_config.n_actions,
         perceptive=env_config.observation == "perceptive",
-        **model_kwargs,
+        encoding=args.encoding,
+        hidden=args.hidden,
     )
     trainer = BatchedTrainer(maps, env_config, train_config, model_config)
     progress = _Progress(len(maps), train_config, args.quiet, args.tensorboard)
@@ -543,10 +539,9 @@ def add_train_commands(subparsers: Subparsers) -> None:
     )
     env.add_argument(
         "--encoding",
-        default=None,
-        metavar="NAME",
-        help="position encoding of the network, one of gradband.agents.models' encodings such as "
-        "onehot_xy, cell, fourier (default: the model's default)",
+        choices=("onehot_xy", "cell", "xy+cell", "fourier"),
+        default="xy+cell",
+        help="position encoding of the network (gradband.agents.models; default: %(default)s)",
     )
     env.add_argument("--hidden", type=int, default=64, metavar="H", help="hidden layer width (default: %(default)s)")
     budget = train.add_argument_group("budget and output")
@@ -560,9 +555,9 @@ def add_train_commands(subparsers: Subparsers) -> None:
     budget.add_argument(
         "--max-updates",
         type=int,
-        default=None,
+        default=20_000,
         metavar="U",
-        help="budget in updates (default: the trainer's 20000)",
+        help="budget in updates (default: %(default)s)",
     )
     budget.add_argument(
         "--tensorboard",

@@ -45,7 +45,7 @@ Protocols (``DefenceConfig.test_fraction``)
     :func:`gradband.attack.validation.validate` sets it for the first validation): an example is
     immunised when the new agent arrives within the same "normal time" that defined the
     attack's success. ``"self"``: validation's rule applied to ``agent_new`` (its own greedy
-    time on the clean map). ``epsilon=`` gives an absolute threshold in steps for every map.
+    time on the clean map). ``ValidationConfig.epsilon`` gives an absolute threshold in steps for every map.
 Also reported
     *Retention*: ``agent_new`` is still well trained on the clean map (greedy path within
     ``path_ratio`` x BFS). *Second round*: CDG is run again on ``agent_new``'s own value map
@@ -87,10 +87,9 @@ from gradband.agents.a2c import (
 from gradband.agents.evaluate import network_index, rollout, value_map
 from gradband.agents.models import ActorCritic
 from gradband.attack.cdg import CDGConfig, CDGResult, generate_examples
-from gradband.attack.criteria import f_attack_batch
+from gradband.attack.criteria import ValidationConfig, f_attack_batch
 from gradband.attack.obstacle_set import AdversarialExample
 from gradband.attack.validation import (
-    DEFAULT_EPSILON_FACTOR,
     Interval,
     ValidationResult,
     t_interval,
@@ -141,7 +140,11 @@ DEFAULT_GR_LAMBDA = 1.0
 # ---------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class DefenceConfig:
-    """Settings of one defence (module docstring); every choice the paper leaves open."""
+    """Settings of one defence (module docstring); every choice the paper leaves open.
+
+    The budgets' defaults (2,000 updates, no wall-clock limit) are the only ones: a sweep's
+    ``[defence]`` section and ``gradband defend`` take theirs from here.
+    """
 
     method: Method = "gb"
     """Which defence: 'gb' (gradient band, 1:N), 'traditional' (brute force) or 'gr' (gradient regularisation)."""
@@ -163,16 +166,10 @@ class DefenceConfig:
     """Traditional training: train-split example maps per agent (None: all of the train split)."""
     traditional_include_clean: bool = True
     """Traditional training: mix the clean map into each agent's list (default yes)."""
-    epsilon_factor: float = DEFAULT_EPSILON_FACTOR
-    """eps = epsilon_factor x T_clean (steps), as in gradband.attack.validation."""
-    epsilon: float | None = None
-    """Absolute eps in steps for every map, overriding epsilon_factor."""
+    validation: ValidationConfig = field(default_factory=ValidationConfig)
+    """eps rule (epsilon_factor x T_clean, or an absolute epsilon) and F_attack weights, as in validation."""
     epsilon_reference: Literal["clean", "self"] = "clean"
     """After training, T_clean is the clean agent's ('clean', default) or agent_new's own ('self')."""
-    w1: float = 0.25
-    """Weight of the lateness term of F_attack."""
-    w2: float = 0.75
-    """Weight of the distance term of F_attack."""
     second_round: bool = True
     """Run CDG again on agent_new's value map and attack agent_new with the fresh examples."""
     cdg: CDGConfig | None = None
@@ -193,11 +190,8 @@ class DefenceConfig:
             raise ConfigError(f"gr_updates must be >= 0, got {self.gr_updates}")
         if self.traditional_examples is not None and self.traditional_examples < 1:
             raise ConfigError(f"traditional_examples must be at least 1, got {self.traditional_examples}")
-        if self.epsilon is None:
-            if not (math.isfinite(self.epsilon_factor) and self.epsilon_factor >= 1.0):
-                raise ConfigError(f"epsilon_factor must be a finite number >= 1, got {self.epsilon_factor}")
-        elif not (math.isfinite(self.epsilon) and self.epsilon >= 0):
-            raise ConfigError(f"epsilon must be a finite number of steps >= 0, got {self.epsilon}")
+        if not isinstance(self.validation, ValidationConfig):
+            raise ConfigError(f"validation must be a ValidationConfig, got {self.validation!r}")
         if self.epsilon_reference not in ("clean", "self"):
             raise ConfigError(f"epsilon_reference must be 'clean' or 'self', got {self.epsilon_reference!r}")
 
@@ -209,10 +203,10 @@ class DefenceConfig:
     @property
     def epsilon_rule(self) -> str:
         """How eps is set, e.g. ``"1.5 x T_clean (clean agent)"`` or ``"30 steps"``."""
-        if self.epsilon is not None:
-            return f"{float(self.epsilon):g} steps"
+        if self.validation.epsilon is not None:
+            return self.validation.rule
         who = "clean agent" if self.epsilon_reference == "clean" else "agent_new"
-        return f"{self.epsilon_factor:g} x T_clean ({who})"
+        return f"{self.validation.rule} ({who})"
 
     def to_dict(self) -> dict[str, Any]:
         """JSON data (inf / None kept as None)."""
@@ -227,12 +221,12 @@ class DefenceConfig:
             "gr_updates": self.gr_updates,
             "traditional_examples": self.traditional_examples,
             "traditional_include_clean": self.traditional_include_clean,
-            "epsilon_factor": self.epsilon_factor,
-            "epsilon": self.epsilon,
+            "epsilon_factor": self.validation.epsilon_factor,
+            "epsilon": self.validation.epsilon,
             "epsilon_reference": self.epsilon_reference,
             "epsilon_rule": self.epsilon_rule,
-            "w1": self.w1,
-            "w2": self.w2,
+            "w1": self.validation.w1,
+            "w2": self.validation.w2,
             "second_round": self.second_round,
             "cdg": None if self.cdg is None else {"degree": self.cdg.degree, "mode": self.cdg.mode},
         }
@@ -849,9 +843,7 @@ def defend(
     map_net = network_index(net, n, model)
     clean = _substack(model, map_net)
     if validation is None:
-        validation = validate(
-            clean, maps, examples, env, epsilon=cfg.epsilon, epsilon_factor=cfg.epsilon_factor, w1=cfg.w1, w2=cfg.w2
-        )
+        validation = validate(clean, maps, examples, env, config=cfg.validation)
     elif len(validation.maps) != n:
         raise ConfigError(f"validation covers {len(validation.maps)} map(s), not {n}")
 
@@ -924,7 +916,7 @@ def defend(
     if cfg.second_round and active:
         vm = value_map(new, [maps[m] for m in active], env, net=np.asarray(active))
         for k, m in enumerate(active):
-            second[m] = generate_examples(maps[m], vm[k], cfg.cdg)
+            second[m] = generate_examples(maps[m], vm[k], cfg.cdg, connectivity=env.connectivity)
             for ex in second[m].valid:
                 rows_s.append((m, ex))
                 batch.append(ex.grid_map())
@@ -932,17 +924,16 @@ def defend(
     row_map = np.asarray(per_row_map, dtype=np.int64)
     ro = rollout(new, batch, env, net=row_map)
     eps_clean = np.array([s.epsilon for s in validation.maps], dtype=np.float64)
-    if cfg.epsilon is not None:
-        eps_new = np.full(n, float(cfg.epsilon))
-    elif cfg.epsilon_reference == "clean":
+    vc = cfg.validation
+    if vc.epsilon is None and cfg.epsilon_reference == "clean":
         eps_new = eps_clean.copy()
     else:
-        eps_new = cfg.epsilon_factor * ro.total_time[:n].astype(np.float64)
+        eps_new = vc.thresholds(ro.total_time[:n])
     f_all = np.empty(len(batch), dtype=np.float64)
     for m, gm in enumerate(maps):
         rows = np.flatnonzero(row_map == m)
         f_all[rows] = f_attack_batch(
-            ro.final_position[rows], np.asarray(gm.goal), ro.total_time[rows], float(eps_new[m]), cfg.w1, cfg.w2
+            ro.final_position[rows], np.asarray(gm.goal), ro.total_time[rows], float(eps_new[m]), vc.w1, vc.w2
         )
 
     def outcome(
@@ -1086,10 +1077,7 @@ def compare_defences(
         list(examples),
         env,
         net=map_net,
-        epsilon=base.epsilon,
-        epsilon_factor=base.epsilon_factor,
-        w1=base.w1,
-        w2=base.w2,
+        config=base.validation,
     )
     out: dict[str, DefenceResult] = {}
     for method in methods:

@@ -18,7 +18,10 @@ preset and one density, batched throughout:
 5. **defences** (:mod:`gradband.defence.adversarial_training`): gradient-band 1:N training, traditional
    adversarial training and gradient regularisation, each judged on the same held-out examples.
 
-:func:`run_job` returns plain rows per result table (:mod:`gradband.experiments.store`), so the driver of a
+Every setting comes from the sweep's configuration
+(:class:`gradband.experiments.sweep_config.SweepConfig`: its sections are the settings
+dataclasses of the steps); :func:`job_settings` fills in what a job derives (observation preset,
+seed, the maps' shape), in one place. :func:`run_job` returns plain rows per result table (:mod:`gradband.experiments.store`), so the driver of a
 sweep writes every job once, in one transaction.
 """
 
@@ -27,14 +30,13 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from gradband.attack.cdg import CDGResult, generate_examples
-from gradband.attack.gradient_function import CDGConfig
 from gradband.attack.obstacle_set import AdversarialExample
 from gradband.attack.validation import ExampleOutcome, ValidationResult, validate
 from gradband.errors import ConfigError
@@ -42,39 +44,11 @@ from gradband.world.env import EnvConfig
 from gradband.world.map_files import load_map
 from gradband.world.maps import GridMap, stream_map
 
+if TYPE_CHECKING:
+    from gradband.agents.a2c import TrainConfig
+    from gradband.experiments.sweep_config import JobSpec, SweepConfig
+
 Rows = dict[str, list[dict[str, Any]]]
-
-
-@dataclass(frozen=True)
-class PipelineSettings:
-    """What one job does; built from a sweep config by :func:`settings_from_config`."""
-
-    train_max_seconds: float = 120.0
-    """Wall-time budget of the clean training of one job (all its maps together)."""
-    train_max_updates: int = 20_000
-    """Update budget of the clean training."""
-    connectivity: int = 4
-    """Moves of the environment (4 or 8)."""
-    epsilon_factor: float = 1.5
-    """eps = epsilon_factor x the clean agent's own time on the clean map."""
-    baselines: tuple[str, ...] = ("random", "exhaustive")
-    """Baseline attacks to validate beside CDG."""
-    exhaustive_max_length: int = 3
-    """Longest straight segment of the exhaustive baseline."""
-    exhaustive_sample: int = 200
-    """Segments per map of the exhaustive baseline (a seeded uniform sample when there are more)."""
-    defences: tuple[str, ...] = ("gb", "traditional", "gr")
-    """Defences to run (empty: stop after validation)."""
-    defence_max_seconds: float = 120.0
-    """Wall-time budget of each defence's retraining (all maps of the job together)."""
-    defence_max_updates: int = 5_000
-    """Update budget of each defence's retraining."""
-    test_fraction: float = 0.5
-    """Share of each map's valid sample space held out to judge the defences."""
-    gr_lambda: float = 1.0
-    """Weight of the input-gradient penalty (gradient regularisation)."""
-    cdg: CDGConfig = field(default_factory=CDGConfig)
-    """CDG settings."""
 
 
 def job_maps(
@@ -233,20 +207,30 @@ def _finite(x: float) -> float | None:
     return None if x is None or not math.isfinite(x) else float(x)
 
 
+def job_settings(config: SweepConfig, preset: str, seed: int) -> tuple[EnvConfig, TrainConfig]:
+    """The environment and the training of one job: the sweep's ``[env]`` with the job's
+    observation preset, its ``[train]`` with the job's seed (the only place they are derived)."""
+    env = replace(config.env, observation=preset)
+    return env, replace(config.train, seed=seed)
+
+
 def run_pipeline(
     job_id: str,
     maps: Sequence[GridMap],
     uids: Sequence[str],
     preset: str,
     seed: int,
-    settings: PipelineSettings,
+    config: SweepConfig,
 ) -> Rows:
     """Run every stage on ``maps`` (one shape ``(height, width)``, square or not) and return the
     result rows (module docstring). ``maps`` rows carry each map's start and destination; their
-    ``size`` is N for an N x N map and the longer side otherwise (height and width are exact)."""
+    ``size`` is N for an N x N map and the longer side otherwise (height and width are exact).
+
+    The settings are ``config``'s sections; the moves of the environment (``env.connectivity``)
+    are also those of CDG's and the baselines' blocking checks."""
     import torch
 
-    from gradband.agents.a2c import TrainConfig, train_agents
+    from gradband.agents.a2c import train_agents
     from gradband.agents.evaluate import rollout, value_map
 
     shapes = sorted({gm.shape for gm in maps})
@@ -258,17 +242,23 @@ def run_pipeline(
     torch.set_num_threads(1)
     rows: Rows = {k: [] for k in ("maps", "agents", "examples", "attacks", "defences", "timings")}
     n = len(maps)
-    env_config = EnvConfig(observation=preset, connectivity=settings.connectivity)  # type: ignore[arg-type]
+    env_config, train_config = job_settings(config, preset, seed)
+    conn = env_config.connectivity
+    h, w = shapes[0]
+    model_config = replace(
+        config.model,
+        height=h,
+        width=w,
+        n_actions=env_config.n_actions,
+        perceptive=env_config.observation == "perceptive",
+    )
 
     def timed(stage: str, t0: float) -> None:
         rows["timings"].append({"job_id": job_id, "stage": stage, "seconds": time.perf_counter() - t0, "n_maps": n})
 
     # 1-2. Clean agents.
     t0 = time.perf_counter()
-    train_config = TrainConfig(
-        max_seconds=settings.train_max_seconds, max_updates=settings.train_max_updates, seed=seed
-    )
-    model, report = train_agents(maps, env_config, train_config)
+    model, report = train_agents(maps, env_config, train_config, model_config)
     timed("train", t0)
     for i, gm in enumerate(maps):
         rows["maps"].append(
@@ -308,7 +298,7 @@ def run_pipeline(
     # 3. Generation module.
     t0 = time.perf_counter()
     values = value_map(model, maps, env_config)
-    cdg = [generate_examples(gm, values[i], settings.cdg) for i, gm in enumerate(maps)]
+    cdg = [generate_examples(gm, values[i], config.cdg, connectivity=conn) for i, gm in enumerate(maps)]
     shares = [band_obstacle_share(gm, r) for gm, r in zip(maps, cdg)]
     clean = rollout(model, maps, env_config, record_trajectories=True)
     paths = [set(clean.trajectory(i)) for i in range(n)]
@@ -316,33 +306,34 @@ def run_pipeline(
 
     # 4. Validation module, CDG and baselines.
     t0 = time.perf_counter()
-    val = validate(model, maps, cdg, env_config, epsilon_factor=settings.epsilon_factor)
+    val = validate(model, maps, cdg, env_config, config=config.validation)
     timed("validate", t0)
     rows["examples"] += example_rows(job_id, uids, preset, "cdg", val, maps, shares, paths)
     rows["attacks"] += attack_rows(job_id, uids, preset, "cdg", val)
-    for name in settings.baselines:
+    for name in config.baselines:
         t0 = time.perf_counter()
         if name == "random":
             from gradband.attack.baselines import random_baseline
 
-            base = [b.examples for b in random_baseline(maps, cdg, seed=seed, connectivity=settings.connectivity)]
+            base = [b.examples for b in random_baseline(maps, cdg, seed=seed, connectivity=conn)]
         elif name == "exhaustive":
+            bc = config.baseline
             base = [
-                exhaustive_sample(
-                    gm, settings.exhaustive_max_length, settings.exhaustive_sample, seed + i, settings.connectivity
-                )
+                exhaustive_sample(gm, bc.exhaustive_max_length, bc.exhaustive_sample, seed + i, conn)
                 for i, gm in enumerate(maps)
             ]
         else:
             raise ValueError(f"unknown baseline {name!r}")
-        bval = validate(model, maps, base, env_config, epsilon_factor=settings.epsilon_factor)
+        bval = validate(model, maps, base, env_config, config=config.validation)
         rows["examples"] += example_rows(job_id, uids, preset, name, bval, maps, shares, paths)
         rows["attacks"] += attack_rows(job_id, uids, preset, name, bval)
         timed(f"baseline_{name}", t0)
 
     # 5. Adversarial training module and second validation.
-    if settings.defences:
-        rows["defences"] += _defence_rows(job_id, uids, preset, model, maps, cdg, env_config, seed, settings, rows)
+    if config.defences:
+        rows["defences"] += _defence_rows(
+            job_id, uids, preset, model, maps, cdg, env_config, train_config, config, rows
+        )
     return rows
 
 
@@ -354,25 +345,20 @@ def _defence_rows(
     maps: Sequence[GridMap],
     cdg: Sequence[CDGResult],
     env_config: EnvConfig,
-    seed: int,
-    settings: PipelineSettings,
+    train_config: TrainConfig,
+    config: SweepConfig,
     rows: Rows,
 ) -> list[dict[str, Any]]:
     """The three defences on the same held-out split (:func:`compare_defences`), one batched
-    retraining job per defence."""
-    from gradband.defence.adversarial_training import DefenceConfig, compare_defences
+    retraining job per defence: the sweep's ``[defence]`` with the job's seed, the ``[cdg]`` and
+    ``[validation]`` sections, retraining from the clean agents' ``train_config``."""
+    from gradband.defence.adversarial_training import compare_defences
 
-    config = DefenceConfig(
-        max_updates=settings.defence_max_updates,
-        max_seconds=settings.defence_max_seconds,
-        test_fraction=settings.test_fraction,
-        seed=seed,
-        gr_lambda=settings.gr_lambda,
-        epsilon_factor=settings.epsilon_factor,
-        cdg=settings.cdg,
+    defence = replace(config.defence, seed=train_config.seed, cdg=config.cdg, validation=config.validation)
+    order = [m for m in ("gb", "traditional", "gr") if m in config.defences]  # GR matches GB's updates
+    results = compare_defences(
+        model, list(maps), list(cdg), env_config, defence, methods=order, clean_train_config=train_config
     )
-    order = [m for m in ("gb", "traditional", "gr") if m in settings.defences]  # GR matches GB's updates
-    results = compare_defences(model, list(maps), list(cdg), env_config, config, methods=order)
     out: list[dict[str, Any]] = []
     for method, result in results.items():
         rows["timings"].append(
@@ -398,25 +384,7 @@ def _defence_rows(
     return out
 
 
-def settings_from_config(config: Any) -> PipelineSettings:
-    """Pipeline settings from a :class:`gradband.experiments.sweep_config.SweepConfig`."""
-    return PipelineSettings(
-        train_max_seconds=config.train.max_seconds,
-        train_max_updates=config.train.max_updates,
-        connectivity=config.attack.connectivity,
-        epsilon_factor=config.epsilon_factor,
-        baselines=tuple(config.baselines),
-        exhaustive_max_length=config.attack.exhaustive_max_length,
-        exhaustive_sample=config.attack.exhaustive_sample,
-        defences=tuple(config.defences),
-        defence_max_seconds=config.defence.max_seconds,
-        defence_max_updates=config.defence.max_updates,
-        test_fraction=config.defence.test_fraction,
-        gr_lambda=config.defence.gr_lambda,
-    )
-
-
-def run_job(job: Any, config: Any) -> Rows:
+def run_job(job: JobSpec, config: SweepConfig) -> Rows:
     """One sweep job (:class:`gradband.experiments.sweep_config.JobSpec`): its maps through every stage.
 
     Its ``maps`` rows also say where each map came from: ``file`` (the path; None for a random
@@ -427,9 +395,9 @@ def run_job(job: Any, config: Any) -> Rows:
     from gradband.world.movingai import map_kind
 
     pairs = getattr(job, "pairs", ())
-    maps = job_maps(job.size, job.density, job.seed, job.map_indices, job.map_files, pairs, config.attack.connectivity)
+    maps = job_maps(job.size, job.density, job.seed, job.map_indices, job.map_files, pairs, config.env.connectivity)
     uids = [map_uid(job, i) for i in range(len(maps))]
-    rows = run_pipeline(job.job_id, maps, uids, job.preset, job.seed, settings_from_config(config))
+    rows = run_pipeline(job.job_id, maps, uids, job.preset, job.seed, config)
     for i, r in enumerate(rows["maps"]):
         r["density"] = job.density
         r["size"] = job.size or max(r["height"], r["width"])

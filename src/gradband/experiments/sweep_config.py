@@ -7,23 +7,52 @@ for every obstacle density, seed and observation preset -- or over user map file
 :func:`expand_jobs`); a job is the unit that runs on one worker and is written to the result
 store in one transaction.
 
-The configuration is a TOML file; every key is optional (the defaults are the paper's)::
+The configuration is a TOML file; every key is optional. Top-level keys say what the sweep is;
+each ``[section]`` is one settings dataclass of the pipeline, its keys exactly that dataclass's
+fields, and its defaults that dataclass's (the one place a default lives)::
 
     sizes = [10, 20, 30]          # N of the N x N maps
     maps_per_size = 1000
-    seeds = [0]
+    seeds = [0]                   # seeds of the maps, the training and the defences
     presets = ["perceptive", "blind"]
     densities = [0.1]
     maps_per_job = 32
-    epsilon_factor = 1.5
     defences = ["gb", "traditional", "gr"]
     baselines = ["random", "exhaustive"]
     map_files = []                # globs or directories; non-empty: run on these files, not on random maps
     pairs_per_map = 1             # start/destination pairs per map file (gradband.world.movingai.endpoint_pairs)
 
-    [train]
-    max_seconds = 3600.0          # per job
+    [env]                         # gradband.world.env.EnvConfig (observation: from presets)
+    connectivity = 4              # 4 or 8 moves; CDG's blocking check uses the same
+    max_steps = "none"            # "none": 4 (H + W)
+
+    [train]                       # gradband.agents.a2c.TrainConfig (seed: from seeds)
+    max_seconds = inf             # per job, all its maps together
     max_updates = 20000
+
+    [model]                       # gradband.agents.models.ModelConfig (height, width, n_actions,
+    encoding = "xy+cell"          # perceptive: from the maps and the environment)
+    hidden = 64
+
+    [cdg]                         # gradband.attack.gradient_function.CDGConfig
+    degree = 3
+    mode = "per_axis"
+
+    [validation]                  # gradband.attack.criteria.ValidationConfig
+    epsilon_factor = 1.5          # eps = epsilon_factor x T_clean ...
+    epsilon = "none"              # ... unless an absolute eps in steps is given
+    w1 = 0.25
+    w2 = 0.75
+
+    [defence]                     # gradband.defence.adversarial_training.DefenceConfig (method:
+    max_seconds = inf             # from defences; seed: from seeds; train, cdg, validation: the
+    max_updates = 2000            # sections above)
+    test_fraction = 0.5
+    gr_lambda = 1.0
+
+    [baseline]                    # gradband.attack.baselines.BaselineConfig (which ones: baselines)
+    exhaustive_max_length = 3
+    exhaustive_sample = 200
 
     [execution]                   # how, not what: ignored when a resumed run is compared
     backend = "local"             # or "ray"
@@ -31,10 +60,27 @@ The configuration is a TOML file; every key is optional (the defaults are the pa
     ray_address = ""              # "" starts a local Ray instance; "auto" or "host:port" joins one
     max_retries = 2
 
-:func:`load_sweep_config` validates everything (unknown keys, wrong types, bad ranges) before
-any work starts and names the offending key: ``sweep.toml: key 'sizes': expected a list of
-integers >= 4, got [2]``. :func:`to_toml` writes a configuration back (saved as
-``RUN_DIR/config.toml`` and in the result database); ``load(to_toml(c)) == c``.
+(The sections list a few of their keys here; every field of the dataclass is a key.) Values
+take the field's type: ``true`` / ``false``; integers; numbers (``inf`` allowed where the field
+allows it); strings, one of the choices for a choice field; lists for tuples. An optional field
+(``X | None``) takes the string ``"none"`` for None: TOML has no null
+(:data:`gradband.settings.NONE`). The settings section is ``[baseline]``, singular, beside the
+top-level list ``baselines`` (TOML allows no key and table of one name), as ``[defence]`` is
+beside ``defences``.
+
+Fields a job sets itself are not keys (:data:`DERIVED`): ``env.observation`` (from
+``presets``), ``train.seed`` (from ``seeds``), the model's ``height``, ``width``,
+``n_actions``, ``perceptive`` (from the maps and the environment), and the defence's
+``method``, ``seed``, ``train``, ``cdg`` and ``validation`` (from ``defences``, ``seeds`` and the
+sections). CDG's moves are ``env.connectivity``.
+
+:func:`load_sweep_config` validates everything (unknown keys, wrong types, bad ranges, the
+dataclasses' own checks) before any work starts and names the offending key and its file:
+``sweep.toml: key 'sizes': expected a list of integers >= 4, got [2]``,
+``sweep.toml: unknown key 'train.foo' (known: train.n_envs, ...)``,
+``sweep.toml: key 'env.connectivity': expected one of 4, 8, got 6``. :func:`to_toml` writes a
+configuration back, every key (saved as ``RUN_DIR/config.toml`` and in the result database);
+``load(to_toml(c)) == c``.
 
 Map identity: random map ``i`` of ``(size, density, seed)`` is map ``i`` of
 :func:`gradband.world.maps.generate_maps` ``(size, count, density, seed)`` for any ``count > i``; a job
@@ -70,21 +116,28 @@ from typing import Any
 
 import tomllib
 
+from gradband.agents.a2c import TrainConfig
+from gradband.agents.models import ModelConfig
+from gradband.attack.baselines import BaselineConfig
+from gradband.attack.criteria import ValidationConfig
+from gradband.attack.gradient_function import CDGConfig
+from gradband.defence.adversarial_training import DefenceConfig
 from gradband.errors import ConfigError
+from gradband.settings import SettingError, convert, replace_checked, settable_fields, to_dict, to_plain, type_hints
+from gradband.world.env import EnvConfig
 
 __all__ = [
     "DEMO",
+    "DERIVED",
     "QUICK",
     "RESUME_IGNORED",
-    "AttackSettings",
-    "DefenceBudget",
     "Execution",
     "JobSpec",
     "SweepConfig",
-    "TrainBudget",
     "config_diff",
     "config_from_dict",
     "config_to_dict",
+    "config_value",
     "expand_jobs",
     "format_density",
     "load_sweep_config",
@@ -159,65 +212,34 @@ def map_uid(job: JobSpec, position: int) -> str:
 
 
 # ---------------------------------------------------------------------------------------------
-# Field specifications: type kind, human-readable expectation, range check
+# Sweep-level keys: type from the annotation (gradband.settings), range check and expectation here
 # ---------------------------------------------------------------------------------------------
-_KINDS = ("int", "float", "str", "bool", "int_list", "float_list", "str_list")
-
-
 def _opt(
     default: Any = dataclasses.MISSING,
     *,
     factory: Callable[[], Any] | None = None,
-    kind: str,
     expect: str,
     check: Callable[[Any], bool] | None = None,
 ) -> Any:
-    """A dataclass field carrying its validation: ``kind`` (see ``_KINDS``), the expectation
-    quoted in errors, and a predicate on the converted value (elements, for lists)."""
-    assert kind in _KINDS
-    meta = {"kind": kind, "expect": expect, "check": check}
+    """A dataclass field carrying its validation: the expectation quoted in errors and a
+    predicate on the converted value (on each element, for a tuple; tuples have no duplicates)."""
+    meta = {"expect": expect, "check": check}
     if factory is not None:
         return field(default_factory=factory, metadata=meta)
     return field(default=default, metadata=meta)
 
 
-def _is_int(v: object) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
-def _is_number(v: object) -> bool:
-    return (isinstance(v, (int, float))) and not isinstance(v, bool)
-
-
-def _convert(f: dataclasses.Field[Any], value: Any) -> Any:
-    """``value`` converted to the field's kind (lists to tuples, ints to floats), or raise
-    ``ValueError`` when it is of the wrong type, out of range, or (lists) has duplicates."""
-    kind = f.metadata["kind"]
+def _convert(owner: type, f: dataclasses.Field[Any], value: Any) -> Any:
+    """``value`` converted to the field's annotated type (:func:`gradband.settings.convert`), or
+    raise ``ValueError`` when it is of the wrong type, out of range, or (tuples) has duplicates."""
+    out = convert(type_hints(owner)[f.name], value)
     check = f.metadata["check"]
-
-    def scalar(v: Any, k: str) -> Any:
-        if k == "int" and _is_int(v):
-            out: Any = int(v)
-        elif k == "float" and _is_number(v):
-            out = float(v)
-        elif k == "str" and isinstance(v, str):
-            out = v
-        elif k == "bool" and isinstance(v, bool):
-            out = v
-        else:
-            raise ValueError
-        if check is not None and not check(out):
-            raise ValueError
-        return out
-
-    if kind.endswith("_list"):
-        if not isinstance(value, (list, tuple)):
-            raise ValueError
-        items = tuple(scalar(v, kind[: -len("_list")]) for v in value)
-        if len(set(items)) != len(items):
-            raise ValueError
-        return items
-    return scalar(value, kind)
+    items = out if isinstance(out, tuple) else (out,)
+    if check is not None and not all(check(v) for v in items):
+        raise ValueError
+    if isinstance(out, tuple) and len(set(out)) != len(out):
+        raise ValueError
+    return out
 
 
 def _fail(origin: str, key: str, f: dataclasses.Field[Any], value: Any) -> ConfigError:
@@ -225,16 +247,16 @@ def _fail(origin: str, key: str, f: dataclasses.Field[Any], value: Any) -> Confi
 
 
 class _Validated:
-    """Mixin: ``__post_init__`` converts and checks every field (a config built in code is
-    checked like one read from a file)."""
+    """Mixin: ``__post_init__`` converts and checks every :func:`_opt` field (a config built in
+    code is checked like one read from a file)."""
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):  # type: ignore[arg-type]
-            value = getattr(self, f.name)
-            if "kind" not in f.metadata:  # a nested section
+            if "expect" not in f.metadata:  # a section
                 continue
+            value = getattr(self, f.name)
             try:
-                object.__setattr__(self, f.name, _convert(f, value))
+                object.__setattr__(self, f.name, _convert(type(self), f, value))
             except ValueError:
                 raise _fail(type(self).__name__, f.name, f, value) from None
 
@@ -243,74 +265,70 @@ def _cpu_count() -> int:
     return os.cpu_count() or 1
 
 
-def _finite(v: float) -> bool:
-    return math.isfinite(v)
-
-
 # ---------------------------------------------------------------------------------------------
 # The configuration
 # ---------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
-class TrainBudget(_Validated):
-    """Training budget of one job (``[train]``)."""
-
-    max_seconds: float = _opt(
-        3600.0, kind="float", expect="a number of seconds > 0", check=lambda v: v > 0 and not math.isnan(v)
-    )
-    """Wall-clock budget of one job's clean-agent training, all its maps together (inf allowed)."""
-    max_updates: int = _opt(20_000, kind="int", expect="an integer >= 1", check=lambda v: v >= 1)
-    """Update budget of the clean-agent training (the stop rule may end it sooner)."""
-
-
-@dataclass(frozen=True)
-class DefenceBudget(_Validated):
-    """Retraining budget and protocol of the defences (``[defence]``)."""
-
-    max_seconds: float = _opt(
-        1800.0, kind="float", expect="a number of seconds > 0", check=lambda v: v > 0 and not math.isnan(v)
-    )
-    """Wall-clock budget of one defence's retraining, all maps of a job together (inf allowed)."""
-    max_updates: int = _opt(2000, kind="int", expect="an integer >= 1", check=lambda v: v >= 1)
-    """Update budget of one defence's retraining (the stop rule, well trained, may end it sooner)."""
-    test_fraction: float = _opt(0.5, kind="float", expect="a number in (0, 1)", check=lambda v: 0.0 < v < 1.0)
-    """Share of each map's valid sample space held out to judge all defences (fair protocol)."""
-    gr_lambda: float = _opt(1.0, kind="float", expect="a number >= 0", check=lambda v: v >= 0 and _finite(v))
-    """Weight of the input-gradient penalty of gradient regularisation."""
-
-
-@dataclass(frozen=True)
-class AttackSettings(_Validated):
-    """Environment moves and baseline-attack sizes (``[attack]``)."""
-
-    connectivity: int = _opt(4, kind="int", expect="4 or 8", check=lambda v: v in (4, 8))
-    """Moves of the environment: 4 (default) or 8 (adds diagonals)."""
-    exhaustive_max_length: int = _opt(3, kind="int", expect="an integer >= 1", check=lambda v: v >= 1)
-    """Longest straight segment of the exhaustive baseline."""
-    exhaustive_sample: int = _opt(200, kind="int", expect="an integer >= 1", check=lambda v: v >= 1)
-    """Exhaustive segments validated per map (a seeded uniform sample when there are more)."""
-
-
-@dataclass(frozen=True)
 class Execution(_Validated):
     """How a sweep runs (``[execution]``); never part of the results, so a resume may change it."""
 
-    backend: str = _opt("local", kind="str", expect="'local' or 'ray'", check=lambda v: v in BACKENDS)
+    backend: str = _opt("local", expect="'local' or 'ray'", check=lambda v: v in BACKENDS)
     """``local``: worker processes on this machine; ``ray``: Ray tasks (``pip install 'gradband[ray]'``)."""
-    workers: int = _opt(factory=_cpu_count, kind="int", expect="an integer >= 1", check=lambda v: v >= 1)
+    workers: int = _opt(factory=_cpu_count, expect="an integer >= 1", check=lambda v: v >= 1)
     """Jobs run at once (local: processes; ray: at least this many tasks in flight); default: the CPU count."""
-    ray_address: str = _opt("", kind="str", expect="a string")
+    ray_address: str = _opt("", expect="a string")
     """Ray cluster to join (``auto``, ``host:port``, ``ray://...``); empty: start a local Ray instance."""
-    max_retries: int = _opt(2, kind="int", expect="an integer >= 0", check=lambda v: v >= 0)
+    max_retries: int = _opt(2, expect="an integer >= 0", check=lambda v: v >= 0)
     """Reruns of a job whose worker process died (not of a job that raised: that one is 'failed')."""
 
 
+#: The model section's stand-in for the fields a job sets (the map's shape, the environment's
+#: moves and observation): ModelConfig has no default for height and width.
+_MODEL_PLACEHOLDER = ModelConfig(height=1, width=1)
+
 _SECTIONS: dict[str, type[Any]] = {
-    "train": TrainBudget,
-    "defence": DefenceBudget,
-    "attack": AttackSettings,
+    "env": EnvConfig,
+    "train": TrainConfig,
+    "model": ModelConfig,
+    "cdg": CDGConfig,
+    "validation": ValidationConfig,
+    "defence": DefenceConfig,
+    "baseline": BaselineConfig,
     "execution": Execution,
 }
-"""The ``[section]`` tables of a sweep config and their dataclasses."""
+"""The ``[section]`` tables of a sweep config and their dataclasses (module docstring)."""
+
+#: Fields of the sections that every job sets itself, and what sets them: not settable in a
+#: config (their value in a SweepConfig is the dataclass default, or the model's placeholder).
+DERIVED: dict[str, dict[str, str]] = {
+    "env": {"observation": "each job sets it from 'presets'"},
+    "train": {"seed": "each job sets it from 'seeds'"},
+    "model": {
+        "height": "each job sets it from its maps' shape",
+        "width": "each job sets it from its maps' shape",
+        "n_actions": "each job sets it from 'env.connectivity'",
+        "perceptive": "each job sets it from 'presets'",
+    },
+    "defence": {
+        "method": "each defence of 'defences' is run",
+        "seed": "each job sets it from 'seeds'",
+        "train": "the retraining continues from the [train] settings",
+        "cdg": "the second round uses the [cdg] section",
+        "validation": "the [validation] section sets it",
+    },
+}
+
+
+def _placeholder(section: str) -> Any:
+    return _MODEL_PLACEHOLDER if section == "model" else _SECTIONS[section]()
+
+
+def _section_keys(section: str) -> tuple[str, ...]:
+    """The keys of a ``[section]``: its dataclass's fields less the derived ones."""
+    cls = _SECTIONS[section]
+    if cls is Execution:
+        return tuple(f.name for f in dataclasses.fields(cls))
+    return settable_fields(cls, exclude=DERIVED.get(section, {}))
 
 
 @dataclass(frozen=True)
@@ -318,49 +336,48 @@ class SweepConfig(_Validated):
     """Everything a sweep runs (see the module docstring for the TOML layout)."""
 
     sizes: tuple[int, ...] = _opt(
-        tuple(range(10, 101, 10)),
-        kind="int_list",
-        expect=f"a list of integers >= {MIN_SIZE}",
-        check=lambda v: MIN_SIZE <= v <= MAX_SIZE,
+        tuple(range(10, 101, 10)), expect=f"a list of integers >= {MIN_SIZE}", check=lambda v: MIN_SIZE <= v <= MAX_SIZE
     )
     """Side lengths N of the random N x N maps (the paper: 10, 20, ..., 100)."""
-    maps_per_size: int = _opt(1000, kind="int", expect="an integer >= 1", check=lambda v: v >= 1)
+    maps_per_size: int = _opt(1000, expect="an integer >= 1", check=lambda v: v >= 1)
     """Random maps per (size, density, seed); the paper uses 1,000."""
-    seeds: tuple[int, ...] = _opt((0,), kind="int_list", expect="a list of integers >= 0", check=lambda v: v >= 0)
-    """Seeds of the random maps and of training; each seed is a full replicate."""
-    presets: tuple[str, ...] = _opt(
-        PRESETS, kind="str_list", expect="a list of 'perceptive' / 'blind'", check=lambda v: v in PRESETS
-    )
+    seeds: tuple[int, ...] = _opt((0,), expect="a list of integers >= 0", check=lambda v: v >= 0)
+    """Seeds of the random maps, of training and of the defences; each seed is a full replicate."""
+    presets: tuple[str, ...] = _opt(PRESETS, expect="a list of 'perceptive' / 'blind'", check=lambda v: v in PRESETS)
     """Observation presets: ``perceptive`` (position plus blocked directions) and ``blind`` (position)."""
-    densities: tuple[float, ...] = _opt(
-        (0.1,), kind="float_list", expect="a list of numbers in [0, 1)", check=lambda v: 0.0 <= v < 1.0
-    )
+    densities: tuple[float, ...] = _opt((0.1,), expect="a list of numbers in [0, 1)", check=lambda v: 0.0 <= v < 1.0)
     """Obstacle probabilities of the random maps."""
-    maps_per_job: int = _opt(32, kind="int", expect="an integer >= 1", check=lambda v: v >= 1)
+    maps_per_job: int = _opt(32, expect="an integer >= 1", check=lambda v: v >= 1)
     """Maps per job (chunk size): a job trains them together and is written in one transaction."""
-    epsilon_factor: float = _opt(1.5, kind="float", expect="a number > 0", check=lambda v: v > 0 and _finite(v))
-    """Validation threshold eps = epsilon_factor x the clean agent's own path length (steps)."""
     defences: tuple[str, ...] = _opt(
-        DEFENCES, kind="str_list", expect="a list of 'gb' / 'traditional' / 'gr'", check=lambda v: v in DEFENCES
+        DEFENCES, expect="a list of 'gb' / 'traditional' / 'gr'", check=lambda v: v in DEFENCES
     )
     """Defences to evaluate: gradient-band 1:N, traditional adversarial training, gradient regularisation."""
     baselines: tuple[str, ...] = _opt(
-        BASELINES, kind="str_list", expect="a list of 'random' / 'exhaustive'", check=lambda v: v in BASELINES
+        BASELINES, expect="a list of 'random' / 'exhaustive'", check=lambda v: v in BASELINES
     )
     """Attack baselines validated beside CDG (random and exhaustive baffles)."""
     map_files: tuple[str, ...] = _opt(
-        (), kind="str_list", expect="a list of non-empty glob patterns or directories", check=lambda v: bool(v.strip())
+        (), expect="a list of non-empty glob patterns or directories", check=lambda v: bool(v.strip())
     )
     """Glob patterns or directories of map files; non-empty replaces the random maps (sizes,
     densities, maps_per_size unused). See "Map sets" in the module docstring."""
-    pairs_per_map: int = _opt(1, kind="int", expect="an integer >= 1", check=lambda v: 1 <= v <= MAX_PAIRS)
+    pairs_per_map: int = _opt(1, expect="an integer >= 1", check=lambda v: 1 <= v <= MAX_PAIRS)
     """Start/destination pairs per map file, each its own map entry (map files only)."""
-    train: TrainBudget = field(default_factory=TrainBudget)
-    """Training budget (``[train]``)."""
-    defence: DefenceBudget = field(default_factory=DefenceBudget)
-    """Defence retraining budget and protocol (``[defence]``)."""
-    attack: AttackSettings = field(default_factory=AttackSettings)
-    """Environment moves and baseline sizes (``[attack]``)."""
+    env: EnvConfig = field(default_factory=EnvConfig)
+    """The environment (``[env]``); ``observation`` is each job's preset."""
+    train: TrainConfig = field(default_factory=TrainConfig)
+    """Clean-agent training (``[train]``); ``seed`` is each job's seed; the budgets are per job."""
+    model: ModelConfig = _MODEL_PLACEHOLDER
+    """The network (``[model]``); height, width, n_actions and perceptive are each job's."""
+    cdg: CDGConfig = field(default_factory=CDGConfig)
+    """The CDG attack (``[cdg]``), also the defences' second round; its moves are ``env.connectivity``."""
+    validation: ValidationConfig = field(default_factory=ValidationConfig)
+    """The eps rule and the F_attack weights (``[validation]``), for the attacks and the defences."""
+    defence: DefenceConfig = field(default_factory=DefenceConfig)
+    """The defences' budget and protocol (``[defence]``); method, seed, train, cdg, validation derived."""
+    baseline: BaselineConfig = field(default_factory=BaselineConfig)
+    """The baseline attacks' settings (``[baseline]``; which baselines run: ``baselines``)."""
     execution: Execution = field(default_factory=Execution)
     """Backend and parallelism (``[execution]``)."""
 
@@ -369,8 +386,13 @@ class SweepConfig(_Validated):
         if not self.presets:
             raise ConfigError("SweepConfig: key 'presets': expected at least one preset, got []")
         for name, cls in _SECTIONS.items():
-            if not isinstance(getattr(self, name), cls):
+            value = getattr(self, name)
+            if not isinstance(value, cls):
                 raise ConfigError(f"SweepConfig: key '{name}': expected a {cls.__name__}")
+            stand_in = _placeholder(name)
+            for key, why in DERIVED.get(name, {}).items():
+                if getattr(value, key) != getattr(stand_in, key):
+                    raise ConfigError(f"SweepConfig: key '{name}.{key}' is not a setting of a sweep: {why}")
         if not self.map_files:
             for key in ("sizes", "densities", "seeds"):
                 if not getattr(self, key):
@@ -386,7 +408,7 @@ class SweepConfig(_Validated):
 
 #: Quick preset (``gradband sweep --quick``): sizes 10 and 20, 16 maps each, both presets.
 QUICK = SweepConfig(
-    sizes=(10, 20), maps_per_size=16, maps_per_job=8, train=TrainBudget(max_seconds=300.0, max_updates=5000)
+    sizes=(10, 20), maps_per_size=16, maps_per_job=8, train=TrainConfig(max_seconds=300.0, max_updates=5000)
 )
 
 #: Demonstration preset: like QUICK, with budgets small enough for about 5 minutes on 2 cores.
@@ -394,48 +416,40 @@ DEMO = SweepConfig(
     sizes=(10, 20),
     maps_per_size=16,
     maps_per_job=8,
-    train=TrainBudget(max_seconds=20.0, max_updates=1500),
-    defence=DefenceBudget(max_seconds=20.0, max_updates=300),
-    attack=AttackSettings(exhaustive_sample=100),
+    train=TrainConfig(max_seconds=20.0, max_updates=1500),
+    defence=DefenceConfig(max_seconds=20.0, max_updates=300),
+    baseline=BaselineConfig(exhaustive_sample=100),
 )
 
 
 # ---------------------------------------------------------------------------------------------
 # Dictionaries, loading, comparison
 # ---------------------------------------------------------------------------------------------
-
-
-def _leaf_fields() -> dict[str, tuple[str | None, dataclasses.Field[Any]]]:
-    """Dotted key -> (section or None, field) for every leaf key of the configuration."""
-    out: dict[str, tuple[str | None, dataclasses.Field[Any]]] = {}
+def _leaf_keys() -> dict[str, tuple[str | None, str]]:
+    """Dotted key -> (section or None, field name) for every leaf key of the configuration."""
+    out: dict[str, tuple[str | None, str]] = {}
     for f in dataclasses.fields(SweepConfig):
         if f.name in _SECTIONS:
-            for g in dataclasses.fields(_SECTIONS[f.name]):
-                out[f"{f.name}.{g.name}"] = (f.name, g)
+            for name in _section_keys(f.name):
+                out[f"{f.name}.{name}"] = (f.name, name)
         else:
-            out[f.name] = (None, f)
+            out[f.name] = (None, f.name)
     return out
 
 
 def config_to_dict(config: SweepConfig) -> dict[str, Any]:
-    """The configuration as nested plain data (tuples become lists), TOML's shape."""
-
-    def plain(v: Any) -> Any:
-        return list(v) if isinstance(v, tuple) else v
-
+    """The configuration as nested plain data, TOML's shape (tuples become lists, None the
+    string ``"none"``; the derived fields of the sections are left out)."""
     out: dict[str, Any] = {}
     for f in dataclasses.fields(config):
         value = getattr(config, f.name)
-        if f.name in _SECTIONS:
-            out[f.name] = {g.name: plain(getattr(value, g.name)) for g in dataclasses.fields(value)}
-        else:
-            out[f.name] = plain(value)
+        out[f.name] = to_dict(value, _section_keys(f.name)) if f.name in _SECTIONS else to_plain(value)
     return out
 
 
 def _flatten(data: Mapping[str, Any], origin: str) -> dict[str, Any]:
-    """Nested TOML data -> dotted keys; unknown keys and non-table sections -> ConfigError."""
-    leaves = _leaf_fields()
+    """Nested TOML data -> dotted keys; unknown or derived keys and non-table sections -> ConfigError."""
+    leaves = _leaf_keys()
     flat: dict[str, Any] = {}
     for key, value in data.items():
         if key in _SECTIONS:
@@ -444,17 +458,26 @@ def _flatten(data: Mapping[str, Any], origin: str) -> dict[str, Any]:
             for sub, v in value.items():
                 dotted = f"{key}.{sub}"
                 if dotted not in leaves:
-                    raise ConfigError(f"{origin}: unknown key '{dotted}' (known: {_known(key)})")
+                    raise _unknown(origin, dotted)
                 flat[dotted] = v
         elif key in leaves:
             flat[key] = value
         else:
-            raise ConfigError(f"{origin}: unknown key '{key}' (known: {_known(None)})")
+            raise _unknown(origin, key)
     return flat
 
 
+def _unknown(origin: str, key: str) -> ConfigError:
+    """The error for a key that is not a setting: derived (what sets it) or unknown (the known keys)."""
+    section, _, name = key.rpartition(".")
+    why = DERIVED.get(section, {}).get(name)
+    if why is not None:
+        return ConfigError(f"{origin}: key '{key}' is not a setting of a sweep: {why}")
+    return ConfigError(f"{origin}: unknown key '{key}' (known: {_known(section or None)})")
+
+
 def _known(section: str | None) -> str:
-    keys = [k for k, (s, _) in _leaf_fields().items() if s == section]
+    keys = [k for k, (s, _) in _leaf_keys().items() if s == section]
     if section is None:
         keys += [f"[{s}]" for s in _SECTIONS]
     return ", ".join(keys)
@@ -462,34 +485,51 @@ def _known(section: str | None) -> str:
 
 def _resolve_override_key(key: str, origin: str) -> str:
     """An override key: dotted (``train.max_seconds``) or a unique leaf name (``workers``)."""
-    leaves = _leaf_fields()
+    leaves = _leaf_keys()
     if key in leaves:
         return key
     matches = [k for k in leaves if k.split(".")[-1] == key]
     if len(matches) == 1:
         return matches[0]
+    if "." in key:
+        raise _unknown(origin, key)
     raise ConfigError(f"{origin}: unknown key '{key}'")
 
 
 def _build(flat: Mapping[str, Any], origins: Mapping[str, str], base: SweepConfig) -> SweepConfig:
     """``base`` with the dotted keys of ``flat`` replaced, each value checked (errors name the
     key and where it came from)."""
-    leaves = _leaf_fields()
+    leaves = _leaf_keys()
     top: dict[str, Any] = {}
     sections: dict[str, dict[str, Any]] = {s: {} for s in _SECTIONS}
+    top_fields = {f.name: f for f in dataclasses.fields(SweepConfig)}
+    exec_fields = {f.name: f for f in dataclasses.fields(Execution)}
     for key, value in flat.items():
-        section, f = leaves[key]
-        try:
-            converted = _convert(f, value)
-        except ValueError:
-            raise _fail(origins[key], key, f, value) from None
+        section, name = leaves[key]
         if section is None:
-            top[f.name] = converted
+            f = top_fields[name]
+            try:
+                top[name] = _convert(SweepConfig, f, value)
+            except ValueError:
+                raise _fail(origins[key], key, f, value) from None
+        elif section == "execution":
+            f = exec_fields[name]
+            try:
+                sections[section][name] = _convert(Execution, f, value)
+            except ValueError:
+                raise _fail(origins[key], key, f, value) from None
         else:
-            sections[section][f.name] = converted
+            sections[section][name] = value
     for s, values in sections.items():
-        if values:
-            top[s] = dataclasses.replace(getattr(base, s), **values)
+        if not values:
+            continue
+        try:
+            top[s] = replace_checked(getattr(base, s), values)
+        except SettingError as exc:
+            dotted = [f"{s}.{k}" for k in exc.keys]
+            names = ", ".join(f"'{k}'" for k in dotted)
+            where = origins[dotted[0]]
+            raise ConfigError(f"{where}: {'key' if len(dotted) == 1 else 'keys'} {names}: {exc.problem}") from None
     try:
         return dataclasses.replace(base, **top)
     except ConfigError as exc:  # cross-field checks: re-attribute to the key's origin
@@ -530,7 +570,7 @@ def load_sweep_config(
         try:
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{origin}: not valid TOML: {exc}") from None
+            raise ConfigError(f"{origin}: not valid TOML: {' '.join(str(exc).split())}") from None
         file_flat = _flatten(data, origin)
         flat.update(file_flat)
         origins.update(dict.fromkeys(file_flat, origin))
@@ -545,22 +585,22 @@ def config_diff(a: SweepConfig, b: SweepConfig, ignore: Sequence[str] = RESUME_I
     """The first dotted key (in declaration order) whose value differs, or None; keys under the
     sections in ``ignore`` are not compared."""
     da, db = config_to_dict(a), config_to_dict(b)
-    for key, (section, f) in _leaf_fields().items():
+    for key, (section, name) in _leaf_keys().items():
         if section in ignore:
             continue
-        va = da[section][f.name] if section else da[f.name]
-        vb = db[section][f.name] if section else db[f.name]
+        va = da[section][name] if section else da[name]
+        vb = db[section][name] if section else db[name]
         if va != vb:
             return key
     return None
 
 
 def config_value(config: SweepConfig, key: str) -> Any:
-    """The value of a dotted key (``sizes``, ``train.max_seconds``)."""
+    """The value of a dotted key (``sizes``, ``train.max_seconds``) as plain data."""
     obj: Any = config
     for part in key.split("."):
         obj = getattr(obj, part)
-    return list(obj) if isinstance(obj, tuple) else obj
+    return to_plain(obj)
 
 
 # ---------------------------------------------------------------------------------------------

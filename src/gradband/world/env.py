@@ -51,6 +51,7 @@ ENV_ID = "gradband/GridPath-v0"
 
 ObservationPreset = Literal["perceptive", "blind"]
 CollisionRule = Literal["block", "terminate"]
+Connectivity = Literal[4, 8]
 
 
 @dataclass(frozen=True)
@@ -59,8 +60,8 @@ class EnvConfig:
 
     observation: ObservationPreset = "perceptive"
     """'perceptive': position plus blocked flags of the neighbours; 'blind': position only."""
-    connectivity: int = 4
-    """Number of moves: 4 (default) or 8 (adds diagonals)."""
+    connectivity: Connectivity = 4
+    """Number of moves: 4 (default) or 8 (adds diagonals); CDG's blocking check uses the same."""
     collision: CollisionRule = "block"
     """'block': stay in place with a penalty; 'terminate': the episode ends."""
     step_cost: float = 0.01
