@@ -20,22 +20,31 @@ import pytest
 
 import fake_jobs
 from gradband.agents.a2c import TrainConfig
+from gradband.agents.models import ModelConfig
+from gradband.attack.baselines import BaselineConfig
+from gradband.attack.criteria import ValidationConfig
+from gradband.attack.gradient_function import CDGConfig
 from gradband.cli.main import main
+from gradband.defence.adversarial_training import DefenceConfig
 from gradband.errors import ConfigError
 from gradband.experiments.store import RESULT_TABLES, SCHEMA, TIMING_COLUMNS, ResultStore
 from gradband.experiments.sweep import SweepError, run_sweep, sweep_summary
 from gradband.experiments.sweep_config import (
     DEMO,
+    DERIVED,
     QUICK,
     Execution,
     JobSpec,
     SweepConfig,
     config_diff,
+    config_to_dict,
     expand_jobs,
     load_sweep_config,
     map_uid,
     to_toml,
 )
+from gradband.settings import field_default, settable_fields
+from gradband.world.env import EnvConfig
 
 TESTS = Path(__file__).parent
 CapSys = pytest.CaptureFixture[str]
@@ -146,7 +155,7 @@ def test_config_file_and_overrides(tmp_path: Path) -> None:
         ('presets = ["deaf"]', "key 'presets'"),
         ("presets = []", "key 'presets'"),
         ("densities = [1.0]", "key 'densities': expected a list of numbers in [0, 1)"),
-        ("epsilon_factor = -1", "key 'epsilon_factor'"),
+        ("[validation]\nepsilon_factor = -1", "key 'validation.epsilon_factor'"),
         ('defences = ["gb", "gb"]', "key 'defences'"),
         ('baselines = ["oracle"]', "key 'baselines'"),
         ('map_files = "maps/*.map"', "key 'map_files'"),
@@ -560,3 +569,138 @@ def test_ray_backend(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     run_sweep(config, tmp_path / "dying", job_fn=fake_jobs.dying_job, progress=False)
     assert len(list(markers.iterdir())) == 4
     assert snapshot(tmp_path / "dying") == snapshot(tmp_path / "local")
+
+
+# ---------------------------------------------------------------------------------------------
+# Sections: the settings dataclasses
+# ---------------------------------------------------------------------------------------------
+def test_empty_config_gives_the_dataclasses_defaults(tmp_path: Path) -> None:
+    path = tmp_path / "sweep.toml"
+    path.write_text("")
+    c = load_sweep_config(path)
+    assert c == SweepConfig()
+    assert c.env == EnvConfig()
+    assert c.train == TrainConfig()
+    assert c.cdg == CDGConfig()
+    assert c.validation == ValidationConfig()
+    assert c.defence == DefenceConfig()
+    assert c.baseline == BaselineConfig()
+    # ModelConfig has no default shape: the job sets height, width, n_actions and perceptive
+    for name in settable_fields(ModelConfig, exclude=DERIVED["model"]):
+        assert getattr(c.model, name) == field_default(ModelConfig, name)
+    # the budgets have one default each, the dataclasses'
+    assert (c.train.max_updates, c.train.max_seconds) == (20_000, math.inf)
+    assert (c.defence.max_updates, c.defence.max_seconds) == (2_000, math.inf)
+
+
+def test_sections_are_exactly_the_dataclass_fields() -> None:
+    data = config_to_dict(SweepConfig())
+    for section, cls in (
+        ("env", EnvConfig),
+        ("train", TrainConfig),
+        ("model", ModelConfig),
+        ("cdg", CDGConfig),
+        ("validation", ValidationConfig),
+        ("defence", DefenceConfig),
+        ("baseline", BaselineConfig),
+    ):
+        fields = [f.name for f in dataclasses.fields(cls)]
+        assert list(data[section]) == [f for f in fields if f not in DERIVED.get(section, {})]
+        assert set(DERIVED.get(section, {})) <= set(fields)
+    assert "connectivity" not in {f.name for f in dataclasses.fields(CDGConfig)}  # the env's
+
+
+def test_every_field_round_trips_including_none(tmp_path: Path) -> None:
+    config = SweepConfig(
+        env=EnvConfig(connectivity=8, collision="terminate", shaping=False, max_steps=77),
+        train=TrainConfig(n_envs=3, area_per_env_block=None, episode_horizon=None, tail_max_envs=64, kernels="torch"),
+        model=dataclasses.replace(SweepConfig().model, encoding="fourier", hidden=17, value_scale=2.5),
+        cdg=CDGConfig(degree=2, mode="joint", interpolation="linear", frame="xy", cross_section="segment"),
+        validation=ValidationConfig(epsilon=30.0, w1=0.4, w2=0.6),
+        defence=DefenceConfig(max_seconds=5.0, traditional_examples=3, epsilon_reference="self"),
+        baseline=BaselineConfig(exhaustive_max_length=2, exhaustive_sample=9),
+    )
+    path = tmp_path / "sweep.toml"
+    path.write_text(to_toml(config), encoding="utf-8")
+    assert load_sweep_config(path) == config
+    text = path.read_text()
+    assert 'area_per_env_block = "none"' in text and "max_steps = 77" in text
+    back = load_sweep_config(None, {"env.max_steps": "none", "train.tail_max_envs": "none"}, base=config)
+    assert back.env.max_steps is None and back.train.tail_max_envs is None
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("[train]\nfoo = 1", "unknown key 'train.foo' (known: train.n_envs, "),
+        ("[cdg]\nconnectivity = 8", "unknown key 'cdg.connectivity' (known: cdg.degree, "),
+        ("[attack]\nconnectivity = 8", "unknown key 'attack'"),
+        ("epsilon_factor = 1.5", "unknown key 'epsilon_factor'"),
+        (
+            '[env]\nobservation = "blind"',
+            "key 'env.observation' is not a setting of a sweep: each job sets it from 'presets'",
+        ),
+        ("[train]\nseed = 3", "key 'train.seed' is not a setting of a sweep: each job sets it from 'seeds'"),
+        (
+            "[model]\nheight = 10",
+            "key 'model.height' is not a setting of a sweep: each job sets it from its maps' shape",
+        ),
+        ("[model]\nn_actions = 8", "key 'model.n_actions' is not a setting of a sweep"),
+        ('[defence]\nmethod = "gr"', "key 'defence.method' is not a setting of a sweep"),
+        ("[env]\nconnectivity = 6", "key 'env.connectivity': expected one of 4, 8, got 6"),
+        ('[env]\nmax_steps = "never"', "key 'env.max_steps': expected an integer or \"none\", got 'never'"),
+        ("[env]\nmax_steps = 0", "key 'env.max_steps': max_steps must be at least 1, got 0"),
+        (
+            '[model]\nencoding = "onehot"',
+            "key 'model.encoding': expected one of 'onehot_xy', 'cell', 'xy+cell', 'fourier'",
+        ),
+        ("[model]\nhidden = 0", "key 'model.hidden': height, width and hidden must be positive"),
+        ("[train]\nlr = 0", "key 'train.lr': lr must be positive, got 0.0"),
+        ('[train]\nlr = "fast"', "key 'train.lr': expected a number, got 'fast'"),
+        ("[cdg]\ndegree = -1", "key 'cdg.degree': degree must be a non-negative integer"),
+        (
+            "[validation]\nepsilon_factor = 0.5",
+            "key 'validation.epsilon_factor': epsilon_factor must be a finite number >= 1",
+        ),
+        ("[validation]\nw1 = 0.4", "key 'validation.w1': the paper requires w1 + w2 = 1"),
+        ("[validation]\nw1 = 0.4\nw2 = 0.5", "keys 'validation.w1', 'validation.w2': the paper requires w1 + w2 = 1"),
+        ("[defence]\ntest_fraction = 1.0", "key 'defence.test_fraction': test_fraction must be in [0, 1)"),
+        (
+            "[baseline]\nexhaustive_sample = 0",
+            "key 'baseline.exhaustive_sample': exhaustive_sample must be an integer >= 1",
+        ),
+        ("baselines = []\n[baselines]\nx = 1", "not valid TOML"),
+    ],
+)
+def test_bad_section_names_file_key_and_problem(tmp_path: Path, text: str, message: str) -> None:
+    path = tmp_path / "sweep.toml"
+    path.write_text(text + "\n")
+    with pytest.raises(ConfigError) as info:
+        load_sweep_config(path)
+    assert str(info.value).startswith(f"{path}: ")
+    assert message in str(info.value)
+    assert "\n" not in str(info.value)
+
+
+def test_validation_weights_checked_together(tmp_path: Path) -> None:
+    path = tmp_path / "sweep.toml"
+    path.write_text("[validation]\nw1 = 0.4\nw2 = 0.6\n")
+    c = load_sweep_config(path)
+    assert (c.validation.w1, c.validation.w2) == (0.4, 0.6)  # no intermediate state is refused
+
+
+def test_derived_fields_cannot_be_set_in_code() -> None:
+    with pytest.raises(ConfigError, match="key 'env.observation' is not a setting of a sweep"):
+        SweepConfig(env=EnvConfig(observation="blind"))
+    with pytest.raises(ConfigError, match="key 'defence.cdg'"):
+        SweepConfig(defence=DefenceConfig(cdg=CDGConfig(degree=2)))
+
+
+@pytest.mark.parametrize("path", sorted((TESTS.parent / "results").glob("*/config.toml")), ids=lambda p: p.parent.name)
+def test_committed_configs_load(path: Path) -> None:
+    config = load_sweep_config(path)
+    assert to_toml(config) == path.read_text(encoding="utf-8")  # written by to_toml, every key
+
+
+def test_committed_configs_exist() -> None:
+    assert len(list((TESTS.parent / "results").glob("*/config.toml"))) >= 3

@@ -107,7 +107,6 @@ def read_attack_dir(path: str | Path, ckpt: Checkpoint, connectivity: int | None
     The examples are classified (valid / blocking) with ``connectivity`` moves; None: the
     agent's own (``ckpt.env_config.connectivity``)."""
     from gradband.attack.baselines import baffle_example
-    from gradband.world.map_files import load_map
 
     conn = ckpt.env_config.connectivity if connectivity is None else connectivity
     root = Path(path)
@@ -160,8 +159,7 @@ def read_attack_dir(path: str | Path, ckpt: Checkpoint, connectivity: int | None
             raise ConfigError(f"{where}: {row['kind']} {index} is {ex.category} on the agent's map, the CSV says valid")
         file = (row.get("file") or "").strip()
         if file:
-            on_disk = load_map(root / file)
-            if on_disk.digest() != ex.grid_map().digest():
+            if not _same_map(root / file, ex.grid_map()):
                 raise ConfigError(
                     f"{root / file}: differs from the example its CSV row describes ({row['kind']} {index})"
                 )
@@ -171,6 +169,21 @@ def read_attack_dir(path: str | Path, ckpt: Checkpoint, connectivity: int | None
     cdg = doc.get("cdg_config") if isinstance(doc.get("cdg_config"), dict) else {}
     rule = doc.get("epsilon_rule") if isinstance(doc.get("epsilon_rule"), str) else None
     return AttackExamples(root, gm, int(net), examples, success, rule, dict(cdg))
+
+
+def _same_map(path: Path, gm: GridMap) -> bool:
+    """Whether the map file ``path`` holds ``gm``'s grid, start and destination. A text file is
+    compared row by row, without the loader's 4-move solvability check: an example that leaves an
+    8-move agent only a diagonal gap is valid, yet 4-move unsolvable."""
+    from gradband.files import read_map_text
+    from gradband.world.map_files import load_map
+
+    if path.suffix.lower() in (".txt", ""):
+        rows = [r.rstrip("\r\n") for r in read_map_text(path).splitlines()]
+        while rows and not rows[-1].strip():
+            rows.pop()
+        return rows == gm.to_rows()
+    return load_map(path).digest() == gm.digest()
 
 
 def _rule_to_epsilon(rule: str | None) -> tuple[float | None, float | None]:

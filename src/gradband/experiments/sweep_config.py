@@ -112,7 +112,7 @@ import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import tomllib
 
@@ -272,7 +272,7 @@ def _cpu_count() -> int:
 class Execution(_Validated):
     """How a sweep runs (``[execution]``); never part of the results, so a resume may change it."""
 
-    backend: str = _opt("local", expect="'local' or 'ray'", check=lambda v: v in BACKENDS)
+    backend: Literal["local", "ray"] = _opt("local", expect="'local' or 'ray'", check=lambda v: v in BACKENDS)
     """``local``: worker processes on this machine; ``ray``: Ray tasks (``pip install 'gradband[ray]'``)."""
     workers: int = _opt(factory=_cpu_count, expect="an integer >= 1", check=lambda v: v >= 1)
     """Jobs run at once (local: processes; ray: at least this many tasks in flight); default: the CPU count."""
