@@ -65,7 +65,10 @@ def test_option_mirrors_its_field(command: str, dest: str) -> None:
         assert action.default is None  # None: the configuration's value
     else:
         assert action.default == field_default(cls, name), (command, dest)
-    if choices is not None:
+    if choices is not None and action.choices is None:
+        # a bad value is refused by the dataclass (one error line), the help lists the choices
+        assert action.help is not None and all(str(c) in action.help for c in choices), (command, dest)
+    elif choices is not None:
         assert tuple(action.choices or ()) == choices, (command, dest)
 
 

@@ -15,6 +15,7 @@ import pytest
 from gradband.agents.a2c import TrainConfig
 from gradband.attack.baselines import BaselineConfig
 from gradband.defence.adversarial_training import DefenceConfig
+from gradband.errors import ConfigError
 from gradband.experiments.pipeline import (
     Rows,
     band_obstacle_share,
@@ -206,9 +207,9 @@ def test_no_baselines() -> None:
 
 
 def test_unknown_baseline_raises() -> None:
-    maps = job_maps(6, 0.1, 0, [0])
-    with pytest.raises(ValueError, match="unknown baseline"):
-        run_pipeline("job-d", maps, uids_for(1), "blind", 0, small(baselines=("nope",), defences=()))
+    # refused by the configuration, before any job runs
+    with pytest.raises(ConfigError, match="key 'baselines': expected a list of 'random' / 'exhaustive'"):
+        small(baselines=("nope",), defences=())
 
 
 # ---------------------------------------------------------------------------------------------

@@ -7,10 +7,14 @@
 
 Loads the checkpoint (it must hold the map: ``load_checkpoint(..., expect_maps=...)``; a
 checkpoint of several networks needs ``--index I``), reads the critic's value map, runs CDG,
-validates every valid example with the clean agent in one batched rollout, and writes to DIR:
+validates every valid example with the clean agent in one batched rollout, and writes to DIR
+(CDG's blocking check and the shortest path printed use the agent's own moves,
+``EnvConfig.connectivity``):
 
 - ``examples/row_03.txt``, ``examples/column_12.txt`` ...: every non-empty example as a text map
-  (blocking ones too; their destination is unreachable, so ``gradband map check`` refuses them);
+  (blocking ones too; their destination is unreachable, so ``gradband map check`` refuses them,
+  as it refuses a valid example of an 8-move agent that leaves only a diagonal gap: the map
+  check walks with 4 moves);
 - ``examples.csv``: one row per example (kind, index, cells, class, T_total, A_actual, F_attack,
   success, file);
 - ``summary.json``: the map summary, the settings and, with ``--baselines``, the comparison;

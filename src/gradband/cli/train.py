@@ -539,9 +539,10 @@ def add_train_commands(subparsers: Subparsers) -> None:
     )
     env.add_argument(
         "--encoding",
-        choices=("onehot_xy", "cell", "xy+cell", "fourier"),
         default="xy+cell",
-        help="position encoding of the network (gradband.agents.models; default: %(default)s)",
+        metavar="NAME",
+        help="position encoding of the network (gradband.agents.models): onehot_xy, cell, xy+cell "
+        "or fourier (default: %(default)s)",
     )
     env.add_argument("--hidden", type=int, default=64, metavar="H", help="hidden layer width (default: %(default)s)")
     budget = train.add_argument_group("budget and output")
