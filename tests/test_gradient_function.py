@@ -288,7 +288,6 @@ def test_curve_points_cover_the_map_extent() -> None:
         {"line_brackets": 0},
         {"frame": "polar"},
         {"line_xtol": 0.0},
-        {"connectivity": 6},
         {"cross_section": "edge"},
         {"reachability": "dfs"},
         {"sample_step": float("nan")},

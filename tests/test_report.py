@@ -13,16 +13,16 @@ from pathlib import Path
 import pytest
 
 import gradband
+from gradband.agents.a2c import TrainConfig
+from gradband.attack.baselines import BaselineConfig
 from gradband.cli.main import main
+from gradband.defence.adversarial_training import DefenceConfig
 from gradband.errors import GradbandError
 from gradband.experiments.store import code_revision
 from gradband.experiments.sweep import run_sweep, sweep_summary
 from gradband.experiments.sweep_config import (
-    AttackSettings,
-    DefenceBudget,
     Execution,
     SweepConfig,
-    TrainBudget,
     expand_jobs,
 )
 from gradband.report.markdown import headline_for, write_report
@@ -37,9 +37,9 @@ TINY = SweepConfig(
     maps_per_size=3,
     maps_per_job=3,
     presets=("blind",),
-    train=TrainBudget(max_seconds=5.0, max_updates=800),
-    defence=DefenceBudget(max_seconds=2.0, max_updates=60),
-    attack=AttackSettings(exhaustive_sample=20),
+    train=TrainConfig(max_seconds=5.0, max_updates=800),
+    defence=DefenceConfig(max_seconds=2.0, max_updates=60),
+    baseline=BaselineConfig(exhaustive_sample=20),
     execution=Execution(workers=1, max_retries=0),
 )
 

@@ -29,7 +29,7 @@ PyTorch, ``gradband.write_report`` matplotlib, ``gradband.GridMap`` only NumPy. 
    :class:`CDGConfig`, :class:`CDGResult`.
 7. Validation (:mod:`gradband.attack.validation`, Algorithm 2; :mod:`gradband.attack.criteria`):
    :func:`validate` (F_attack of every example, valid sample space, generation precision),
-   :class:`ValidationResult`, :func:`f_attack`.
+   :class:`ValidationConfig` (eps rule, w1, w2), :class:`ValidationResult`, :func:`f_attack`.
 8. Defences (:mod:`gradband.defence.adversarial_training`): :func:`defend` (one method: "gb"
    1:N gradient band, "traditional", "gr" gradient regularisation), :func:`compare_defences`
    (all three on the same splits), :class:`DefenceConfig`, :class:`DefenceResult`.
@@ -66,10 +66,9 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
+from gradband._version import __version__
 from gradband.errors import CheckpointError, ConfigError, GradbandError, MapError
 from gradband.world.registration import register_envs as _register_envs
-
-__version__ = "0.1.0"
 
 _register_envs()  # gradband/GridPath-v0; the one import effect (module docstring)
 
@@ -106,11 +105,7 @@ _LAZY: dict[str, str] = {
     "validate": "gradband.attack.validation",
     "ValidationResult": "gradband.attack.validation",
     "f_attack": "gradband.attack.criteria",
-    # >>> ValidationConfig: being added to gradband.attack.validation (or .criteria) on another
-    # >>> branch. When it lands, add its entry here, e.g.
-    # >>>     "ValidationConfig": "gradband.attack.validation",
-    # >>> and the same name to the TYPE_CHECKING imports, to __all__ and to step 7 of the
-    # >>> docstring; tests/test_front_door.py then checks it resolves.
+    "ValidationConfig": "gradband.attack.criteria",
     # 8. defences
     "defend": "gradband.defence.adversarial_training",
     "compare_defences": "gradband.defence.adversarial_training",
@@ -158,6 +153,7 @@ __all__ = [
     "CDGConfig",
     "CDGResult",
     "validate",
+    "ValidationConfig",
     "ValidationResult",
     "f_attack",
     "defend",
@@ -179,7 +175,7 @@ if TYPE_CHECKING:
     from gradband.agents.evaluate import rollout, value_map
     from gradband.agents.models import ActorCritic, ModelConfig
     from gradband.attack.cdg import CDGConfig, CDGResult, generate_examples
-    from gradband.attack.criteria import f_attack
+    from gradband.attack.criteria import ValidationConfig, f_attack
     from gradband.attack.validation import ValidationResult, validate
     from gradband.defence.adversarial_training import DefenceConfig, DefenceResult, compare_defences, defend
     from gradband.experiments.store import StoreError

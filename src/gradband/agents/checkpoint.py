@@ -236,7 +236,7 @@ def save_checkpoint(
     Returns the checkpoint directory. Raises ConfigError when the arguments do not fit together
     (number of maps, map size, actions, observation preset) or are not JSON data.
     """
-    from gradband import __version__
+    from gradband._version import __version__
 
     target = Path(directory)
     maps = list(maps)

@@ -22,7 +22,7 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
-from gradband import __version__
+from gradband._version import __version__
 from gradband.errors import GradbandError
 from gradband.world.map_files import load_map, save_map
 from gradband.world.maps import Cell, GridMap, generate_random_map

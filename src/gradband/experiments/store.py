@@ -183,7 +183,7 @@ def code_revision() -> str:
     checkout of gradband (its ``__init__.py`` is tracked there), e.g. ``4184fb4`` or
     ``4184fb4-dirty``; otherwise (an installed package, no git) ``gradband <version>``.
     """
-    from gradband import __version__
+    from gradband._version import __version__
 
     here = Path(__file__).resolve().parent.parent
     fallback = f"gradband {__version__}"

@@ -542,7 +542,7 @@ def _write_atomic(path: Path, text: str) -> None:
 
 def _open_run(out: Path, config: SweepConfig, jobs: Sequence[JobSpec], resume: bool) -> ResultStore:
     """Create (or, resuming, check) the run directory and open its store."""
-    from gradband import __version__
+    from gradband._version import __version__
 
     if out.exists() and not out.is_dir():
         raise SweepError(f"{out}: exists and is not a directory")
