@@ -559,7 +559,7 @@ def test_failed_save_keeps_old_checkpoint(tmp_path: Path, monkeypatch: pytest.Mo
     save_checkpoint(path, old, maps, env_for(old), extra={"v": 1})
     before = {p.name: p.read_bytes() for p in path.iterdir()}
     seen: list[Path] = []
-    real_save = safetensors.torch.save_file
+    real_save = ckpt_mod._write_weights
 
     def failing_save(tensors, filename, metadata=None):  # type: ignore[no-untyped-def]
         target = Path(filename)
@@ -569,7 +569,7 @@ def test_failed_save_keeps_old_checkpoint(tmp_path: Path, monkeypatch: pytest.Mo
         real_save(tensors, filename, metadata=metadata)  # a complete file in the temp dir ...
         raise OSError("disk full")  # ... and then the failure
 
-    monkeypatch.setattr(safetensors.torch, "save_file", failing_save)
+    monkeypatch.setattr(ckpt_mod, "_write_weights", failing_save)
     with pytest.raises(OSError, match="disk full"):
         save_checkpoint(path, new, maps, env_for(new), extra={"v": 2})
     monkeypatch.undo()
@@ -587,7 +587,7 @@ def test_failed_first_save_leaves_nothing(tmp_path: Path, monkeypatch: pytest.Mo
     def failing_save(*args: object, **kwargs: object) -> None:
         raise RuntimeError("boom")
 
-    monkeypatch.setattr(safetensors.torch, "save_file", failing_save)
+    monkeypatch.setattr(ckpt_mod, "_write_weights", failing_save)
     with pytest.raises(RuntimeError, match="boom"):
         save_checkpoint(tmp_path / "ck", model, make_maps(1), env_for(model))
     assert list(tmp_path.iterdir()) == []
@@ -602,17 +602,17 @@ def test_killed_save_keeps_old_checkpoint(tmp_path: Path) -> None:
     script = textwrap.dedent(
         f"""
         import os
-        import safetensors.torch
+        import gradband.agents.checkpoint as ckpt_mod
         from gradband.agents.checkpoint import save_checkpoint, load_checkpoint
         ck = load_checkpoint({str(path)!r})
         with __import__("torch").no_grad():
             for p in ck.model.parameters():
                 p.add_(1.0)
-        real_save = safetensors.torch.save_file
+        real_save = ckpt_mod._write_weights
         def dying_save(*a, **k):
             real_save(*a, **k)
             os._exit(9)  # killed after the weights were written, before the JSON
-        safetensors.torch.save_file = dying_save
+        ckpt_mod._write_weights = dying_save
         save_checkpoint({str(path)!r}, ck.model, ck.maps, ck.env_config, extra={{"v": 2}})
         """
     )

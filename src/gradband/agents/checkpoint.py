@@ -37,6 +37,7 @@ import hashlib
 import json
 import math
 import os
+import secrets
 import shutil
 import sys
 import tempfile
@@ -54,8 +55,9 @@ import torch
 
 from gradband.agents.models import ActorCritic, ModelConfig
 from gradband.errors import CheckpointError, ConfigError, MapError
+from gradband.files import MiB, parse_json, read_file_bytes, read_json
 from gradband.world.env import EnvConfig
-from gradband.world.maps import FREE, GOAL, OBSTACLE, START, GridMap
+from gradband.world.maps import FREE, GOAL, MAX_SIZE, OBSTACLE, START, GridMap
 
 if TYPE_CHECKING:
     from gradband.agents.a2c import TrainConfig
@@ -64,6 +66,69 @@ FORMAT_NAME = "gradband-checkpoint"
 FORMAT_VERSION = 1
 WEIGHTS_FILE = "weights.safetensors"
 META_FILE = "checkpoint.json"
+
+#: Cap on ``checkpoint.json`` (its maps' rows are most of it: a 100 x 100 map is about 10 KiB,
+#: a 1024 x 1024 one about 1 MiB).
+META_LIMIT = 64 * MiB
+#: Cap on the JSON header of ``weights.safetensors`` (the toolkit's are under 1 KiB).
+WEIGHTS_HEADER_LIMIT = 1 * MiB
+#: The weights file is capped at what the model_config and n_models in ``checkpoint.json`` need:
+#: 8 + WEIGHTS_HEADER_LIMIT + (number of parameters) x (the largest dtype's size, 8 bytes).
+#: Tensor dtypes a checkpoint may hold (safetensors codes): what the toolkit writes.
+WEIGHT_DTYPES: dict[str, torch.dtype] = {"F32": torch.float32, "F64": torch.float64}
+_DTYPE_CODES = {dtype: code for code, dtype in WEIGHT_DTYPES.items()}
+_DTYPE_SIZE = {"F32": 4, "F64": 8}
+
+#: Largest hidden width, Fourier frequency count, truncation limit (``max_steps``,
+#: ``episode_horizon``) and rollout length read from a checkpoint; the default T_max of the
+#: largest legal map (1024 x 1024) is 8,192 steps.
+MAX_HIDDEN = 4096
+MAX_FOURIER_FEATURES = 1024
+MAX_STEPS = 1_000_000
+MAX_ROLLOUT_STEPS = 4096
+#: Largest number of training environments per map (``TrainConfig.envs_for``) and of updates.
+MAX_ENVS_PER_MAP = 1 << 20
+MAX_UPDATES = 10**9
+#: Bound on the magnitude of a reward, cost or coefficient read from a checkpoint.
+MAX_MAGNITUDE = 1e6
+
+_INF = math.inf
+# (section, key) -> (low, high, low_open, high_open) for the numbers of a checkpoint's configs,
+# checked on the JSON values before a config is built. None passes where the type allows it.
+_RANGES: dict[tuple[str, str], tuple[float, float, bool, bool]] = {
+    ("model_config", "height"): (1, MAX_SIZE, False, False),
+    ("model_config", "width"): (1, MAX_SIZE, False, False),
+    ("model_config", "n_actions"): (4, 8, False, False),
+    ("model_config", "hidden"): (1, MAX_HIDDEN, False, False),
+    ("model_config", "fourier_features"): (1, MAX_FOURIER_FEATURES, False, False),
+    ("model_config", "value_scale"): (0.0, MAX_MAGNITUDE, True, False),
+    ("env_config", "step_cost"): (-MAX_MAGNITUDE, MAX_MAGNITUDE, False, False),
+    ("env_config", "collision_penalty"): (-MAX_MAGNITUDE, MAX_MAGNITUDE, False, False),
+    ("env_config", "goal_reward"): (-MAX_MAGNITUDE, MAX_MAGNITUDE, False, False),
+    ("env_config", "shaping_scale"): (-MAX_MAGNITUDE, MAX_MAGNITUDE, False, False),
+    ("env_config", "shaping_gamma"): (0.0, 1.0, True, False),
+    ("env_config", "max_steps"): (1, MAX_STEPS, False, False),
+    ("train_config", "n_envs"): (1, MAX_ENVS_PER_MAP, False, False),
+    ("train_config", "area_per_env_block"): (1, MAX_SIZE * MAX_SIZE, False, False),
+    ("train_config", "n_steps"): (1, MAX_ROLLOUT_STEPS, False, False),
+    ("train_config", "gamma"): (0.0, 1.0, True, False),
+    ("train_config", "lr"): (0.0, MAX_MAGNITUDE, True, False),
+    ("train_config", "entropy_coef"): (0.0, MAX_MAGNITUDE, False, False),
+    ("train_config", "value_coef"): (0.0, MAX_MAGNITUDE, False, False),
+    ("train_config", "max_grad_norm"): (0.0, MAX_MAGNITUDE, True, False),
+    ("train_config", "explore_start_prob"): (0.0, 1.0, False, False),
+    ("train_config", "episode_horizon"): (1, MAX_STEPS, False, False),
+    ("train_config", "tail_max_envs"): (1, MAX_ENVS_PER_MAP, False, False),
+    ("train_config", "eval_every"): (1, MAX_UPDATES, False, False),
+    ("train_config", "path_ratio"): (1.0, MAX_MAGNITUDE, False, False),
+    ("train_config", "max_updates"): (1, MAX_UPDATES, False, False),
+    ("train_config", "max_seconds"): (0.0, _INF, True, False),
+    ("train_config", "seed"): (0, 2**63 - 1, False, False),
+}
+_CHOICES: dict[tuple[str, str], tuple[int, ...]] = {
+    ("model_config", "n_actions"): (4, 8),
+    ("env_config", "connectivity"): (4, 8),
+}
 
 _TOP_KEYS = (
     "format",
@@ -165,11 +230,6 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def _fsync_file(path: Path) -> None:
-    with open(path, "rb+") as fh:
-        os.fsync(fh.fileno())
-
-
 _AT_FDCWD = -100
 _RENAME_EXCHANGE = 2
 
@@ -209,6 +269,54 @@ def _replace_dir(new: Path, target: Path) -> None:
         os.rename(old, target)
         raise
     shutil.rmtree(old, ignore_errors=True)
+
+
+def _make_temp_dir(parent: Path, prefix: str) -> Path:
+    """A new, empty directory ``parent/prefix<random>`` with the permissions of any directory
+    the user creates (0777 less the umask; ``tempfile.mkdtemp`` makes them 0700)."""
+    for _ in range(100):
+        path = parent / f"{prefix}{secrets.token_hex(6)}"
+        try:
+            os.mkdir(path, 0o777)
+        except FileExistsError:
+            continue
+        return path
+    raise FileExistsError(f"{parent}: no free temporary name {prefix}*")
+
+
+def _write_weights(
+    tensors: Mapping[str, torch.Tensor], filename: str | os.PathLike[str], metadata: Mapping[str, str]
+) -> None:
+    """Write ``tensors`` (float32 / float64, on the CPU) as a safetensors file, byte for byte
+    the same for the same tensors and metadata: the JSON header has sorted keys and no spaces
+    (padded with spaces to a multiple of 8 bytes, as the format allows), the tensors follow in
+    name order, little-endian. (``safetensors.torch.save_file`` writes its metadata in a
+    different order in every process.) The file is created with the permissions of any file the
+    user creates (0666 less the umask), written and fsynced."""
+    header: dict[str, Any] = {"__metadata__": {str(k): str(v) for k, v in metadata.items()}}
+    arrays = []
+    offset = 0
+    for name in sorted(tensors):
+        t = tensors[name].detach().to("cpu").contiguous()
+        arr = t.numpy()
+        arr = np.ascontiguousarray(arr, dtype=arr.dtype.newbyteorder("<"))
+        header[name] = {
+            "dtype": _DTYPE_CODES[t.dtype],
+            "shape": list(t.shape),
+            "data_offsets": [offset, offset + arr.nbytes],
+        }
+        offset += arr.nbytes
+        arrays.append(arr)
+    head = json.dumps(header, sort_keys=True, separators=(",", ":")).encode("utf-8")
+    head += b" " * (-len(head) % 8)
+    fd = os.open(filename, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0), 0o666)
+    with os.fdopen(fd, "wb") as fh:
+        fh.write(len(head).to_bytes(8, "little"))
+        fh.write(head)
+        for arr in arrays:
+            fh.write(arr.tobytes())
+        fh.flush()
+        os.fsync(fh.fileno())
 
 
 def save_checkpoint(
@@ -258,6 +366,9 @@ def save_checkpoint(
             raise CheckpointError(f"{target}: exists, is not empty and holds no {META_FILE}; not replacing it")
 
     tensors = {name: p.detach().to("cpu").contiguous().clone() for name, p in model.named_parameters()}
+    bad_dtypes = sorted({str(t.dtype) for t in tensors.values() if t.dtype not in _DTYPE_CODES})
+    if bad_dtypes:
+        raise ConfigError(f"checkpoint weights must be float32 or float64, the model has {', '.join(bad_dtypes)}")
     train_dict = None if train_config is None else _to_json_data(train_config.to_dict(), "train_config")
     report_data = None if report is None else _to_json_data(report, "report")
     if report_data is not None and not isinstance(report_data, dict):
@@ -273,11 +384,10 @@ def save_checkpoint(
     }
 
     target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(dir=target.parent, prefix=f".{target.name}.tmp-"))
+    tmp = _make_temp_dir(target.parent, f".{target.name}.tmp-")
     try:
         weights = tmp / WEIGHTS_FILE
-        safetensors.torch.save_file(tensors, str(weights), metadata=st_meta)
-        _fsync_file(weights)
+        _write_weights(tensors, weights, metadata=st_meta)
         sha = hashlib.sha256(weights.read_bytes()).hexdigest()
         doc = {
             "format": FORMAT_NAME,
@@ -304,7 +414,7 @@ def save_checkpoint(
             "report": report_data,
             "extra": extra_data,
         }
-        text = json.dumps(doc, indent=1, allow_nan=False, default=_json_default) + "\n"
+        text = json.dumps(doc, indent=1, sort_keys=True, allow_nan=False, default=_json_default) + "\n"
         meta = tmp / META_FILE
         with open(meta, "w", encoding="utf-8") as fh:
             fh.write(text)
@@ -351,11 +461,50 @@ def _check_type(tp: Any, value: Any) -> tuple[bool, Any]:
     if tp is int:
         return isinstance(value, int) and not isinstance(value, bool), value
     if tp is float:
-        ok = isinstance(value, int | float) and not isinstance(value, bool)
-        return ok, float(value) if ok else value
+        if not isinstance(value, int | float) or isinstance(value, bool):
+            return False, value
+        try:
+            return True, float(value)
+        except OverflowError:  # an integer beyond the float range
+            return False, value
     if tp is str:
         return isinstance(value, str), value
     return True, value
+
+
+def _check_range(label: str, name: str, value: Any, path: Path) -> None:
+    """Refuse a number of a checkpoint's config that is not finite or outside its range
+    (``_RANGES``, ``_CHOICES``), before any config is built or used. Other types are left to
+    the type check."""
+    if not isinstance(value, int | float) or isinstance(value, bool):
+        return
+    where = f"{label}.{name}"
+    if isinstance(value, float) and not math.isfinite(value):
+        raise _fail(path, f"{where} must be a finite number, got {value!r}")
+    choices = _CHOICES.get((label, name))
+    if choices is not None and value not in choices:
+        raise _fail(path, f"{where} must be one of {', '.join(map(str, choices))}, got {_shown(value)}")
+    bounds = _RANGES.get((label, name))
+    if bounds is None:
+        return
+    lo, hi, lo_open, hi_open = bounds
+    below = value <= lo if lo_open else value < lo
+    above = value >= hi if hi_open else value > hi
+    if below or above:
+        interval = f"{'(' if lo_open else '['}{_bound(lo)}, {_bound(hi)}{')' if hi_open else ']'}"
+        raise _fail(path, f"{where} is {_shown(value)}, outside {interval}")
+
+
+def _bound(x: float) -> str:
+    return str(x) if isinstance(x, int) else f"{x:g}"
+
+
+def _shown(value: Any) -> str:
+    """``repr(value)`` cut to a short one-line excerpt (a hostile value may be huge)."""
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) >= 10**30:
+        return f"an integer of {len(str(abs(value)))} digits"
+    text = " ".join(repr(value).split())
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def _build_config(cls: type, data: Any, label: str, path: Path, special: Mapping[str, Any] | None = None) -> Any:
@@ -370,11 +519,12 @@ def _build_config(cls: type, data: Any, label: str, path: Path, special: Mapping
     hints = typing.get_type_hints(cls)
     kwargs: dict[str, Any] = {}
     for name, value in data.items():
+        _check_range(label, name, value, path)
         if special and name in special:
             value = special[name](value)
         ok, conv = _check_type(hints.get(name, Any), value)
         if not ok:
-            raise _fail(path, f"{label}.{name} has the wrong type or value: {value!r}")
+            raise _fail(path, f"{label}.{name} has the wrong type or value: {_shown(value)}")
         kwargs[name] = conv
     try:
         return cls(**kwargs)
@@ -388,6 +538,8 @@ def _rows_to_map(rows: list[str], name: str) -> GridMap:
     if not rows or not rows[0]:
         raise MapError("empty map")
     width = len(rows[0])
+    if len(rows) > MAX_SIZE or width > MAX_SIZE:
+        raise MapError(f"map size {width} x {len(rows)} outside 1..{MAX_SIZE}")
     obs = np.zeros((len(rows), width), dtype=np.bool_)
     starts, goals = [], []
     for y, row in enumerate(rows):
@@ -461,31 +613,70 @@ def _check_expected(maps: list[GridMap], expect: Any, path: Path) -> None:
             raise _fail(path, f"checkpoint was trained on map {_map_label(have)}, not {_map_label(want)}{where}")
 
 
-def _read_weights(path: Path) -> tuple[bytes, dict[str, str]]:
-    """The weights file's bytes and its safetensors string metadata, checked to parse."""
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise _fail(path, "missing weights file") from None
-    except IsADirectoryError:
-        raise _fail(path, "is a directory, not a weights file") from None
-    except OSError as exc:
-        raise _fail(path, f"cannot read ({exc.strerror})") from None
+@dataclass(frozen=True)
+class _TensorInfo:
+    """One tensor entry of a safetensors header, checked."""
+
+    dtype: str
+    shape: tuple[int, ...]
+    begin: int
+    end: int
+
+
+def _is_count(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+
+def _read_weights_header(data: bytes, path: Path) -> tuple[dict[str, _TensorInfo], dict[str, str]]:
+    """The tensors and string metadata of the safetensors file ``data``, checked before any
+    tensor is read: a header of at most WEIGHTS_HEADER_LIMIT bytes, JSON nested at most a few
+    levels, entries of the form ``{"dtype", "shape", "data_offsets"}`` with a dtype of
+    WEIGHT_DTYPES, offsets that match the shapes and tile the data exactly."""
     if len(data) < 8:
         raise _fail(path, f"truncated: {len(data)} bytes, shorter than the safetensors header")
     n = int.from_bytes(data[:8], "little")
+    if n > WEIGHTS_HEADER_LIMIT:
+        raise _fail(
+            path,
+            f"not a checkpoint's safetensors file: header of {n:,} bytes, more than the limit of "
+            f"{WEIGHTS_HEADER_LIMIT:,}",
+        )
     if 8 + n > len(data):
         raise _fail(path, f"truncated or not a safetensors file: header of {n} bytes in a {len(data)}-byte file")
-    try:
-        header = json.loads(data[8 : 8 + n].decode("utf-8"))
-    except (UnicodeDecodeError, ValueError):
-        raise _fail(path, "corrupted safetensors header (not JSON)") from None
+    header = parse_json(data[8 : 8 + n], f"{path}: corrupted safetensors header", error=CheckpointError, max_depth=4)
     if not isinstance(header, dict):
         raise _fail(path, "corrupted safetensors header")
-    meta = header.get("__metadata__") or {}
-    if not isinstance(meta, dict):
+    meta = header.pop("__metadata__", None) or {}
+    if not isinstance(meta, dict) or not all(isinstance(v, str) for v in meta.values()):
         raise _fail(path, "corrupted safetensors metadata")
-    return data, meta
+    infos: dict[str, _TensorInfo] = {}
+    for name, entry in header.items():
+        if not isinstance(entry, dict) or set(entry) != {"dtype", "shape", "data_offsets"}:
+            raise _fail(path, f"corrupted safetensors header: entry {_shown(name)} is not a tensor description")
+        dtype, shape, offsets = entry["dtype"], entry["shape"], entry["data_offsets"]
+        if dtype not in WEIGHT_DTYPES:
+            allowed = " or ".join(WEIGHT_DTYPES)
+            raise _fail(path, f"tensor {_shown(name)} has dtype {_shown(dtype)}; checkpoint weights are {allowed}")
+        if not isinstance(shape, list) or len(shape) > 8 or not all(_is_count(d) for d in shape):
+            raise _fail(path, f"corrupted safetensors header: tensor {_shown(name)} has shape {_shown(shape)}")
+        if not (isinstance(offsets, list) and len(offsets) == 2 and all(_is_count(o) for o in offsets)):
+            raise _fail(path, f"corrupted safetensors header: tensor {_shown(name)} has offsets {_shown(offsets)}")
+        begin, end = offsets
+        if end - begin != math.prod(shape) * _DTYPE_SIZE[dtype]:
+            raise _fail(path, f"corrupted safetensors header: tensor {_shown(name)}'s offsets do not match its shape")
+        infos[name] = _TensorInfo(dtype, tuple(shape), begin, end)
+    position = 0
+    for info in sorted(infos.values(), key=lambda i: (i.begin, i.end)):
+        if info.begin != position:
+            raise _fail(path, "corrupted safetensors file: tensor data overlaps or leaves gaps")
+        position = info.end
+    if position != len(data) - 8 - n:
+        raise _fail(
+            path,
+            f"truncated or corrupted safetensors file: the header describes {position:,} bytes of "
+            f"tensor data, the file holds {len(data) - 8 - n:,}",
+        )
+    return infos, meta
 
 
 @dataclass(frozen=True)
@@ -502,22 +693,9 @@ class _Contents:
 def _read_metadata(meta_path: Path) -> dict[str, Any]:
     """``checkpoint.json`` as a JSON object of this format and version, with no unknown and no
     missing top-level key (the values are checked by the functions below)."""
-    try:
-        text = meta_path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise _fail(meta_path, "missing metadata file") from None
-    except IsADirectoryError:
-        raise _fail(meta_path, "is a directory, not a metadata file") from None
-    except UnicodeDecodeError:
-        raise _fail(meta_path, "not UTF-8 text") from None
-    except OSError as exc:
-        raise _fail(meta_path, f"cannot read ({exc.strerror})") from None
-    try:
-        doc = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise _fail(meta_path, f"invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from None
-    except RecursionError:
-        raise _fail(meta_path, "invalid JSON: nested too deeply") from None
+    if not os.path.lexists(meta_path):
+        raise _fail(meta_path, "missing metadata file")
+    doc = read_json(meta_path, limit=META_LIMIT, error=CheckpointError, what="a checkpoint metadata file")
     if not isinstance(doc, dict):
         raise _fail(meta_path, "expected a JSON object")
     if doc.get("format") != FORMAT_NAME:
@@ -588,14 +766,32 @@ def _check_contents(
     return _Contents(n_models=n_models, maps=maps, report=report, extra=extra, weights_sha256=sha)
 
 
-def _load_weights(weights_path: Path, sha: str, n_models: int) -> dict[str, torch.Tensor]:
-    """The tensors of ``weights.safetensors``, checked against the SHA-256 ``sha`` recorded in
-    the metadata and against the file's own safetensors metadata (format, ``n_models``)."""
-    data, st_meta = _read_weights(weights_path)
+def _expected_shapes(mc: ModelConfig, n_models: int, meta_path: Path) -> dict[str, tuple[int, ...]]:
+    """The parameter shapes of a stack of ``n_models`` networks of config ``mc``, from the
+    model's own constructor run on PyTorch's ``meta`` device (shapes only, no memory), so a
+    huge config costs nothing before it is checked against the weights."""
     try:
-        tensors = safetensors.torch.load(data)
-    except Exception as exc:  # SafetensorError and whatever the deserialiser raises
-        raise _fail(weights_path, f"truncated or corrupted safetensors file ({exc})") from None
+        with torch.device("meta"):
+            model = ActorCritic(mc, n_models=n_models)
+    except (RuntimeError, ValueError, TypeError, NotImplementedError) as exc:
+        raise _fail(meta_path, f"cannot build the model from model_config: {exc}") from None
+    return {name: tuple(p.shape) for name, p in model.named_parameters()}
+
+
+def _load_weights(
+    weights_path: Path, sha: str, n_models: int, expected: Mapping[str, tuple[int, ...]]
+) -> dict[str, torch.Tensor]:
+    """The tensors of ``weights.safetensors``: read with a cap of what the ``expected``
+    parameter shapes need, checked against the SHA-256 ``sha`` recorded in the metadata, the
+    file's own safetensors metadata (format, ``n_models``), and its header (dtypes, offsets,
+    exactly the ``expected`` names and shapes) before any tensor is read, then for finite
+    values."""
+    if not os.path.lexists(weights_path):
+        raise _fail(weights_path, "missing weights file")
+    n_params = sum(math.prod(shape) for shape in expected.values())
+    limit = 8 + WEIGHTS_HEADER_LIMIT + n_params * max(_DTYPE_SIZE.values())
+    data = read_file_bytes(weights_path, limit=limit, error=CheckpointError, what="this checkpoint's weights file")
+    infos, st_meta = _read_weights_header(data, weights_path)
     actual = hashlib.sha256(data).hexdigest()
     if actual != sha.lower():
         raise _fail(
@@ -607,6 +803,31 @@ def _load_weights(weights_path: Path, sha: str, n_models: int) -> dict[str, torc
         raise _fail(weights_path, f"safetensors metadata format is {st_meta.get('format')!r}, expected {FORMAT_NAME!r}")
     if st_meta.get("n_models") not in (None, str(n_models)):
         raise _fail(weights_path, f"holds {st_meta.get('n_models')} network(s), {META_FILE} says {n_models}")
+    missing_t = sorted(set(expected) - set(infos))
+    extra_t = sorted(set(infos) - set(expected))
+    if missing_t:
+        raise _fail(weights_path, f"missing tensor(s) {', '.join(missing_t)} for the model_config in {META_FILE}")
+    if extra_t:
+        shown = ", ".join(_shown(t)[1:-1] for t in extra_t[:5]) + (", ..." if len(extra_t) > 5 else "")
+        raise _fail(weights_path, f"unexpected tensor(s) {shown} for the model_config in {META_FILE}")
+    dtypes = sorted({info.dtype for info in infos.values()})
+    if len(dtypes) != 1:
+        raise _fail(weights_path, f"tensors must share one floating dtype, got {dtypes}")
+    for name, shape in expected.items():
+        if infos[name].shape != shape:
+            raise _fail(
+                weights_path,
+                f"tensor {name!r} has shape {infos[name].shape}, but the model_config in "
+                f"{META_FILE} (n_models={n_models}) needs {shape}",
+            )
+    try:
+        tensors = safetensors.torch.load(data)
+    except Exception as exc:  # SafetensorError and whatever the deserialiser raises
+        raise _fail(weights_path, f"truncated or corrupted safetensors file ({exc})") from None
+    for name in sorted(tensors):
+        bad = int((~torch.isfinite(tensors[name])).sum())
+        if bad:
+            raise _fail(weights_path, f"tensor {name!r} holds {bad} non-finite value(s) (NaN or infinity)")
     return tensors
 
 
@@ -614,29 +835,15 @@ def _build_model(
     mc: ModelConfig, n_models: int, tensors: Mapping[str, torch.Tensor], meta_path: Path, weights_path: Path
 ) -> ActorCritic:
     """The stack of ``n_models`` networks of config ``mc`` holding ``tensors`` (exactly its
-    parameters: same names, shapes, one floating dtype), on the CPU in eval mode."""
+    parameters, already checked by name, shape and dtype), on the CPU in eval mode."""
     try:
         model = ActorCritic(mc, n_models=n_models)
     except (RuntimeError, ValueError, TypeError) as exc:
         raise _fail(meta_path, f"cannot build the model from model_config: {exc}") from None
     params = dict(model.named_parameters())
-    missing_t = sorted(set(params) - set(tensors))
-    extra_t = sorted(set(tensors) - set(params))
-    if missing_t:
-        raise _fail(weights_path, f"missing tensor(s) {', '.join(missing_t)} for the model_config in {META_FILE}")
-    if extra_t:
-        raise _fail(weights_path, f"unexpected tensor(s) {', '.join(extra_t)} for the model_config in {META_FILE}")
-    dtypes = {t.dtype for t in tensors.values()}
-    if len(dtypes) != 1 or not next(iter(dtypes)).is_floating_point:
-        raise _fail(weights_path, f"tensors must share one floating dtype, got {sorted(map(str, dtypes))}")
-    for name, p in params.items():
-        if tuple(tensors[name].shape) != tuple(p.shape):
-            raise _fail(
-                weights_path,
-                f"tensor {name!r} has shape {tuple(tensors[name].shape)}, but the model_config in "
-                f"{META_FILE} (n_models={n_models}) needs {tuple(p.shape)}",
-            )
-    dtype = next(iter(dtypes))
+    if set(params) != set(tensors) or any(tuple(tensors[k].shape) != tuple(p.shape) for k, p in params.items()):
+        raise _fail(weights_path, f"tensors do not fit the model built from the model_config in {META_FILE}")
+    dtype = next(iter(tensors.values())).dtype
     if dtype != next(iter(params.values())).dtype:
         model = model.to(dtype)
         params = dict(model.named_parameters())
@@ -672,7 +879,13 @@ def load_checkpoint(
     doc = _read_metadata(meta_path)
     mc, env, tc = _build_configs(doc, meta_path)
     contents = _check_contents(doc, mc, env, meta_path, expect_maps)
-    tensors = _load_weights(weights_path, contents.weights_sha256, contents.n_models)
+    if tc is not None and tc.envs_for(mc.height, mc.width) > MAX_ENVS_PER_MAP:
+        raise _fail(
+            meta_path,
+            f"train_config gives {tc.envs_for(mc.height, mc.width):,} environments per map, more than {MAX_ENVS_PER_MAP:,}",
+        )
+    expected = _expected_shapes(mc, contents.n_models, meta_path)
+    tensors = _load_weights(weights_path, contents.weights_sha256, contents.n_models, expected)
     model = _build_model(mc, contents.n_models, tensors, meta_path, weights_path)
     return Checkpoint(
         model=model,

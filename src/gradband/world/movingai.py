@@ -76,8 +76,13 @@ from numpy.typing import NDArray
 from scipy import ndimage
 
 from gradband.errors import MapError
-from gradband.files import read_map_text
+from gradband.files import MiB, read_map_text
 from gradband.world.maps import MAX_SIZE, Cell, GridMap, bfs_distance
+
+#: Cap on a ``.scen`` file: a MovingAI scenario row is about 60 bytes, so this holds some
+#: 250,000 problems (the benchmark's largest files hold a few thousand). ``.map`` files are
+#: capped by :data:`gradband.files.MAP_TEXT_LIMIT` (a 1024 x 1024 map is about 1 MiB).
+SCEN_LIMIT = 16 * MiB
 
 #: Characters of passable terrain.
 PASSABLE = frozenset(".GS")
@@ -184,7 +189,7 @@ def load_scen(path: str | os.PathLike[str]) -> list[ScenEntry]:
     """Parse a MovingAI ``.scen`` file: ``version 1`` then rows ``bucket map width height sx sy
     gx gy optimal`` (tab-separated; whitespace-separated is accepted too)."""
     path = Path(path)
-    lines = read_map_text(path).splitlines()
+    lines = read_map_text(path, limit=SCEN_LIMIT).splitlines()
     source = str(path)
     if not lines or not lines[0].split() or lines[0].split()[0].lower() != "version":
         first = repr(lines[0].strip()[:40]) if lines else "an empty file"
@@ -213,6 +218,8 @@ def load_scen(path: str | os.PathLike[str]) -> list[ScenEntry]:
             raise MapError(
                 f"{source}:{lineno}: bucket, sizes and coordinates must be integers, optimal a number"
             ) from None
+        if not np.isfinite(optimal):
+            raise MapError(f"{source}:{lineno}: optimal must be a finite number, got {fields[8][:40]!r}")
         entries.append(ScenEntry(bucket, fields[1], width, height, (sx, sy), (gx, gy), optimal))
     return entries
 
@@ -452,6 +459,7 @@ __all__ = [
     "MAP_KINDS",
     "PASSABLE",
     "RULES",
+    "SCEN_LIMIT",
     "STRUCTURED_KINDS",
     "ScenEntry",
     "choose_endpoints",
