@@ -21,6 +21,22 @@ save), tensors missing, extra or of the wrong shape for the model config, unknow
 map whose rows do not reproduce its digest, or (with ``expect_maps``) maps other than those
 expected.
 
+Loading is also safe against hostile files (a tampered checkpoint with a recomputed SHA-256):
+both files are read by :func:`gradband.files.read_file_bytes` (regular files only, never a
+device or a pipe; ``checkpoint.json`` at most :data:`META_LIMIT` bytes, nested at most
+:data:`gradband.files.JSON_MAX_DEPTH` deep, no NaN / Infinity); every number of the model,
+environment and training configs is checked to be finite and in range (``_RANGES``: e.g. at
+most :data:`MAX_HIDDEN` hidden units, ``max_steps`` at most :data:`MAX_STEPS`) before a config is
+built; the parameter shapes the model config needs are computed on PyTorch's ``meta`` device
+(no memory) and the weights file is read with a cap of what they need; its safetensors header
+(at most :data:`WEIGHTS_HEADER_LIMIT` bytes) is checked -- dtypes :data:`WEIGHT_DTYPES` only,
+offsets matching the shapes -- and its names and shapes compared with the model's before any
+tensor is read or any model built; tensors holding NaN or infinities are refused.
+
+The bytes written depend only on the tensors and the metadata: the safetensors header and
+``checkpoint.json`` have sorted keys. The directory and both files get the permissions of any
+directory or file the user creates (the umask applies).
+
 Saving is atomic: both files are written (and fsynced) into a temporary sibling directory,
 which then takes the place of the target. An existing checkpoint at the target is replaced only
 once the new one is complete — by an atomic directory exchange (Linux ``renameat2``

@@ -19,7 +19,9 @@ import io
 import json
 import math
 import os
+import struct
 import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -146,7 +148,17 @@ def load_npz(path: str | os.PathLike[str]) -> GridMap:
             obs, start, goal = (_read_npy_member(zf, members[f"{k}.npy"], k, path) for k in _NPZ_ARRAYS)
     except MapError:
         raise
-    except (ValueError, OSError, zipfile.BadZipFile, EOFError, TypeError, RuntimeError, NotImplementedError) as exc:
+    except (
+        ValueError,
+        OSError,
+        zipfile.BadZipFile,
+        zlib.error,
+        struct.error,
+        EOFError,
+        TypeError,
+        RuntimeError,
+        NotImplementedError,
+    ) as exc:  # a corrupted archive: zipfile and zlib raise all of these
         raise MapError(f"{path}: not a readable .npz file ({' '.join(str(exc).split())[:200]})") from None
     try:
         gm = GridMap(obs, (int(start[0]), int(start[1])), (int(goal[0]), int(goal[1])), name=path.stem)
