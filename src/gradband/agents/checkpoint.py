@@ -662,7 +662,8 @@ def _read_weights_header(data: bytes, path: Path) -> tuple[dict[str, _TensorInfo
     header = parse_json(data[8 : 8 + n], f"{path}: corrupted safetensors header", error=CheckpointError, max_depth=4)
     if not isinstance(header, dict):
         raise _fail(path, "corrupted safetensors header")
-    meta = header.pop("__metadata__", None) or {}
+    meta = header.pop("__metadata__", None)
+    meta = {} if meta is None else meta
     if not isinstance(meta, dict) or not all(isinstance(v, str) for v in meta.values()):
         raise _fail(path, "corrupted safetensors metadata")
     infos: dict[str, _TensorInfo] = {}
