@@ -28,8 +28,9 @@ import time
 import numpy as np
 import torch
 
-from gradband.agents.a2c import TrainConfig, train_agents
+from gradband.agents.a2c import train_agents
 from gradband.agents.a3c import train_a3c
+from gradband.agents.config import TrainConfig
 from gradband.world.env import EnvConfig
 from gradband.world.maps import generate_maps
 

@@ -15,7 +15,8 @@ import argparse
 import statistics
 import time
 
-from gradband.attack.cdg import CDGConfig, generate_examples, synthetic_value_map
+from gradband.attack.cdg import generate_examples, synthetic_value_map
+from gradband.attack.config import CDGConfig
 from gradband.attack.gradient_function import INTERPOLATIONS
 from gradband.world.maps import generate_random_map
 

@@ -14,7 +14,8 @@ import json
 
 import torch
 
-from gradband.agents.a2c import TrainConfig, default_model_config, train_agents
+from gradband.agents.a2c import default_model_config, train_agents
+from gradband.agents.config import TrainConfig
 from gradband.world.env import EnvConfig
 from gradband.world.maps import generate_maps
 

@@ -35,7 +35,8 @@ def main() -> None:
     args = p.parse_args()
     torch.set_num_threads(1)
     from gradband.agents import fused
-    from gradband.agents.a2c import BatchedTrainer, TrainConfig, _gumbel, actor_critic_loss, clip_grad_norm_per_model
+    from gradband.agents.a2c import BatchedTrainer, _gumbel, actor_critic_loss, clip_grad_norm_per_model
+    from gradband.agents.config import TrainConfig
     from gradband.agents.row_adam import RowAdam
     from gradband.world.maps import generate_maps
 

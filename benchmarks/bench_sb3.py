@@ -70,7 +70,8 @@ def main() -> None:
     p.add_argument("--tail-max-envs", type=int, default=None, help="our TrainConfig.tail_max_envs (default: off)")
     args = p.parse_args()
     torch.set_num_threads(1)
-    from gradband.agents.a2c import TrainConfig, train_agents
+    from gradband.agents.a2c import train_agents
+    from gradband.agents.config import TrainConfig
     from gradband.world.env import EnvConfig
     from gradband.world.maps import generate_maps
 

@@ -23,7 +23,8 @@ import time
 import torch
 
 from _timing import best_ms
-from gradband.agents.models import ActorCritic, ModelConfig
+from gradband.agents.config import ModelConfig
+from gradband.agents.models import ActorCritic
 from gradband.agents.row_adam import RowAdam
 
 

@@ -54,7 +54,8 @@ def _throughput_worker(args: tuple[int, int, int, int, int]) -> float:
     import torch
 
     torch.set_num_threads(1)
-    from gradband.agents.a2c import BatchedTrainer, TrainConfig
+    from gradband.agents.a2c import BatchedTrainer
+    from gradband.agents.config import TrainConfig
     from gradband.world.maps import generate_maps
 
     n, m, e, updates, seed = args
@@ -72,7 +73,8 @@ def _throughput_worker(args: tuple[int, int, int, int, int]) -> float:
 
 
 def throughput(args: argparse.Namespace) -> dict[str, object]:
-    from gradband.agents.models import ActorCritic, ModelConfig
+    from gradband.agents.config import ModelConfig
+    from gradband.agents.models import ActorCritic
 
     job = (args.size, args.maps, args.envs, args.updates, 0)
     one = _throughput_worker(job)
@@ -103,7 +105,8 @@ def _well_trained_worker(args: tuple[int, str, int, float, int, float]) -> dict[
     import torch
 
     torch.set_num_threads(1)
-    from gradband.agents.a2c import TrainConfig, train_agents
+    from gradband.agents.a2c import train_agents
+    from gradband.agents.config import TrainConfig
     from gradband.world.env import EnvConfig
     from gradband.world.maps import generate_maps
 

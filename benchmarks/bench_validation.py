@@ -32,9 +32,10 @@ import time
 import numpy as np
 import torch
 
-from gradband.agents.a2c import TrainConfig, train_agents
+from gradband.agents.a2c import train_agents
+from gradband.agents.config import ModelConfig, TrainConfig
 from gradband.agents.evaluate import value_map
-from gradband.agents.models import ActorCritic, ModelConfig
+from gradband.agents.models import ActorCritic
 from gradband.attack.baselines import attack_table, exhaustive_baffles, random_baseline
 from gradband.attack.cdg import generate_examples, synthetic_value_map
 from gradband.attack.validation import summarize_by_size, validate

@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from gradband.agents.a2c import BatchedTrainer, TrainConfig, clip_grad_norm_per_model, n_step_returns, train_agents
-from gradband.agents.models import ActorCritic, ModelConfig
+from gradband.agents.a2c import BatchedTrainer, clip_grad_norm_per_model, n_step_returns, train_agents
+from gradband.agents.config import ModelConfig, TrainConfig
+from gradband.agents.models import ActorCritic
 from gradband.agents.row_adam import RowAdam
 from gradband.errors import ConfigError
 from gradband.world.env import EnvConfig

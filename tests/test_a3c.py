@@ -8,7 +8,6 @@ from pathlib import Path
 import pytest
 import torch
 
-from gradband.agents.a2c import TrainConfig
 from gradband.agents.a3c import (
     SharedAdam,
     SharedRMSprop,
@@ -18,8 +17,9 @@ from gradband.agents.a3c import (
     worker_seed,
     worker_update,
 )
+from gradband.agents.config import ModelConfig, TrainConfig
 from gradband.agents.evaluate import rollout
-from gradband.agents.models import ActorCritic, ModelConfig
+from gradband.agents.models import ActorCritic
 from gradband.errors import ConfigError
 from gradband.world.env import EnvConfig, GridPathEnv
 from gradband.world.maps import GridMap, parse_rows

@@ -11,10 +11,11 @@ import pytest
 import torch
 
 import gradband.defence.adversarial_training as at
-from gradband.agents.a2c import TrainConfig, actor_critic_loss, train_agents
+from gradband.agents.a2c import actor_critic_loss, train_agents
 from gradband.agents.checkpoint import load_checkpoint, save_checkpoint
+from gradband.agents.config import ModelConfig, TrainConfig
 from gradband.agents.evaluate import rollout
-from gradband.agents.models import ActorCritic, ModelConfig
+from gradband.agents.models import ActorCritic
 from gradband.attack.baselines import baffle_example
 from gradband.attack.obstacle_set import AdversarialExample
 from gradband.attack.validation import ValidationConfig, validate

@@ -10,8 +10,9 @@ from pathlib import Path
 import pytest
 
 from cli_helpers import CapSys, assert_one_line_error, run
-from gradband.agents.a2c import TrainConfig, train_agents
+from gradband.agents.a2c import train_agents
 from gradband.agents.checkpoint import save_checkpoint
+from gradband.agents.config import TrainConfig
 from gradband.agents.models import ActorCritic
 from gradband.cli.main import build_parser
 from gradband.world.env import EnvConfig

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from gradband.agents.models import ActorCritic, ModelConfig
+from gradband.agents.config import ModelConfig
+from gradband.agents.models import ActorCritic
 from gradband.attack.baselines import (
     allowed_cells,
     attack_table,

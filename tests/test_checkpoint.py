@@ -19,7 +19,6 @@ import torch
 
 import gradband
 import gradband.agents.checkpoint as ckpt_mod
-from gradband.agents.a2c import TrainConfig
 from gradband.agents.checkpoint import (
     FORMAT_NAME,
     FORMAT_VERSION,
@@ -29,7 +28,8 @@ from gradband.agents.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from gradband.agents.models import ActorCritic, ModelConfig
+from gradband.agents.config import ModelConfig, TrainConfig
+from gradband.agents.models import ActorCritic
 from gradband.errors import CheckpointError, ConfigError
 from gradband.world.env import EnvConfig
 from gradband.world.maps import GridMap, generate_maps, parse_rows

@@ -7,11 +7,9 @@ import argparse
 
 import pytest
 
-from gradband.agents.a2c import TrainConfig
-from gradband.agents.models import ModelConfig
-from gradband.attack.baselines import BaselineConfig
+from gradband.agents.config import ModelConfig, TrainConfig
+from gradband.attack.config import BaselineConfig, CDGConfig
 from gradband.attack.criteria import ValidationConfig
-from gradband.attack.gradient_function import CDGConfig
 from gradband.cli.main import build_parser
 from gradband.defence.adversarial_training import DefenceConfig
 from gradband.experiments.sweep_config import Execution

@@ -13,8 +13,9 @@ import torch
 
 from cli_helpers import CapSys, run
 from cli_helpers import assert_one_line_error as _assert_one_line_error
-from gradband.agents.a2c import TrainConfig, train_agents
+from gradband.agents.a2c import train_agents
 from gradband.agents.checkpoint import load_checkpoint, save_checkpoint
+from gradband.agents.config import TrainConfig
 from gradband.agents.evaluate import rollout
 from gradband.agents.models import ActorCritic
 from gradband.cli.defend import _rule_to_epsilon

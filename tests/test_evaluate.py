@@ -17,8 +17,9 @@ import numpy as np
 import pytest
 import torch
 
+from gradband.agents.config import ModelConfig
 from gradband.agents.evaluate import rollout, value_map
-from gradband.agents.models import ActorCritic, ModelConfig
+from gradband.agents.models import ActorCritic
 from gradband.errors import ConfigError
 from gradband.world.env import EnvConfig, GridPathEnv, blocked_bits, potential
 from gradband.world.maps import GridMap, parse_rows

@@ -8,8 +8,9 @@ import pytest
 import torch
 
 from gradband.agents import fused
-from gradband.agents.a2c import BatchedTrainer, TrainConfig, actor_critic_loss
-from gradband.agents.models import ActorCritic, ModelConfig
+from gradband.agents.a2c import BatchedTrainer, actor_critic_loss
+from gradband.agents.config import ModelConfig, TrainConfig
+from gradband.agents.models import ActorCritic
 from gradband.agents.row_adam import RowAdam
 from gradband.errors import ConfigError
 from gradband.world.env import EnvConfig

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from gradband.attack.config import CDGConfig
 from gradband.attack.gradient_function import (
-    CDGConfig,
     Frame,
     ValueSurface,
     choose_frame,

@@ -34,7 +34,6 @@ from hypothesis import strategies as st
 
 import gradband
 from cli_helpers import CapSys, assert_one_line_error, run
-from gradband.agents.a2c import TrainConfig
 from gradband.agents.checkpoint import (
     FORMAT_NAME,
     META_FILE,
@@ -43,7 +42,8 @@ from gradband.agents.checkpoint import (
     load_checkpoint,
     save_checkpoint,
 )
-from gradband.agents.models import ActorCritic, ModelConfig
+from gradband.agents.config import ModelConfig, TrainConfig
+from gradband.agents.models import ActorCritic
 from gradband.errors import MapError
 from gradband.files import MAP_TEXT_LIMIT, json_depth_exceeds, parse_json, read_file_bytes
 from gradband.world.env import EnvConfig

@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 import tomllib
 
-from gradband.agents.a2c import TrainConfig
-from gradband.attack.baselines import BaselineConfig
+from gradband.agents.config import TrainConfig
+from gradband.attack.config import BaselineConfig
 from gradband.cli.main import main
 from gradband.defence.adversarial_training import DefenceConfig
 from gradband.errors import ConfigError, MapError

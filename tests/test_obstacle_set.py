@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gradband.attack.cdg import CDGConfig, generate_examples, synthetic_value_map
+from gradband.attack.cdg import generate_examples, synthetic_value_map
+from gradband.attack.config import CDGConfig
 from gradband.attack.gradient_band import GradientBand
 from gradband.attack.gradient_function import Frame
 from gradband.attack.obstacle_set import baffle_mask, obstacle_function_set, reachable_batch

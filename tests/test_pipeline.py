@@ -12,8 +12,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from gradband.agents.a2c import TrainConfig
-from gradband.attack.baselines import BaselineConfig
+from gradband.agents.config import TrainConfig
+from gradband.attack.config import BaselineConfig
 from gradband.defence.adversarial_training import DefenceConfig
 from gradband.errors import ConfigError
 from gradband.experiments.pipeline import (
@@ -294,10 +294,11 @@ def test_exhaustive_sample_takes_all_when_few() -> None:
 def test_band_obstacle_share_in_unit_interval() -> None:
     import torch  # noqa: F401  (value_map needs it)
 
-    from gradband.agents.a2c import TrainConfig, train_agents
+    from gradband.agents.a2c import train_agents
+    from gradband.agents.config import TrainConfig
     from gradband.agents.evaluate import value_map
     from gradband.attack.cdg import generate_examples
-    from gradband.attack.gradient_function import CDGConfig
+    from gradband.attack.config import CDGConfig
     from gradband.world.env import EnvConfig
 
     maps = job_maps(6, 0.2, 3, [0, 1, 2])

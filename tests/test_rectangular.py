@@ -11,10 +11,11 @@ import numpy as np
 import pytest
 import torch
 
-from gradband.agents.a2c import TrainConfig, train_agents
+from gradband.agents.a2c import train_agents
+from gradband.agents.config import TrainConfig
 from gradband.agents.evaluate import value_map
-from gradband.attack.baselines import BaselineConfig
 from gradband.attack.cdg import generate_examples, synthetic_value_map
+from gradband.attack.config import BaselineConfig
 from gradband.defence.adversarial_training import DefenceConfig
 from gradband.errors import ConfigError
 from gradband.experiments.pipeline import run_pipeline

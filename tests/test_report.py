@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 
 import gradband
-from gradband.agents.a2c import TrainConfig
-from gradband.attack.baselines import BaselineConfig
+from gradband.agents.config import TrainConfig
+from gradband.attack.config import BaselineConfig
 from gradband.cli.main import main
 from gradband.defence.adversarial_training import DefenceConfig
 from gradband.errors import GradbandError

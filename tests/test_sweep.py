@@ -19,11 +19,9 @@ from typing import Any
 import pytest
 
 import fake_jobs
-from gradband.agents.a2c import TrainConfig
-from gradband.agents.models import ModelConfig
-from gradband.attack.baselines import BaselineConfig
+from gradband.agents.config import ModelConfig, TrainConfig
+from gradband.attack.config import BaselineConfig, CDGConfig
 from gradband.attack.criteria import ValidationConfig
-from gradband.attack.gradient_function import CDGConfig
 from gradband.cli.main import main
 from gradband.defence.adversarial_training import DefenceConfig
 from gradband.errors import ConfigError

@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 
 from cli_helpers import CapSys, assert_one_line_error, run
-from gradband.agents.a2c import TrainConfig
 from gradband.agents.checkpoint import load_checkpoint
+from gradband.agents.config import TrainConfig
 from gradband.cli import train as train_cli
 from gradband.cli.main import build_parser, main
 from gradband.world.map_files import load_map

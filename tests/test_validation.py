@@ -13,9 +13,10 @@ import torch
 from scipy import stats
 
 import gradband.attack.validation as validation_mod
-from gradband.agents.a2c import TrainConfig, train_agents
+from gradband.agents.a2c import train_agents
+from gradband.agents.config import ModelConfig, TrainConfig
 from gradband.agents.evaluate import rollout, value_map
-from gradband.agents.models import ActorCritic, ModelConfig
+from gradband.agents.models import ActorCritic
 from gradband.attack.baselines import baffle_example
 from gradband.attack.cdg import generate_examples
 from gradband.attack.criteria import ValidationConfig, f_attack

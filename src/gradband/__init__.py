@@ -86,9 +86,9 @@ _LAZY: dict[str, str] = {
     "GridPathEnv": "gradband.world.env",
     # 3. clean agents
     "train_agents": "gradband.agents.a2c",
-    "TrainConfig": "gradband.agents.a2c",
+    "TrainConfig": "gradband.agents.config",
     "TrainReport": "gradband.agents.a2c",
-    "ModelConfig": "gradband.agents.models",
+    "ModelConfig": "gradband.agents.config",
     "ActorCritic": "gradband.agents.models",
     # 4. value map and rollouts
     "value_map": "gradband.agents.evaluate",
@@ -99,7 +99,7 @@ _LAZY: dict[str, str] = {
     "Checkpoint": "gradband.agents.checkpoint",
     # 6. CDG
     "generate_examples": "gradband.attack.cdg",
-    "CDGConfig": "gradband.attack.cdg",
+    "CDGConfig": "gradband.attack.config",
     "CDGResult": "gradband.attack.cdg",
     # 7. validation
     "validate": "gradband.attack.validation",
@@ -170,11 +170,13 @@ __all__ = [
 ]
 
 if TYPE_CHECKING:
-    from gradband.agents.a2c import TrainConfig, TrainReport, train_agents
+    from gradband.agents.a2c import TrainReport, train_agents
     from gradband.agents.checkpoint import Checkpoint, load_checkpoint, save_checkpoint
+    from gradband.agents.config import ModelConfig, TrainConfig
     from gradband.agents.evaluate import rollout, value_map
-    from gradband.agents.models import ActorCritic, ModelConfig
-    from gradband.attack.cdg import CDGConfig, CDGResult, generate_examples
+    from gradband.agents.models import ActorCritic
+    from gradband.attack.cdg import CDGResult, generate_examples
+    from gradband.attack.config import CDGConfig
     from gradband.attack.criteria import ValidationConfig, f_attack
     from gradband.attack.validation import ValidationResult, validate
     from gradband.defence.adversarial_training import DefenceConfig, DefenceResult, compare_defences, defend

@@ -99,9 +99,10 @@ import torch
 import torch.multiprocessing as mp
 from numpy.typing import NDArray
 
-from gradband.agents.a2c import TrainConfig, TrainReport, actor_critic_loss, n_step_returns
+from gradband.agents.a2c import TrainReport, actor_critic_loss, n_step_returns
+from gradband.agents.config import ModelConfig, TrainConfig
 from gradband.agents.evaluate import rollout
-from gradband.agents.models import ActorCritic, ModelConfig
+from gradband.agents.models import ActorCritic
 from gradband.errors import ConfigError
 from gradband.world.env import EnvConfig, GridPathEnv
 from gradband.world.maps import GridMap

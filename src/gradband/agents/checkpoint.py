@@ -69,14 +69,15 @@ import safetensors
 import safetensors.torch
 import torch
 
-from gradband.agents.models import ActorCritic, ModelConfig
+from gradband.agents.config import ModelConfig
+from gradband.agents.models import ActorCritic
 from gradband.errors import CheckpointError, ConfigError, MapError
 from gradband.files import MiB, parse_json, read_file_bytes, read_json
 from gradband.world.env import EnvConfig
 from gradband.world.maps import FREE, GOAL, MAX_SIZE, OBSTACLE, START, GridMap
 
 if TYPE_CHECKING:
-    from gradband.agents.a2c import TrainConfig
+    from gradband.agents.config import TrainConfig
 
 FORMAT_NAME = "gradband-checkpoint"
 FORMAT_VERSION = 1
@@ -732,7 +733,7 @@ def _read_metadata(meta_path: Path) -> dict[str, Any]:
 
 def _build_configs(doc: Mapping[str, Any], meta_path: Path) -> tuple[ModelConfig, EnvConfig, TrainConfig | None]:
     """The model, environment and (if saved) training configs of the metadata ``doc``."""
-    from gradband.agents.a2c import TrainConfig
+    from gradband.agents.config import TrainConfig
 
     mc: ModelConfig = _build_config(ModelConfig, doc["model_config"], "model_config", meta_path)
     env: EnvConfig = _build_config(EnvConfig, doc["env_config"], "env_config", meta_path)

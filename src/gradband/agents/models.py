@@ -45,17 +45,17 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass
-from typing import Any, Literal
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
 from numpy.typing import NDArray
 from torch import nn
 
+from gradband.agents.config import ModelConfig
 from gradband.errors import ConfigError
 
-Encoding = Literal["onehot_xy", "cell", "xy+cell", "fourier"]
 _F32 = NDArray[np.float32]
 _Params = tuple[_F32, _F32, _F32, _F32, float]
 """The weights as the fused kernels take them (:meth:`ActorCritic.kernel_params`)."""
@@ -75,40 +75,6 @@ class _Compact:
     """Their networks, (K, 1)."""
     index: torch.Tensor
     """(K * S, L) their rows as positions in ``table``."""
-
-
-@dataclass(frozen=True)
-class ModelConfig:
-    """Network shape; one config for every network of a stack."""
-
-    height: int
-    """Map height H (observations carry y in 0..H-1)."""
-    width: int
-    """Map width W (x in 0..W-1)."""
-    n_actions: int = 4
-    """Number of moves (4 or 8)."""
-    perceptive: bool = True
-    """Whether observations carry the blocked-direction flags after (x, y)."""
-    encoding: Encoding = "xy+cell"
-    """Position encoding: 'onehot_xy', 'cell', 'xy+cell' or 'fourier' (module docstring)."""
-    hidden: int = 64
-    """Width of the hidden layer."""
-    fourier_features: int = 8
-    """Frequencies per axis for the 'fourier' encoding."""
-    value_scale: float = 1.0
-    """The value head's output is multiplied by this (so the network works in units of the
-    return's range; the batched trainer sets it from the shaping potential's range)."""
-
-    def __post_init__(self) -> None:
-        if self.encoding not in ("onehot_xy", "cell", "xy+cell", "fourier"):
-            raise ConfigError(f"unknown encoding {self.encoding!r}")
-        if not self.value_scale > 0:
-            raise ConfigError(f"value_scale must be positive, got {self.value_scale}")
-        if self.hidden < 1 or self.height < 1 or self.width < 1:
-            raise ConfigError("height, width and hidden must be positive")
-
-    def to_dict(self) -> dict[str, object]:
-        return asdict(self)
 
 
 class _BagSum(torch.autograd.Function):

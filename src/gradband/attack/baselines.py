@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from gradband.attack.cdg import CDGResult
+from gradband.attack.config import DEFAULT_MAX_LENGTH, BaselineConfig
 from gradband.attack.obstacle_set import AdversarialExample, ExampleClass, ExampleKind, reachable_batch
 from gradband.errors import ConfigError
 from gradband.world.maps import Cell, GridMap
@@ -57,28 +58,10 @@ __all__ = [
     "random_baseline",
 ]
 
-#: Longest exhaustive segment by default (cells).
-DEFAULT_MAX_LENGTH = 3
 #: Largest number of exhaustive examples built by default.
 DEFAULT_MAX_EXAMPLES = 20_000
 #: Draws per random baffle before it is given up.
 DEFAULT_MAX_TRIES = 100
-
-
-@dataclass(frozen=True)
-class BaselineConfig:
-    """Settings of the baseline attacks (a sweep's ``[baseline]`` section, ``gradband attack --baselines``)."""
-
-    exhaustive_max_length: int = DEFAULT_MAX_LENGTH
-    """Longest straight segment of the exhaustive baseline, in cells."""
-    exhaustive_sample: int = 200
-    """Exhaustive segments validated per map in a sweep (a seeded uniform sample when there are more)."""
-
-    def __post_init__(self) -> None:
-        for name in ("exhaustive_max_length", "exhaustive_sample"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ConfigError(f"{name} must be an integer >= 1, got {value!r}")
 
 
 def allowed_cells(gm: GridMap) -> np.ndarray:

@@ -21,8 +21,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from gradband.attack.config import CDGConfig
 from gradband.attack.gradient_band import GradientBand, gradient_band
-from gradband.attack.gradient_function import CDGConfig, GradientFunction, gradient_function
+from gradband.attack.gradient_function import GradientFunction, gradient_function
 from gradband.attack.obstacle_set import AdversarialExample, ExampleClass, obstacle_function_set
 from gradband.errors import ConfigError
 from gradband.settings import field_default

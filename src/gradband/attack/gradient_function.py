@@ -98,88 +98,21 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.interpolate import RectBivariateSpline
 from scipy.optimize import minimize_scalar
 
+from gradband.attack.config import (
+    HERMITE_INTERPOLATIONS,
+    INTERPOLATIONS,
+    CDGConfig,
+    DescentMode,
+    FrameKind,
+    Interpolation,
+)
 from gradband.errors import ConfigError
 
-DescentMode = Literal["per_axis", "joint"]
-Interpolation = Literal["makima", "catmull_rom", "pchip", "cubic", "linear"]
-INTERPOLATIONS: tuple[str, ...] = ("makima", "catmull_rom", "pchip", "cubic", "linear")
-#: The interpolations built as bicubic Hermite patches from nodal slope estimates.
-HERMITE_INTERPOLATIONS: tuple[str, ...] = ("makima", "catmull_rom", "pchip")
-FrameKind = Literal["xy", "axis", "auto"]
 Point = tuple[float, float]
 
 #: Two u values closer than this (cells) count as one when the fit degree is chosen: iterates that
 #: differ by less than half a cell carry no information about the curve's shape.
 DISTINCT_TOL = 0.5
-
-
-# ---------------------------------------------------------------------------------------------
-# Configuration
-# ---------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class CDGConfig:
-    """Settings of the CDG generation module (paper Section 4.1, Algorithm 1).
-
-    The paper leaves every one of these open; the defaults are this toolkit's choices.
-    """
-
-    degree: int = 3
-    """Requested degree k of the fitted polynomial; lowered automatically for too few points."""
-    mode: DescentMode = "per_axis"
-    """Line-search mode: "per_axis" (paper: separate alpha_x, alpha_y) or "joint" (textbook)."""
-    tol: float = 1e-4
-    """Stop the descent when one iteration lowers V_new by less than tol * (V_max - V_min)."""
-    max_iter: int = 100
-    """Maximum number of descent iterations."""
-    interpolation: Interpolation = "makima"
-    """Surface between cell centres: "makima" (bicubic Hermite), "catmull_rom", "pchip", "cubic", "linear"."""
-    frame: FrameKind = "auto"
-    """Fit frame: "xy" (y = p(x)), "axis" (start->destination axis) or "auto" (see choose_frame)."""
-    include_destination: bool = True
-    """Append the destination cell to the descent points before the fit (see fit_points)."""
-    line_xtol: float = 1e-3
-    """Absolute tolerance, in cells, of each Brent line search."""
-    sample_step: float = 1.0
-    """Spacing (cells) of the fit points sampled along the descent path; 0 = the iterates only."""
-    auto_min_spread: float = 1.0
-    """frame="auto": use the axis frame when the fit points span less than this in x (cells)."""
-    auto_max_slope: float = 5.0
-    """frame="auto": use the axis frame when the y-spread exceeds this times the x-spread."""
-    cross_section: Literal["centre", "segment"] = "centre"
-    """Baffle cells of a row/column: "centre" (centre in the band) or "segment" (cell meets it)."""
-    reachability: Literal["label", "bfs"] = "label"
-    """Blocking check: "label" (scipy.ndimage.label, fast) or "bfs" (maps.bfs_distance); same answer."""
-    line_samples: int = 8
-    """Samples per cell crossed in the dense bracketing of each line search; 0 = Brent alone (local)."""
-    line_brackets: int = 3
-    """Number of best sampled brackets of each line search refined with Brent's method (>= 1)."""
-
-    def __post_init__(self) -> None:
-        for name, allowed in _CHOICES.items():
-            if getattr(self, name) not in allowed:
-                raise ConfigError(f"{name} must be one of {allowed}, got {getattr(self, name)!r}")
-        for name in ("degree", "max_iter", "line_samples", "line_brackets"):
-            value = getattr(self, name)
-            if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or value < 0:
-                raise ConfigError(f"{name} must be a non-negative integer, got {value!r}")
-        for name in ("tol", "line_xtol", "sample_step", "auto_min_spread", "auto_max_slope"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0):
-                raise ConfigError(f"{name} must be a finite non-negative number, got {value!r}")
-        if self.line_xtol <= 0:
-            raise ConfigError(f"line_xtol must be positive, got {self.line_xtol!r}")
-        if self.line_brackets < 1:
-            raise ConfigError(f"line_brackets must be at least 1, got {self.line_brackets!r}")
-
-
-#: Allowed values of the CDGConfig fields that name a choice.
-_CHOICES: dict[str, tuple[object, ...]] = {
-    "mode": ("per_axis", "joint"),
-    "interpolation": INTERPOLATIONS,
-    "frame": ("xy", "axis", "auto"),
-    "cross_section": ("centre", "segment"),
-    "reachability": ("label", "bfs"),
-}
 
 
 # ---------------------------------------------------------------------------------------------

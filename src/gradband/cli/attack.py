@@ -178,7 +178,8 @@ def cmd_attack(args: argparse.Namespace) -> int:
     """``gradband attack``: CDG + validation (+ baselines) of one map against its agent."""
     from gradband.agents.evaluate import value_map
     from gradband.attack.baselines import attack_table
-    from gradband.attack.cdg import CDGConfig, generate_examples
+    from gradband.attack.cdg import generate_examples
+    from gradband.attack.config import CDGConfig
     from gradband.attack.validation import EXAMPLE_FIELDS, ValidationConfig, validate, write_csv
     from gradband.settings import to_dict
     from gradband.world.map_files import load_map, save_map

@@ -249,7 +249,7 @@ def _pct(x: float) -> str:
 def _cdg_config(sources: list[AttackExamples]) -> Any:
     """The second round's CDGConfig: the attacks' recorded settings when they agree (fields of
     CDGConfig only; a bad value names its summary.json), else the defaults."""
-    from gradband.attack.cdg import CDGConfig
+    from gradband.attack.config import CDGConfig
     from gradband.settings import SettingError, replace_checked, settable_fields
 
     cdg_docs = {json.dumps(s.cdg_config, sort_keys=True) for s in sources}

@@ -40,7 +40,8 @@ from typing import TYPE_CHECKING, Any
 from gradband.errors import CheckpointError, ConfigError
 
 if TYPE_CHECKING:
-    from gradband.agents.a2c import TrainConfig, TrainReport
+    from gradband.agents.a2c import TrainReport
+    from gradband.agents.config import TrainConfig
     from gradband.agents.evaluate import Rollouts
     from gradband.world.maps import GridMap
 
@@ -364,10 +365,10 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from gradband.agents.a2c import BatchedTrainer, TrainConfig
+    from gradband.agents.a2c import BatchedTrainer
     from gradband.agents.checkpoint import save_checkpoint
+    from gradband.agents.config import ModelConfig, TrainConfig
     from gradband.agents.evaluate import rollout
-    from gradband.agents.models import ModelConfig
     from gradband.world.map_files import save_map
 
     h, w = maps[0].shape

@@ -77,16 +77,12 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from gradband.agents.a2c import (
-    BatchedTrainer,
-    ProgressFn,
-    TrainConfig,
-    TrainReport,
-    actor_critic_loss,
-)
+from gradband.agents.a2c import BatchedTrainer, ProgressFn, TrainReport, actor_critic_loss
+from gradband.agents.config import TrainConfig
 from gradband.agents.evaluate import network_index, rollout, value_map
 from gradband.agents.models import ActorCritic
-from gradband.attack.cdg import CDGConfig, CDGResult, generate_examples
+from gradband.attack.cdg import CDGResult, generate_examples
+from gradband.attack.config import CDGConfig
 from gradband.attack.criteria import ValidationConfig, f_attack_batch
 from gradband.attack.obstacle_set import AdversarialExample
 from gradband.attack.validation import (

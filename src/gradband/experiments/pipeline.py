@@ -45,7 +45,7 @@ from gradband.world.map_files import load_map
 from gradband.world.maps import GridMap, stream_map
 
 if TYPE_CHECKING:
-    from gradband.agents.a2c import TrainConfig
+    from gradband.agents.config import TrainConfig
     from gradband.experiments.sweep_config import JobSpec, SweepConfig
 
 Rows = dict[str, list[dict[str, Any]]]

@@ -116,11 +116,9 @@ from typing import Any, Literal
 
 import tomllib
 
-from gradband.agents.a2c import TrainConfig
-from gradband.agents.models import ModelConfig
-from gradband.attack.baselines import BaselineConfig
+from gradband.agents.config import ModelConfig, TrainConfig
+from gradband.attack.config import BaselineConfig, CDGConfig
 from gradband.attack.criteria import ValidationConfig
-from gradband.attack.gradient_function import CDGConfig
 from gradband.defence.adversarial_training import DefenceConfig
 from gradband.errors import ConfigError
 from gradband.settings import SettingError, convert, replace_checked, settable_fields, to_dict, to_plain, type_hints

@@ -1,0 +1,149 @@
+"""Settings of the agents: the network's shape (:class:`ModelConfig`) and the actor-critic
+training (:class:`TrainConfig`, shared by the batched A2C trainer and the faithful A3C).
+
+Plain frozen dataclasses that import neither PyTorch nor NumPy, so a sweep configuration, the
+command line and the front door can read their defaults cheaply; :mod:`gradband.agents.models`
+and :mod:`gradband.agents.a2c` use them (and re-export them under their old import paths).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Literal
+
+from gradband.errors import ConfigError
+
+__all__ = ["Encoding", "ModelConfig", "TrainConfig"]
+
+Encoding = Literal["onehot_xy", "cell", "xy+cell", "fourier"]
+"""Position encodings of the first layer (:mod:`gradband.agents.models`, module docstring)."""
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Network shape; one config for every network of a stack."""
+
+    height: int
+    """Map height H (observations carry y in 0..H-1)."""
+    width: int
+    """Map width W (x in 0..W-1)."""
+    n_actions: int = 4
+    """Number of moves (4 or 8)."""
+    perceptive: bool = True
+    """Whether observations carry the blocked-direction flags after (x, y)."""
+    encoding: Encoding = "xy+cell"
+    """Position encoding: 'onehot_xy', 'cell', 'xy+cell' or 'fourier' (module docstring)."""
+    hidden: int = 64
+    """Width of the hidden layer."""
+    fourier_features: int = 8
+    """Frequencies per axis for the 'fourier' encoding."""
+    value_scale: float = 1.0
+    """The value head's output is multiplied by this (so the network works in units of the
+    return's range; the batched trainer sets it from the shaping potential's range)."""
+
+    def __post_init__(self) -> None:
+        if self.encoding not in ("onehot_xy", "cell", "xy+cell", "fourier"):
+            raise ConfigError(f"unknown encoding {self.encoding!r}")
+        if not self.value_scale > 0:
+            raise ConfigError(f"value_scale must be positive, got {self.value_scale}")
+        if self.hidden < 1 or self.height < 1 or self.width < 1:
+            raise ConfigError("height, width and hidden must be positive")
+
+    def to_dict(self) -> dict[str, object]:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Hyper-parameters of the actor-critic training (shared by A2C and A3C).
+
+    The budgets' defaults (20,000 updates, no wall-clock limit) are the only ones: a sweep's
+    ``[train]`` section and ``gradband train`` take theirs from here.
+    """
+
+    n_envs: int = 16
+    """Environments per map (A3C: actor-learner threads of one agent), for maps of up to
+    ``area_per_env_block`` cells; see :meth:`envs_for`."""
+    area_per_env_block: int | None = 1250
+    """The batched trainer gives a map ``n_envs x ceil(H W / area_per_env_block)`` environments
+    (16 up to 35 x 35, 128 at 100 x 100), so samples per cell and update stay about constant as
+    maps grow (measured in BENCHMARKS.md: blind 100 x 100 needed 128); None: always ``n_envs``."""
+    n_steps: int = 8
+    """Rollout length t_max of the n-step return (Mnih et al. use 5 / 20)."""
+    gamma: float = 0.99
+    """Discount; equal to EnvConfig.shaping_gamma so shaping leaves the optimal policy unchanged."""
+    lr: float = 1e-2
+    """Adam learning rate."""
+    entropy_coef: float = 0.01
+    """Weight beta of the entropy bonus."""
+    value_coef: float = 0.5
+    """Weight of the value loss."""
+    max_grad_norm: float = 1.0
+    """Gradient clipping norm, per map."""
+    explore_start_prob: float = 1.0
+    """Probability that an episode starts at a random free cell (that can reach the
+    destination) instead of the start: exploring starts, measured in BENCHMARKS.md."""
+    episode_horizon: int | None = 32
+    """Training episodes are cut (and bootstrapped) after this many steps, so exploring starts
+    recur often on large maps; None keeps the environment's T_max. Evaluation always uses T_max."""
+    drop_solved: bool = True
+    """Solved (frozen) agents leave the batch once at most half of it is unsolved, so their
+    environments and networks stop costing time (their losses were masked anyway; the others'
+    training is unchanged but for the random stream); False keeps every agent stepping."""
+    tail_max_envs: int | None = None
+    """Opt-in: when agents leave the batch (``drop_solved``), each remaining agent gets a whole
+    multiple of its environments, up to this many, as long as the batch holds no more
+    environments than it started with. Measured in BENCHMARKS.md: with 128, 256 maps of 20 x 20
+    with one hard map trained in 150 updates / 7.4 s instead of 1,370 / 16.6 s; but 16-map jobs
+    at density 0.2 and the sweep's defences (whose retraining often runs to its update budget)
+    got slower, so the default (None) keeps the environments per agent fixed."""
+    kernels: Literal["fused", "torch"] = "fused"
+    """'fused': the rollout's forward passes, the loss's gradient and the table's Adam step run as
+    fused CPU kernels (:mod:`gradband.agents.fused`, same numbers to float32 rounding, measured faster in
+    BENCHMARKS.md) where they apply (lookup encodings; the loss of this class, not a subclass's);
+    'torch': PyTorch operations and autograd throughout (the reference)."""
+    eval_every: int = 10
+    """Updates between greedy evaluations (stop rule)."""
+    path_ratio: float = 1.25
+    """'Well trained': greedy path reaches the destination within path_ratio x BFS length."""
+    max_updates: int = 20_000
+    """Budget in updates."""
+    max_seconds: float = math.inf
+    """Budget in wall seconds."""
+    seed: int = 0
+    """Seed of network initialisation and action sampling."""
+
+    def __post_init__(self) -> None:
+        if self.area_per_env_block is not None and self.area_per_env_block < 1:
+            raise ConfigError(f"area_per_env_block must be at least 1 or None, got {self.area_per_env_block}")
+        if self.episode_horizon is not None and self.episode_horizon < 1:
+            raise ConfigError(f"episode_horizon must be at least 1 or None, got {self.episode_horizon}")
+        if self.tail_max_envs is not None and self.tail_max_envs < 1:
+            raise ConfigError(f"tail_max_envs must be at least 1 or None, got {self.tail_max_envs}")
+        for name in ("n_envs", "n_steps", "eval_every", "max_updates"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if not 0.0 < self.gamma <= 1.0:
+            raise ConfigError(f"gamma must be in (0, 1], got {self.gamma}")
+        if self.lr <= 0:
+            raise ConfigError(f"lr must be positive, got {self.lr}")
+        if not 0.0 <= self.explore_start_prob <= 1.0:
+            raise ConfigError(f"explore_start_prob must be in [0, 1], got {self.explore_start_prob}")
+        if self.path_ratio < 1.0:
+            raise ConfigError(f"path_ratio must be at least 1, got {self.path_ratio}")
+        if not self.max_seconds > 0:  # NaN fails too
+            raise ConfigError(f"max_seconds must be a positive number of seconds (inf allowed), got {self.max_seconds}")
+        if self.kernels not in ("fused", "torch"):
+            raise ConfigError(f"kernels must be 'fused' or 'torch', got {self.kernels!r}")
+
+    def to_dict(self) -> dict[str, object]:
+        d = asdict(self)
+        d["max_seconds"] = None if math.isinf(self.max_seconds) else self.max_seconds
+        return d
+
+    def envs_for(self, height: int, width: int) -> int:
+        """Environments per map of the batched trainer for maps of this size."""
+        if self.area_per_env_block is None:
+            return self.n_envs
+        return self.n_envs * max(1, math.ceil(height * width / self.area_per_env_block))
