@@ -250,3 +250,19 @@ def test_failed_csv_write_leaves_no_partial_file(
     assert_one_line_error(code, err, "No space left on device")
     assert not (out / "examples.csv").exists()
     assert not list(out.rglob("*.tmp")) and not list(out.glob(".examples.csv*"))
+
+
+def test_out_is_checked_before_the_attack(
+    capsys: CapSys, agent: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """An --out that cannot be created stops the command before CDG runs (one line, exit 2)."""
+    import gradband.attack.cdg as cdg
+
+    def no_cdg(*args: object, **kwargs: object) -> None:
+        raise AssertionError("CDG ran")
+
+    monkeypatch.setattr(cdg, "generate_examples", no_cdg)
+    (tmp_path / "file").write_text("x")
+    out = tmp_path / "file" / "out"
+    code, _, err = run(capsys, "attack", "--agent", agent["ckpt"], "--map", agent["map"], "--out", out)
+    assert_one_line_error(code, err, f"{out}: cannot create the output directory")

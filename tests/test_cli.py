@@ -16,6 +16,7 @@ import pytest
 from cli_helpers import CapSys, assert_one_line_error, run
 from gradband.cli import main as cli
 from gradband.cli.main import build_parser, main
+from gradband.cli.options import complete
 from gradband.world.map_files import load_map
 from gradband.world.maps import generate_random_map
 
@@ -329,7 +330,7 @@ def _parsers(parser: argparse.ArgumentParser) -> Iterator[argparse.ArgumentParse
 
 def test_every_option_has_its_own_help() -> None:
     helps: list[str] = []
-    for parser in _parsers(build_parser()):
+    for parser in _parsers(complete(build_parser())):
         for action in parser._actions:
             if isinstance(action, (argparse._HelpAction, argparse._VersionAction, argparse._SubParsersAction)):
                 continue

@@ -297,3 +297,21 @@ def test_rule_to_epsilon() -> None:
 def assert_one_line_error(code: int, err: str, *fragments: str) -> None:
     """One error line; blank lines left by the closed progress bar do not count."""
     _assert_one_line_error(code, err, *fragments, ignore_blank_lines=True)
+
+
+def test_out_is_checked_before_the_retraining(
+    capsys: CapSys, attacked: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """An --out that cannot be created stops the command before any retraining (one line, exit 2)."""
+    import gradband.defence.adversarial_training as at
+
+    def no_defence(*args: object, **kwargs: object) -> None:
+        raise AssertionError("the retraining started")
+
+    monkeypatch.setattr(at, "defend", no_defence)
+    (tmp_path / "file").write_text("x")
+    out = tmp_path / "file" / "out"
+    code, _, err = run(
+        capsys, "defend", "--method", "gb", "--agent", attacked["agent"], "--examples", attacked["att"], "--out", out
+    )
+    assert_one_line_error(code, err, f"{out}: cannot create the output directory")

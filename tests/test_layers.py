@@ -33,15 +33,7 @@ CORE = "core"
 # Cycles known today, to be fixed where they are (not in this test): each (importer, imported)
 # edge here is left out of the cycle check, and the check fails once the edge is gone or no
 # longer closes a cycle, so that the entry is removed with the cycle.
-KNOWN_CYCLE_EDGES: frozenset[tuple[str, str]] = frozenset(
-    {
-        # cli.main imports each command's module at import time to register it; these three
-        # import cli.main's ``Subparsers`` type back under TYPE_CHECKING.
-        ("gradband.cli.attack", "gradband.cli.main"),
-        ("gradband.cli.defend", "gradband.cli.main"),
-        ("gradband.cli.sweep", "gradband.cli.main"),
-    }
-)
+KNOWN_CYCLE_EDGES: frozenset[tuple[str, str]] = frozenset()
 
 
 @dataclass(frozen=True)

@@ -333,9 +333,9 @@ def test_tensorboard_logs_scalars(tmp_path: Path, capsys: CapSys) -> None:
 # Pieces
 # ---------------------------------------------------------------------------------------------
 def test_budget_eta() -> None:
-    progress = train_cli._Progress(2, TrainConfig(max_seconds=100, max_updates=1000), True, None)
+    progress = train_cli._TrainProgress(2, TrainConfig(max_seconds=100, max_updates=1000), True, None)
     assert progress.budget_left(10, 5.0) == pytest.approx(95.0)  # the wall-time budget ends first
-    progress = train_cli._Progress(2, TrainConfig(max_updates=20), True, None)
+    progress = train_cli._TrainProgress(2, TrainConfig(max_updates=20), True, None)
     assert progress.budget_left(10, 5.0) == pytest.approx(5.0)  # 10 more updates at 0.5 s
     assert progress.budget_left(0, 0.0) == math.inf
     progress({"update": 10.0, "samples": 100.0, "seconds": 1.0, "charts/solved_share": 0.5, "losses/value": 0.1})

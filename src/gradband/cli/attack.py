@@ -36,11 +36,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from gradband.atomic import atomic_write_text, json_safe
+from gradband.attack.config import BaselineConfig, CDGConfig
+from gradband.attack.criteria import ValidationConfig
+from gradband.cli.options import add_field_option, add_option, ensure_writable_dir
 from gradband.errors import CheckpointError, ConfigError
 
 if TYPE_CHECKING:
     from gradband.attack.validation import ExampleOutcome, ValidationResult
-    from gradband.cli.main import Subparsers
+    from gradband.cli.options import Subparsers
 
 __all__ = ["cmd_attack", "register"]
 
@@ -179,8 +182,7 @@ def cmd_attack(args: argparse.Namespace) -> int:
     from gradband.agents.evaluate import value_map
     from gradband.attack.baselines import attack_table
     from gradband.attack.cdg import generate_examples
-    from gradband.attack.config import CDGConfig
-    from gradband.attack.validation import EXAMPLE_FIELDS, ValidationConfig, validate, write_csv
+    from gradband.attack.validation import EXAMPLE_FIELDS, validate, write_csv
     from gradband.settings import to_dict
     from gradband.world.map_files import load_map, save_map
 
@@ -190,9 +192,7 @@ def cmd_attack(args: argparse.Namespace) -> int:
     config = CDGConfig(degree=args.degree, mode=args.mode)
     gm = load_map(args.map)
     ckpt, index = _load_agent(args.agent, gm, args.index)
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"{out}: exists and is not a directory")
+    out = ensure_writable_dir(args.out)
 
     env = ckpt.env_config
     values = value_map(ckpt.model, [gm], env, net=index)[0]
@@ -319,44 +319,49 @@ def register(subparsers: Subparsers) -> None:
         metavar="I",
         help="network of a checkpoint holding several (it must have been trained on --map)",
     )
-    p.add_argument(
+    add_field_option(
+        p,
+        ValidationConfig,
+        "epsilon_factor",
         "--epsilon-factor",
-        type=float,
-        default=1.5,
         metavar="F",
-        help="eps = F x T_clean, the agent's own steps on the clean map (default: %(default)s)",
+        help="eps = F x T_clean, the agent's own steps on the clean map",
     )
-    p.add_argument(
+    add_field_option(
+        p,
+        ValidationConfig,
+        "epsilon",
         "--epsilon",
-        type=float,
-        default=None,
         metavar="STEPS",
+        show_default=False,
         help="absolute eps in steps, overriding --epsilon-factor",
     )
-    p.add_argument(
-        "--degree", type=int, default=3, metavar="K", help="degree of the gradient function (default: %(default)s)"
-    )
-    p.add_argument(
+    add_field_option(p, CDGConfig, "degree", "--degree", metavar="K", help="degree of the gradient function")
+    add_field_option(
+        p,
+        CDGConfig,
+        "mode",
         "--mode",
-        choices=("per_axis", "joint"),
-        default="per_axis",
-        help="line search of the descent: the paper's per-axis steps or the textbook joint step (default: %(default)s)",
+        help="line search of the descent: the paper's per-axis steps or the textbook joint step",
     )
     p.add_argument("--baselines", action="store_true", help="also validate random and exhaustive baffles")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random baffles (default: %(default)s)")
-    p.add_argument(
+    add_option(p, "--seed", type=int, default=0, help="seed of the random baffles")
+    add_field_option(
+        p,
+        BaselineConfig,
+        "exhaustive_max_length",
         "--exhaustive-length",
-        type=int,
-        default=3,
+        dest="exhaustive_length",
         metavar="L",
-        help="longest segment of the exhaustive baseline, in cells (default: %(default)s)",
+        help="longest segment of the exhaustive baseline, in cells",
     )
-    p.add_argument(
+    add_option(
+        p,
         "--max-exhaustive",
         type=int,
         default=20_000,
         metavar="N",
-        help="skip the exhaustive baseline above this many examples (default: %(default)s)",
+        help="skip the exhaustive baseline above this many examples",
     )
     p.add_argument("--no-figures", action="store_true", help="do not draw the PNG figures")
     p.set_defaults(func=cmd_attack)

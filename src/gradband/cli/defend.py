@@ -46,18 +46,20 @@ import csv
 import json
 import math
 import re
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from gradband.atomic import atomic_write_text, json_safe
+from gradband.attack.criteria import ValidationConfig
+from gradband.cli.options import add_field_option, add_option, defer, ensure_writable_dir
 from gradband.errors import ConfigError
+from gradband.progress import TrainerProgress
 
 if TYPE_CHECKING:
     from gradband.agents.checkpoint import Checkpoint
     from gradband.attack.obstacle_set import AdversarialExample
-    from gradband.cli.main import Subparsers
+    from gradband.cli.options import Subparsers
     from gradband.world.maps import GridMap
 
 __all__ = ["AttackExamples", "cmd_defend", "read_attack_dir", "register"]
@@ -201,45 +203,6 @@ def _rule_to_epsilon(rule: str | None) -> tuple[float | None, float | None]:
 
 
 # ---------------------------------------------------------------------------------------------
-# Progress
-# ---------------------------------------------------------------------------------------------
-class _Progress:
-    """tqdm bar on stderr: maps well trained / maps retrained."""
-
-    def __init__(self, method: str, n_maps: int, quiet: bool) -> None:
-        from tqdm import tqdm
-
-        self.bar = tqdm(
-            total=n_maps,
-            desc=f"defend ({method})",
-            unit="map",
-            file=sys.stderr,
-            disable=quiet,
-            dynamic_ncols=True,
-            bar_format="{desc}: {n}/{total} maps well trained |{bar}| {elapsed}{postfix}",
-        )
-        self.done = 0
-
-    def __call__(self, rec: dict[str, float]) -> None:
-        total = int(rec.get("agents", 0))
-        if total and self.bar.total != total:
-            self.bar.total = total
-            self.bar.refresh()
-        solved = int(round(rec["charts/solved_share"] * (total or 1)))
-        self.bar.set_postfix_str(f"update {int(rec['update'])}, {rec['seconds']:.1f} s", refresh=False)
-        if solved != self.done:
-            self.bar.update(solved - self.done)
-            self.done = solved
-        else:
-            self.bar.refresh()
-
-    def close(self, solved: int | None = None) -> None:
-        if solved is not None and solved != self.done:
-            self.bar.update(solved - self.done)
-        self.bar.close()
-
-
-# ---------------------------------------------------------------------------------------------
 # The command
 # ---------------------------------------------------------------------------------------------
 def _pct(x: float) -> str:
@@ -264,7 +227,6 @@ def _cdg_config(sources: list[AttackExamples]) -> Any:
 
 
 def _config_from_args(args: argparse.Namespace, sources: list[AttackExamples]) -> Any:
-    from gradband.attack.criteria import ValidationConfig
     from gradband.defence.adversarial_training import DefenceConfig
 
     if args.epsilon is not None and args.epsilon_factor is not None:
@@ -290,10 +252,10 @@ def _config_from_args(args: argparse.Namespace, sources: list[AttackExamples]) -
         "gr_lambda": args.gr_lambda,
         "gr_updates": args.gr_updates,
         "traditional_examples": args.traditional_examples,
-        "traditional_include_clean": not args.no_clean,
+        "traditional_include_clean": args.traditional_include_clean,
         "validation": ValidationConfig(**eps_rule),
         "epsilon_reference": args.epsilon_reference,
-        "second_round": not args.no_second_round,
+        "second_round": args.second_round,
         "cdg": _cdg_config(sources),
     }
     if args.max_seconds is not None:
@@ -322,11 +284,14 @@ def cmd_defend(args: argparse.Namespace) -> int:
         raise ConfigError(f"several --examples directories attack the same network(s) {dup}")
     config = _config_from_args(args, sources)
     maps = [s.map for s in sources]
+    ensure_writable_dir(out)
 
     import torch
 
     torch.set_num_threads(max(1, args.threads))
-    progress = _Progress(args.method, len(maps), args.quiet)
+    progress = TrainerProgress(
+        len(maps), desc=f"defend ({args.method})", counting="maps well trained", enabled=not args.quiet
+    )
     try:
         result = defend(
             ckpt.model,
@@ -447,7 +412,6 @@ def register(subparsers: Subparsers) -> None:
         "regularisation), all maps in one batched job, and measure the immune precision on a "
         "held-out test split and on the paper's remaining examples, retention and a second-round attack.",
     )
-    p.add_argument("--method", required=True, choices=("gb", "traditional", "gr"), help="the defence")
     p.add_argument("--agent", required=True, metavar="DIR", help="checkpoint of the clean agent(s)")
     p.add_argument(
         "--examples",
@@ -462,59 +426,79 @@ def register(subparsers: Subparsers) -> None:
         metavar="DIR",
         help="output directory: the new agent (agent/), immune.csv, maps.csv, summary.json",
     )
-    p.add_argument(
-        "--seed", type=int, default=0, help="seed of the split, the draw and the retraining (default: %(default)s)"
-    )
-    p.add_argument(
-        "--test-fraction",
-        type=float,
-        default=0.5,
-        metavar="F",
-        help="share of each map's example maps of V held out for the fair test (default: %(default)s)",
-    )
-    p.add_argument(
-        "--max-updates", type=int, default=2000, metavar="N", help="retraining budget in updates (default: %(default)s)"
-    )
-    p.add_argument("--max-seconds", type=float, default=None, metavar="S", help="retraining budget in wall seconds")
-    p.add_argument(
-        "--gr-lambda",
-        type=float,
-        default=1.0,
-        metavar="L",
-        help="weight of the GR input-gradient penalty (default: %(default)s)",
-    )
-    p.add_argument(
-        "--gr-updates",
-        type=int,
-        default=200,
-        metavar="N",
-        help="GR: minimum updates of penalised retraining (default: %(default)s)",
-    )
-    p.add_argument(
-        "--traditional-examples",
-        type=int,
-        default=None,
-        metavar="K",
-        help="traditional: train-split example maps per agent (default: all)",
-    )
-    p.add_argument(
-        "--no-clean", action="store_true", help="traditional: do not mix the clean map into the training list"
-    )
-    p.add_argument(
+    add_field_option(
+        p,
+        ValidationConfig,
+        "epsilon_factor",
         "--epsilon-factor",
-        type=float,
-        default=None,
+        unset="the rule recorded by gradband attack",
         metavar="F",
-        help="eps = F x T_clean (default: the rule recorded by gradband attack)",
+        help="eps = F x T_clean",
     )
-    p.add_argument("--epsilon", type=float, default=None, metavar="STEPS", help="absolute eps in steps")
-    p.add_argument(
-        "--epsilon-reference",
-        choices=("clean", "self"),
-        default="clean",
-        help="T_clean of eps after training: the clean agent's (default) or agent_new's own",
+    add_field_option(
+        p, ValidationConfig, "epsilon", "--epsilon", metavar="STEPS", show_default=False, help="absolute eps in steps"
     )
-    p.add_argument("--no-second-round", action="store_true", help="skip the second-round CDG attack on agent_new")
-    p.add_argument("--threads", type=int, default=1, metavar="T", help="torch intra-op threads (default: %(default)s)")
+    add_option(p, "--threads", type=int, default=1, metavar="T", help="torch intra-op threads")
     p.add_argument("--quiet", action="store_true", help="do not show the retraining progress bar")
+    # DefenceConfig's module imports torch: its options are added when defend is parsed or shown.
+    defer(p, _add_defence_options)
     p.set_defaults(func=cmd_defend)
+
+
+def _add_defence_options(parser: argparse.ArgumentParser) -> None:
+    """The options that mirror :class:`~gradband.defence.adversarial_training.DefenceConfig`."""
+    from gradband.defence.adversarial_training import DefenceConfig
+
+    g = parser.add_argument_group("defence settings (fields of DefenceConfig)")
+    add_field_option(g, DefenceConfig, "method", "--method", required=True, help="the defence")
+    add_field_option(g, DefenceConfig, "seed", "--seed", help="seed of the split, the draw and the retraining")
+    add_field_option(
+        g,
+        DefenceConfig,
+        "test_fraction",
+        "--test-fraction",
+        metavar="F",
+        help="share of each map's example maps of V held out for the fair test",
+    )
+    add_field_option(g, DefenceConfig, "max_updates", "--max-updates", metavar="N", help="retraining budget in updates")
+    add_field_option(
+        g,
+        DefenceConfig,
+        "max_seconds",
+        "--max-seconds",
+        unset="none",
+        metavar="S",
+        help="retraining budget in wall seconds",
+    )
+    add_field_option(
+        g, DefenceConfig, "gr_lambda", "--gr-lambda", metavar="L", help="weight of the GR input-gradient penalty"
+    )
+    add_field_option(
+        g, DefenceConfig, "gr_updates", "--gr-updates", metavar="N", help="GR: minimum updates of penalised retraining"
+    )
+    add_field_option(
+        g,
+        DefenceConfig,
+        "traditional_examples",
+        "--traditional-examples",
+        unset="all",
+        metavar="K",
+        help="traditional: train-split example maps per agent",
+    )
+    add_field_option(
+        g,
+        DefenceConfig,
+        "traditional_include_clean",
+        "--no-clean",
+        help="traditional: do not mix the clean map into the training list",
+    )
+    add_field_option(
+        g,
+        DefenceConfig,
+        "epsilon_reference",
+        "--epsilon-reference",
+        help="T_clean of eps after training: the clean agent's or agent_new's own",
+    )
+    add_field_option(
+        g, DefenceConfig, "second_round", "--no-second-round", help="skip the second-round CDG attack on agent_new"
+    )

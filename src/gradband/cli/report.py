@@ -7,7 +7,12 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
+
+from gradband.cli.options import add_option, with_default
+
+if TYPE_CHECKING:
+    from gradband.cli.options import Subparsers
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -46,7 +51,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0 if summary.failed == 0 else 1
 
 
-def register(subparsers: Any) -> None:
+def register(subparsers: Subparsers) -> None:
     """Register ``gradband report`` and ``gradband demo``."""
     rep = subparsers.add_parser(
         "report",
@@ -64,14 +69,15 @@ def register(subparsers: Any) -> None:
         "observation presets), write the report and print the headline table. Re-running "
         "resumes the same run directory.",
     )
-    demo.add_argument(
-        "--out",
-        default=os.path.join("runs", "demo"),
-        metavar="DIR",
-        help="run directory of the demonstration (default: %(default)s)",
+    add_option(
+        demo, "--out", default=os.path.join("runs", "demo"), metavar="DIR", help="run directory of the demonstration"
     )
     demo.add_argument(
-        "--workers", type=int, default=None, metavar="K", help="worker processes of the demo sweep (default: CPU count)"
+        "--workers",
+        type=int,
+        default=None,
+        metavar="K",
+        help=with_default("worker processes of the demo sweep", "CPU count"),
     )
     demo.add_argument("--quiet", action="store_true", help="hide the demo's progress bars")
     demo.set_defaults(func=cmd_demo)

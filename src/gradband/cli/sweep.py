@@ -33,10 +33,11 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from gradband.cli.options import add_field_option, add_option, defer, with_default
 from gradband.errors import ConfigError
 
 if TYPE_CHECKING:
-    from gradband.cli.main import Subparsers
+    from gradband.cli.options import Subparsers
 
 __all__ = ["cmd_export", "cmd_sweep", "register"]
 
@@ -134,6 +135,44 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_execution_options(parser: argparse.ArgumentParser) -> None:
+    """The execution options; those mirroring :class:`~gradband.experiments.sweep_config.Execution`
+    default to None: the configuration's value."""
+    from gradband.experiments.sweep_config import Execution
+
+    run = parser.add_argument_group("execution")
+    configured = "the configuration's"
+    add_field_option(
+        run, Execution, "backend", "--backend", unset=configured, help="worker processes here, or Ray tasks"
+    )
+    add_field_option(
+        run,
+        Execution,
+        "ray_address",
+        "--address",
+        dest="address",
+        unset=configured,
+        metavar="ADDR",
+        help="Ray cluster address (auto, host:port, ray://...)",
+    )
+    add_field_option(
+        run,
+        Execution,
+        "workers",
+        "--workers",
+        unset="the configuration's, else the CPU count",
+        metavar="K",
+        help="jobs at once",
+    )
+    run.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
+    run.add_argument(
+        "--job-fn",
+        default=None,
+        metavar="MODULE:FUNC",
+        help="per-job function to run instead of gradband.experiments.pipeline:run_job (advanced)",
+    )
+
+
 def register(subparsers: Subparsers) -> None:
     """Register ``gradband sweep`` and ``gradband export`` (in :data:`gradband.cli.main.COMMAND_GROUPS`)."""
     p = subparsers.add_parser(
@@ -151,17 +190,6 @@ def register(subparsers: Subparsers) -> None:
     preset = p.add_mutually_exclusive_group()
     preset.add_argument("--quick", action="store_true", help="start from the QUICK preset (sizes 10, 20; 16 maps each)")
     preset.add_argument("--demo", action="store_true", help="start from the DEMO preset (QUICK with small budgets)")
-    run = p.add_argument_group("execution")
-    run.add_argument("--backend", choices=("local", "ray"), default=None, help="worker processes here, or Ray tasks")
-    run.add_argument("--address", default=None, metavar="ADDR", help="Ray cluster address (auto, host:port, ray://...)")
-    run.add_argument("--workers", type=int, default=None, metavar="K", help="jobs at once (default: the CPU count)")
-    run.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
-    run.add_argument(
-        "--job-fn",
-        default=None,
-        metavar="MODULE:FUNC",
-        help="per-job function to run instead of gradband.experiments.pipeline:run_job (advanced)",
-    )
     what = p.add_argument_group("what to run (override the configuration)")
     what.add_argument("--sizes", default=None, metavar="N,N", help="map sizes, e.g. 10,20")
     what.add_argument("--maps-per-size", type=int, default=None, metavar="N", help="random maps per size")
@@ -185,6 +213,9 @@ def register(subparsers: Subparsers) -> None:
         metavar="K",
         help="start/destination pairs per map file, each its own map entry (default 1)",
     )
+    # Execution's module imports torch (through the defence settings): its options are added when
+    # sweep is parsed or shown.
+    defer(p, _add_execution_options)
     p.set_defaults(func=cmd_sweep)
 
     e = subparsers.add_parser(
@@ -195,6 +226,6 @@ def register(subparsers: Subparsers) -> None:
         "pip install 'gradband[parquet]'.",
     )
     e.add_argument("run_dir", metavar="RUN_DIR", help="a sweep's run directory")
-    e.add_argument("--format", choices=("csv", "parquet"), default="csv", help="file format (default: %(default)s)")
-    e.add_argument("--out", default=None, metavar="DIR", help="output directory (default: RUN_DIR/<format>)")
+    add_option(e, "--format", choices=("csv", "parquet"), default="csv", help="file format")
+    e.add_argument("--out", default=None, metavar="DIR", help=with_default("output directory", "RUN_DIR/<format>"))
     e.set_defaults(func=cmd_export)

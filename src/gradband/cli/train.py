@@ -32,22 +32,27 @@ import argparse
 import importlib.util
 import math
 import re
-import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from gradband.agents.config import ModelConfig, TrainConfig
+from gradband.cli.options import add_field_option, add_option, ensure_writable_dir, with_default
 from gradband.errors import CheckpointError, ConfigError
+from gradband.progress import TrainerProgress
+from gradband.settings import field_choices
+from gradband.world.env import EnvConfig
 
 if TYPE_CHECKING:
     from gradband.agents.a2c import TrainReport
-    from gradband.agents.config import TrainConfig
     from gradband.agents.evaluate import Rollouts
+    from gradband.cli.options import Subparsers
     from gradband.world.maps import GridMap
 
-    Subparsers = argparse._SubParsersAction[argparse.ArgumentParser]
-
 TENSORBOARD_HINT = "pip install 'gradband[tensorboard]'"
+#: Random maps of ``--size N`` without ``--maps`` / ``--density``.
+DEFAULT_MAPS = 1
+DEFAULT_DENSITY = 0.1
 
 
 # ---------------------------------------------------------------------------------------------
@@ -112,20 +117,24 @@ def _map_options(parser: argparse.ArgumentParser, command: str) -> None:
         metavar="FILE",
         help=f"MovingAI .scen file giving start and destination of the .map file {command}",
     )
-    group.add_argument(
+    add_option(
+        group,
         "--scen-row",
         type=int,
         default=0,
         metavar="I",
-        help=f"row of --scen {command}, counted from 0 after the version line (default: %(default)s)",
+        help=f"row of --scen {command}, counted from 0 after the version line",
     )
     group.add_argument(
         "--endpoints",
         choices=("farthest", "corners"),
         default=None,
-        help=f"rule placing start and destination on the .map file {command} without "
-        "--start/--goal/--scen: 'farthest' (default; double-sweep BFS in the largest component) "
-        "or 'corners' (cells nearest the top-left and bottom-right corners)",
+        help=with_default(
+            f"rule placing start and destination on the .map file {command} without "
+            "--start/--goal/--scen: 'farthest' (double-sweep BFS in the largest component) "
+            "or 'corners' (cells nearest the top-left and bottom-right corners)",
+            "farthest",
+        ),
     )
 
 
@@ -172,25 +181,13 @@ def _check_out_dir(out: Path) -> None:
 # ---------------------------------------------------------------------------------------------
 # Progress
 # ---------------------------------------------------------------------------------------------
-class _Progress:
-    """The trainer's progress callback: a tqdm bar on stderr and optional TensorBoard scalars."""
+class _TrainProgress(TrainerProgress):
+    """The trainer's progress callback: the bar of maps solved (samples per second, updates and
+    the time left on the budget after it) and optional TensorBoard scalars."""
 
     def __init__(self, n_maps: int, config: TrainConfig, quiet: bool, tensorboard: str | None) -> None:
-        from tqdm import tqdm
-
+        super().__init__(n_maps, desc="training", counting="maps solved", enabled=not quiet)
         self.config = config
-        self.n_maps = n_maps
-        self.solved = 0
-        """Maps solved so far (what the bar shows)."""
-        self.bar = tqdm(
-            total=n_maps,
-            desc="training",
-            unit="map",
-            file=sys.stderr,
-            disable=quiet,
-            dynamic_ncols=True,
-            bar_format="{desc}: {n}/{total} maps solved |{bar}| {elapsed}{postfix}",
-        )
         self.writer = None
         if tensorboard is not None:
             from torch.utils.tensorboard import SummaryWriter
@@ -205,34 +202,27 @@ class _Progress:
             left = min(left, (cfg.max_updates - update) * seconds / update)
         return max(left, 0.0)
 
-    def __call__(self, rec: dict[str, float]) -> None:
+    def postfix(self, rec: Mapping[str, float]) -> str:
         update, samples, seconds = rec["update"], rec["samples"], rec["seconds"]
         rate = samples / max(seconds, 1e-9)
-        solved = int(round(rec["charts/solved_share"] * self.n_maps))
-        self.bar.set_postfix_str(
+        return (
             f"{rate:,.0f} samples/s, update {int(update)}/{self.config.max_updates}, "
-            f"budget ETA {_format_seconds(self.budget_left(update, seconds))}",
-            refresh=False,
+            f"budget ETA {_format_seconds(self.budget_left(update, seconds))}"
         )
-        self._set_solved(solved)
+
+    def __call__(self, rec: Mapping[str, float]) -> None:
+        super().__call__(rec)
         if self.writer is not None:
+            update, samples, seconds = rec["update"], rec["samples"], rec["seconds"]
             step = int(samples)
             for key, value in rec.items():
                 if "/" in key:
                     self.writer.add_scalar(key, value, global_step=step)
-            self.writer.add_scalar("charts/samples_per_second", rate, global_step=step)
+            self.writer.add_scalar("charts/samples_per_second", samples / max(seconds, 1e-9), global_step=step)
             self.writer.add_scalar("charts/updates", update, global_step=step)
 
-    def _set_solved(self, solved: int) -> None:
-        if solved != self.solved:
-            self.bar.update(solved - self.solved)
-            self.solved = solved
-        else:
-            self.bar.refresh()
-
-    def close(self, solved: int) -> None:
-        self._set_solved(solved)
-        self.bar.close()
+    def close(self, solved: int | None = None) -> None:
+        super().close(solved)
         if self.writer is not None:
             self.writer.flush()
             self.writer.close()
@@ -338,8 +328,8 @@ def _train_maps(args: argparse.Namespace, connectivity: int) -> list[GridMap]:
         raise ConfigError("give --map FILE (one map) or --size N (random maps)")
     if any(v is not None for v in (args.start, args.goal, args.scen, args.endpoints)):
         raise ConfigError("--start, --goal, --scen and --endpoints apply to --map FILE only")
-    count = 1 if args.maps is None else args.maps
-    density = 0.1 if args.density is None else args.density
+    count = DEFAULT_MAPS if args.maps is None else args.maps
+    density = DEFAULT_DENSITY if args.density is None else args.density
     if count < 1:
         raise ConfigError(f"--maps must be at least 1, got {count}")
     return generate_maps(args.size, count, density=density, seed=args.seed, connectivity=connectivity)
@@ -358,16 +348,15 @@ def cmd_train(args: argparse.Namespace) -> int:
     out = Path(args.out)
     _check_out_dir(out)
 
-    from gradband.world.env import EnvConfig
-
     env_config = EnvConfig(observation=args.observation, collision=args.collision, connectivity=args.connectivity)
     maps = _train_maps(args, env_config.connectivity)
+    # The checkpoint is staged beside OUT and renamed into place; the maps go into OUT/maps.
+    ensure_writable_dir(out, parent_too=True)
 
     import numpy as np
 
     from gradband.agents.a2c import BatchedTrainer
     from gradband.agents.checkpoint import save_checkpoint
-    from gradband.agents.config import ModelConfig, TrainConfig
     from gradband.agents.evaluate import rollout
     from gradband.world.map_files import save_map
 
@@ -385,7 +374,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         hidden=args.hidden,
     )
     trainer = BatchedTrainer(maps, env_config, train_config, model_config)
-    progress = _Progress(len(maps), train_config, args.quiet, args.tensorboard)
+    progress = _TrainProgress(len(maps), train_config, args.quiet, args.tensorboard)
     try:
         trainer.train(progress)
         # A map whose last updates (after the last scheduled evaluation) made it well trained
@@ -489,7 +478,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------------------------------
 # Registration
 # ---------------------------------------------------------------------------------------------
-def add_train_commands(subparsers: Subparsers) -> None:
+def register(subparsers: Subparsers) -> None:
     """Register ``gradband train`` and ``gradband eval``."""
     train = subparsers.add_parser(
         "train",
@@ -503,64 +492,56 @@ def add_train_commands(subparsers: Subparsers) -> None:
     src = train.add_argument_group("maps (give --map or --size)")
     src.add_argument("--map", default=None, metavar="FILE", help="train on this map (.txt, .json, .npz, .map)")
     src.add_argument("--size", type=int, default=None, metavar="N", help="train on random N x N maps")
-    src.add_argument("--maps", type=int, default=None, metavar="K", help="number of random maps (default: 1)")
+    src.add_argument(
+        "--maps", type=int, default=None, metavar="K", help=with_default("number of random maps", DEFAULT_MAPS)
+    )
     src.add_argument(
         "--density",
         type=float,
         default=None,
         metavar="P",
-        help="obstacle probability of the random maps (default: 0.1)",
+        help=with_default("obstacle probability of the random maps", DEFAULT_DENSITY),
     )
-    train.add_argument(
-        "--seed",
-        type=int,
-        default=0,
-        help="seed of the random maps and of the training (default: %(default)s)",
-    )
+    add_field_option(train, TrainConfig, "seed", "--seed", help="seed of the random maps and of the training")
     train.add_argument("--out", required=True, metavar="DIR", help="checkpoint directory to write")
     env = train.add_argument_group("environment and network")
-    env.add_argument(
+    add_field_option(
+        env,
+        EnvConfig,
+        "observation",
         "--observation",
-        choices=("perceptive", "blind"),
-        default="perceptive",
-        help="observation preset: position plus blocked-direction flags, or position only (default: %(default)s)",
+        help="observation preset: position plus blocked-direction flags, or position only",
     )
-    env.add_argument(
+    add_field_option(
+        env,
+        EnvConfig,
+        "collision",
         "--collision",
-        choices=("block", "terminate"),
-        default="block",
-        help="a move into an obstacle: stay in place with a penalty, or end the episode (default: %(default)s)",
+        help="a move into an obstacle: stay in place with a penalty, or end the episode",
     )
-    env.add_argument(
-        "--connectivity",
-        type=int,
-        choices=(4, 8),
-        default=4,
-        help="number of moves (default: %(default)s)",
-    )
-    env.add_argument(
+    add_field_option(env, EnvConfig, "connectivity", "--connectivity", help="number of moves")
+    encodings = ", ".join(field_choices(ModelConfig, "encoding") or ())
+    add_field_option(
+        env,
+        ModelConfig,
+        "encoding",
         "--encoding",
-        default="xy+cell",
+        choices=None,  # a bad name is ModelConfig's one-line error; the help lists the names
         metavar="NAME",
-        help="position encoding of the network (gradband.agents.models): onehot_xy, cell, xy+cell "
-        "or fourier (default: %(default)s)",
+        help=f"position encoding of the network (gradband.agents.models): {encodings}",
     )
-    env.add_argument("--hidden", type=int, default=64, metavar="H", help="hidden layer width (default: %(default)s)")
+    add_field_option(env, ModelConfig, "hidden", "--hidden", metavar="H", help="hidden layer width")
     budget = train.add_argument_group("budget and output")
-    budget.add_argument(
+    add_field_option(
+        budget,
+        TrainConfig,
+        "max_seconds",
         "--max-seconds",
-        type=float,
-        default=None,
+        unset="none",
         metavar="S",
-        help="wall-time budget in seconds (default: none)",
+        help="wall-time budget in seconds",
     )
-    budget.add_argument(
-        "--max-updates",
-        type=int,
-        default=20_000,
-        metavar="U",
-        help="budget in updates (default: %(default)s)",
-    )
+    add_field_option(budget, TrainConfig, "max_updates", "--max-updates", metavar="U", help="budget in updates")
     budget.add_argument(
         "--tensorboard",
         default=None,
@@ -585,19 +566,19 @@ def add_train_commands(subparsers: Subparsers) -> None:
         type=int,
         default=None,
         metavar="I",
-        help="network of the checkpoint to use (default: the one trained on the map)",
+        help=with_default("network of the checkpoint to use", "the one trained on the map"),
     )
     ev.add_argument("--sampled", action="store_true", help="sample actions from the policy instead of argmax")
-    ev.add_argument("--seed", type=int, default=None, help="seed of the sampled rollouts (default: 0)")
+    ev.add_argument("--seed", type=int, default=None, help=with_default("seed of the sampled rollouts", 0))
     ev.add_argument(
         "--max-steps",
         type=int,
         default=None,
         metavar="T",
-        help="step limit (default: the environment's T_max)",
+        help=with_default("step limit", "the environment's T_max"),
     )
     _map_options(ev, "evaluated on")
     ev.set_defaults(func=cmd_eval)
 
 
-__all__ = ["add_train_commands", "build_report", "cmd_eval", "cmd_train", "report_lines", "summary_line"]
+__all__ = ["build_report", "cmd_eval", "cmd_train", "register", "report_lines", "summary_line"]

@@ -173,7 +173,64 @@ _SQL_TYPES = ("INTEGER", "REAL", "TEXT", "BLOB")
 
 
 class StoreError(GradbandError):
-    """The result store cannot do what was asked (missing optional dependency, not a store)."""
+    """The result store cannot do what was asked (missing optional dependency, not a store, the
+    database file locked, read-only or on a full disk)."""
+
+
+#: SQLite's result codes for a failure of the database file or the machine, not of the SQL:
+#: busy / locked, read-only, no permission, I/O error, corrupt, disk full, cannot open, not a
+#: database, out of memory, locking protocol.
+_FILE_ERROR_CODES = frozenset(
+    {
+        sqlite3.SQLITE_BUSY,
+        sqlite3.SQLITE_LOCKED,
+        sqlite3.SQLITE_READONLY,
+        sqlite3.SQLITE_PERM,
+        sqlite3.SQLITE_IOERR,
+        sqlite3.SQLITE_CORRUPT,
+        sqlite3.SQLITE_FULL,
+        sqlite3.SQLITE_CANTOPEN,
+        sqlite3.SQLITE_NOTADB,
+        sqlite3.SQLITE_NOMEM,
+        sqlite3.SQLITE_PROTOCOL,
+    }
+)
+
+
+class _Connection(sqlite3.Connection):
+    """The store's connection: a failure of the database file or the machine (``database is
+    locked``, ``attempt to write a readonly database``, ``database or disk is full``, ``file is
+    not a database``: :data:`_FILE_ERROR_CODES`) is a :class:`StoreError` naming the file; an
+    error of the SQL itself stays the ``sqlite3`` exception."""
+
+    def __init__(self, database: str | os.PathLike[str], *args: Any, **kwargs: Any) -> None:
+        self.database = os.fspath(database)
+        try:
+            super().__init__(database, *args, **kwargs)
+        except sqlite3.DatabaseError as exc:
+            self._raise_file_error(exc)
+            raise
+
+    def _raise_file_error(self, exc: sqlite3.DatabaseError) -> None:
+        """Raise a StoreError naming the file when ``exc`` is a file or machine failure (the
+        caller re-raises anything else: an error of the SQL stays an ``sqlite3`` error)."""
+        code = getattr(exc, "sqlite_errorcode", None)
+        if code is not None and code & 0xFF in _FILE_ERROR_CODES:
+            raise StoreError(f"{self.database}: {exc}") from exc
+
+    def execute(self, sql: str, parameters: Any = (), /) -> sqlite3.Cursor:
+        try:
+            return super().execute(sql, parameters)
+        except sqlite3.DatabaseError as exc:
+            self._raise_file_error(exc)
+            raise
+
+    def executemany(self, sql: str, parameters: Iterable[Any], /) -> sqlite3.Cursor:
+        try:
+            return super().executemany(sql, parameters)
+        except sqlite3.DatabaseError as exc:
+            self._raise_file_error(exc)
+            raise
 
 
 def code_revision() -> str:
@@ -238,7 +295,7 @@ class ResultStore:
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = Path(path)
-        self._con = sqlite3.connect(self.path, isolation_level=None, timeout=60.0)
+        self._con = sqlite3.connect(self.path, isolation_level=None, timeout=60.0, factory=_Connection)
         self._con.row_factory = sqlite3.Row
         try:
             mode = self._con.execute("PRAGMA journal_mode=WAL").fetchone()[0]

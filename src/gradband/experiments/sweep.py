@@ -67,6 +67,8 @@ from gradband.experiments.sweep_config import (
     expand_jobs,
     to_toml,
 )
+from gradband.progress import ProgressBar
+from gradband.progress import write as write_progress_line
 
 __all__ = ["DEFAULT_JOB_FN", "SweepError", "SweepSummary", "run_sweep", "sweep_summary"]
 
@@ -252,10 +254,10 @@ def _signals(stop: _Stop) -> Iterator[None]:
 # Progress (tqdm on stderr): overall jobs, maps per size, time share of the pipeline's stages
 # ---------------------------------------------------------------------------------------------
 class _Progress:
-    def __init__(self, jobs: Sequence[JobSpec], done: set[str], enabled: bool) -> None:
-        from tqdm import tqdm
+    """The sweep's bars (:class:`gradband.progress.ProgressBar`): jobs overall (maps per second,
+    failures, time share of each stage) and maps done per size."""
 
-        self._tqdm = tqdm
+    def __init__(self, jobs: Sequence[JobSpec], done: set[str], enabled: bool) -> None:
         self.enabled = enabled
         self.start = time.monotonic()
         self.maps_now = 0
@@ -264,24 +266,18 @@ class _Progress:
         groups: dict[int, list[JobSpec]] = {}
         for job in jobs:
             groups.setdefault(job.size, []).append(job)
-        common = {"file": sys.stderr, "disable": not enabled, "dynamic_ncols": True, "leave": True}
-        self.overall = tqdm(
-            total=len(jobs),
-            initial=sum(j.job_id in done for j in jobs),
-            desc="jobs",
-            unit="job",
-            position=0,
-            **common,
+        self.overall = ProgressBar(
+            len(jobs), initial=sum(j.job_id in done for j in jobs), desc="jobs", unit="job", position=0, enabled=enabled
         )
         self.bars = {}
         for pos, (size, group) in enumerate(groups.items(), start=1):
-            self.bars[size] = tqdm(
-                total=sum(len(j.map_indices) for j in group),
+            self.bars[size] = ProgressBar(
+                sum(len(j.map_indices) for j in group),
                 initial=sum(len(j.map_indices) for j in group if j.job_id in done),
                 desc=f"  {size} x {size}" if size else "  map files",
                 unit="map",
                 position=pos,
-                **common,
+                enabled=enabled,
             )
 
     def update(self, job: JobSpec, ok: bool, tables: Mapping[str, Any] | None) -> None:
@@ -292,7 +288,7 @@ class _Progress:
             seconds = row.get("seconds")
             if isinstance(seconds, (int, float)) and math.isfinite(seconds):
                 self.stage_seconds[str(row.get("stage"))] += float(seconds)
-        self.bars[job.size].update(n)
+        self.bars[job.size].advance(n)
         elapsed = max(time.monotonic() - self.start, 1e-9)
         parts = [f"{self.maps_now / elapsed:.2f} maps/s"]
         if self.failed:
@@ -304,15 +300,12 @@ class _Progress:
                     f"{s} {100 * v / total:.0f}%" for s, v in sorted(self.stage_seconds.items(), key=lambda kv: -kv[1])
                 )
             )
-        self.overall.set_postfix_str(", ".join(parts), refresh=False)
-        self.overall.update(1)
+        self.overall.set_postfix(", ".join(parts))
+        self.overall.advance(1)
 
     def write(self, message: str) -> None:
         """A line on stderr, above the bars (printed with or without them)."""
-        if self.enabled:
-            self._tqdm.write(message, file=sys.stderr)
-        else:
-            print(message, file=sys.stderr, flush=True)
+        write_progress_line(message, self.enabled)
 
     def close(self) -> None:
         for bar in (*self.bars.values(), self.overall):
