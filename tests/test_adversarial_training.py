@@ -1,16 +1,16 @@
-"""Tests of gradband.defence.adversarial_training (paper Section 4.3 and its baselines) and defence_figures."""
+"""Tests of the gradband.defence modules (paper Section 4.3 and its baselines) and defence_figures."""
 
 from __future__ import annotations
 
 import math
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-import gradband.defence.adversarial_training as at
 from gradband.agents.a2c import actor_critic_loss, train_agents
 from gradband.agents.checkpoint import load_checkpoint, save_checkpoint
 from gradband.agents.config import ModelConfig, TrainConfig
@@ -19,19 +19,14 @@ from gradband.agents.models import ActorCritic
 from gradband.attack.baselines import baffle_example
 from gradband.attack.obstacle_set import AdversarialExample
 from gradband.attack.validation import ValidationConfig, validate
-from gradband.defence.adversarial_training import (
-    DEFENCE_EXAMPLE_FIELDS,
-    DEFENCE_MAP_FIELDS,
-    DefenceConfig,
-    DefenceResult,
-    GradientRegularizedTrainer,
-    RetrainTrainer,
-    compare_defences,
-    defend,
-    forward_with_code,
-    split_valid_space,
-    summarize_defences,
-)
+from gradband.defence.compare import compare_defences
+from gradband.defence.config import METHODS, DefenceConfig
+from gradband.defence.defend import defend, plan_map
+from gradband.defence.gradient_regularisation import GradientRegularizedTrainer, forward_with_code
+from gradband.defence.records import DEFENCE_EXAMPLE_FIELDS, DEFENCE_MAP_FIELDS, DefenceResult, summarize_defences
+from gradband.defence.retrain import RetrainTrainer, substack
+from gradband.defence.split import split_valid_space, valid_space
+from gradband.defence.traditional import traditional_train_config
 from gradband.errors import ConfigError
 from gradband.world.env import EnvConfig
 from gradband.world.maps import GridMap, parse_rows
@@ -222,9 +217,7 @@ def test_forward_with_code_matches_forward() -> None:
 
 def test_gr_penalty_positive_and_changes_gradients(clean_agent: tuple[ActorCritic, list[tuple[int, int]]]) -> None:
     model, _ = clean_agent
-    trainer = GradientRegularizedTrainer(
-        [CLEAN], BLIND, TrainConfig(seed=1), model=at._substack(model, [0]), gr_lambda=1.0
-    )
+    trainer = GradientRegularizedTrainer([CLEAN], BLIND, TrainConfig(seed=1), model=substack(model, [0]), gr_lambda=1.0)
     obs, actions, returns, _ = trainer.collect()
 
     def grads(lam: float) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
@@ -266,9 +259,9 @@ def test_gr_penalty_is_the_gradient_with_respect_to_z() -> None:
 
 def test_stop_rule_held_for_min_updates(clean_agent: tuple[ActorCritic, list[tuple[int, int]]]) -> None:
     model, _ = clean_agent
-    t0 = RetrainTrainer([CLEAN], BLIND, TrainConfig(max_updates=100), model=at._substack(model, [0]))
+    t0 = RetrainTrainer([CLEAN], BLIND, TrainConfig(max_updates=100), model=substack(model, [0]))
     assert t0.train().solved_at_update.tolist() == [0]  # already well trained: nothing to do
-    t1 = RetrainTrainer([CLEAN], BLIND, TrainConfig(max_updates=100), model=at._substack(model, [0]), min_updates=20)
+    t1 = RetrainTrainer([CLEAN], BLIND, TrainConfig(max_updates=100), model=substack(model, [0]), min_updates=20)
     rep = t1.train()
     assert rep.solved.all() and rep.solved_at_update[0] >= 20 and rep.updates >= 20
 
@@ -352,3 +345,73 @@ def test_figures(compared: dict[str, DefenceResult], tmp_path: Path) -> None:
     assert len(ax.get_lines()) == 2  # GB and traditional
     fig = defence_comparison_figure(rows, protocol="paper", paper=True)
     assert save_png(fig, tmp_path / "cmp.png").read_bytes()[:4] == b"\x89PNG"
+
+
+# ---------------------------------------------------------------------------------------------
+# The one list of methods; the light settings module; the method modules' choices
+# ---------------------------------------------------------------------------------------------
+def test_every_list_of_methods_is_methods() -> None:
+    import argparse
+    import typing
+
+    from gradband.cli.main import build_parser
+    from gradband.defence.config import METHOD_NAMES, METHODS, Method
+    from gradband.experiments.sweep_config import DEFENCES, SweepConfig
+    from gradband.report import defence_figures, paper
+
+    assert typing.get_args(Method) == METHODS
+    assert DEFENCES is METHODS and SweepConfig().defences == METHODS
+    assert paper.DEFENCES == METHODS and paper.DEFENCE_NAMES is METHOD_NAMES
+    assert defence_figures.METHOD_LABELS is METHOD_NAMES and set(METHOD_NAMES) == set(METHODS)
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    method = next(a for a in sub.choices["defend"]._actions if a.dest == "method")
+    assert tuple(method.choices) == METHODS  # type: ignore[arg-type]
+
+
+def test_defence_config_imports_neither_torch_nor_numpy() -> None:
+    import json
+    import os
+    import subprocess
+    import sys
+
+    src = str(Path(__file__).resolve().parents[1] / "src")
+    code = (
+        "import sys, json, gradband.defence.config; "
+        "print(json.dumps(sorted(m for m in ('torch', 'scipy', 'numba', 'matplotlib') if m in sys.modules)))"
+    )
+    env = {**os.environ, "PYTHONPATH": src + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    out = subprocess.run(
+        [sys.executable, "-W", "error", "-c", code], env=env, capture_output=True, text=True, check=True
+    )
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == []
+    # The module itself names neither (numpy comes with the package's Gymnasium registration).
+    text = (Path(src) / "gradband" / "defence" / "config.py").read_text(encoding="utf-8")
+    assert "import torch" not in text and "import numpy" not in text
+
+
+def test_plan_map_same_split_for_every_method(clean_agent: tuple[ActorCritic, list[tuple[int, int]]]) -> None:
+    model, path = clean_agent
+    val = validate(model, [CLEAN], [path_examples(path)], BLIND)
+    valid = valid_space(val, 0)
+    assert len({v.digest for v in valid}) > 3
+    cfg = DefenceConfig(seed=4)
+    plans = {m: plan_map(m, CLEAN, valid, cfg, True) for m in METHODS}
+    assert len({(tuple(p.train), tuple(p.test)) for p in plans.values()}) == 1
+    gb, trad, gr = plans["gb"], plans["traditional"], plans["gr"]
+    assert len(gb.trained_digests) == 1 and gb.trained_digests <= set(gb.train)
+    assert [g.digest() for g in gb.training] == list(gb.trained_digests)
+    assert trad.training[0] == CLEAN and trad.trained_digests == set(trad.train)
+    assert gr.training == [CLEAN] and not gr.trained_digests
+    assert not plan_map("gb", CLEAN, valid, cfg, False).training  # not defended: nothing to train on
+    # traditional_examples caps the list; without the clean map it holds examples only
+    capped = plan_map(
+        "traditional", CLEAN, valid, replace(cfg, traditional_examples=1, traditional_include_clean=False), True
+    )
+    assert len(capped.training) == 1 and capped.training[0] != CLEAN
+
+
+def test_traditional_train_config_gives_every_map_an_environment() -> None:
+    tc = TrainConfig(n_envs=2)
+    assert traditional_train_config(tc, [[CLEAN] * 3, [CLEAN]]).n_envs == 3
+    assert traditional_train_config(tc, [[CLEAN]]) is tc
+    assert traditional_train_config(tc, []) is tc

@@ -11,7 +11,7 @@ from gradband.agents.config import ModelConfig, TrainConfig
 from gradband.attack.config import BaselineConfig, CDGConfig
 from gradband.attack.criteria import ValidationConfig
 from gradband.cli.main import build_parser
-from gradband.defence.adversarial_training import DefenceConfig
+from gradband.defence.config import DefenceConfig
 from gradband.experiments.sweep_config import Execution
 from gradband.settings import field_choices, field_default
 from gradband.world.env import EnvConfig

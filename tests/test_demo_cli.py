@@ -12,7 +12,7 @@ import gradband.experiments.sweep_config
 from gradband.agents.config import TrainConfig
 from gradband.attack.config import BaselineConfig
 from gradband.cli.main import main
-from gradband.defence.adversarial_training import DefenceConfig
+from gradband.defence.config import DefenceConfig
 from gradband.experiments.sweep import sweep_summary
 from gradband.experiments.sweep_config import Execution, SweepConfig
 from gradband.report.markdown import headline_for

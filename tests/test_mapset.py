@@ -23,7 +23,7 @@ import tomllib
 from gradband.agents.config import TrainConfig
 from gradband.attack.config import BaselineConfig
 from gradband.cli.main import main
-from gradband.defence.adversarial_training import DefenceConfig
+from gradband.defence.config import DefenceConfig
 from gradband.errors import ConfigError, MapError
 from gradband.experiments.pipeline import job_maps
 from gradband.experiments.sweep import run_sweep, sweep_summary

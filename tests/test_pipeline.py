@@ -14,7 +14,7 @@ import pytest
 
 from gradband.agents.config import TrainConfig
 from gradband.attack.config import BaselineConfig
-from gradband.defence.adversarial_training import DefenceConfig
+from gradband.defence.config import DefenceConfig
 from gradband.errors import ConfigError
 from gradband.experiments.pipeline import (
     Rows,

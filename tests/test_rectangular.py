@@ -16,7 +16,7 @@ from gradband.agents.config import TrainConfig
 from gradband.agents.evaluate import value_map
 from gradband.attack.cdg import generate_examples, synthetic_value_map
 from gradband.attack.config import BaselineConfig
-from gradband.defence.adversarial_training import DefenceConfig
+from gradband.defence.config import DefenceConfig
 from gradband.errors import ConfigError
 from gradband.experiments.pipeline import run_pipeline
 from gradband.experiments.sweep_config import SweepConfig

@@ -16,7 +16,7 @@ import gradband
 from gradband.agents.config import TrainConfig
 from gradband.attack.config import BaselineConfig
 from gradband.cli.main import main
-from gradband.defence.adversarial_training import DefenceConfig
+from gradband.defence.config import DefenceConfig
 from gradband.errors import GradbandError
 from gradband.experiments.store import code_revision
 from gradband.experiments.sweep import run_sweep, sweep_summary

@@ -44,7 +44,7 @@ def test_the_paper_tables_cover_the_same_sizes_as_fractions() -> None:
 
 
 def test_the_paper_defences_are_the_defence_methods() -> None:
-    from gradband.defence.adversarial_training import METHODS
+    from gradband.defence.config import METHODS
 
     assert paper.DEFENCES == METHODS
     assert set(paper.DEFENCE_NAMES) == set(METHODS)

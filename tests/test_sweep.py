@@ -23,7 +23,7 @@ from gradband.agents.config import ModelConfig, TrainConfig
 from gradband.attack.config import BaselineConfig, CDGConfig
 from gradband.attack.criteria import ValidationConfig
 from gradband.cli.main import main
-from gradband.defence.adversarial_training import DefenceConfig
+from gradband.defence.config import DefenceConfig
 from gradband.errors import ConfigError
 from gradband.experiments.store import RESULT_TABLES, SCHEMA, TIMING_COLUMNS, ResultStore
 from gradband.experiments.sweep import SweepError, run_sweep, sweep_summary

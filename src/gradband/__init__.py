@@ -30,9 +30,11 @@ PyTorch, ``gradband.write_report`` matplotlib, ``gradband.GridMap`` only NumPy. 
 7. Validation (:mod:`gradband.attack.validation`, Algorithm 2; :mod:`gradband.attack.criteria`):
    :func:`validate` (F_attack of every example, valid sample space, generation precision),
    :class:`ValidationConfig` (eps rule, w1, w2), :class:`ValidationResult`, :func:`f_attack`.
-8. Defences (:mod:`gradband.defence.adversarial_training`): :func:`defend` (one method: "gb"
-   1:N gradient band, "traditional", "gr" gradient regularisation), :func:`compare_defences`
-   (all three on the same splits), :class:`DefenceConfig`, :class:`DefenceResult`.
+8. Defences (:mod:`gradband.defence`): :func:`defend` (one method: "gb" 1:N gradient band,
+   "traditional", "gr" gradient regularisation; :mod:`gradband.defence.defend`),
+   :func:`compare_defences` (all three on the same splits; :mod:`gradband.defence.compare`),
+   :class:`DefenceConfig` (:mod:`gradband.defence.config`), :class:`DefenceResult`
+   (:mod:`gradband.defence.records`).
 9. Sweeps (:mod:`gradband.experiments.sweep`, :mod:`gradband.experiments.sweep_config`):
    :func:`run_sweep`, :func:`sweep_summary`, :class:`SweepConfig`, :func:`load_sweep_config`.
 10. Report (:mod:`gradband.report.markdown`): :func:`write_report` (``report.md`` and figures of a
@@ -107,10 +109,10 @@ _LAZY: dict[str, str] = {
     "f_attack": "gradband.attack.criteria",
     "ValidationConfig": "gradband.attack.criteria",
     # 8. defences
-    "defend": "gradband.defence.adversarial_training",
-    "compare_defences": "gradband.defence.adversarial_training",
-    "DefenceConfig": "gradband.defence.adversarial_training",
-    "DefenceResult": "gradband.defence.adversarial_training",
+    "defend": "gradband.defence.defend",
+    "compare_defences": "gradband.defence.compare",
+    "DefenceConfig": "gradband.defence.config",
+    "DefenceResult": "gradband.defence.records",
     # 9. sweeps
     "run_sweep": "gradband.experiments.sweep",
     "sweep_summary": "gradband.experiments.sweep",
@@ -179,7 +181,10 @@ if TYPE_CHECKING:
     from gradband.attack.config import CDGConfig
     from gradband.attack.criteria import ValidationConfig, f_attack
     from gradband.attack.validation import ValidationResult, validate
-    from gradband.defence.adversarial_training import DefenceConfig, DefenceResult, compare_defences, defend
+    from gradband.defence.compare import compare_defences
+    from gradband.defence.config import DefenceConfig
+    from gradband.defence.defend import defend
+    from gradband.defence.records import DefenceResult
     from gradband.experiments.store import StoreError
     from gradband.experiments.sweep import SweepError, run_sweep, sweep_summary
     from gradband.experiments.sweep_config import SweepConfig, load_sweep_config

@@ -3,7 +3,7 @@
 The settings of every step (:class:`gradband.world.env.EnvConfig`,
 :class:`gradband.agents.a2c.TrainConfig`, :class:`gradband.agents.models.ModelConfig`,
 :class:`gradband.attack.gradient_function.CDGConfig`, :class:`gradband.attack.criteria.ValidationConfig`,
-:class:`gradband.defence.adversarial_training.DefenceConfig`,
+:class:`gradband.defence.config.DefenceConfig`,
 :class:`gradband.attack.baselines.BaselineConfig`) are frozen dataclasses, and their fields are the
 only place a default lives. This module converts plain data (TOML, JSON, command-line values) to
 those fields' types and back, applies changes with the dataclass's own ``__post_init__`` checks

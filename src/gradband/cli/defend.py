@@ -24,7 +24,7 @@ from it:
   are counted and reported.
 
 Several ``--examples`` directories (maps of one size, one network each) are defended together
-in one batched job (:func:`gradband.defence.adversarial_training.defend`). Written to OUT:
+in one batched job (:func:`gradband.defence.defend.defend`). Written to OUT:
 
 - ``agent/``: the new agents (:func:`gradband.agents.checkpoint.save_checkpoint`), one network per
   defended map in ``--examples`` order, with the clean maps; ``extra.defence`` holds the
@@ -52,6 +52,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from gradband.atomic import atomic_write_text, json_safe
+from gradband.defence.config import METHODS
 from gradband.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -265,7 +266,7 @@ def _cdg_config(sources: list[AttackExamples]) -> Any:
 
 def _config_from_args(args: argparse.Namespace, sources: list[AttackExamples]) -> Any:
     from gradband.attack.criteria import ValidationConfig
-    from gradband.defence.adversarial_training import DefenceConfig
+    from gradband.defence.config import DefenceConfig
 
     if args.epsilon is not None and args.epsilon_factor is not None:
         raise ConfigError("give --epsilon or --epsilon-factor, not both")
@@ -305,7 +306,8 @@ def cmd_defend(args: argparse.Namespace) -> int:
     """``gradband defend``: retrain the attacked agents; write the new agents and their immunity."""
     from gradband.agents.checkpoint import load_checkpoint, save_checkpoint
     from gradband.attack.validation import write_csv
-    from gradband.defence.adversarial_training import DEFENCE_EXAMPLE_FIELDS, DEFENCE_MAP_FIELDS, defend
+    from gradband.defence.defend import defend
+    from gradband.defence.records import DEFENCE_EXAMPLE_FIELDS, DEFENCE_MAP_FIELDS
 
     if args.max_updates < 1:
         raise ConfigError(f"--max-updates must be at least 1, got {args.max_updates}")
@@ -447,7 +449,7 @@ def register(subparsers: Subparsers) -> None:
         "regularisation), all maps in one batched job, and measure the immune precision on a "
         "held-out test split and on the paper's remaining examples, retention and a second-round attack.",
     )
-    p.add_argument("--method", required=True, choices=("gb", "traditional", "gr"), help="the defence")
+    p.add_argument("--method", required=True, choices=METHODS, help="the defence")
     p.add_argument("--agent", required=True, metavar="DIR", help="checkpoint of the clean agent(s)")
     p.add_argument(
         "--examples",

@@ -15,7 +15,7 @@ preset and one density, batched throughout:
 4. **validation**: all examples of all maps in one batched rollout
    (:func:`gradband.attack.validation.validate`), and the same for the baseline attacks (random
    baffles of CDG's lengths; a seeded sample of the exhaustive straight segments);
-5. **defences** (:mod:`gradband.defence.adversarial_training`): gradient-band 1:N training, traditional
+5. **defences** (:mod:`gradband.defence`): gradient-band 1:N training, traditional
    adversarial training and gradient regularisation, each judged on the same held-out examples.
 
 Every setting comes from the sweep's configuration
@@ -352,10 +352,11 @@ def _defence_rows(
     """The three defences on the same held-out split (:func:`compare_defences`), one batched
     retraining job per defence: the sweep's ``[defence]`` with the job's seed, the ``[cdg]`` and
     ``[validation]`` sections, retraining from the clean agents' ``train_config``."""
-    from gradband.defence.adversarial_training import compare_defences
+    from gradband.defence.compare import compare_defences
+    from gradband.defence.config import METHODS
 
     defence = replace(config.defence, seed=train_config.seed, cdg=config.cdg, validation=config.validation)
-    order = [m for m in ("gb", "traditional", "gr") if m in config.defences]  # GR matches GB's updates
+    order = [m for m in METHODS if m in config.defences]  # GR matches GB's updates
     results = compare_defences(
         model, list(maps), list(cdg), env_config, defence, methods=order, clean_train_config=train_config
     )

@@ -44,7 +44,7 @@ fields, and its defaults that dataclass's (the one place a default lives)::
     w1 = 0.25
     w2 = 0.75
 
-    [defence]                     # gradband.defence.adversarial_training.DefenceConfig (method:
+    [defence]                     # gradband.defence.config.DefenceConfig (method:
     max_seconds = inf             # from defences; seed: from seeds; train, cdg, validation: the
     max_updates = 2000            # sections above)
     test_fraction = 0.5
@@ -119,7 +119,7 @@ import tomllib
 from gradband.agents.config import ModelConfig, TrainConfig
 from gradband.attack.config import BaselineConfig, CDGConfig
 from gradband.attack.criteria import ValidationConfig
-from gradband.defence.adversarial_training import DefenceConfig
+from gradband.defence.config import METHODS, DefenceConfig
 from gradband.errors import ConfigError
 from gradband.settings import SettingError, convert, replace_checked, settable_fields, to_dict, to_plain, type_hints
 from gradband.world.env import EnvConfig
@@ -146,7 +146,7 @@ __all__ = [
 ]
 
 PRESETS = ("perceptive", "blind")
-DEFENCES = ("gb", "traditional", "gr")
+DEFENCES = METHODS
 BASELINES = ("random", "exhaustive")
 BACKENDS = ("local", "ray")
 MIN_SIZE = 4

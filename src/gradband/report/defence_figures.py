@@ -3,8 +3,8 @@ and "time efficiency comparison").
 
 Every plotting function draws on an axis it is given and returns it; nothing touches
 :mod:`matplotlib.pyplot`. The inputs are per-size summaries
-(:class:`gradband.defence.adversarial_training.DefenceSizeSummary`, from
-:func:`~gradband.defence.adversarial_training.summarize_defences` or
+(:class:`gradband.defence.records.DefenceSizeSummary`, from
+:func:`~gradband.defence.records.summarize_defences` or
 ``DefenceResult.summary_by_size``), of any methods (by default the paper's three,
 :data:`gradband.report.paper.DEFENCES`) and sizes; the x axis is the map width ``N`` (``N x N``
 maps in the paper).
@@ -29,10 +29,11 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from gradband.defence.config import METHOD_NAMES
 from gradband.report.paper import DEFENCE_IMMUNE_PRECISION, DEFENCES, IMMUNE_PRECISION, TRAINING_SECONDS
 
 if TYPE_CHECKING:
-    from gradband.defence.adversarial_training import DefenceSizeSummary
+    from gradband.defence.records import DefenceSizeSummary
 
 __all__ = [
     "METHOD_COLORS",
@@ -42,11 +43,8 @@ __all__ = [
     "plot_immune_comparison",
 ]
 
-METHOD_LABELS = {
-    "gb": "gradient-band training (1:N)",
-    "traditional": "traditional adversarial training",
-    "gr": "gradient regularisation",
-}
+#: Legend names of the defences: :data:`gradband.defence.config.METHOD_NAMES`.
+METHOD_LABELS: dict[str, str] = METHOD_NAMES
 METHOD_COLORS = {"gb": "#d62728", "traditional": "#1f77b4", "gr": "#2ca02c"}
 
 Protocol = Literal["fair", "paper", "pooled_fair", "pooled_paper", "second_round"]
@@ -121,11 +119,14 @@ def plot_defence_time(
     ax: Axes,
     summaries: Iterable[DefenceSizeSummary],
     *,
-    methods: Sequence[str] = ("gb", "traditional"),
+    methods: Sequence[str] = tuple(m for m in DEFENCES if m in TRAINING_SECONDS),
     paper: bool = False,
     log: bool = True,
 ) -> Axes:
     """Retraining seconds per map (amortised over the batched job) against map size.
+
+    ``methods`` defaults to those the paper timed (gradient band and traditional,
+    :data:`gradband.report.paper.TRAINING_SECONDS`).
 
     With ``paper=True`` the paper's seconds per map go on a right-hand axis (other hardware,
     other unit of work), dashed.

@@ -30,6 +30,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from gradband.defence.config import METHOD_NAMES
+
 __all__ = [
     "ATTACK_EFFECT",
     "ATTACK_EFFECT_SETTINGS",
@@ -78,18 +80,14 @@ IMMUNE_PRECISION: dict[int, float] = {
 }
 
 #: Overall immune precision of the three defences (the baseline comparison, figure ``Fig:comparison``),
-#: keyed by the method names of :mod:`gradband.defence.adversarial_training`.
+#: keyed by :data:`gradband.defence.config.METHODS`.
 DEFENCE_IMMUNE_PRECISION: dict[str, float] = {"gb": 0.9550, "traditional": 0.9654, "gr": 0.8367}
 
 #: The paper's three defences, in the order of its comparison.
 DEFENCES: tuple[str, ...] = tuple(DEFENCE_IMMUNE_PRECISION)
 
-#: How the report names the three defences.
-DEFENCE_NAMES: dict[str, str] = {
-    "gb": "gradient band (1:N)",
-    "traditional": "traditional adv. training",
-    "gr": "gradient regularisation",
-}
+#: How the report names the three defences (:data:`gradband.defence.config.METHOD_NAMES`).
+DEFENCE_NAMES: dict[str, str] = METHOD_NAMES
 
 #: Training seconds per map (Table ``Tab:efficiency``): method -> size -> seconds; i5-6400, Python 2.7.
 TRAINING_SECONDS: dict[str, dict[int, float]] = {

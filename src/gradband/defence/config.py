@@ -1,0 +1,149 @@
+"""Settings of the adversarial training module (paper Section 4.3) and its two baselines.
+
+:data:`METHODS` is the one list of the defences (the sweep config, the command line, the
+pipeline and the report take theirs from here), :data:`METHOD_NAMES` their one set of
+human-readable names, and :class:`DefenceConfig` every choice the paper leaves open about them
+(``docs/paper.md``, "What the paper leaves open").
+
+A plain frozen dataclass that imports neither PyTorch nor NumPy (as :mod:`gradband.agents.config`),
+so a sweep configuration, the command line and the front door can read its defaults cheaply;
+the defences themselves are :mod:`gradband.defence.defend` and the modules it names.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any, Literal
+
+from gradband.agents.config import TrainConfig
+from gradband.attack.config import CDGConfig
+from gradband.attack.criteria import ValidationConfig
+from gradband.errors import ConfigError
+
+__all__ = ["DEFAULT_GR_LAMBDA", "METHODS", "METHOD_NAMES", "DefenceConfig", "EpsilonReference", "Method"]
+
+Method = Literal["gb", "traditional", "gr"]
+"""A defence: ``"gb"`` gradient-band "1:N" training (:mod:`gradband.defence.gradient_band`),
+``"traditional"`` adversarial training (:mod:`gradband.defence.traditional`), ``"gr"``
+input-gradient regularisation (:mod:`gradband.defence.gradient_regularisation`)."""
+
+#: The three defences, in the order of the paper's comparison. Gradient-band training comes
+#: before gradient regularisation, which :func:`gradband.defence.compare.compare_defences` relies
+#: on to give GR the updates GB used.
+METHODS: tuple[Method, ...] = ("gb", "traditional", "gr")
+
+#: How reports, tables and figures name the defences (the one place for these names).
+METHOD_NAMES: dict[str, str] = {
+    "gb": "gradient band (1:N)",
+    "traditional": "traditional adv. training",
+    "gr": "gradient regularisation",
+}
+
+EpsilonReference = Literal["clean", "self"]
+"""Whose greedy time on the clean map sets eps after retraining (:attr:`DefenceConfig.epsilon_reference`)."""
+
+#: Default weight ``lambda`` of the input-gradient penalty. Measured on well-trained agents of
+#: the default network (``xy+cell`` encoding, 64 hidden units; perceptive and blind presets,
+#: 6 x 6 to 20 x 20 maps, one batch of 16 x 8 samples per map): the mean penalty
+#: ``||d l / d z||^2`` per sample is 0.005 .. 0.17 against an actor-critic loss of 0.03 .. 0.9,
+#: and the parameter gradient of the penalty has 20 .. 30 % of the norm of the loss's gradient
+#: (up to ~90 % on a 20 x 20 blind map). ``lambda = 1`` thus makes the penalty a sizeable but not
+#: dominant part of the update (the gradient is clipped to ``max_grad_norm`` afterwards as
+#: usual). Ross and Doshi-Velez sweep lambda over orders of magnitude; so can
+#: ``DefenceConfig.gr_lambda``. (The paper gives no lambda for its GR baseline.)
+DEFAULT_GR_LAMBDA = 1.0
+
+
+@dataclass(frozen=True)
+class DefenceConfig:
+    """Settings of one defence; every choice the paper leaves open.
+
+    The budgets' defaults (2,000 updates, no wall-clock limit) are the only ones: a sweep's
+    ``[defence]`` section and ``gradband defend`` take theirs from here.
+    """
+
+    method: Method = "gb"
+    """Which defence: 'gb' (gradient band, 1:N), 'traditional' (brute force) or 'gr' (gradient regularisation)."""
+    train: TrainConfig | None = None
+    """Trainer hyper-parameters; None: the clean agent's own TrainConfig (else TrainConfig()); budget and seed below replace its."""
+    max_updates: int = 2_000
+    """Retraining budget in updates (the job stops earlier once every map is well trained on its training map(s))."""
+    max_seconds: float = math.inf
+    """Retraining budget in wall seconds for the whole batched job."""
+    test_fraction: float = 0.5
+    """Share of each map's distinct example maps of V held out for the fair test (in [0, 1))."""
+    seed: int = 0
+    """Seed of the split, of GB's draw and of the retraining (action sampling, exploring starts)."""
+    gr_lambda: float = DEFAULT_GR_LAMBDA
+    """Weight lambda of the GR input-gradient penalty (DEFAULT_GR_LAMBDA, documented there)."""
+    gr_updates: int = 200
+    """GR trains at least this many updates before the stop rule may end it (compare_defences matches GB)."""
+    traditional_examples: int | None = None
+    """Traditional training: train-split example maps per agent (None: all of the train split)."""
+    traditional_include_clean: bool = True
+    """Traditional training: mix the clean map into each agent's list (default yes)."""
+    validation: ValidationConfig = field(default_factory=ValidationConfig)
+    """eps rule (epsilon_factor x T_clean, or an absolute epsilon) and F_attack weights, as in validation."""
+    epsilon_reference: EpsilonReference = "clean"
+    """After training, T_clean is the clean agent's ('clean', default) or agent_new's own ('self')."""
+    second_round: bool = True
+    """Run CDG again on agent_new's value map and attack agent_new with the fresh examples."""
+    cdg: CDGConfig | None = None
+    """CDG settings of the second round (None: CDGConfig())."""
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ConfigError(f"method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        if self.max_updates < 1:
+            raise ConfigError(f"max_updates must be at least 1, got {self.max_updates}")
+        if not self.max_seconds > 0:
+            raise ConfigError(f"max_seconds must be positive, got {self.max_seconds}")
+        if not 0.0 <= self.test_fraction < 1.0:
+            raise ConfigError(f"test_fraction must be in [0, 1), got {self.test_fraction}")
+        if not (math.isfinite(self.gr_lambda) and self.gr_lambda >= 0):
+            raise ConfigError(f"gr_lambda must be a finite number >= 0, got {self.gr_lambda}")
+        if self.gr_updates < 0:
+            raise ConfigError(f"gr_updates must be >= 0, got {self.gr_updates}")
+        if self.traditional_examples is not None and self.traditional_examples < 1:
+            raise ConfigError(f"traditional_examples must be at least 1, got {self.traditional_examples}")
+        if not isinstance(self.validation, ValidationConfig):
+            raise ConfigError(f"validation must be a ValidationConfig, got {self.validation!r}")
+        if self.epsilon_reference not in ("clean", "self"):
+            raise ConfigError(f"epsilon_reference must be 'clean' or 'self', got {self.epsilon_reference!r}")
+
+    def train_config(self, clean: TrainConfig | None = None) -> TrainConfig:
+        """The retraining's TrainConfig: ``train`` (or ``clean``, or defaults) with this budget and seed."""
+        base = self.train if self.train is not None else (clean if clean is not None else TrainConfig())
+        return replace(base, max_updates=self.max_updates, max_seconds=self.max_seconds, seed=self.seed)
+
+    @property
+    def epsilon_rule(self) -> str:
+        """How eps is set, e.g. ``"1.5 x T_clean (clean agent)"`` or ``"30 steps"``."""
+        if self.validation.epsilon is not None:
+            return self.validation.rule
+        who = "clean agent" if self.epsilon_reference == "clean" else "agent_new"
+        return f"{self.validation.rule} ({who})"
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON data (inf / None kept as None)."""
+        return {
+            "method": self.method,
+            "train": None if self.train is None else self.train.to_dict(),
+            "max_updates": self.max_updates,
+            "max_seconds": None if math.isinf(self.max_seconds) else self.max_seconds,
+            "test_fraction": self.test_fraction,
+            "seed": self.seed,
+            "gr_lambda": self.gr_lambda,
+            "gr_updates": self.gr_updates,
+            "traditional_examples": self.traditional_examples,
+            "traditional_include_clean": self.traditional_include_clean,
+            "epsilon_factor": self.validation.epsilon_factor,
+            "epsilon": self.validation.epsilon,
+            "epsilon_reference": self.epsilon_reference,
+            "epsilon_rule": self.epsilon_rule,
+            "w1": self.validation.w1,
+            "w2": self.validation.w2,
+            "second_round": self.second_round,
+            "cdg": None if self.cdg is None else {"degree": self.cdg.degree, "mode": self.cdg.mode},
+        }
