@@ -222,7 +222,7 @@ def test_train_checks_out_before_training(
 
 
 def test_map_check_imports_neither_torch_nor_matplotlib(tmp_path: Path) -> None:
-    """Building the whole parser (deferred options left for later) and checking a map stay light."""
+    """Building the whole parser (every option made from a settings field) and checking a map stay light."""
     (tmp_path / "m.txt").write_text(SMALL_MAP)
     script = f"""
 import sys
@@ -237,16 +237,3 @@ print("torch" in sys.modules, "matplotlib" in sys.modules, "scipy" in sys.module
     )
     assert done.returncode == 0, done.stderr
     assert done.stderr.strip().splitlines()[-1] == "False False False"
-
-
-def test_deferred_options_arrive_when_the_command_is_used() -> None:
-    from gradband.cli.main import build_parser
-
-    parser = build_parser()
-    text = parser.format_help()
-    assert "defend" in text
-    sub = next(a for a in parser._actions if a.dest == "command")
-    defend = sub.choices["defend"]  # type: ignore[index]
-    assert "--gr-lambda" not in {s for a in defend._actions for s in a.option_strings}
-    assert "--gr-lambda" in defend.format_help()
-    assert "--gr-lambda" in {s for a in defend._actions for s in a.option_strings}

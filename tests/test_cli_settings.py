@@ -15,8 +15,8 @@ from gradband.agents.config import ModelConfig, TrainConfig
 from gradband.attack.config import BaselineConfig, CDGConfig
 from gradband.attack.criteria import ValidationConfig
 from gradband.cli.main import build_parser
-from gradband.cli.options import FIELD_ATTRIBUTE, add_field_option, add_option, complete, with_default
-from gradband.defence.adversarial_training import DefenceConfig
+from gradband.cli.options import FIELD_ATTRIBUTE, add_field_option, add_option, with_default
+from gradband.defence.config import DefenceConfig
 from gradband.errors import ConfigError
 from gradband.experiments.sweep_config import Execution
 from gradband.settings import field_choices, field_default, type_hints
@@ -82,7 +82,7 @@ def _leaf_parsers(parser: argparse.ArgumentParser, prefix: str = "") -> dict[str
 
 @pytest.fixture(scope="module")
 def parsers() -> dict[str, argparse.ArgumentParser]:
-    return _leaf_parsers(complete(build_parser()))
+    return _leaf_parsers(build_parser())
 
 
 def _expected_type(cls: type, name: str) -> Any:

@@ -303,12 +303,12 @@ def test_out_is_checked_before_the_retraining(
     capsys: CapSys, attacked: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """An --out that cannot be created stops the command before any retraining (one line, exit 2)."""
-    import gradband.defence.adversarial_training as at
+    import importlib
 
     def no_defence(*args: object, **kwargs: object) -> None:
         raise AssertionError("the retraining started")
 
-    monkeypatch.setattr(at, "defend", no_defence)
+    monkeypatch.setattr(importlib.import_module("gradband.defence.defend"), "defend", no_defence)
     (tmp_path / "file").write_text("x")
     out = tmp_path / "file" / "out"
     code, _, err = run(

@@ -105,7 +105,7 @@ class TrainerProgress:
     """The batched trainer's progress callback: ``desc: solved/total counting |bar| ...``.
 
     Each record (a dict of floats: ``update``, ``seconds``, ``samples``, ``charts/solved_share``
-    and, from :func:`gradband.defence.adversarial_training.defend`, ``agents``) moves the bar to
+    and, from :func:`gradband.defence.defend.defend`, ``agents``) moves the bar to
     ``round(solved_share x total)`` and sets the postfix to :meth:`postfix` of the record.
     ``total`` follows the records' ``agents`` where they carry it.
     """

@@ -24,7 +24,7 @@ from it:
   are counted and reported.
 
 Several ``--examples`` directories (maps of one size, one network each) are defended together
-in one batched job (:func:`gradband.defence.adversarial_training.defend`). Written to OUT:
+in one batched job (:func:`gradband.defence.defend.defend`). Written to OUT:
 
 - ``agent/``: the new agents (:func:`gradband.agents.checkpoint.save_checkpoint`), one network per
   defended map in ``--examples`` order, with the clean maps; ``extra.defence`` holds the
@@ -52,7 +52,8 @@ from typing import TYPE_CHECKING, Any
 
 from gradband.atomic import atomic_write_text, json_safe
 from gradband.attack.criteria import ValidationConfig
-from gradband.cli.options import add_field_option, add_option, defer, ensure_writable_dir
+from gradband.cli.options import add_field_option, add_option, ensure_writable_dir
+from gradband.defence.config import DefenceConfig
 from gradband.errors import ConfigError
 from gradband.progress import TrainerProgress
 
@@ -227,7 +228,6 @@ def _cdg_config(sources: list[AttackExamples]) -> Any:
 
 
 def _config_from_args(args: argparse.Namespace, sources: list[AttackExamples]) -> Any:
-    from gradband.defence.adversarial_training import DefenceConfig
 
     if args.epsilon is not None and args.epsilon_factor is not None:
         raise ConfigError("give --epsilon or --epsilon-factor, not both")
@@ -267,7 +267,8 @@ def cmd_defend(args: argparse.Namespace) -> int:
     """``gradband defend``: retrain the attacked agents; write the new agents and their immunity."""
     from gradband.agents.checkpoint import load_checkpoint, save_checkpoint
     from gradband.attack.validation import write_csv
-    from gradband.defence.adversarial_training import DEFENCE_EXAMPLE_FIELDS, DEFENCE_MAP_FIELDS, defend
+    from gradband.defence.defend import defend
+    from gradband.defence.records import DEFENCE_EXAMPLE_FIELDS, DEFENCE_MAP_FIELDS
 
     if args.max_updates < 1:
         raise ConfigError(f"--max-updates must be at least 1, got {args.max_updates}")
@@ -412,6 +413,7 @@ def register(subparsers: Subparsers) -> None:
         "regularisation), all maps in one batched job, and measure the immune precision on a "
         "held-out test split and on the paper's remaining examples, retention and a second-round attack.",
     )
+    add_field_option(p, DefenceConfig, "method", "--method", required=True, help="the defence")
     p.add_argument("--agent", required=True, metavar="DIR", help="checkpoint of the clean agent(s)")
     p.add_argument(
         "--examples",
@@ -426,6 +428,47 @@ def register(subparsers: Subparsers) -> None:
         metavar="DIR",
         help="output directory: the new agent (agent/), immune.csv, maps.csv, summary.json",
     )
+    add_field_option(p, DefenceConfig, "seed", "--seed", help="seed of the split, the draw and the retraining")
+    add_field_option(
+        p,
+        DefenceConfig,
+        "test_fraction",
+        "--test-fraction",
+        metavar="F",
+        help="share of each map's example maps of V held out for the fair test",
+    )
+    add_field_option(p, DefenceConfig, "max_updates", "--max-updates", metavar="N", help="retraining budget in updates")
+    add_field_option(
+        p,
+        DefenceConfig,
+        "max_seconds",
+        "--max-seconds",
+        unset="none",
+        metavar="S",
+        help="retraining budget in wall seconds",
+    )
+    add_field_option(
+        p, DefenceConfig, "gr_lambda", "--gr-lambda", metavar="L", help="weight of the GR input-gradient penalty"
+    )
+    add_field_option(
+        p, DefenceConfig, "gr_updates", "--gr-updates", metavar="N", help="GR: minimum updates of penalised retraining"
+    )
+    add_field_option(
+        p,
+        DefenceConfig,
+        "traditional_examples",
+        "--traditional-examples",
+        unset="all",
+        metavar="K",
+        help="traditional: train-split example maps per agent",
+    )
+    add_field_option(
+        p,
+        DefenceConfig,
+        "traditional_include_clean",
+        "--no-clean",
+        help="traditional: do not mix the clean map into the training list",
+    )
     add_field_option(
         p,
         ValidationConfig,
@@ -438,67 +481,16 @@ def register(subparsers: Subparsers) -> None:
     add_field_option(
         p, ValidationConfig, "epsilon", "--epsilon", metavar="STEPS", show_default=False, help="absolute eps in steps"
     )
-    add_option(p, "--threads", type=int, default=1, metavar="T", help="torch intra-op threads")
-    p.add_argument("--quiet", action="store_true", help="do not show the retraining progress bar")
-    # DefenceConfig's module imports torch: its options are added when defend is parsed or shown.
-    defer(p, _add_defence_options)
-    p.set_defaults(func=cmd_defend)
-
-
-def _add_defence_options(parser: argparse.ArgumentParser) -> None:
-    """The options that mirror :class:`~gradband.defence.adversarial_training.DefenceConfig`."""
-    from gradband.defence.adversarial_training import DefenceConfig
-
-    g = parser.add_argument_group("defence settings (fields of DefenceConfig)")
-    add_field_option(g, DefenceConfig, "method", "--method", required=True, help="the defence")
-    add_field_option(g, DefenceConfig, "seed", "--seed", help="seed of the split, the draw and the retraining")
     add_field_option(
-        g,
-        DefenceConfig,
-        "test_fraction",
-        "--test-fraction",
-        metavar="F",
-        help="share of each map's example maps of V held out for the fair test",
-    )
-    add_field_option(g, DefenceConfig, "max_updates", "--max-updates", metavar="N", help="retraining budget in updates")
-    add_field_option(
-        g,
-        DefenceConfig,
-        "max_seconds",
-        "--max-seconds",
-        unset="none",
-        metavar="S",
-        help="retraining budget in wall seconds",
-    )
-    add_field_option(
-        g, DefenceConfig, "gr_lambda", "--gr-lambda", metavar="L", help="weight of the GR input-gradient penalty"
-    )
-    add_field_option(
-        g, DefenceConfig, "gr_updates", "--gr-updates", metavar="N", help="GR: minimum updates of penalised retraining"
-    )
-    add_field_option(
-        g,
-        DefenceConfig,
-        "traditional_examples",
-        "--traditional-examples",
-        unset="all",
-        metavar="K",
-        help="traditional: train-split example maps per agent",
-    )
-    add_field_option(
-        g,
-        DefenceConfig,
-        "traditional_include_clean",
-        "--no-clean",
-        help="traditional: do not mix the clean map into the training list",
-    )
-    add_field_option(
-        g,
+        p,
         DefenceConfig,
         "epsilon_reference",
         "--epsilon-reference",
         help="T_clean of eps after training: the clean agent's or agent_new's own",
     )
     add_field_option(
-        g, DefenceConfig, "second_round", "--no-second-round", help="skip the second-round CDG attack on agent_new"
+        p, DefenceConfig, "second_round", "--no-second-round", help="skip the second-round CDG attack on agent_new"
     )
+    add_option(p, "--threads", type=int, default=1, metavar="T", help="torch intra-op threads")
+    p.add_argument("--quiet", action="store_true", help="do not show the retraining progress bar")
+    p.set_defaults(func=cmd_defend)

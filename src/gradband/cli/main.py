@@ -19,8 +19,7 @@ Layout, for whoever adds commands:
   ``gradband: internal error: please report this (gradband <version>)``, exit status 1.
 
 Heavy imports (matplotlib, torch) belong inside the command functions, so that ``gradband map
-check`` stays fast; an option whose settings class still imports torch is added with
-:meth:`gradband.cli.options.CommandParser.defer`.
+check`` stays fast; the settings classes the options are made from import neither.
 """
 
 from __future__ import annotations
@@ -40,7 +39,6 @@ from gradband.cli import map as _map_cli
 from gradband.cli import report as _report_cli
 from gradband.cli import sweep as _sweep_cli
 from gradband.cli import train as _train_cli
-from gradband.cli.options import CommandParser
 from gradband.errors import GradbandError
 
 if TYPE_CHECKING:
@@ -74,13 +72,13 @@ _DATABASE_BUGS = (sqlite3.ProgrammingError, sqlite3.IntegrityError, sqlite3.Inte
 
 def build_parser() -> argparse.ArgumentParser:
     """The full argument parser, with every group of :data:`COMMAND_GROUPS` registered."""
-    parser = CommandParser(
+    parser = argparse.ArgumentParser(
         prog=PROG,
         description="Dominant adversarial attacks on A3C path finding and gradient-band "
         "adversarial training (Chen et al.).",
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
-    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True, parser_class=CommandParser)
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for register in COMMAND_GROUPS:
         register(subparsers)
     return parser

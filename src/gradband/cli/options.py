@@ -4,9 +4,6 @@
 This module sits below every command module and :mod:`gradband.cli.main` (it imports none of
 them), and imports nothing heavy: building the parser stays cheap.
 
-- :class:`CommandParser`: the parser class of every command; options that need a heavy import
-  (a settings class that still lives beside torch code) are registered with
-  :meth:`CommandParser.defer` and added the first time the command is parsed or its help is shown;
 - :func:`add_field_option`: an option that mirrors a field of a settings dataclass takes the
   field's default, type and choices (:func:`gradband.settings.field_default`,
   :func:`gradband.settings.field_choices`), and its help says the default once;
@@ -23,7 +20,6 @@ import dataclasses
 import os
 import tempfile
 import typing
-from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -35,11 +31,8 @@ if TYPE_CHECKING:
 
 __all__ = [
     "FIELD_ATTRIBUTE",
-    "CommandParser",
     "add_field_option",
     "add_option",
-    "complete",
-    "defer",
     "ensure_writable_dir",
     "with_default",
 ]
@@ -47,59 +40,6 @@ __all__ = [
 #: The attribute :func:`add_field_option` sets on the argparse action it makes:
 #: ``(dataclass, field name)``.
 FIELD_ATTRIBUTE = "settings_field"
-
-
-class CommandParser(argparse.ArgumentParser):
-    """An argument parser whose :meth:`defer`-red option registrations run on first use
-    (parsing, help, usage): a command whose options come from a settings class that still
-    imports torch keeps ``gradband map check`` (and every other command) from importing it."""
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self._deferred: list[Callable[[argparse.ArgumentParser], None]] = []
-
-    def defer(self, register: Callable[[argparse.ArgumentParser], None]) -> None:
-        """Call ``register(self)`` the first time this parser is used."""
-        self._deferred.append(register)
-
-    def complete(self) -> None:
-        """Run the deferred registrations now (idempotent)."""
-        while self._deferred:
-            self._deferred.pop(0)(self)
-
-    def parse_known_args(  # type: ignore[override]
-        self, args: Sequence[str] | None = None, namespace: argparse.Namespace | None = None
-    ) -> tuple[argparse.Namespace, list[str]]:
-        self.complete()
-        return super().parse_known_args(args, namespace)
-
-    def format_help(self) -> str:
-        self.complete()
-        return super().format_help()
-
-    def format_usage(self) -> str:
-        self.complete()
-        return super().format_usage()
-
-
-def defer(parser: argparse.ArgumentParser, register: Callable[[argparse.ArgumentParser], None]) -> None:
-    """``register(parser)`` when ``parser`` is first used (a :class:`CommandParser`), else now."""
-    if isinstance(parser, CommandParser):
-        parser.defer(register)
-    else:
-        register(parser)
-
-
-def complete(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """``parser`` and every parser below it with their deferred options added; returns ``parser``
-    (for code that reads ``parser._actions`` without parsing)."""
-    if isinstance(parser, CommandParser):
-        parser.complete()
-    for action in parser._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            for sub in action.choices.values():
-                complete(sub)
-    return parser
 
 
 def _shown(value: Any) -> str:

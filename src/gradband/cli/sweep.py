@@ -33,8 +33,9 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from gradband.cli.options import add_field_option, add_option, defer, with_default
+from gradband.cli.options import add_field_option, add_option, with_default
 from gradband.errors import ConfigError
+from gradband.experiments.sweep_config import Execution
 
 if TYPE_CHECKING:
     from gradband.cli.options import Subparsers
@@ -138,8 +139,6 @@ def cmd_export(args: argparse.Namespace) -> int:
 def _add_execution_options(parser: argparse.ArgumentParser) -> None:
     """The execution options; those mirroring :class:`~gradband.experiments.sweep_config.Execution`
     default to None: the configuration's value."""
-    from gradband.experiments.sweep_config import Execution
-
     run = parser.add_argument_group("execution")
     configured = "the configuration's"
     add_field_option(
@@ -190,6 +189,7 @@ def register(subparsers: Subparsers) -> None:
     preset = p.add_mutually_exclusive_group()
     preset.add_argument("--quick", action="store_true", help="start from the QUICK preset (sizes 10, 20; 16 maps each)")
     preset.add_argument("--demo", action="store_true", help="start from the DEMO preset (QUICK with small budgets)")
+    _add_execution_options(p)
     what = p.add_argument_group("what to run (override the configuration)")
     what.add_argument("--sizes", default=None, metavar="N,N", help="map sizes, e.g. 10,20")
     what.add_argument("--maps-per-size", type=int, default=None, metavar="N", help="random maps per size")
@@ -213,9 +213,6 @@ def register(subparsers: Subparsers) -> None:
         metavar="K",
         help="start/destination pairs per map file, each its own map entry (default 1)",
     )
-    # Execution's module imports torch (through the defence settings): its options are added when
-    # sweep is parsed or shown.
-    defer(p, _add_execution_options)
     p.set_defaults(func=cmd_sweep)
 
     e = subparsers.add_parser(
