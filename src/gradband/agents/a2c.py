@@ -19,6 +19,16 @@ of hard maps does not pay for the easy ones (opt-in, ``TrainConfig.tail_max_envs
 left get more environments in the room the others left). Training ends when all maps are
 solved or a budget (updates, samples, seconds) ends; unsolved maps are reported.
 
+Beyond the paper (``TrainConfig.stop = "converged_critic"``, opt-in): an agent frozen at its first
+greedy success has a critic trained for only a few dozen updates, and CDG reads that critic as a
+white box. In this mode an agent keeps training after its first success until, at one
+evaluation, its greedy path is well trained and its critic's mean error against the exact value
+of its own greedy policy (:func:`gradband.agents.critic_quality.critic_error`) is at most
+``TrainConfig.critic_tol``; it is frozen there. At every evaluation where its path is well
+trained its weights are kept as a snapshot, so when the budget ends first it returns to its last
+well-trained snapshot (reported as not converged): the returned agent meets the well-trained bar
+in both modes.
+
 The hot loop — the rollout's forward passes, the loss's gradient and the lookup table's Adam
 step — runs as compiled kernels (:mod:`gradband.agents.fused`, ``TrainConfig.kernels``) that compute
 what the PyTorch operations compute (to float32 rounding; tested against them), in one pass
@@ -72,6 +82,28 @@ class TrainReport:
     """Wall time."""
     history: list[dict[str, float]] = field(default_factory=list)
     """Per evaluation: update, samples, seconds, solved share, losses."""
+    frozen_at_update: NDArray[np.int64] | None = None
+    """(M,) update of the returned snapshot (-1 if never well trained: the final weights are
+    returned). ``solved_at_update`` in 'first_success' mode; None given: that."""
+    critic_error: NDArray[np.float64] | None = None
+    """(M,) critic error of the returned snapshot (:func:`gradband.agents.critic_quality.critic_error`,
+    on the agent's first map), measured when it was taken; NaN if never well trained (or not
+    measured: None given)."""
+    critic_converged: NDArray[np.bool_] | None = None
+    """(M,) ``critic_error <= TrainConfig.critic_tol`` for the returned snapshot."""
+    converged_at_update: NDArray[np.int64] | None = None
+    """(M,) update at which the agent was frozen with a converged critic (-1: never)."""
+
+    def __post_init__(self) -> None:
+        m = self.solved.size
+        if self.frozen_at_update is None:
+            self.frozen_at_update = self.solved_at_update.copy()
+        if self.critic_error is None:
+            self.critic_error = np.full(m, np.nan)
+        if self.critic_converged is None:
+            self.critic_converged = np.zeros(m, dtype=np.bool_)
+        if self.converged_at_update is None:
+            self.converged_at_update = np.full(m, -1, dtype=np.int64)
 
     @property
     def path_ratio(self) -> NDArray[np.float64]:
@@ -294,6 +326,16 @@ class BatchedTrainer:
         self.solved_at = np.full(m, -1, dtype=np.int64)
         self.path_length = np.full(m, -1, dtype=np.int64)
         self._frozen: dict[int, dict[str, torch.Tensor]] = {}
+        # The stop rule: ``done`` agents are frozen for good (their losses masked, they leave the
+        # batch); in 'first_success' mode that is ``solved``; in 'converged_critic' mode a solved
+        # agent trains on until its critic converges (module docstring).
+        self._converged_mode = self.config.stop == "converged_critic"
+        self.done = np.zeros(m, dtype=np.bool_)
+        self.frozen_at = np.full(m, -1, dtype=np.int64)
+        self.converged_at = np.full(m, -1, dtype=np.int64)
+        self.critic_err = np.full(m, np.nan)
+        self._snap_path = np.full(m, -1, dtype=np.int64)
+        self._restored: set[int] = set()  # agents returned to their snapshot by train()
         self.updates = 0
         self.samples = 0
         self.seconds = 0.0
@@ -478,7 +520,7 @@ class BatchedTrainer:
         g_table = np.zeros((used.size, emb.shape[1]), dtype=np.float32)
         g_b1, g_w_t, g_b_head = np.zeros_like(b1), np.zeros_like(w_t), np.zeros_like(b_head)
         sums = np.zeros((len(self.batch), 3))
-        weight = (~self.solved[self.batch]).astype(np.float32)
+        weight = (~self.finished[self.batch]).astype(np.float32)
         fused.actor_critic_grads(
             emb,
             rows,
@@ -539,9 +581,9 @@ class BatchedTrainer:
                 if self.row_optimizer is not None:
                     rows, table = stack.enter_context(self.model.compact_rows(obs_all, self.nets, self.last_rows))
                 per_map, parts = self.loss(obs_all, actions, returns)
-                # Summed over maps: every network gets its own map's gradient. Solved maps are
-                # masked (their weights were frozen when solved).
-                active = torch.from_numpy(~self.solved[self.batch]).to(per_map.dtype)
+                # Summed over maps: every network gets its own map's gradient. Done maps are
+                # masked (their weights were frozen).
+                active = torch.from_numpy(~self.finished[self.batch]).to(per_map.dtype)
                 (per_map * active).sum().backward()
             table_grad = None if table is None else table.grad
             with torch.no_grad():
@@ -555,10 +597,58 @@ class BatchedTrainer:
         return {**{f"losses/{k}": v for k, v in means.items()}, "charts/reward_per_step": float(rew.mean())}
 
     # -- stop rule -----------------------------------------------------------------------------
+    @property
+    def finished(self) -> NDArray[np.bool_]:
+        """(M,) agents whose training is over (losses masked, out of the batch): ``solved`` in
+        'first_success' mode (as it always was: a caller may mark agents solved), ``done`` in
+        'converged_critic' mode."""
+        return self.done if self._converged_mode else self.solved
+
+    def critic_errors(self, agents: NDArray[np.integer]) -> NDArray[np.float64]:
+        """Critic error (:func:`gradband.agents.critic_quality.critic_error`) of ``agents`` on
+        their first maps (an agent trained on a list of maps, as in traditional adversarial
+        training, is judged on the first: the clean map when it is in the list)."""
+        from gradband.agents.critic_quality import critic_error
+
+        agents = np.asarray(agents, dtype=np.int64)
+        if agents.size == 0:
+            return np.zeros(0)
+        maps = [self.maps[int(i)] for i in agents]
+        return critic_error(self.model, maps, self.env_config, self.config.gamma, net=agents)
+
+    def _freeze(self, agents: NDArray[np.integer]) -> None:
+        """Snapshot ``agents`` (well trained now) with their critic error; 'first_success': they
+        are done; 'converged_critic': done when the error is at most ``critic_tol``."""
+        if agents.size == 0:
+            return
+        errors = self.critic_errors(agents)
+        for i, err in zip(agents.tolist(), errors.tolist()):
+            if not self.solved[i]:
+                self.solved[i] = True
+                self.solved_at[i] = self.updates
+            self._frozen[i] = self.model.network_state(i)
+            self.frozen_at[i] = self.updates
+            self._snap_path[i] = self.path_length[i]
+            self.critic_err[i] = err
+            converged = err <= self.config.critic_tol
+            if converged and self.converged_at[i] < 0:
+                self.converged_at[i] = self.updates
+            if converged or not self._converged_mode:
+                self.done[i] = True
+
     def evaluate(self) -> NDArray[np.bool_]:
-        """Greedy rollout of every unsolved agent on each of its maps; newly solved agents are
-        frozen. Returns solved (per agent)."""
-        todo_slots = np.flatnonzero(~self.solved[self.slot_agent])
+        """Greedy rollout of every agent still training on each of its maps; newly well-trained
+        agents are snapshotted (and, by the stop rule, frozen). Returns solved (per agent).
+
+        Agents marked solved from outside without a success of their own (``solved_at`` -1; a
+        subclass holding the stop rule off, as the defences' retraining does) are skipped."""
+        if self._converged_mode:
+            todo_agents = ~self.done & ~(self.solved & (self.solved_at < 0))
+            # An agent train() returned to its last snapshot is that snapshot: not judged again.
+            todo_agents[list(self._restored)] = False
+        else:
+            todo_agents = ~self.solved
+        todo_slots = np.flatnonzero(todo_agents[self.slot_agent])
         if todo_slots.size == 0:
             return self.solved
         short = self.slot_shortest[todo_slots]
@@ -578,25 +668,23 @@ class BatchedTrainer:
         ok = ~np.isin(todo, failed)
         primary = np.isin(todo_slots, self._first_slot)
         self.path_length[agents[primary]] = np.where(res.reached[primary], res.total_time[primary], -1)
-        for i in todo[ok]:
-            self.solved[i] = True
-            self.solved_at[i] = self.updates
-            self._frozen[int(i)] = self.model.network_state(int(i))
+        self._freeze(todo[ok])
         return self.solved
 
     def train(self, progress: ProgressFn | None = None) -> TrainReport:
         """Update until every map is solved or a budget ends; restores the frozen networks."""
         cfg = self.config
         t0 = time.perf_counter() - self.seconds
+        self._restored.clear()
         self.evaluate()
         last: dict[str, float] = {}
-        while not self.solved.all() and self.updates < cfg.max_updates:
+        while not self.finished.all() and self.updates < cfg.max_updates:
             if time.perf_counter() - t0 >= cfg.max_seconds:
                 break
             last = self.update()
             if self.updates % cfg.eval_every == 0:
                 self.evaluate()
-                todo = self.batch[~self.solved[self.batch]]
+                todo = self.batch[~self.finished[self.batch]]
                 if cfg.drop_solved and 0 < 2 * todo.size <= self.batch.size:
                     self._set_batch(todo)
                 self.seconds = time.perf_counter() - t0
@@ -605,6 +693,7 @@ class BatchedTrainer:
                     "samples": float(self.samples),
                     "seconds": self.seconds,
                     "charts/solved_share": float(self.solved.mean()),
+                    "charts/done_share": float(self.done.mean()),
                     **last,
                 }
                 self.history.append(rec)
@@ -613,6 +702,8 @@ class BatchedTrainer:
         self.seconds = time.perf_counter() - t0
         for i, state in self._frozen.items():
             self.model.load_network_state(i, state)
+            self.path_length[i] = self._snap_path[i]  # the returned snapshot's greedy path
+        self._restored = set(self._frozen)
         return self.report()
 
     def report(self) -> TrainReport:
@@ -625,6 +716,10 @@ class BatchedTrainer:
             samples=self.samples,
             seconds=self.seconds,
             history=list(self.history),
+            frozen_at_update=self.frozen_at.copy(),
+            critic_error=self.critic_err.copy(),
+            critic_converged=self.critic_err <= self.config.critic_tol,
+            converged_at_update=self.converged_at.copy(),
         )
 
 

@@ -690,6 +690,11 @@ def train_a3c(
     cfg = train_config if train_config is not None else TrainConfig()
     if n_workers < 1:
         raise ConfigError(f"n_workers must be at least 1, got {n_workers}")
+    if cfg.stop != "first_success":
+        raise ConfigError(
+            f"the asynchronous A3C supports TrainConfig.stop='first_success' only, got {cfg.stop!r} "
+            "(the batched trainer, gradband.agents.a2c, supports 'converged_critic')"
+        )
     if env_config.shaping and abs(env_config.shaping_gamma - cfg.gamma) > 1e-12:
         raise ConfigError(
             f"shaping_gamma {env_config.shaping_gamma} differs from gamma {cfg.gamma}: "

@@ -113,6 +113,20 @@ class TrainConfig:
     """Budget in wall seconds."""
     seed: int = 0
     """Seed of network initialisation and action sampling."""
+    stop: Literal["first_success", "converged_critic"] = "first_success"
+    """When an agent's training ends (batched trainer, :mod:`gradband.agents.a2c`). 'first_success'
+    (the paper's "well trained"): frozen at the first evaluation where its greedy path is well
+    trained. 'converged_critic' (beyond the paper): it keeps training until, at one evaluation,
+    its greedy path is well trained AND its critic's error is at most ``critic_tol``; if the
+    budget ends first, the last well-trained snapshot is returned and reported as not converged.
+    The faithful A3C (:mod:`gradband.agents.a3c`) supports 'first_success' only."""
+    critic_tol: float = 0.1
+    """Bound of 'converged_critic': the critic's mean absolute error against the exact value of
+    the agent's own greedy policy (dynamic programming on the known grid MDP, discount ``gamma``,
+    infinite horizon; :func:`gradband.agents.critic_quality.critic_error`), over the free cells
+    whose greedy chain reaches the destination, in return units (the same with or without the shaping
+    potential added back). Measured every ``eval_every`` updates for the agents whose greedy path
+    is then well trained. (For scale: the true value changes by about 0.02 per step.)"""
 
     def __post_init__(self) -> None:
         if self.area_per_env_block is not None and self.area_per_env_block < 1:
@@ -136,6 +150,11 @@ class TrainConfig:
             raise ConfigError(f"max_seconds must be a positive number of seconds (inf allowed), got {self.max_seconds}")
         if self.kernels not in ("fused", "torch"):
             raise ConfigError(f"kernels must be 'fused' or 'torch', got {self.kernels!r}")
+        # The stop rule's fields (stop, critic_tol).
+        if self.stop not in ("first_success", "converged_critic"):
+            raise ConfigError(f"stop must be 'first_success' or 'converged_critic', got {self.stop!r}")
+        if not (isinstance(self.critic_tol, (int, float)) and math.isfinite(self.critic_tol) and self.critic_tol > 0):
+            raise ConfigError(f"critic_tol must be a finite positive number, got {self.critic_tol!r}")
 
     def to_dict(self) -> dict[str, object]:
         d = asdict(self)

@@ -76,6 +76,13 @@ class CDGConfig:
     """Samples per cell crossed in the dense bracketing of each line search; 0 = Brent alone (local)."""
     line_brackets: int = 3
     """Number of best sampled brackets of each line search refined with Brent's method (>= 1)."""
+    value: Literal["unshaped", "raw"] = "unshaped"
+    """Which value map CDG reads (the paper's white-box V(X, Y), Algorithm 1 step 1): "unshaped":
+    the critic's output with the shaping potential Phi added back, an estimate of the return of
+    the paper's reward (:func:`gradband.agents.evaluate.value_map` with ``unshaped=True``);
+    "raw": the critic's output as trained, an estimate of the shaped return ``V - Phi``. The two
+    differ only when ``EnvConfig.shaping`` is on; the paper has no shaping (a deviation of the
+    toolkit's, docs/paper.md), so it does not say."""
 
     def __post_init__(self) -> None:
         for name, allowed in _CHOICES.items():
@@ -102,6 +109,7 @@ _CHOICES: dict[str, tuple[object, ...]] = {
     "frame": ("xy", "axis", "auto"),
     "cross_section": ("centre", "segment"),
     "reachability": ("label", "bfs"),
+    "value": ("unshaped", "raw"),
 }
 
 

@@ -195,7 +195,7 @@ def cmd_attack(args: argparse.Namespace) -> int:
         raise ConfigError(f"{out}: exists and is not a directory")
 
     env = ckpt.env_config
-    values = value_map(ckpt.model, [gm], env, net=index)[0]
+    values = value_map(ckpt.model, [gm], env, net=index, unshaped=config.value == "unshaped")[0]
     # CDG's blocking check walks with the agent's own moves.
     result = generate_examples(gm, values, config, connectivity=env.connectivity)
     val = validate(ckpt.model, [gm], [result], env, net=index, config=validation, record_trajectories=True)

@@ -910,7 +910,8 @@ def defend(
     second: dict[int, CDGResult] = {}
     rows_s: list[tuple[int, AdversarialExample]] = []
     if cfg.second_round and active:
-        vm = value_map(new, [maps[m] for m in active], env, net=np.asarray(active))
+        unshaped = cfg.cdg is None or cfg.cdg.value == "unshaped"  # CDGConfig.value
+        vm = value_map(new, [maps[m] for m in active], env, net=np.asarray(active), unshaped=unshaped)
         for k, m in enumerate(active):
             second[m] = generate_examples(maps[m], vm[k], cfg.cdg, connectivity=env.connectivity)
             for ex in second[m].valid:

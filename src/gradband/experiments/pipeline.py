@@ -10,8 +10,11 @@ preset and one density, batched throughout:
    pair (:func:`gradband.world.movingai.map_pair`);
 2. **clean agents**: one agent per map, batched A2C (:mod:`gradband.agents.a2c`) until well trained or
    the budget ends — maps that miss the bar are reported, never dropped;
-3. **generation**: the value map of each agent (:func:`gradband.agents.evaluate.value_map`) and CDG
-   (:func:`gradband.attack.cdg.generate_examples`);
+3. **generation**: the value map of each agent (:func:`gradband.agents.evaluate.value_map`; the
+   critic's raw output or with the shaping potential added back, ``CDGConfig.value``) and CDG
+   (:func:`gradband.attack.cdg.generate_examples`); the quality of each agent's critic against
+   the exact value of its own greedy policy, and whether CDG's descent left the start
+   (:mod:`gradband.agents.critic_quality`; columns of the ``agents`` rows, beyond the paper);
 4. **validation**: all examples of all maps in one batched rollout
    (:func:`gradband.attack.validation.validate`), and the same for the baseline attacks (random
    baffles of CDG's lengths; a seeded sample of the exhaustive straight segments);
@@ -231,6 +234,7 @@ def run_pipeline(
     import torch
 
     from gradband.agents.a2c import train_agents
+    from gradband.agents.critic_quality import critic_quality
     from gradband.agents.evaluate import rollout, value_map
 
     shapes = sorted({gm.shape for gm in maps})
@@ -290,15 +294,20 @@ def run_pipeline(
                 "path_length": int(report.path_length[i]),
                 "shortest": int(report.shortest[i]),
                 "path_ratio": _finite(float(report.path_ratio[i])),
-                "updates": int(report.solved_at_update[i]) if report.solved[i] else report.updates,
+                "updates": int(report.frozen_at_update[i]) if report.solved[i] else report.updates,
                 "train_seconds": report.seconds / max(n, 1),
+                "first_success_update": int(report.solved_at_update[i]) if report.solved[i] else None,
+                "critic_converged": int(report.critic_converged[i]),
             }
         )
 
     # 3. Generation module.
     t0 = time.perf_counter()
-    values = value_map(model, maps, env_config)
+    values = value_map(model, maps, env_config, unshaped=config.cdg.value == "unshaped")
     cdg = [generate_examples(gm, values[i], config.cdg, connectivity=conn) for i, gm in enumerate(maps)]
+    _critic_columns(
+        rows["agents"], critic_quality(model, maps, env_config, train_config.gamma, value=config.cdg.value), cdg
+    )
     shares = [band_obstacle_share(gm, r) for gm, r in zip(maps, cdg)]
     clean = rollout(model, maps, env_config, record_trajectories=True)
     paths = [set(clean.trajectory(i)) for i in range(n)]
@@ -382,6 +391,26 @@ def _defence_rows(
                 }
             )
     return out
+
+
+def _critic_columns(agents: list[dict[str, Any]], quality: Sequence[Any], cdg: Sequence[CDGResult]) -> None:
+    """Add each agent's critic quality (:class:`gradband.agents.critic_quality.CriticQuality`,
+    in the units of the value map CDG read) and CDG's descent record to its ``agents`` row."""
+    from gradband.agents.critic_quality import descent_stats
+
+    for row, q, result in zip(agents, quality, cdg):
+        left, points = descent_stats(result)
+        row.update(
+            {
+                "critic_error": _finite(q.mean_error),
+                "critic_start_error": _finite(q.start_error),
+                "value_step": _finite(q.step_change),
+                "spurious_maxima": _finite(q.spurious_maxima),
+                "greedy_reach": _finite(q.greedy_reach),
+                "descent_left_start": int(left),
+                "descent_points": points,
+            }
+        )
 
 
 def run_job(job: JobSpec, config: SweepConfig) -> Rows:

@@ -101,8 +101,18 @@ SCHEMA: dict[str, tuple[Column, ...]] = {
         ("path_length", "INTEGER"),
         ("shortest", "INTEGER"),
         ("path_ratio", "REAL"),
-        ("updates", "INTEGER"),
+        ("updates", "INTEGER"),  # update of the returned snapshot (the budget's end if never well trained)
         ("train_seconds", "REAL"),
+        # Critic quality (gradband.agents.critic_quality; NULL in stores made before it was recorded).
+        ("first_success_update", "INTEGER"),  # first greedy success (NULL: never)
+        ("critic_converged", "INTEGER"),  # returned critic's error <= TrainConfig.critic_tol
+        ("critic_error", "REAL"),  # mean |critic - exact greedy-policy value|
+        ("critic_start_error", "REAL"),  # the same at the start cell
+        ("value_step", "REAL"),  # the true value's mean change per step (scale)
+        ("spurious_maxima", "REAL"),  # share of free cells that are local maxima of CDG's value map
+        ("greedy_reach", "REAL"),  # share of free cells whose greedy chain reaches the destination
+        ("descent_left_start", "INTEGER"),  # CDG's descent moved more than half a cell
+        ("descent_points", "INTEGER"),  # points the descent recorded
     ),
     "examples": (
         ("job_id", "TEXT"),

@@ -6,6 +6,9 @@ Reads ``RUN_DIR/results.sqlite`` (written by :mod:`gradband.experiments.sweep`) 
 
 - the code revision that wrote the report, and the one the run recorded;
 - clean-training quality per size (share well trained, greedy path / shortest path);
+- critic quality per size (beyond the paper): the critic's error against the exact value of the
+  agent's own greedy policy, spurious local maxima of the value map CDG reads, and how often
+  CDG's descent leaves the start;
 - CDG generation precision per size with 95 % confidence intervals, beside the paper's table;
 - CDG against random and exhaustive baffles (lift over chance);
 - the three defences' immune precision, beside the paper's 95.50 / 96.54 / 83.67 %;
@@ -50,6 +53,7 @@ from gradband.report.queries import (
 
 __all__ = [
     "attacks_section",
+    "critic_section",
     "defences_section",
     "failures_section",
     "figures_section",
@@ -291,6 +295,37 @@ def training_section(training: Sequence[Row]) -> list[str]:
     return md
 
 
+def critic_section(critic: Sequence[Row]) -> list[str]:
+    """The clean critics' quality per size, preset and density (empty list when the run did not
+    record it)."""
+    if not critic:
+        return []
+    md = [
+        "",
+        "## Critic quality",
+        "",
+        "Beyond the paper: CDG reads the critic's value map as a white box. Critic error = mean |V_critic - V_true| "
+        "over the free cells whose greedy chain reaches the destination, V_true the exact discounted value of the "
+        "agent's own greedy policy (dynamic programming on the grid, infinite horizon), mean over all clean agents "
+        "with a 95 % Student-t interval; for scale, the true value's mean change per step. Spurious maxima: share "
+        "of free cells other than the destination that are local maxima of the value map CDG read (>= every free "
+        "4-neighbour). Descent left start: share of maps whose CDG descent moved more than half a cell. Converged: "
+        "share whose critic error met `TrainConfig.critic_tol`.",
+        "",
+        "| N | preset | density | maps | critic error [95 % CI] | error at start | true value step | spurious maxima % | descent left start % | converged % |",
+        "|---:|---|---:|---:|---|---:|---:|---:|---:|---:|",
+    ]
+    for r in critic:
+        err = f"{r['critic_error']:.3f}"
+        if not math.isnan(r["error_ci_low"]):
+            err += f" [{r['error_ci_low']:.3f}, {r['error_ci_high']:.3f}]"
+        md.append(
+            f"| {r['size']} | {r['preset']} | {r['density']:g} | {r['maps']} | {err} | {r['start_error']:.3f} | "
+            f"{r['value_step']:.4f} | {_pct(r['spurious_maxima'])} | {_pct(r['descent_left_start'])} | {_pct(r['critic_converged'])} |"
+        )
+    return md
+
+
 def attacks_section(precision: Sequence[Row]) -> list[str]:
     """CDG against random and exhaustive baffles, and CDG's lift over random baffles."""
     md = [
@@ -441,6 +476,7 @@ def report_markdown(name: str, tables: ReportTables, figures: Sequence[str], rev
     md = title_section(name, tables.jobs, revision_line(revision, tables.revision))
     md += headline_section(headline_table(tables.precision, tables.defences, tables.training))
     md += training_section(tables.training)
+    md += critic_section(tables.critic)
     md += attacks_section(tables.precision)
     md += paths_section(tables.paths)
     md += defences_section(tables.defences)

@@ -16,7 +16,7 @@ import io
 import math
 import sqlite3
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +35,7 @@ __all__ = [
     "RunRevision",
     "collect_tables",
     "connect",
+    "critic_table",
     "defence_table",
     "failure_tables",
     "groups",
@@ -118,6 +119,51 @@ def training_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
                 "train_seconds_per_map": r["sec"],
             }
         )
+    return out
+
+
+def critic_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
+    """Per size, preset, density: the clean critics' quality (:mod:`gradband.agents.critic_quality`,
+    beyond the paper) over all clean agents: mean critic error against the exact value of the
+    agent's greedy policy with its 95 % CI (Student-t over maps, unclipped), the error at the
+    start cell, the true value's change per step, the share of spurious local maxima of the value
+    map CDG read, the share of maps whose CDG descent left the start, the share whose critic met
+    ``TrainConfig.critic_tol``. Empty for a store written before these columns were recorded;
+    agents without them (rows of an older run resumed) are left out."""
+    cols = {r[1] for r in con.execute("PRAGMA table_info(agents)")}
+    if "critic_error" not in cols:
+        return []
+    out = []
+    for preset, density in groups(con):
+        for size in _sizes(con):
+            rs = _rows(
+                con,
+                """SELECT a.critic_error, a.critic_start_error, a.value_step, a.spurious_maxima,
+                          a.descent_left_start, a.critic_converged, a.well_trained
+                   FROM agents a JOIN jobs j USING(job_id)
+                   WHERE j.status='done' AND j.preset=? AND j.density=? AND j.size=? AND a.critic_error IS NOT NULL""",
+                (preset, density, size),
+            )
+            if not rs:
+                continue
+            iv = t_interval([float(r["critic_error"]) for r in rs], clip=None)
+            out.append(
+                {
+                    "size": size,
+                    "preset": preset,
+                    "density": density,
+                    "maps": len(rs),
+                    "well_trained": sum(int(r["well_trained"] or 0) for r in rs),
+                    "critic_error": iv.estimate,
+                    "error_ci_low": iv.low,
+                    "error_ci_high": iv.high,
+                    "start_error": mean_defined(r["critic_start_error"] for r in rs),
+                    "value_step": mean_defined(r["value_step"] for r in rs),
+                    "spurious_maxima": mean_defined(r["spurious_maxima"] for r in rs),
+                    "descent_left_start": mean_defined(r["descent_left_start"] for r in rs),
+                    "critic_converged": mean_defined(r["critic_converged"] for r in rs),
+                }
+            )
     return out
 
 
@@ -477,12 +523,14 @@ class ReportTables:
     failure_band: list[Row]
     per_map: list[Row]
     per_kind: list[Row]
+    critic: list[Row] = field(default_factory=list)
 
     def csv_tables(self) -> dict[str, list[Row]]:
         """The tables written as ``report/<name>.csv``, by name."""
         return {
             "paths": self.paths,
             "training": self.training,
+            "critic": self.critic,
             "precision": self.precision,
             "defences": self.defences,
             "failure_distance": self.failure_distance,
@@ -508,4 +556,5 @@ def collect_tables(con: sqlite3.Connection) -> ReportTables:
         failure_band=imm,
         per_map=per_map,
         per_kind=per_kind_table(per_map),
+        critic=critic_table(con),
     )
