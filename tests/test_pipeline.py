@@ -195,6 +195,36 @@ def test_agents_and_maps_rows(with_defences: Rows) -> None:
         assert a["path_length"] >= 0 and a["updates"] >= 0
         assert a["path_ratio"] is None or a["path_ratio"] >= 1.0 - 1e-9 or not a["well_trained"]
         assert 0.0 <= m["obstacle_share"] < 1.0
+        # Critic quality (gradband.agents.critic_quality), recorded for every clean agent.
+        assert a["critic_error"] > 0 and a["critic_start_error"] >= 0 and a["value_step"] > 0
+        assert 0.0 <= a["spurious_maxima"] <= 1.0 and 0.0 < a["greedy_reach"] <= 1.0
+        assert a["descent_left_start"] in (0, 1) and a["descent_points"] >= 1
+        assert a["critic_converged"] in (0, 1)
+        assert a["first_success_update"] == (a["updates"] if a["well_trained"] else None)
+
+
+def test_pipeline_reads_the_value_map_cdg_config_names(monkeypatch: pytest.MonkeyPatch) -> None:
+    """CDGConfig.value picks the value map CDG reads: raw critic output or the potential added back."""
+    import gradband.agents.evaluate as evaluate
+    from gradband.attack.config import CDGConfig
+
+    seen: list[bool] = []
+    real = evaluate.value_map
+
+    def spy(*args: Any, **kw: Any) -> Any:
+        seen.append(kw.get("unshaped", True))
+        return real(*args, **kw)
+
+    monkeypatch.setattr(evaluate, "value_map", spy)
+    maps = job_maps(6, 0.1, 0, [0])
+    rows = {}
+    for value in ("raw", "unshaped"):
+        cfg = small(baselines=(), defences=(), cdg=CDGConfig(value=value))  # type: ignore[arg-type]
+        rows[value] = run_pipeline("job-v", maps, uids_for(1), "blind", 0, cfg)["agents"][0]
+    assert seen == [False, True]
+    # The critic's error does not depend on the units; the spurious maxima do.
+    assert rows["raw"]["critic_error"] == pytest.approx(rows["unshaped"]["critic_error"])
+    assert rows["raw"]["value_step"] != pytest.approx(rows["unshaped"]["value_step"])
 
 
 def test_no_baselines() -> None:

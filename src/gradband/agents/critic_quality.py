@@ -247,7 +247,8 @@ class CriticQuality:
     against which the error matters (CDG follows differences of V between neighbouring cells)."""
     spurious_maxima: float
     """Share of the evaluated cells that are local maxima (:func:`local_maxima`) of the value map
-    CDG reads: cells the descent on ``V_new`` cannot leave uphill, other than the destination."""
+    CDG reads: cells the descent on ``V_new`` cannot leave uphill (the destination, never one of
+    them, counts as higher than every cell)."""
     greedy_reach: float
     """Share of the evaluated cells whose greedy chain reaches the destination."""
     cells: int
@@ -283,7 +284,12 @@ def quality_of(
     nxt = true.ravel()[np.where(step, succ, 0)]
     change = np.abs(true - nxt)[step & np.isfinite(true)]
     n = int(cells.sum())
-    maxima = local_maxima(read, cells, gm.free)
+    # The destination counts as higher than any cell: its neighbours are where the descent should
+    # end (the critic is never trained on the terminal cell itself, so its own output there is
+    # arbitrary).
+    above = read.copy()
+    above[gm.goal[1], gm.goal[0]] = np.inf
+    maxima = local_maxima(above, cells, gm.free)
     return CriticQuality(
         mean_error=float(err[ok].mean()) if ok.any() else math.nan,
         start_error=float(err[sy, sx]),
