@@ -120,13 +120,15 @@ class TrainConfig:
     its greedy path is well trained AND its critic's error is at most ``critic_tol``; if the
     budget ends first, the last well-trained snapshot is returned and reported as not converged.
     The faithful A3C (:mod:`gradband.agents.a3c`) supports 'first_success' only."""
-    critic_tol: float = 0.1
+    critic_tol: float = 0.05
     """Bound of 'converged_critic': the critic's mean absolute error against the exact value of
     the agent's own greedy policy (dynamic programming on the known grid MDP, discount ``gamma``,
     infinite horizon; :func:`gradband.agents.critic_quality.critic_error`), over the free cells
     whose greedy chain reaches the destination, in return units (the same with or without the shaping
     potential added back). Measured every ``eval_every`` updates for the agents whose greedy path
-    is then well trained. (For scale: the true value changes by about 0.02 per step.)"""
+    is then well trained. For scale: the true value changes by about 0.02 per step at 10 x 10 and
+    0.008 at 100 x 100 (measured, BENCHMARKS.md "Critic quality"); 0.05 is a provisional default,
+    reached in about 0.3 s per map at 20 x 20, not within 100 s per map at 100 x 100 (blind)."""
 
     def __post_init__(self) -> None:
         if self.area_per_env_block is not None and self.area_per_env_block < 1:
