@@ -18,6 +18,10 @@ the default; "raw"), over all clean agents: mean critic error, error at the star
 local maxima of the value map read, share of maps whose descent left the start, and CDG's
 generation precision (validated with :func:`gradband.attack.validation.validate`; mean over
 well-trained maps with a valid example, and pooled).
+
+``units``: the critic's raw output against the exact greedy-policy value of the shaped and of
+the paper's reward (which one it estimates), and the ranges of the critic, the potential and the
+true value.
 """
 
 from __future__ import annotations
@@ -124,10 +128,42 @@ def study(args: argparse.Namespace, out: Output) -> None:
                     )
 
 
+def units(args: argparse.Namespace, out: Output) -> None:
+    """Which return does the critic's raw output estimate? Against the exact value of the greedy
+    policy under the shaped reward (V_s) and the paper's (V_u): V_s = V_u - Phi (module docstring
+    of gradband.agents.critic_quality) predicts raw ~ V_s."""
+    from gradband.agents.critic_quality import critic_outputs, policy_value
+    from gradband.world.env import potential
+
+    tol = args.critic_tol if args.critic_tol is not None else TrainConfig().critic_tol
+    out.print(f"units: {args.maps} maps per size and preset, converged_critic (critic_tol {tol}), map seed {args.seed}")
+    out.print(
+        "| N | preset | map | mean abs(raw - V_s) | mean abs(raw - V_u) | max abs(V_s - (V_u - Phi)) | range raw | range Phi | range V_u |"
+    )
+    out.print("|---:|---|---:|---:|---:|---:|---:|---:|---:|")
+    for n in args.sizes:
+        maps = generate_maps(n, args.maps, density=args.density, seed=args.seed)
+        for preset in args.presets:
+            env = EnvConfig(observation=preset)  # type: ignore[arg-type]
+            cfg = TrainConfig(stop="converged_critic", critic_tol=tol, max_updates=args.max_updates, seed=args.seed)
+            model, _ = train_agents(maps, env, cfg)
+            acts, raw = critic_outputs(model, maps, env)
+            vu = policy_value(maps, acts, env, cfg.gamma)
+            vs = policy_value(maps, acts, env, cfg.gamma, shaped=True).value
+            for i, gm in enumerate(maps):
+                phi = potential(gm, env)
+                c = (gm.distance_field(env.connectivity) > 0) & gm.free & vu.reaches[i]
+                u = vu.value[i]
+                out.print(
+                    f"| {n} | {preset} | {i} | {np.abs(raw[i] - vs[i])[c].mean():.4f} | {np.abs(raw[i] - u)[c].mean():.4f} | "
+                    f"{np.abs(vs[i] - (u - phi))[c].max():.1e} | {np.ptp(raw[i][c]):.2f} | {np.ptp(phi[c]):.2f} | {np.ptp(u[c]):.2f} |"
+                )
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="what", required=True)
-    for name, sizes, maps in (("cost", [20, 100], 8), ("study", [10, 20], 16)):
+    for name, sizes, maps in (("cost", [20, 100], 8), ("study", [10, 20], 16), ("units", [20], 4)):
         p = sub.add_parser(name)
         p.add_argument("--sizes", type=int, nargs="+", default=sizes)
         p.add_argument("--presets", nargs="+", default=["blind", "perceptive"], choices=["blind", "perceptive"])
@@ -142,7 +178,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     with Output(out_path(args.out, f"critic-{args.what}")) as out:
-        (cost if args.what == "cost" else study)(args, out)
+        {"cost": cost, "study": study, "units": units}[args.what](args, out)
 
 
 if __name__ == "__main__":

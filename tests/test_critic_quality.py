@@ -301,3 +301,15 @@ def test_older_store_gains_the_columns_and_the_report_skips_its_rows(tmp_path: P
     md = "\n".join(critic_section(rows))
     assert "## Critic quality" in md and "| 10 | blind | 0.1 | 2 | 0.300 [" in md and "| 20.0 | 50.0 | 50.0 |" in md
     assert critic_section([]) == []
+
+
+def test_sweep_config_keys(tmp_path: Path) -> None:
+    from gradband.experiments.sweep_config import load_sweep_config
+
+    path = tmp_path / "s.toml"
+    path.write_text('sizes = [10]\n[train]\nstop = "converged_critic"\ncritic_tol = 0.03\n[cdg]\nvalue = "raw"\n')
+    cfg = load_sweep_config(path)
+    assert (cfg.train.stop, cfg.train.critic_tol, cfg.cdg.value) == ("converged_critic", 0.03, "raw")
+    path.write_text('sizes = [10]\n[cdg]\nvalue = "shaped"\n')
+    with pytest.raises(ConfigError, match="cdg.value"):
+        load_sweep_config(path)
