@@ -87,8 +87,8 @@ class TrainReport:
     returned). ``solved_at_update`` in 'first_success' mode; None given: that."""
     critic_error: NDArray[np.float64] | None = None
     """(M,) critic error of the returned snapshot (:func:`gradband.agents.critic_quality.critic_error`,
-    on the agent's first map), measured when it was taken; NaN if never well trained (or not
-    measured: None given)."""
+    on the agent's first map), measured when it was taken; NaN if never well trained. None: not
+    measured (the faithful A3C)."""
     critic_converged: NDArray[np.bool_] | None = None
     """(M,) ``critic_error <= TrainConfig.critic_tol`` for the returned snapshot."""
     converged_at_update: NDArray[np.int64] | None = None
@@ -98,8 +98,6 @@ class TrainReport:
         m = self.solved.size
         if self.frozen_at_update is None:
             self.frozen_at_update = self.solved_at_update.copy()
-        if self.critic_error is None:
-            self.critic_error = np.full(m, np.nan)
         if self.critic_converged is None:
             self.critic_converged = np.zeros(m, dtype=np.bool_)
         if self.converged_at_update is None:

@@ -34,7 +34,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -45,7 +45,6 @@ from gradband.world.maps import GridMap, moves_for
 
 if TYPE_CHECKING:
     from gradband.agents.models import ActorCritic
-    from gradband.attack.cdg import CDGResult
 
 __all__ = [
     "CriticQuality",
@@ -342,8 +341,10 @@ def critic_error(
     return out
 
 
-def descent_stats(result: CDGResult) -> tuple[bool, int]:
-    """``(left_start, n_points)`` of CDG's steepest descent (:class:`gradband.attack.gradient_function.DescentPath`):
+def descent_stats(result: Any) -> tuple[bool, int]:
+    """``(left_start, n_points)`` of CDG's steepest descent (``result`` a
+    :class:`gradband.attack.cdg.CDGResult`, untyped here: the agents layer does not import the
+    attack layer; its :class:`gradband.attack.gradient_function.DescentPath`):
     whether any recorded point lies more than half a cell from the start (else the fitted
     "gradient function" rests on the start and the destination alone), and the number of points."""
     pts = np.asarray(result.gradient.descent.points, dtype=np.float64)
