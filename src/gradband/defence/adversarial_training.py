@@ -910,8 +910,7 @@ def defend(
     second: dict[int, CDGResult] = {}
     rows_s: list[tuple[int, AdversarialExample]] = []
     if cfg.second_round and active:
-        unshaped = cfg.cdg is None or cfg.cdg.value == "unshaped"  # CDGConfig.value
-        vm = value_map(new, [maps[m] for m in active], env, net=np.asarray(active), unshaped=unshaped)
+        vm = value_map(new, [maps[m] for m in active], env, net=np.asarray(active))
         for k, m in enumerate(active):
             second[m] = generate_examples(maps[m], vm[k], cfg.cdg, connectivity=env.connectivity)
             for ex in second[m].valid:
