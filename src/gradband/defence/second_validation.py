@@ -88,7 +88,8 @@ def second_round_examples(
     """CDG on agent_new's own value map of each retrained map (``active``; network ``m`` for ``maps[m]``)."""
     if not config.second_round or not active:
         return {}
-    vm = value_map(model, [maps[m] for m in active], env, net=np.asarray(active))
+    unshaped = config.cdg is None or config.cdg.value == "unshaped"  # the value map the first round read
+    vm = value_map(model, [maps[m] for m in active], env, net=np.asarray(active), unshaped=unshaped)
     return {
         m: generate_examples(maps[m], vm[k], config.cdg, connectivity=env.connectivity) for k, m in enumerate(active)
     }
