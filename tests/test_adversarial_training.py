@@ -415,3 +415,25 @@ def test_traditional_train_config_gives_every_map_an_environment() -> None:
     assert traditional_train_config(tc, [[CLEAN] * 3, [CLEAN]]).n_envs == 3
     assert traditional_train_config(tc, [[CLEAN]]) is tc
     assert traditional_train_config(tc, []) is tc
+
+
+@pytest.mark.parametrize("value", ["unshaped", "raw"])
+def test_second_round_reads_the_value_map_cdg_names(value: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The second round's CDG reads the same value map as the first (``CDGConfig.value``)."""
+    from gradband.attack.config import CDGConfig
+    from gradband.defence import second_validation
+
+    gm = parse_rows(["S...", "....", ".#..", "...G"])
+    env = EnvConfig(observation="blind")
+    model = ActorCritic(ModelConfig(height=4, width=4, perceptive=False), n_models=1)
+    seen: list[bool] = []
+    real = second_validation.value_map
+
+    def spy(*args: object, **kwargs: object) -> np.ndarray:
+        seen.append(bool(kwargs["unshaped"]))
+        return real(*args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(second_validation, "value_map", spy)
+    config = DefenceConfig(cdg=CDGConfig(value=value))  # type: ignore[arg-type]
+    out = second_validation.second_round_examples(model, [gm], [0], env, config)
+    assert seen == [value == "unshaped"] and set(out) == {0}
