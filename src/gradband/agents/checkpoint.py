@@ -69,10 +69,19 @@ import safetensors
 import safetensors.torch
 import torch
 
-from gradband.agents.config import ModelConfig
+from gradband.agents.config import (
+    MAX_ENVS_PER_MAP,
+    MAX_FOURIER_FEATURES,
+    MAX_HIDDEN,
+    MAX_ROLLOUT_STEPS,
+    MAX_SEED,
+    MAX_UPDATES,
+    ModelConfig,
+)
 from gradband.agents.models import ActorCritic
 from gradband.errors import CheckpointError, ConfigError, MapError
 from gradband.files import MiB, parse_json, read_file_bytes, read_json
+from gradband.limits import MAX_MAGNITUDE, MAX_STEPS
 from gradband.world.env import EnvConfig
 from gradband.world.maps import FREE, GOAL, MAX_SIZE, OBSTACLE, START, GridMap
 
@@ -96,19 +105,8 @@ WEIGHT_DTYPES: dict[str, torch.dtype] = {"F32": torch.float32, "F64": torch.floa
 _DTYPE_CODES = {dtype: code for code, dtype in WEIGHT_DTYPES.items()}
 _DTYPE_SIZE = {"F32": 4, "F64": 8}
 
-#: Largest hidden width, Fourier frequency count, truncation limit (``max_steps``,
-#: ``episode_horizon``) and rollout length read from a checkpoint; the default T_max of the
-#: largest legal map (1024 x 1024) is 8,192 steps.
-MAX_HIDDEN = 4096
-MAX_FOURIER_FEATURES = 1024
-MAX_STEPS = 1_000_000
-MAX_ROLLOUT_STEPS = 4096
-#: Largest number of training environments per map (``TrainConfig.envs_for``) and of updates.
-MAX_ENVS_PER_MAP = 1 << 20
-MAX_UPDATES = 10**9
-#: Bound on the magnitude of a reward, cost or coefficient read from a checkpoint.
-MAX_MAGNITUDE = 1e6
-
+# The bounds are the settings dataclasses' own (their __post_init__ checks the same ranges):
+# gradband.limits (MAX_STEPS, MAX_MAGNITUDE) and gradband.agents.config (MAX_HIDDEN, ...).
 _INF = math.inf
 # (section, key) -> (low, high, low_open, high_open) for the numbers of a checkpoint's configs,
 # checked on the JSON values before a config is built. None passes where the type allows it.
@@ -140,7 +138,7 @@ _RANGES: dict[tuple[str, str], tuple[float, float, bool, bool]] = {
     ("train_config", "path_ratio"): (1.0, MAX_MAGNITUDE, False, False),
     ("train_config", "max_updates"): (1, MAX_UPDATES, False, False),
     ("train_config", "max_seconds"): (0.0, _INF, True, False),
-    ("train_config", "seed"): (0, 2**63 - 1, False, False),
+    ("train_config", "seed"): (0, MAX_SEED, False, False),
 }
 _CHOICES: dict[tuple[str, str], tuple[int, ...]] = {
     ("model_config", "n_actions"): (4, 8),

@@ -13,8 +13,31 @@ from dataclasses import asdict, dataclass
 from typing import Literal
 
 from gradband.errors import ConfigError
+from gradband.limits import MAX_MAGNITUDE, MAX_STEPS
 
-__all__ = ["Encoding", "ModelConfig", "TrainConfig"]
+__all__ = [
+    "MAX_ENVS_PER_MAP",
+    "MAX_FOURIER_FEATURES",
+    "MAX_HIDDEN",
+    "MAX_ROLLOUT_STEPS",
+    "MAX_SEED",
+    "MAX_UPDATES",
+    "Encoding",
+    "ModelConfig",
+    "TrainConfig",
+]
+
+#: Largest hidden width and Fourier frequency count of a network (:class:`ModelConfig`).
+MAX_HIDDEN = 4096
+MAX_FOURIER_FEATURES = 1024
+#: Largest rollout length ``n_steps`` (:class:`TrainConfig`).
+MAX_ROLLOUT_STEPS = 4096
+#: Largest number of training environments per map (``n_envs``, ``tail_max_envs`` and
+#: :meth:`TrainConfig.envs_for`) and of updates (``max_updates``, ``eval_every``).
+MAX_ENVS_PER_MAP = 1 << 20
+MAX_UPDATES = 10**9
+#: Largest seed (PyTorch's generators take seeds below 2**63 here, NumPy's any non-negative one).
+MAX_SEED = 2**63 - 1
 
 Encoding = Literal["onehot_xy", "cell", "xy+cell", "fourier"]
 """Position encodings of the first layer (:mod:`gradband.agents.models`, module docstring)."""
@@ -45,13 +68,34 @@ class ModelConfig:
     def __post_init__(self) -> None:
         if self.encoding not in ("onehot_xy", "cell", "xy+cell", "fourier"):
             raise ConfigError(f"unknown encoding {self.encoding!r}")
+        if self.n_actions not in (4, 8):
+            raise ConfigError(f"n_actions must be 4 or 8, got {self.n_actions!r}")
         if not self.value_scale > 0:
             raise ConfigError(f"value_scale must be positive, got {self.value_scale}")
+        if not self.value_scale <= MAX_MAGNITUDE:  # inf fails (NaN failed above)
+            raise ConfigError(
+                f"value_scale must be a finite number at most {MAX_MAGNITUDE:,.0f}, got {self.value_scale}"
+            )
         if self.hidden < 1 or self.height < 1 or self.width < 1:
             raise ConfigError("height, width and hidden must be positive")
+        if self.hidden > MAX_HIDDEN:
+            raise ConfigError(f"hidden must be at most {MAX_HIDDEN}, got {self.hidden}")
+        if not 1 <= self.fourier_features <= MAX_FOURIER_FEATURES:
+            raise ConfigError(f"fourier_features must be in 1..{MAX_FOURIER_FEATURES}, got {self.fourier_features}")
 
     def to_dict(self) -> dict[str, object]:
         return asdict(self)
+
+
+#: Upper bounds of TrainConfig's integer fields (beside their lower bound 1).
+_MOST = {
+    "n_envs": MAX_ENVS_PER_MAP,
+    "n_steps": MAX_ROLLOUT_STEPS,
+    "eval_every": MAX_UPDATES,
+    "max_updates": MAX_UPDATES,
+}
+#: Largest ``area_per_env_block``: the area of the largest legal map (gradband.world.maps.MAX_SIZE ** 2).
+_MAX_AREA = 1024 * 1024
 
 
 @dataclass(frozen=True)
@@ -117,21 +161,41 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.area_per_env_block is not None and self.area_per_env_block < 1:
             raise ConfigError(f"area_per_env_block must be at least 1 or None, got {self.area_per_env_block}")
+        if self.area_per_env_block is not None and self.area_per_env_block > _MAX_AREA:
+            raise ConfigError(
+                f"area_per_env_block must be at most {_MAX_AREA:,} or None, got {self.area_per_env_block}"
+            )
         if self.episode_horizon is not None and self.episode_horizon < 1:
             raise ConfigError(f"episode_horizon must be at least 1 or None, got {self.episode_horizon}")
+        if self.episode_horizon is not None and self.episode_horizon > MAX_STEPS:
+            raise ConfigError(f"episode_horizon must be at most {MAX_STEPS:,} or None, got {self.episode_horizon}")
         if self.tail_max_envs is not None and self.tail_max_envs < 1:
             raise ConfigError(f"tail_max_envs must be at least 1 or None, got {self.tail_max_envs}")
+        if self.tail_max_envs is not None and self.tail_max_envs > MAX_ENVS_PER_MAP:
+            raise ConfigError(f"tail_max_envs must be at most {MAX_ENVS_PER_MAP:,} or None, got {self.tail_max_envs}")
         for name in ("n_envs", "n_steps", "eval_every", "max_updates"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
+        for name, most in _MOST.items():
+            if getattr(self, name) > most:
+                raise ConfigError(f"{name} must be at most {most:,}, got {getattr(self, name)}")
         if not 0.0 < self.gamma <= 1.0:
             raise ConfigError(f"gamma must be in (0, 1], got {self.gamma}")
         if self.lr <= 0:
             raise ConfigError(f"lr must be positive, got {self.lr}")
+        for name, positive in (("lr", True), ("entropy_coef", False), ("value_coef", False), ("max_grad_norm", True)):
+            value = getattr(self, name)
+            if not (0.0 < value if positive else 0.0 <= value) or not value <= MAX_MAGNITUDE:  # NaN fails too
+                low = "(0" if positive else "[0"
+                raise ConfigError(f"{name} must be a finite number in {low}, {MAX_MAGNITUDE:,.0f}], got {value}")
         if not 0.0 <= self.explore_start_prob <= 1.0:
             raise ConfigError(f"explore_start_prob must be in [0, 1], got {self.explore_start_prob}")
         if self.path_ratio < 1.0:
             raise ConfigError(f"path_ratio must be at least 1, got {self.path_ratio}")
+        if not 1.0 <= self.path_ratio <= MAX_MAGNITUDE:  # NaN and inf fail
+            raise ConfigError(f"path_ratio must be a finite number in [1, {MAX_MAGNITUDE:,.0f}], got {self.path_ratio}")
+        if not 0 <= self.seed <= MAX_SEED:
+            raise ConfigError(f"seed must be in 0..2**63 - 1, got {self.seed}")
         if not self.max_seconds > 0:  # NaN fails too
             raise ConfigError(f"max_seconds must be a positive number of seconds (inf allowed), got {self.max_seconds}")
         if self.kernels not in ("fused", "torch"):

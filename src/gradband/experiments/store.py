@@ -21,6 +21,14 @@ interrupted transaction is rolled back when the database is next opened. WAL als
 (``gradband export``, a notebook) query while a sweep writes.
 
 Only one process writes: the sweep's driver. Workers return rows; they never open the database.
+
+Faults: every SQLite error of opening the store, of its writes and of its own reads is a
+:class:`StoreError` (a GradbandError: one line on the command line) naming the database file and
+the problem -- read-only, locked by another process (after :data:`BUSY_TIMEOUT` seconds), disk
+full, not a database, corrupted, moved or deleted while open -- and what the store was doing
+(``runs/x/results.sqlite: the database is read-only (attempt to write a readonly database) while
+writing job n10-perceptive-d0.1-s0-c000``). :meth:`ResultStore.query` runs the caller's SQL and
+leaves its errors as they are.
 """
 
 from __future__ import annotations
@@ -32,7 +40,8 @@ import math
 import os
 import sqlite3
 import subprocess
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Any
@@ -44,6 +53,7 @@ if TYPE_CHECKING:
     from gradband.experiments.sweep_config import JobSpec
 
 __all__ = [
+    "BUSY_TIMEOUT",
     "PRIMARY_KEYS",
     "RESULT_TABLES",
     "SCHEMA",
@@ -172,8 +182,42 @@ TIMING_COLUMNS: dict[str, frozenset[str]] = {
 _SQL_TYPES = ("INTEGER", "REAL", "TEXT", "BLOB")
 
 
+#: Seconds a store waits for another process's lock on the database before it gives up.
+BUSY_TIMEOUT = 60.0
+
+
 class StoreError(GradbandError):
-    """The result store cannot do what was asked (missing optional dependency, not a store)."""
+    """The result store cannot do what was asked (a database fault, a missing optional
+    dependency); the message names the database file and the problem."""
+
+
+# SQLite's primary result codes (and one extended code) -> the problem, in words.
+_PROBLEMS = {
+    "SQLITE_READONLY_DBMOVED": "the database file was moved or deleted while open",
+    "SQLITE_READONLY": "the database is read-only",
+    "SQLITE_BUSY": "the database is locked by another process",
+    "SQLITE_LOCKED": "the database is locked",
+    "SQLITE_FULL": "the disk is full",
+    "SQLITE_NOTADB": "not an SQLite database",
+    "SQLITE_CORRUPT": "the database is corrupted",
+    "SQLITE_CANTOPEN": "cannot open the database",
+    "SQLITE_IOERR": "input/output error",
+    "SQLITE_PERM": "permission denied",
+    "SQLITE_AUTH": "permission denied",
+    "SQLITE_NOMEM": "out of memory",
+}
+
+
+def _store_error(path: Path, exc: sqlite3.Error, doing: str) -> StoreError:
+    """The one-line StoreError of an SQLite error: file, problem, SQLite's words, what was being done."""
+    name = str(getattr(exc, "sqlite_errorname", "") or "")
+    problem = _PROBLEMS.get(name) or _PROBLEMS.get("_".join(name.split("_")[:2]))
+    detail = " ".join(str(exc).split()) or type(exc).__name__
+    if problem is None:
+        return StoreError(f"{path}: database error while {doing}: {detail}")
+    if detail.lower() in problem.lower():
+        return StoreError(f"{path}: {problem} while {doing}")
+    return StoreError(f"{path}: {problem} ({detail}) while {doing}")
 
 
 def code_revision() -> str:
@@ -238,17 +282,27 @@ class ResultStore:
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = Path(path)
-        self._con = sqlite3.connect(self.path, isolation_level=None, timeout=60.0)
+        with self._sql("opening it"):
+            self._con = sqlite3.connect(self.path, isolation_level=None, timeout=BUSY_TIMEOUT)
         self._con.row_factory = sqlite3.Row
         try:
-            mode = self._con.execute("PRAGMA journal_mode=WAL").fetchone()[0]
-            if str(mode).lower() != "wal":
-                raise StoreError(f"{self.path}: cannot switch the database to WAL mode (got {mode})")
-            self._con.execute("PRAGMA synchronous=FULL")
-            self._create_schema()
+            with self._sql("opening it"):
+                mode = self._con.execute("PRAGMA journal_mode=WAL").fetchone()[0]
+                if str(mode).lower() != "wal":
+                    raise StoreError(f"{self.path}: cannot switch the database to WAL mode (got {mode})")
+                self._con.execute("PRAGMA synchronous=FULL")
+                self._create_schema()
         except BaseException:
             self._con.close()
             raise
+
+    @contextmanager
+    def _sql(self, doing: str) -> Iterator[None]:
+        """Turn an SQLite error into a one-line :class:`StoreError` (module docstring, "Faults")."""
+        try:
+            yield
+        except sqlite3.Error as exc:
+            raise _store_error(self.path, exc, doing) from None
 
     # -- lifecycle ----------------------------------------------------------------------------
     def close(self) -> None:
@@ -290,9 +344,20 @@ class ResultStore:
 
         def __exit__(self, exc_type: type[BaseException] | None, *_: object) -> None:
             if exc_type is None:
-                self.con.execute("COMMIT")
-            elif self.con.in_transaction:
-                self.con.execute("ROLLBACK")
+                try:
+                    self.con.execute("COMMIT")
+                except BaseException:  # e.g. the disk is full: nothing of the transaction stays
+                    self._rollback()
+                    raise
+            else:
+                self._rollback()
+
+        def _rollback(self) -> None:
+            if self.con.in_transaction:
+                try:
+                    self.con.execute("ROLLBACK")
+                except sqlite3.Error:  # the error being raised says more
+                    pass
 
     def _transaction(self) -> ResultStore._Tx:
         return ResultStore._Tx(self._con)
@@ -300,7 +365,7 @@ class ResultStore:
     # -- run metadata -------------------------------------------------------------------------
     def set_run_info(self, values: Mapping[str, str]) -> None:
         """Insert or replace ``runs`` rows, in one transaction."""
-        with self._transaction():
+        with self._sql("writing the run's information"), self._transaction():
             self._con.executemany(
                 "INSERT OR REPLACE INTO runs (key, value) VALUES (?, ?)",
                 [(k, str(v)) for k, v in values.items()],
@@ -308,7 +373,8 @@ class ResultStore:
 
     def run_info(self) -> dict[str, str]:
         """The ``runs`` table as a dict."""
-        return {r["key"]: r["value"] for r in self._con.execute("SELECT key, value FROM runs")}
+        with self._sql("reading the run's information"):
+            return {r["key"]: r["value"] for r in self._con.execute("SELECT key, value FROM runs")}
 
     # -- jobs ---------------------------------------------------------------------------------
     def _check_tables(self, tables: Mapping[str, Iterable[Mapping[str, Any]]]) -> None:
@@ -376,7 +442,7 @@ class ResultStore:
         """
         self._check_tables(tables)
         counts: dict[str, int] = {}
-        with self._transaction():
+        with self._sql(f"writing job {spec.job_id}"), self._transaction():
             self._delete_job_rows(spec.job_id)
             for table, rows in tables.items():
                 counts[table] = self._insert_rows(spec, table, rows)
@@ -385,17 +451,19 @@ class ResultStore:
 
     def mark_failed(self, spec: JobSpec, seconds: float, error: str) -> None:
         """Record a job as ``failed`` (with the error text); none of its rows are kept."""
-        with self._transaction():
+        with self._sql(f"recording the failure of job {spec.job_id}"), self._transaction():
             self._delete_job_rows(spec.job_id)
             self._job_row(spec, "failed", seconds, error)
 
     def done_jobs(self) -> set[str]:
         """Ids of the jobs whose rows are in the store."""
-        return {r[0] for r in self._con.execute("SELECT job_id FROM jobs WHERE status = 'done'")}
+        with self._sql("reading the jobs done"):
+            return {r[0] for r in self._con.execute("SELECT job_id FROM jobs WHERE status = 'done'")}
 
     def job_status(self) -> dict[str, str]:
         """job_id -> status, for every job recorded (done or failed)."""
-        return {r[0]: r[1] for r in self._con.execute("SELECT job_id, status FROM jobs")}
+        with self._sql("reading the jobs' status"):
+            return {r[0]: r[1] for r in self._con.execute("SELECT job_id, status FROM jobs")}
 
     # -- reading ------------------------------------------------------------------------------
     def query(self, sql: str, params: Sequence[Any] | Mapping[str, Any] = ()) -> list[sqlite3.Row]:
@@ -407,9 +475,10 @@ class ResultStore:
         if table not in SCHEMA:
             raise ValueError(f"unknown table '{table}'")
         order = "key" if table == "runs" else "job_id, rowid"
-        rows = self._con.execute(f"SELECT * FROM {_quote(table)} ORDER BY {order}")
         names = [n for n, _ in SCHEMA[table]]
-        return [{n: r[n] for n in names} for r in rows]
+        with self._sql(f"reading table {table}"):
+            rows = self._con.execute(f"SELECT * FROM {_quote(table)} ORDER BY {order}")
+            return [{n: r[n] for n in names} for r in rows]
 
     # -- export -------------------------------------------------------------------------------
     def export_csv(self, directory: str | os.PathLike[str]) -> list[Path]:

@@ -106,21 +106,23 @@ from __future__ import annotations
 
 import dataclasses
 import glob
+import itertools
 import math
 import os
 import re
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
 import tomllib
 
-from gradband.agents.config import ModelConfig, TrainConfig
+from gradband.agents.config import MAX_SEED, ModelConfig, TrainConfig
 from gradband.attack.config import BaselineConfig, CDGConfig
 from gradband.attack.criteria import ValidationConfig
 from gradband.defence.adversarial_training import DefenceConfig
 from gradband.errors import ConfigError
+from gradband.files import MiB, read_file_text
 from gradband.settings import SettingError, convert, replace_checked, settable_fields, to_dict, to_plain, type_hints
 from gradband.world.env import EnvConfig
 
@@ -138,9 +140,11 @@ __all__ = [
     "config_value",
     "expand_jobs",
     "format_density",
+    "job_count",
     "load_sweep_config",
     "map_file_shape",
     "map_uid",
+    "parse_sweep_toml",
     "resolve_map_files",
     "to_toml",
 ]
@@ -153,6 +157,38 @@ MIN_SIZE = 4
 MAX_SIZE = 1024  # gradband.world.maps.MAX_SIZE bounds the maps themselves
 #: Upper bound of ``pairs_per_map`` (a sanity limit, not a property of the method).
 MAX_PAIRS = 1000
+
+# Limits on what a sweep configuration may ask for, checked before anything is allocated (the
+# paper's sweep -- 10 sizes x 1,000 maps x 2 presets in 640 jobs -- is far below each).
+#: Random maps per (size, density, seed): ``maps_per_size`` (and ``maps_per_job``) at most this.
+MAX_MAPS_PER_SIZE = 1_000_000
+#: Agents a sweep trains: maps x presets over every size, density and seed (map files: files x
+#: pairs_per_map x seeds x presets); the paper's sweep trains 20,000.
+MAX_AGENTS = 2_000_000
+#: Jobs of a sweep (:func:`job_count`).
+MAX_JOBS = 100_000
+#: Items of one list-valued key (``seeds``, ``densities``, ``map_files``, ...).
+MAX_LIST = 10_000
+#: Map files a sweep's ``map_files`` may resolve to.
+MAX_MAP_FILES = 100_000
+#: ``execution.workers`` and ``execution.max_retries`` at most these.
+MAX_WORKERS = 1024
+MAX_RETRIES = 100
+
+# Limits on the text of a sweep configuration file, checked before it is parsed
+# (:func:`parse_sweep_toml`): a configuration is a few dozen lines.
+#: Size of a sweep configuration file.
+CONFIG_LIMIT = 1 * MiB
+#: Lines of a sweep configuration.
+MAX_CONFIG_LINES = 10_000
+#: Parts of a dotted key (the configuration's keys have at most 2: ``train.lr``).
+MAX_KEY_PARTS = 16
+#: Characters of one bare key, or of one part of a number (an integer, a float's digits).
+MAX_BARE_LENGTH = 256
+#: Nesting of arrays and inline tables (the configuration's values nest 1 deep).
+MAX_NESTING = 32
+#: Strings, arrays, inline tables and list items (commas) in the whole text.
+MAX_VALUES = 100_000
 #: Suffixes of the map files a directory or a glob pattern of ``map_files`` picks up.
 MAP_SUFFIXES = (".txt", ".json", ".npz", ".map")
 
@@ -218,30 +254,59 @@ def _opt(
     factory: Callable[[], Any] | None = None,
     expect: str,
     check: Callable[[Any], bool] | None = None,
+    most: int | None = None,
 ) -> Any:
-    """A dataclass field carrying its validation: the expectation quoted in errors and a
-    predicate on the converted value (on each element, for a tuple; tuples have no duplicates)."""
-    meta = {"expect": expect, "check": check}
+    """A dataclass field carrying its validation: the expectation quoted in errors, a predicate
+    on the converted value and an upper bound ``most`` (on each element, for a tuple; tuples
+    have no duplicates and at most :data:`MAX_LIST` elements)."""
+    meta = {"expect": expect, "check": check, "most": most}
     if factory is not None:
         return field(default_factory=factory, metadata=meta)
     return field(default=default, metadata=meta)
 
 
+def _show(value: Any, limit: int = 120) -> str:
+    """``repr(value)``, cut to about ``limit`` characters (an error message stays readable)."""
+    if isinstance(value, (list, tuple)) and len(value) > limit:
+        value = value[:limit]  # repr of a huge list is never built
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+class _Refused(ValueError):
+    """A value refused for a reason other than its type or its lower bound: ``problem`` says it."""
+
+    def __init__(self, problem: str) -> None:
+        super().__init__(problem)
+        self.problem = problem
+
+
 def _convert(owner: type, f: dataclasses.Field[Any], value: Any) -> Any:
     """``value`` converted to the field's annotated type (:func:`gradband.settings.convert`), or
-    raise ``ValueError`` when it is of the wrong type, out of range, or (tuples) has duplicates."""
+    raise ``ValueError`` when it is of the wrong type, out of range, or (tuples) has duplicates
+    or more than :data:`MAX_LIST` elements."""
+    if isinstance(value, (list, tuple)) and len(value) > MAX_LIST:
+        raise _Refused(f"expected a list of at most {MAX_LIST:,} items, got {len(value):,} items")
     out = convert(type_hints(owner)[f.name], value)
     check = f.metadata["check"]
     items = out if isinstance(out, tuple) else (out,)
     if check is not None and not all(check(v) for v in items):
         raise ValueError
+    most = f.metadata["most"]
+    if most is not None:
+        for v in items:
+            if v > most:
+                what = "items of at most" if isinstance(out, tuple) else "at most"
+                raise _Refused(f"expected {what} {most:,}, got {_show(v)}")
     if isinstance(out, tuple) and len(set(out)) != len(out):
         raise ValueError
     return out
 
 
-def _fail(origin: str, key: str, f: dataclasses.Field[Any], value: Any) -> ConfigError:
-    return ConfigError(f"{origin}: key '{key}': expected {f.metadata['expect']}, got {value!r}")
+def _fail(origin: str, key: str, f: dataclasses.Field[Any], value: Any, exc: ValueError | None = None) -> ConfigError:
+    if isinstance(exc, _Refused):
+        return ConfigError(f"{origin}: key '{key}': {exc.problem}")
+    return ConfigError(f"{origin}: key '{key}': expected {f.metadata['expect']}, got {_show(value)}")
 
 
 class _Validated:
@@ -255,8 +320,8 @@ class _Validated:
             value = getattr(self, f.name)
             try:
                 object.__setattr__(self, f.name, _convert(type(self), f, value))
-            except ValueError:
-                raise _fail(type(self).__name__, f.name, f, value) from None
+            except ValueError as exc:
+                raise _fail(type(self).__name__, f.name, f, value, exc) from None
 
 
 def _cpu_count() -> int:
@@ -272,11 +337,11 @@ class Execution(_Validated):
 
     backend: Literal["local", "ray"] = _opt("local", expect="'local' or 'ray'", check=lambda v: v in BACKENDS)
     """``local``: worker processes on this machine; ``ray``: Ray tasks (``pip install 'gradband[ray]'``)."""
-    workers: int = _opt(factory=_cpu_count, expect="an integer >= 1", check=lambda v: v >= 1)
+    workers: int = _opt(factory=_cpu_count, expect="an integer >= 1", check=lambda v: v >= 1, most=MAX_WORKERS)
     """Jobs run at once (local: processes; ray: at least this many tasks in flight); default: the CPU count."""
     ray_address: str = _opt("", expect="a string")
     """Ray cluster to join (``auto``, ``host:port``, ``ray://...``); empty: start a local Ray instance."""
-    max_retries: int = _opt(2, expect="an integer >= 0", check=lambda v: v >= 0)
+    max_retries: int = _opt(2, expect="an integer >= 0", check=lambda v: v >= 0, most=MAX_RETRIES)
     """Reruns of a job whose worker process died (not of a job that raised: that one is 'failed')."""
 
 
@@ -334,18 +399,21 @@ class SweepConfig(_Validated):
     """Everything a sweep runs (see the module docstring for the TOML layout)."""
 
     sizes: tuple[int, ...] = _opt(
-        tuple(range(10, 101, 10)), expect=f"a list of integers >= {MIN_SIZE}", check=lambda v: MIN_SIZE <= v <= MAX_SIZE
+        tuple(range(10, 101, 10)),
+        expect=f"a list of integers >= {MIN_SIZE}",
+        check=lambda v: v >= MIN_SIZE,
+        most=MAX_SIZE,
     )
     """Side lengths N of the random N x N maps (the paper: 10, 20, ..., 100)."""
-    maps_per_size: int = _opt(1000, expect="an integer >= 1", check=lambda v: v >= 1)
+    maps_per_size: int = _opt(1000, expect="an integer >= 1", check=lambda v: v >= 1, most=MAX_MAPS_PER_SIZE)
     """Random maps per (size, density, seed); the paper uses 1,000."""
-    seeds: tuple[int, ...] = _opt((0,), expect="a list of integers >= 0", check=lambda v: v >= 0)
+    seeds: tuple[int, ...] = _opt((0,), expect="a list of integers >= 0", check=lambda v: v >= 0, most=MAX_SEED)
     """Seeds of the random maps, of training and of the defences; each seed is a full replicate."""
     presets: tuple[str, ...] = _opt(PRESETS, expect="a list of 'perceptive' / 'blind'", check=lambda v: v in PRESETS)
     """Observation presets: ``perceptive`` (position plus blocked directions) and ``blind`` (position)."""
     densities: tuple[float, ...] = _opt((0.1,), expect="a list of numbers in [0, 1)", check=lambda v: 0.0 <= v < 1.0)
     """Obstacle probabilities of the random maps."""
-    maps_per_job: int = _opt(32, expect="an integer >= 1", check=lambda v: v >= 1)
+    maps_per_job: int = _opt(32, expect="an integer >= 1", check=lambda v: v >= 1, most=MAX_MAPS_PER_SIZE)
     """Maps per job (chunk size): a job trains them together and is written in one transaction."""
     defences: tuple[str, ...] = _opt(
         DEFENCES, expect="a list of 'gb' / 'traditional' / 'gr'", check=lambda v: v in DEFENCES
@@ -360,7 +428,7 @@ class SweepConfig(_Validated):
     )
     """Glob patterns or directories of map files; non-empty replaces the random maps (sizes,
     densities, maps_per_size unused). See "Map sets" in the module docstring."""
-    pairs_per_map: int = _opt(1, expect="an integer >= 1", check=lambda v: 1 <= v <= MAX_PAIRS)
+    pairs_per_map: int = _opt(1, expect="an integer >= 1", check=lambda v: v >= 1, most=MAX_PAIRS)
     """Start/destination pairs per map file, each its own map entry (map files only)."""
     env: EnvConfig = field(default_factory=EnvConfig)
     """The environment (``[env]``); ``observation`` is each job's preset."""
@@ -402,6 +470,45 @@ class SweepConfig(_Validated):
                 f"SweepConfig: key 'pairs_per_map': {self.pairs_per_map} pairs apply to map files only "
                 "(map_files is empty; random maps have their own start and destination)"
             )
+        if not self.map_files:
+            _check_counts(self, None)
+
+
+def _ceil_div(a: int, b: int) -> int:
+    return -(-a // b)
+
+
+def job_count(config: SweepConfig, groups: Mapping[tuple[int, int], int] | None = None) -> int:
+    """The number of jobs :func:`expand_jobs` gives, computed without building them: random maps
+    from the configuration alone; map files from ``groups``, the number of map entries (files
+    x pairs) of each (height, width)."""
+    per_seed = len(config.presets)
+    if groups is None:
+        chunks = _ceil_div(config.maps_per_size, config.maps_per_job)
+        return len(config.seeds) * len(config.densities) * len(config.sizes) * chunks * per_seed
+    return len(config.seeds) * per_seed * sum(_ceil_div(n, config.maps_per_job) for n in groups.values())
+
+
+def _check_counts(config: SweepConfig, groups: Mapping[tuple[int, int], int] | None) -> None:
+    """Refuse a sweep of more than :data:`MAX_AGENTS` agents or :data:`MAX_JOBS` jobs, by
+    arithmetic on the configuration (before any job or map list is built)."""
+    n_seeds, n_presets = len(config.seeds), len(config.presets)
+    if groups is None:
+        n_dens = len(config.densities)
+        agents = len(config.sizes) * n_dens * n_seeds * config.maps_per_size * n_presets
+        if agents > MAX_AGENTS:
+            raise ConfigError(
+                f"SweepConfig: key 'maps_per_size': {config.maps_per_size:,} maps x {len(config.sizes)} size(s) x "
+                f"{n_dens} densit{'y' if n_dens == 1 else 'ies'} x {n_seeds} seed(s) x {n_presets} preset(s) is "
+                f"{agents:,} agents to train, more than the limit of {MAX_AGENTS:,} "
+                "(keys 'sizes', 'densities', 'seeds', 'presets' multiply it)"
+            )
+    jobs = job_count(config, groups)
+    if jobs > MAX_JOBS:
+        raise ConfigError(
+            f"SweepConfig: key 'maps_per_job': {config.maps_per_job:,} map(s) per job gives {jobs:,} jobs, more than "
+            f"the limit of {MAX_JOBS:,}"
+        )
 
 
 #: Quick preset (``gradband sweep --quick``): sizes 10 and 20, 16 maps each, both presets.
@@ -452,7 +559,7 @@ def _flatten(data: Mapping[str, Any], origin: str) -> dict[str, Any]:
     for key, value in data.items():
         if key in _SECTIONS:
             if not isinstance(value, Mapping):
-                raise ConfigError(f"{origin}: key '{key}': expected a table [{key}], got {value!r}")
+                raise ConfigError(f"{origin}: key '{key}': expected a table [{key}], got {_show(value)}")
             for sub, v in value.items():
                 dotted = f"{key}.{sub}"
                 if dotted not in leaves:
@@ -471,6 +578,8 @@ def _unknown(origin: str, key: str) -> ConfigError:
     why = DERIVED.get(section, {}).get(name)
     if why is not None:
         return ConfigError(f"{origin}: key '{key}' is not a setting of a sweep: {why}")
+    if len(key) > 80 or not key.isprintable():
+        return ConfigError(f"{origin}: unknown key {_show(key, 80)}")
     return ConfigError(f"{origin}: unknown key '{key}' (known: {_known(section or None)})")
 
 
@@ -508,14 +617,14 @@ def _build(flat: Mapping[str, Any], origins: Mapping[str, str], base: SweepConfi
             f = top_fields[name]
             try:
                 top[name] = _convert(SweepConfig, f, value)
-            except ValueError:
-                raise _fail(origins[key], key, f, value) from None
+            except ValueError as exc:
+                raise _fail(origins[key], key, f, value, exc) from None
         elif section == "execution":
             f = exec_fields[name]
             try:
                 sections[section][name] = _convert(Execution, f, value)
-            except ValueError:
-                raise _fail(origins[key], key, f, value) from None
+            except ValueError as exc:
+                raise _fail(origins[key], key, f, value, exc) from None
         else:
             sections[section][name] = value
     for s, values in sections.items():
@@ -527,13 +636,15 @@ def _build(flat: Mapping[str, Any], origins: Mapping[str, str], base: SweepConfi
             dotted = [f"{s}.{k}" for k in exc.keys]
             names = ", ".join(f"'{k}'" for k in dotted)
             where = origins[dotted[0]]
-            raise ConfigError(f"{where}: {'key' if len(dotted) == 1 else 'keys'} {names}: {exc.problem}") from None
+            problem = exc.problem if len(exc.problem) <= 300 else exc.problem[:297] + "..."
+            raise ConfigError(f"{where}: {'key' if len(dotted) == 1 else 'keys'} {names}: {problem}") from None
     try:
         return dataclasses.replace(base, **top)
-    except ConfigError as exc:  # cross-field checks: re-attribute to the key's origin
+    except ConfigError as exc:  # cross-field checks: re-attribute to the origin of a key it names
         message = str(exc)
-        match = re.search(r"key '([^']+)'", message)
-        where = origins.get(match.group(1), "") if match else ""
+        # The key the message is about, else another key it names (a limit on a product of keys).
+        named = re.findall(r"key '([^']+)'", message) + re.findall(r"'([^']+)'", message)
+        where = next((origins[k] for k in named if k in origins), "")
         if where:
             message = message.replace("SweepConfig:", f"{where}:", 1)
         raise ConfigError(message) from None
@@ -543,6 +654,105 @@ def config_from_dict(data: Mapping[str, Any], origin: str = "config", base: Swee
     """A configuration from nested plain data (TOML's shape) on top of ``base`` (the defaults)."""
     flat = _flatten(data, origin)
     return _build(flat, dict.fromkeys(flat, origin), base if base is not None else SweepConfig())
+
+
+# A sweep configuration's text is bounded BEFORE tomllib parses it (tomllib recurses once per
+# nesting level, and takes time quadratic in the parts of a dotted key): strings and comments
+# are skipped by a linear scan, then the rest is checked by linear regular expressions.
+_QUOTE_OR_COMMENT = re.compile(r"[\"'#]")
+_STRING_END = {  # the rest of a string after its opening quote(s), without backtracking
+    '"""': re.compile(r'(?:[^"\\]++|\\.|"(?!""))*+"{3,5}', re.DOTALL),
+    "'''": re.compile(r"(?:[^']++|'(?!''))*+'{3,5}"),
+    '"': re.compile(r'(?:[^"\\\n]++|\\.)*+"'),
+    "'": re.compile(r"[^'\n]*+'"),
+}
+_BARE = "A-Za-z0-9_+-"  # the characters of a bare key or of a number's parts
+_LONG_BARE = re.compile(f"(?<![{_BARE}])[{_BARE}]{{{MAX_BARE_LENGTH + 1}}}")
+_DEEP_KEY = re.compile(f"(?<![{_BARE}])[{_BARE}]++(?:[ \\t]*+\\.[ \\t]*+[{_BARE}]++){{{MAX_KEY_PARTS}}}")
+_BRACKET = re.compile(r"[\[\]{}]")
+
+
+class _TomlLimit(Exception):
+    """A bound of :func:`parse_sweep_toml` exceeded at line ``line``."""
+
+    def __init__(self, text: str, pos: int, problem: str) -> None:
+        super().__init__(problem)
+        self.line = text.count("\n", 0, pos) + 1
+        self.problem = problem
+
+
+def _bare_text(text: str) -> str:
+    """``text`` with every TOML string replaced by ``s`` (its newlines kept, so lines keep their
+    numbers) and every comment removed; what follows an unterminated string is left out (the
+    parser stops there). Linear time."""
+    out: list[str] = []
+    pos = 0
+    strings = 0
+    while True:
+        m = _QUOTE_OR_COMMENT.search(text, pos)
+        if m is None:
+            out.append(text[pos:])
+            break
+        start = m.start()
+        out.append(text[pos:start])
+        if text[start] == "#":
+            end = text.find("\n", start)
+            pos = len(text) if end < 0 else end
+            continue
+        strings += 1
+        if strings > MAX_VALUES:
+            raise _TomlLimit(text, start, f"more than {MAX_VALUES:,} strings")
+        quote = text[start] * 3 if text.startswith(text[start] * 3, start) else text[start]
+        end_match = _STRING_END[quote].match(text, start + len(quote))
+        if end_match is None:
+            break
+        out.append("s" + "\n" * text.count("\n", start, end_match.end()))
+        pos = end_match.end()
+    return "".join(out)
+
+
+def _check_structure(bare: str) -> None:
+    """Raise _TomlLimit (with a position in ``bare``) when the text outside strings and comments
+    nests too deeply, holds too many values, a dotted key of too many parts, or too long a bare
+    key or number."""
+    depth = 0
+    for n, m in enumerate(_BRACKET.finditer(bare)):
+        if n >= 2 * MAX_VALUES:
+            raise _TomlLimit(bare, m.start(), f"more than {MAX_VALUES:,} arrays and tables")
+        depth += 1 if m.group() in "[{" else -1
+        if depth > MAX_NESTING:
+            raise _TomlLimit(bare, m.start(), f"arrays or tables nested more than {MAX_NESTING} deep")
+    if bare.count(",") > MAX_VALUES:
+        comma = next(itertools.islice(re.finditer(",", bare), MAX_VALUES, None))
+        raise _TomlLimit(bare, comma.start(), f"more than {MAX_VALUES:,} list items")
+    deep = _DEEP_KEY.search(bare)
+    if deep is not None:
+        raise _TomlLimit(bare, deep.start(), f"a dotted key of more than {MAX_KEY_PARTS} parts")
+    long = _LONG_BARE.search(bare)
+    if long is not None:
+        raise _TomlLimit(bare, long.start(), f"a bare key or number of more than {MAX_BARE_LENGTH} characters")
+
+
+def parse_sweep_toml(text: str, origin: str) -> dict[str, Any]:
+    """The TOML document ``text`` as nested plain data, its structure bounded before it is
+    parsed: at most :data:`MAX_CONFIG_LINES` lines, :data:`MAX_NESTING` levels of arrays and
+    inline tables, :data:`MAX_VALUES` strings, arrays and list items, dotted keys of at most
+    :data:`MAX_KEY_PARTS` parts, bare keys and numbers of at most :data:`MAX_BARE_LENGTH`
+    characters. Every failure is one ConfigError line naming ``origin`` (and the line:
+    ``sweep.toml:3: arrays or tables nested more than 32 deep``)."""
+    lines = text.count("\n") + 1
+    if lines > MAX_CONFIG_LINES:
+        raise ConfigError(f"{origin}:{MAX_CONFIG_LINES + 1}: more than {MAX_CONFIG_LINES:,} lines")
+    try:
+        _check_structure(_bare_text(text))
+    except _TomlLimit as exc:
+        raise ConfigError(f"{origin}:{exc.line}: {exc.problem}") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{origin}: not valid TOML: {' '.join(str(exc).split())}") from None
+    except (ValueError, RecursionError, MemoryError) as exc:  # not reached within the bounds; kept so nothing escapes
+        raise ConfigError(f"{origin}: not valid TOML: {' '.join(str(exc).split())[:200]}") from None
 
 
 def load_sweep_config(
@@ -555,6 +765,10 @@ def load_sweep_config(
     """Read a sweep configuration: ``base`` (default: the paper's :class:`SweepConfig`), then the
     TOML file ``path`` (None: none), then ``overrides``.
 
+    The file is read by :func:`gradband.files.read_file_text` (a regular file of at most
+    :data:`CONFIG_LIMIT` bytes, UTF-8) and parsed by :func:`parse_sweep_toml` (its structure
+    bounded before it is parsed); every failure is one ConfigError line naming the file.
+
     ``overrides`` maps dotted keys (``"sizes"``, ``"train.max_seconds"``) or unique leaf names
     (``"workers"``) to values. Every value is checked before anything runs; an unknown key, a
     wrong type or a bad range raises :class:`~gradband.errors.ConfigError` naming the key and its
@@ -564,11 +778,8 @@ def load_sweep_config(
     origins: dict[str, str] = {}
     if path is not None:
         origin = str(path)
-        text = Path(path).read_text(encoding="utf-8")
-        try:
-            data = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{origin}: not valid TOML: {' '.join(str(exc).split())}") from None
+        text = read_file_text(path, limit=CONFIG_LIMIT, error=ConfigError, what="a sweep configuration")
+        data = parse_sweep_toml(text, origin)
         file_flat = _flatten(data, origin)
         flat.update(file_flat)
         origins.update(dict.fromkeys(file_flat, origin))
@@ -664,34 +875,49 @@ def to_toml(config: SweepConfig) -> str:
 # ---------------------------------------------------------------------------------------------
 # Jobs
 # ---------------------------------------------------------------------------------------------
+def _capped(paths: Iterator[str], pattern: str) -> list[str]:
+    """The first :data:`MAX_MAP_FILES` paths; ConfigError naming ``map_files`` when there are more."""
+    out = list(itertools.islice(paths, MAX_MAP_FILES + 1))
+    if len(out) > MAX_MAP_FILES:
+        raise ConfigError(f"key 'map_files': {_show(pattern)} gives more than {MAX_MAP_FILES:,} map files")
+    return out
+
+
 def resolve_map_files(config: SweepConfig) -> tuple[str, ...]:
     """The absolute paths of the map files of ``map_files`` (module docstring, "Map sets"),
-    sorted, duplicates removed. A directory or a pattern that yields no map file raises
-    ConfigError naming ``map_files``."""
+    sorted, duplicates removed. A directory or a pattern that yields no map file, or more than
+    :data:`MAX_MAP_FILES` of them, raises ConfigError naming ``map_files``."""
     found: set[str] = set()
     for pattern in config.map_files:
         expanded = os.path.expanduser(pattern)
         if os.path.isdir(expanded):
-            matches = [
-                os.path.join(expanded, name)
-                for name in os.listdir(expanded)
-                if os.path.isfile(os.path.join(expanded, name)) and Path(name).suffix.lower() in MAP_SUFFIXES
-            ]
+            try:
+                with os.scandir(expanded) as entries:
+                    names = (e.path for e in entries if Path(e.name).suffix.lower() in MAP_SUFFIXES)
+                    matches = [p for p in _capped(names, pattern) if os.path.isfile(p)]
+            except OSError as exc:
+                raise ConfigError(f"key 'map_files': directory {pattern!r}: cannot list it ({exc.strerror})") from None
             if not matches:
                 raise ConfigError(
                     f"key 'map_files': directory {pattern!r} holds no map file ({', '.join(MAP_SUFFIXES)})"
                 )
         else:
-            matches = [p for p in glob.glob(expanded, recursive=True) if os.path.isfile(p)]
+            magic = glob.has_magic(expanded)
+            candidates = glob.iglob(expanded, recursive=True)
+            if magic:  # a pattern keeps the map files it matches
+                candidates = (p for p in candidates if Path(p).suffix.lower() in MAP_SUFFIXES)
+            matches = [p for p in _capped(candidates, pattern) if os.path.isfile(p)]
             if not matches:
-                raise ConfigError(f"key 'map_files': pattern {pattern!r} matches no file")
-            if glob.has_magic(expanded):
-                matches = [p for p in matches if Path(p).suffix.lower() in MAP_SUFFIXES]
-                if not matches:
+                if magic and any(
+                    os.path.isfile(p) for p in itertools.islice(glob.iglob(expanded, recursive=True), 1000)
+                ):
                     raise ConfigError(
                         f"key 'map_files': pattern {pattern!r} matches no map file ({', '.join(MAP_SUFFIXES)})"
                     )
+                raise ConfigError(f"key 'map_files': pattern {pattern!r} matches no file")
         found.update(os.path.abspath(p) for p in matches)
+        if len(found) > MAX_MAP_FILES:
+            raise ConfigError(f"key 'map_files': more than {MAX_MAP_FILES:,} map files")
     return tuple(sorted(found))
 
 
@@ -722,6 +948,10 @@ def _chunks(n: int, size: int) -> list[tuple[int, ...]]:
 def expand_jobs(config: SweepConfig) -> list[JobSpec]:
     """Every job of the sweep, in a fixed order.
 
+    The number of jobs is checked first, by arithmetic (:func:`job_count`, at most
+    :data:`MAX_JOBS`; random maps: when the configuration is made, map files: once their shapes
+    are read), so no configuration makes this list exhaust memory.
+
     Random maps: for each seed, density, size, chunk of ``maps_per_job`` consecutive map indices
     (the last one may be shorter), one job per preset (``n20-perceptive-d0.1-s0-c003``). Map
     files: the sorted, absolute paths (:func:`resolve_map_files`), each with its
@@ -734,9 +964,20 @@ def expand_jobs(config: SweepConfig) -> list[JobSpec]:
     jobs: list[JobSpec] = []
     if config.map_files:
         files = resolve_map_files(config)
+        agents = len(files) * config.pairs_per_map * len(config.seeds) * len(config.presets)
+        if agents > MAX_AGENTS:
+            raise ConfigError(
+                f"key 'pairs_per_map': {len(files):,} map file(s) x {config.pairs_per_map} pair(s) x "
+                f"{len(config.seeds)} seed(s) x {len(config.presets)} preset(s) is {agents:,} agents to train, "
+                f"more than the limit of {MAX_AGENTS:,}"
+            )
+        shapes = [map_file_shape(path) for path in files]
+        counts: dict[tuple[int, int], int] = {}
+        for shape in shapes:
+            counts[shape] = counts.get(shape, 0) + config.pairs_per_map
+        _check_counts(config, counts)
         groups: dict[tuple[int, int], list[tuple[int, int]]] = {}
-        for i, path in enumerate(files):
-            shape = map_file_shape(path)
+        for i, shape in enumerate(shapes):
             groups.setdefault(shape, []).extend((i, k) for k in range(config.pairs_per_map))
         for seed in config.seeds:
             for (h, w), entries in sorted(groups.items()):

@@ -45,6 +45,7 @@ from gymnasium import spaces
 from numpy.typing import NDArray
 
 from gradband.errors import ConfigError
+from gradband.limits import MAX_MAGNITUDE, MAX_STEPS
 from gradband.world.maps import GridMap, generate_random_map, moves_for
 from gradband.world.registration import ENV_ID as ENV_ID  # re-exported: the id lives with the registration
 from gradband.world.registration import register_envs as _register_envs
@@ -77,7 +78,7 @@ class EnvConfig:
     shaping_gamma: float = 0.99
     """Discount used in the shaping term; equal to the agent's gamma for policy invariance."""
     max_steps: int | None = None
-    """Truncation limit T_max; None means 4 * (height + width)."""
+    """Truncation limit T_max, at most :data:`gradband.limits.MAX_STEPS`; None means 4 * (height + width)."""
 
     def __post_init__(self) -> None:
         if self.observation not in ("perceptive", "blind"):
@@ -88,6 +89,14 @@ class EnvConfig:
             raise ConfigError(f"collision must be 'block' or 'terminate', got {self.collision!r}")
         if self.max_steps is not None and self.max_steps < 1:
             raise ConfigError(f"max_steps must be at least 1, got {self.max_steps}")
+        if self.max_steps is not None and self.max_steps > MAX_STEPS:
+            raise ConfigError(f"max_steps must be at most {MAX_STEPS:,} (or None for 4 (H + W)), got {self.max_steps}")
+        for name in ("step_cost", "collision_penalty", "goal_reward", "shaping_scale"):
+            value = getattr(self, name)
+            if not -MAX_MAGNITUDE <= value <= MAX_MAGNITUDE:  # NaN fails too
+                raise ConfigError(
+                    f"{name} must be a finite number in [-{MAX_MAGNITUDE:,.0f}, {MAX_MAGNITUDE:,.0f}], got {value}"
+                )
         if not 0.0 < self.shaping_gamma <= 1.0:
             raise ConfigError(f"shaping_gamma must be in (0, 1], got {self.shaping_gamma}")
 
