@@ -6,6 +6,7 @@ resumable, with one result database.
     RUN_DIR/config.toml       the configuration (also in the database, table runs)
     RUN_DIR/results.sqlite    every job's rows (gradband.experiments.store), written by this process only
     RUN_DIR/sweep.log         what happened: jobs done, retries, failures with tracebacks
+    RUN_DIR/.lock             while a sweep runs: its lock, holding its process id
 
 and runs the jobs (:func:`~gradband.experiments.sweep_config.expand_jobs`) with a backend:
 
@@ -26,12 +27,25 @@ A job that raises is logged (with its traceback) in sweep.log and recorded as ``
 SIGTERM: no new job starts, the running ones finish and are written, and :func:`run_sweep`
 returns; a second signal abandons the running jobs (their workers are killed; a resume reruns
 them). :func:`sweep_summary` then says how many jobs are done, failed and pending.
+
+One sweep at a time per run directory: :func:`run_sweep` takes an exclusive, non-blocking OS
+lock (``fcntl.flock``) on ``RUN_DIR/.lock`` before it reads or writes anything there and holds
+it for the sweep's whole life (the file holds the holder's process id; it is removed at the
+end, and the lock dies with its process, so a killed sweep leaves no stale lock). A second
+sweep on the same directory, resuming or not, is refused with one line naming the holder's pid.
+Before any job starts the run directory is made (or found) writable and its store opened; a
+failure there (a read-only directory or database, a full disk: :class:`~gradband.experiments.store.StoreError`)
+is one line, and a new run leaves nothing behind. A run directory deleted or moved while the
+sweep runs stops it at the next job that ends (:class:`SweepError`).
 """
 
 from __future__ import annotations
 
 import collections
+import contextlib
 import dataclasses
+import errno
+import fcntl
 import importlib
 import importlib.util
 import json
@@ -53,11 +67,9 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-import tomllib
-
 from gradband.atomic import atomic_write_text
 from gradband.errors import ConfigError, GradbandError
-from gradband.experiments.store import ResultStore, code_revision
+from gradband.experiments.store import ResultStore, StoreError, code_revision
 from gradband.experiments.sweep_config import (
     JobSpec,
     SweepConfig,
@@ -65,6 +77,7 @@ from gradband.experiments.sweep_config import (
     config_from_dict,
     config_value,
     expand_jobs,
+    parse_sweep_toml,
     to_toml,
 )
 
@@ -81,6 +94,7 @@ THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
 CONFIG_FILE = "config.toml"
 DB_FILE = "results.sqlite"
 LOG_FILE = "sweep.log"
+LOCK_FILE = ".lock"
 
 JobFn = Callable[[JobSpec, SweepConfig], Mapping[str, Any]]
 #: What a worker returns: ("ok", tables, seconds) | ("error", traceback, seconds) | ("fatal", traceback, 0).
@@ -532,6 +546,122 @@ def _job_fn_ref(job_fn: JobFn | str | None) -> str | JobFn:
     return job_fn
 
 
+class _RunLock:
+    """The lock of a run directory (module docstring): ``fcntl.flock`` on ``RUN_DIR/.lock``,
+    exclusive and non-blocking, the holder's pid written in the file."""
+
+    def __init__(self, out: Path) -> None:
+        self.out = out
+        self.path = out / LOCK_FILE
+        self.fd = -1
+
+    def _open(self) -> int:
+        flags = os.O_RDWR | os.O_CLOEXEC | getattr(os, "O_NOFOLLOW", 0)
+        try:
+            try:
+                return os.open(self.path, flags | os.O_CREAT | os.O_EXCL, 0o666)
+            except FileExistsError:
+                return os.open(self.path, flags)
+        except FileNotFoundError:
+            return -1  # removed in between by the sweep that held it: try again
+        except OSError as exc:
+            raise SweepError(
+                f"{self.out}: the run directory is not writable (cannot create {LOCK_FILE}: {exc.strerror})"
+            ) from None
+
+    def _holder(self, fd: int) -> str:
+        try:
+            text = os.pread(fd, 32, 0).decode("ascii", "replace").strip()
+        except OSError:
+            text = ""
+        return f"pid {text}" if text.isdigit() else "pid unknown"
+
+    def acquire(self) -> None:
+        """Take the lock, or raise SweepError naming the holder's pid."""
+        for _ in range(100):
+            fd = self._open()
+            if fd < 0:
+                continue
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError as exc:
+                holder = self._holder(fd) if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN) else ""
+                os.close(fd)
+                if holder:
+                    raise SweepError(
+                        f"{self.out}: another sweep ({holder}) is running in this run directory; "
+                        "wait for it to end, or stop it"
+                    ) from None
+                raise SweepError(f"{self.out}: cannot lock the run directory ({exc.strerror})") from None
+            try:  # the holder before us may have removed the file it locked: ours must be the one there
+                same = os.path.samestat(os.lstat(self.path), os.fstat(fd))
+            except OSError:
+                same = False
+            if not same:
+                os.close(fd)
+                continue
+            try:
+                os.ftruncate(fd, 0)
+                os.pwrite(fd, f"{os.getpid()}\n".encode("ascii"), 0)
+            except OSError as exc:
+                self.fd = fd
+                self.release()
+                raise SweepError(
+                    f"{self.out}: the run directory is not writable (cannot write {LOCK_FILE}: {exc.strerror})"
+                ) from None
+            self.fd = fd
+            return
+        raise SweepError(f"{self.out}: cannot lock the run directory (its {LOCK_FILE} keeps changing)")
+
+    def release(self) -> None:
+        """Remove the lock file and let go of the lock (idempotent)."""
+        if self.fd < 0:
+            return
+        try:
+            if os.path.samestat(os.lstat(self.path), os.fstat(self.fd)):
+                os.unlink(self.path)
+        except OSError:  # the directory is gone, or read-only now: the lock dies with the fd anyway
+            pass
+        os.close(self.fd)
+        self.fd = -1
+
+
+def _make_run_dir(out: Path) -> Path | None:
+    """Create ``out`` (and its missing parents) unless it is a directory already; returns the
+    topmost directory created (None: none). OS errors become one-line SweepErrors."""
+    if out.exists() and not out.is_dir():
+        raise SweepError(f"{out}: exists and is not a directory")
+    if out.is_dir():
+        return None
+    top = out
+    while not top.parent.exists() and top.parent != top:
+        top = top.parent
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise SweepError(f"{out}: cannot create the run directory ({exc.strerror})") from None
+    return top
+
+
+def _remove_made_dirs(out: Path, top: Path | None) -> None:
+    """Remove the directories :func:`_make_run_dir` made, from ``out`` up to ``top``, if empty."""
+    if top is None:
+        return
+    current = out
+    while True:
+        try:
+            current.rmdir()
+        except OSError:
+            return
+        if current == top or current.parent == current:
+            return
+        current = current.parent
+
+
+#: Files a new run writes before its first job; removed again when setting it up fails.
+_NEW_RUN_FILES = (DB_FILE, DB_FILE + "-wal", DB_FILE + "-shm", DB_FILE + "-journal", CONFIG_FILE)
+
+
 def _manifest(jobs: Sequence[JobSpec]) -> str:
     return json.dumps([dataclasses.asdict(j) for j in jobs], separators=(",", ":"))
 
@@ -544,9 +674,10 @@ def _open_run(out: Path, config: SweepConfig, jobs: Sequence[JobSpec], resume: b
     """Create (or, resuming, check) the run directory and open its store."""
     from gradband._version import __version__
 
-    if out.exists() and not out.is_dir():
-        raise SweepError(f"{out}: exists and is not a directory")
-    non_empty = out.is_dir() and any(out.iterdir())
+    try:
+        non_empty = any(p.name != LOCK_FILE for p in out.iterdir())
+    except OSError as exc:
+        raise SweepError(f"{out}: cannot read the run directory ({exc.strerror})") from None
     db = out / DB_FILE
     manifest = _manifest(jobs)
     if non_empty and not resume:
@@ -560,7 +691,8 @@ def _open_run(out: Path, config: SweepConfig, jobs: Sequence[JobSpec], resume: b
         try:
             info = store.run_info()
             if "config" in info:
-                saved = config_from_dict(tomllib.loads(info["config"]), origin=f"{db} (saved configuration)")
+                origin = f"{db} (saved configuration)"
+                saved = config_from_dict(parse_sweep_toml(info["config"], origin), origin=origin)
                 key = config_diff(saved, config)
                 if key is not None:
                     raise SweepError(
@@ -578,14 +710,35 @@ def _open_run(out: Path, config: SweepConfig, jobs: Sequence[JobSpec], resume: b
             store.close()
             raise
     else:
-        out.mkdir(parents=True, exist_ok=True)
-        store = ResultStore(db)
+        try:
+            store = ResultStore(db)
+        except BaseException:
+            _remove_new_run(out)
+            raise
     text = to_toml(config)
-    _write_atomic(out / CONFIG_FILE, text)
-    store.set_run_info(
-        {"config": text, "version": __version__, "revision": code_revision(), "created": _now(), "jobs": manifest}
-    )
+    try:
+        try:
+            _write_atomic(out / CONFIG_FILE, text)
+        except OSError as exc:
+            raise SweepError(f"{out / CONFIG_FILE}: cannot write the configuration ({exc.strerror})") from None
+        store.set_run_info(
+            {"config": text, "version": __version__, "revision": code_revision(), "created": _now(), "jobs": manifest}
+        )
+    except BaseException:
+        store.close()
+        if not non_empty:  # a new run leaves nothing behind
+            _remove_new_run(out)
+        raise
     return store
+
+
+def _remove_new_run(out: Path) -> None:
+    """Remove the files a new run wrote before its first job (setting it up failed)."""
+    for name in _NEW_RUN_FILES:
+        try:
+            (out / name).unlink(missing_ok=True)
+        except OSError:
+            pass
 
 
 def _now() -> str:
@@ -642,12 +795,25 @@ def run_sweep(
     jobs = expand_jobs(config)
     if not jobs:
         raise ConfigError("the configuration gives no jobs")
-    store = _open_run(out, config, jobs, resume)
+    made = _make_run_dir(out)
+    lock = _RunLock(out)
     try:
-        with _file_log(out / LOG_FILE):
+        lock.acquire()
+        store = _open_run(out, config, jobs, resume)
+    except BaseException:
+        lock.release()
+        _remove_made_dirs(out, made)
+        raise
+    try:
+        with contextlib.ExitStack() as stack:
+            try:
+                stack.enter_context(_file_log(out / LOG_FILE))
+            except OSError as exc:
+                raise SweepError(f"{out / LOG_FILE}: cannot write the sweep's log ({exc.strerror})") from None
             _drive(store, config, jobs, fn_ref, backend, progress)
     finally:
         store.close()
+        lock.release()
     return out
 
 
@@ -662,6 +828,21 @@ def _drive(
     done = store.done_jobs()
     pending = [j for j in jobs if j.job_id not in done]
     ex = config.execution
+    identity = os.stat(store.path)
+
+    def check_run_dir() -> None:
+        """Stop when the database is no longer at its path (the run directory deleted or moved):
+        SQLite would go on writing to the deleted file, and every result would be lost."""
+        try:
+            same = os.path.samestat(os.stat(store.path), identity)
+        except OSError:
+            same = False
+        if not same:
+            raise SweepError(
+                f"{store.path.parent}: the run directory was deleted or moved during the sweep "
+                f"({DB_FILE} is gone); stopping"
+            )
+
     log.info(
         "sweep %s: %d job(s), %d done, %d to run; backend %s, %d worker(s), job function %s",
         store.path.parent,
@@ -677,6 +858,7 @@ def _drive(
     counts = collections.Counter[str]()
 
     def sink(job: JobSpec, outcome: Outcome) -> None:
+        check_run_dir()
         status, payload, seconds = outcome
         if status == "ok":
             try:
@@ -730,6 +912,9 @@ def sweep_summary(out_dir: str | os.PathLike[str]) -> SweepSummary:
     with ResultStore(db) as store:
         info = store.run_info()
         status = store.job_status()
-    total = len(json.loads(info["jobs"])) if "jobs" in info else len(status)
+    try:
+        total = len(json.loads(info["jobs"])) if "jobs" in info else len(status)
+    except (ValueError, TypeError):
+        raise StoreError(f"{db}: the run's job list is not valid JSON") from None
     values = list(status.values())
     return SweepSummary(total=total, done=values.count("done"), failed=values.count("failed"))
