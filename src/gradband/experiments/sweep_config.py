@@ -82,6 +82,16 @@ dataclasses' own checks) before any work starts and names the offending key and 
 configuration back, every key (saved as ``RUN_DIR/config.toml`` and in the result database);
 ``load(to_toml(c)) == c``.
 
+Limits (hostile or mistyped files are refused in milliseconds, before anything is allocated):
+the file is a regular UTF-8 file of at most :data:`CONFIG_LIMIT` bytes, and its TOML structure
+is bounded before it is parsed (:func:`parse_sweep_toml`: lines, nesting, dotted-key parts,
+bare-token length, number of values; ``sweep.toml:3: arrays or tables nested more than 32
+deep``); lists hold at most :data:`MAX_LIST` items; the agents a sweep trains (maps x presets
+over every size, density and seed; at most :data:`MAX_AGENTS`) and its jobs (:func:`job_count`,
+at most :data:`MAX_JOBS`) are computed by arithmetic and capped before :func:`expand_jobs` builds
+anything; the sections' values are bounded by their dataclasses (e.g. ``env.max_steps`` at most
+:data:`gradband.limits.MAX_STEPS`, every real number finite).
+
 Map identity: random map ``i`` of ``(size, density, seed)`` is map ``i`` of
 :func:`gradband.world.maps.generate_maps` ``(size, count, density, seed)`` for any ``count > i``; a job
 builds it alone with ``generate_random_map(size, density,
