@@ -182,9 +182,9 @@ def test_a_damaged_database_names_its_file(tmp_path: Path, capsys: CapSys, finis
         (run_dir / name).unlink(missing_ok=True)
     db.write_bytes(b"this is not an SQLite database, only its name is" * 100)
     code, _, err = run(capsys, "export", run_dir)
-    assert_one_line_error(code, err, f"{db}: file is not a database")
+    assert_one_line_error(code, err, f"{db}: not an SQLite database")
     code, _, err = run(capsys, "sweep", "--out", run_dir, "--resume", *JOB)
-    assert_one_line_error(code, err, f"{db}: file is not a database")
+    assert_one_line_error(code, err, f"{db}: not an SQLite database")
 
 
 SMALL_MAP = "S...\n.#..\n..#.\n...G\n"
