@@ -1,10 +1,10 @@
 """Plain data <-> the frozen settings dataclasses, driven by the fields' type hints.
 
 The settings of every step (:class:`gradband.world.env.EnvConfig`,
-:class:`gradband.agents.a2c.TrainConfig`, :class:`gradband.agents.models.ModelConfig`,
-:class:`gradband.attack.gradient_function.CDGConfig`, :class:`gradband.attack.criteria.ValidationConfig`,
+:class:`gradband.agents.config.TrainConfig`, :class:`gradband.agents.config.ModelConfig`,
+:class:`gradband.attack.config.CDGConfig`, :class:`gradband.attack.criteria.ValidationConfig`,
 :class:`gradband.defence.config.DefenceConfig`,
-:class:`gradband.attack.baselines.BaselineConfig`) are frozen dataclasses, and their fields are the
+:class:`gradband.attack.config.BaselineConfig`) are frozen dataclasses, and their fields are the
 only place a default lives. This module converts plain data (TOML, JSON, command-line values) to
 those fields' types and back, applies changes with the dataclass's own ``__post_init__`` checks
 attributed to the field that failed, and reads a field's default and choices (for command-line

@@ -31,7 +31,7 @@ the authors' alpha = 0.99 and eps = 0.1 (as Mnih gave them to the author of the 
 reimplementation, github.com/muupan/async-rl/wiki). :class:`SharedAdam` is Adam with shared
 moment estimates. Both create their state eagerly and ``share_memory_()`` it, so every process
 updates the same statistics. **Default: ``optimizer="adam"``** — a deviation from the paper,
-chosen so that the hyper-parameters of :class:`~gradband.agents.a2c.TrainConfig` (``lr`` is an Adam
+chosen so that the hyper-parameters of :class:`~gradband.agents.config.TrainConfig` (``lr`` is an Adam
 learning rate, tuned on the batched trainer) mean the same in both engines and the A3C / A2C
 comparison measures the asynchrony only; with them, the paper's RMSProp needs several times more
 steps on 20 x 20 maps (``benchmarks/bench_a3c_vs_a2c.py --optimizer rmsprop``).

@@ -26,15 +26,15 @@ fields, and its defaults that dataclass's (the one place a default lives)::
     connectivity = 4              # 4 or 8 moves; CDG's blocking check uses the same
     max_steps = "none"            # "none": 4 (H + W)
 
-    [train]                       # gradband.agents.a2c.TrainConfig (seed: from seeds)
+    [train]                       # gradband.agents.config.TrainConfig (seed: from seeds)
     max_seconds = inf             # per job, all its maps together
     max_updates = 20000
 
-    [model]                       # gradband.agents.models.ModelConfig (height, width, n_actions,
+    [model]                       # gradband.agents.config.ModelConfig (height, width, n_actions,
     encoding = "xy+cell"          # perceptive: from the maps and the environment)
     hidden = 64
 
-    [cdg]                         # gradband.attack.gradient_function.CDGConfig
+    [cdg]                         # gradband.attack.config.CDGConfig
     degree = 3
     mode = "per_axis"
 
@@ -50,7 +50,7 @@ fields, and its defaults that dataclass's (the one place a default lives)::
     test_fraction = 0.5
     gr_lambda = 1.0
 
-    [baseline]                    # gradband.attack.baselines.BaselineConfig (which ones: baselines)
+    [baseline]                    # gradband.attack.config.BaselineConfig (which ones: baselines)
     exhaustive_max_length = 3
     exhaustive_sample = 200
 

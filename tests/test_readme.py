@@ -1,0 +1,49 @@
+"""The README's "Where things are" list names exactly the modules under ``src/gradband``."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGE = ROOT / "src" / "gradband"
+
+
+def listed_layout() -> dict[str, set[str]]:
+    """Package (``""`` for the core) -> module names, from the README's ``text`` block."""
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    section = text.split("## Where things are", 1)[1]
+    block = re.search(r"```text\n(.*?)```", section, re.S)
+    assert block, "README: no ```text block under 'Where things are'"
+    layout: dict[str, set[str]] = {}
+    for line in block.group(1).splitlines():
+        head, _, names = line.partition(" ")
+        package = "" if head == "(core)" else head.rstrip("/")
+        layout[package] = {n.strip() for n in names.split(",") if n.strip()}
+    return layout
+
+
+def actual_layout() -> dict[str, set[str]]:
+    layout = {"": {p.stem for p in PACKAGE.glob("*.py") if not p.stem.startswith("__")}}
+    for pkg in sorted(p for p in PACKAGE.iterdir() if (p / "__init__.py").exists()):
+        layout[pkg.name] = {p.stem for p in pkg.glob("*.py") if p.stem != "__init__"}
+    return layout
+
+
+def test_readme_lists_every_module_and_no_other() -> None:
+    listed, actual = listed_layout(), actual_layout()
+    assert listed.keys() == actual.keys(), f"packages: README {sorted(listed)} vs src {sorted(actual)}"
+    for package, modules in actual.items():
+        where = package or "(core)"
+        assert listed[package] == modules, (
+            f"{where}: missing from README {sorted(modules - listed[package])}, "
+            f"not in src {sorted(listed[package] - modules)}"
+        )
+
+
+def test_readme_order_is_the_layer_order() -> None:
+    """The list is in the order of the layers that tests/test_layers.py enforces."""
+    from test_layers import LAYERS
+
+    order = [p for p in listed_layout() if p]
+    assert order == [layer for layer in LAYERS if layer in order]
