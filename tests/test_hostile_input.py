@@ -33,6 +33,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import gradband
+import limited_run
 from cli_helpers import CapSys, assert_one_line_error, run
 from gradband.agents.checkpoint import (
     FORMAT_NAME,
@@ -264,48 +265,8 @@ def _subprocess_env() -> dict[str, str]:
     return env
 
 
-# Runs gradband's main() on each case in one process under an address-space limit; a control
-# allocation of the whole limit proves the limit is in force.
-_RUNNER = r"""
-import contextlib, io, json, resource, sys, time
-limit = int(sys.argv[1])
-resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
-cases = json.loads(sys.stdin.read())
-from gradband.cli.main import main
-results = {}
-try:
-    bytearray(limit)
-    results["__control__"] = "allocated"
-except MemoryError:
-    results["__control__"] = "MemoryError"
-for name, argv in cases.items():
-    out, err = io.StringIO(), io.StringIO()
-    start = time.perf_counter()
-    try:
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            code = main(argv)
-    except BaseException as exc:
-        code = (type(exc).__name__ + ": " + str(exc))[:300]
-    results[name] = {"code": code, "out": out.getvalue(), "err": err.getvalue(),
-                     "seconds": time.perf_counter() - start}
-print(json.dumps(results))
-"""
-
-
 def run_limited(cases: dict[str, list[str]], limit: int, timeout: float = 90) -> dict:  # type: ignore[type-arg]
-    proc = subprocess.run(
-        [sys.executable, "-c", _RUNNER, str(limit)],
-        input=json.dumps(cases),
-        capture_output=True,
-        text=True,
-        timeout=timeout,
-        env=_subprocess_env(),
-        check=False,
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    results = json.loads(proc.stdout.splitlines()[-1])
-    assert results.pop("__control__") == "MemoryError"  # the limit is in force
-    return results
+    return limited_run.run_limited(cases, limit, _subprocess_env(), timeout=timeout)
 
 
 def check_refused(name: str, result: dict, fragment: str, file: str) -> None:  # type: ignore[type-arg]

@@ -61,6 +61,7 @@ from gradband.experiments.sweep_config import (
 from gradband.limits import MAX_MAGNITUDE, MAX_STEPS
 from gradband.world.env import EnvConfig
 from gradband.world.maps import MAX_SIZE
+from limited_run import run_limited
 
 TESTS = Path(__file__).parent
 SECONDS = 1.0  # every refusal of a configuration takes milliseconds; the bugs took 15 s, or minutes
@@ -337,38 +338,6 @@ def test_dataclass_bounds_in_code() -> None:
 # ---------------------------------------------------------------------------------------------
 # Memory: the cases that built the job list first, under an address-space limit
 # ---------------------------------------------------------------------------------------------
-_RUNNER = r"""
-import contextlib, io, json, resource, sys, time
-limit = int(sys.argv[1])
-# Imported before the limit (torch's import maps much address space); the limit is what is in
-# use then plus a headroom far below what building the old job lists took.
-import gradband.cli.sweep, gradband.experiments.sweep
-from gradband.cli.main import main
-with open("/proc/self/status") as f:
-    used = next(int(line.split()[1]) * 1024 for line in f if line.startswith("VmSize:"))
-limit += used
-resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
-cases = json.loads(sys.stdin.read())
-results = {}
-try:
-    bytearray(limit)
-    results["__control__"] = "allocated"
-except MemoryError:
-    results["__control__"] = "MemoryError"
-for name, argv in cases.items():
-    out, err = io.StringIO(), io.StringIO()
-    start = time.perf_counter()
-    try:
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-            code = main(argv)
-    except BaseException as exc:
-        code = (type(exc).__name__ + ": " + str(exc))[:300]
-    results[name] = {"code": code, "out": out.getvalue(), "err": err.getvalue(),
-                     "seconds": time.perf_counter() - start}
-print(json.dumps(results))
-"""
-
-
 def test_huge_sweeps_are_refused_under_a_memory_limit(tmp_path: Path) -> None:
     texts = {
         "maps_per_size 10^20": "maps_per_size = 99999999999999999999",
@@ -383,18 +352,14 @@ def test_huge_sweeps_are_refused_under_a_memory_limit(tmp_path: Path) -> None:
     if not os.path.exists("/proc/self/status"):
         pytest.skip("needs /proc/self/status")
     limit = 512 << 20  # headroom above what the imports use
-    proc = subprocess.run(
-        [sys.executable, "-c", _RUNNER, str(limit)],
-        input=json.dumps(cases),
-        capture_output=True,
-        text=True,
+    results = run_limited(
+        cases,
+        limit,
+        env_with_tests(),
+        relative=True,
+        preload=("gradband.cli.sweep", "gradband.experiments.sweep"),
         timeout=120,
-        env=env_with_tests(),
-        check=False,
     )
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    results = json.loads(proc.stdout.splitlines()[-1])
-    assert results.pop("__control__") == "MemoryError"  # the limit is in force
     for name, result in results.items():
         assert result["code"] == 2, (name, result)
         lines = result["err"].splitlines()
