@@ -37,17 +37,20 @@ The paper measures time in seconds of a paced maze; time here is counted in step
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from dataclasses import fields as dataclass_fields
 from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.utils import RecordConstructorArgs, seeding
 from numpy.typing import NDArray
 
 from gradband.errors import ConfigError
 from gradband.limits import MAX_MAGNITUDE, MAX_STEPS
 from gradband.world.maps import GridMap, generate_random_map, moves_for
-from gradband.world.registration import ENV_ID as ENV_ID  # re-exported: the id lives with the registration
+from gradband.world.registration import ENV_ID as ENV_ID  # re-exported: the ids live with the registration
+from gradband.world.registration import RANDOM_ENV_ID as RANDOM_ENV_ID
 from gradband.world.registration import register_envs as _register_envs
 
 ObservationPreset = Literal["perceptive", "blind"]
@@ -142,20 +145,52 @@ def potential_from_distance(distance: NDArray[np.integer], config: EnvConfig) ->
     return -config.shaping_scale * d
 
 
+def _config_from_kwargs(config: EnvConfig | None, fields: dict[str, Any]) -> EnvConfig:
+    """``config``, or an :class:`EnvConfig` built from flat keyword arguments (never both)."""
+    if not fields:
+        return config if config is not None else EnvConfig()
+    names = {f.name for f in dataclass_fields(EnvConfig)}
+    unknown = sorted(set(fields) - names)
+    if unknown:
+        raise ConfigError(
+            f"unknown environment argument(s) {', '.join(map(repr, unknown))}; "
+            f"expected EnvConfig fields ({', '.join(sorted(names))}) or the environment's own arguments"
+        )
+    if config is not None:
+        raise ConfigError(
+            f"give either config=EnvConfig(...) or EnvConfig fields as keywords ({', '.join(sorted(fields))}), not both"
+        )
+    return EnvConfig(**fields)
+
+
+def _check_render_mode(render_mode: str | None, modes: list[str]) -> str | None:
+    if render_mode is not None and render_mode not in modes:
+        raise ConfigError(f"render_mode must be None or one of {', '.join(map(repr, modes))}, got {render_mode!r}")
+    return render_mode
+
+
 class GridPathEnv(gym.Env[NDArray[np.int64], np.int64]):
     """A robot walking from ``gm.start`` to ``gm.goal``; the full spec is in the module docstring.
 
     Args:
-        gm: the map; if None, a random map is generated from ``size``, ``density``, ``map_seed``.
-        config: an :class:`EnvConfig`.
-        size, density, map_seed: used only when ``gm`` is None (for ``gymnasium.make``).
-        render_mode: ``"ansi"`` (text) or None.
+        gm: the map; if None, a random map is generated from ``size``, ``density`` and
+            ``map_seed`` (``generate_random_map(size, density, map_seed)``).
+        config: an :class:`EnvConfig`; or give its fields as keywords instead (``observation=
+            "blind", connectivity=8, ...``), not both.
+        size, density, map_seed: used only when ``gm`` is None (for ``gymnasium.make``);
+            ``map_seed`` defaults to 0.
+        seed: another name of ``map_seed`` (give at most one of them).
+        render_mode: None, ``"rgb_array"`` or ``"ansi"`` (see the module docstring).
+
+    Raises:
+        ConfigError: an unknown keyword, ``config`` together with field keywords, both
+            ``seed`` and ``map_seed``, a bad field value or render mode.
 
     ``reset(options={"map": other_map})`` swaps in another map of any size with the same config
     (the observation space follows the size, so keep the size when a model is attached).
     """
 
-    metadata = {"render_modes": ["ansi"], "render_fps": 4}
+    metadata = {"render_modes": ["rgb_array", "ansi"], "render_fps": 4}
 
     def __init__(
         self,
@@ -164,29 +199,46 @@ class GridPathEnv(gym.Env[NDArray[np.int64], np.int64]):
         *,
         size: int = 20,
         density: float = 0.1,
-        map_seed: int = 0,
+        map_seed: int | None = None,
+        seed: int | None = None,
         render_mode: str | None = None,
+        **fields: Any,
     ) -> None:
-        self.config = config if config is not None else EnvConfig()
-        if render_mode not in (None, "ansi"):
-            raise ConfigError(f"render_mode must be None or 'ansi', got {render_mode!r}")
-        self.render_mode = render_mode
+        self.config = _config_from_kwargs(config, fields)
+        self.render_mode = _check_render_mode(render_mode, self.metadata["render_modes"])
+        if seed is not None and map_seed is not None:
+            raise ConfigError(f"seed and map_seed name the same thing: give one, got seed={seed}, map_seed={map_seed}")
+        self._episode_limit: int | None = None
         self._moves = np.asarray(moves_for(self.config.connectivity), dtype=np.int64)
         self.action_space = spaces.Discrete(self.config.n_actions)
-        self._set_map(gm if gm is not None else generate_random_map(size, density, map_seed))
+        if gm is None:
+            first = map_seed if map_seed is not None else seed if seed is not None else 0
+            gm = generate_random_map(size, density, first)
+        self._set_map(gm)
         self._pos = np.asarray(self.map.start, dtype=np.int64)
         self._steps = 0
         self._reached = False
-        self._trajectory: list[tuple[int, int]] = []
+        self._trajectory: list[tuple[int, int]] = [self.map.start]
 
     def _set_map(self, gm: GridMap) -> None:
         self.map = gm
         h, w = gm.shape
-        self.max_steps = self.config.t_max(h, w)
+        self.max_steps = self._episode_limit if self._episode_limit is not None else self.config.t_max(h, w)
         self._bits = blocked_bits(gm, self.config.connectivity)
         self._phi = potential(gm, self.config)
         nvec = [w, h] + ([2] * self.config.n_actions if self.config.observation == "perceptive" else [])
         self.observation_space = spaces.MultiDiscrete(np.asarray(nvec, dtype=np.int64))
+
+    def set_episode_limit(self, limit: int | None) -> None:
+        """Truncate after ``limit`` steps from now on (None: back to ``config.t_max`` of the map).
+
+        :class:`EpisodeLimitFromSpec` calls this with ``gymnasium.make``'s ``max_episode_steps``.
+        """
+        if limit is not None and (isinstance(limit, bool) or not isinstance(limit, (int, np.integer)) or limit < 1):
+            raise ConfigError(f"episode limit must be a positive integer or None, got {limit!r}")
+        self._episode_limit = None if limit is None else int(limit)
+        h, w = self.map.shape
+        self.max_steps = self._episode_limit if self._episode_limit is not None else self.config.t_max(h, w)
 
     def _obs(self) -> NDArray[np.int64]:
         x, y = int(self._pos[0]), int(self._pos[1])
@@ -204,12 +256,20 @@ class GridPathEnv(gym.Env[NDArray[np.int64], np.int64]):
             "collided": collided,
         }
 
+    def _next_map(self, seed: int | None) -> GridMap | None:
+        """The map of the episode a reset starts (None: keep the current one)."""
+        return None
+
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[NDArray[np.int64], dict[str, Any]]:
         super().reset(seed=seed)
         if options and options.get("map") is not None:
             self._set_map(options["map"])
+        else:
+            gm = self._next_map(seed)
+            if gm is not None:
+                self._set_map(gm)
         self._pos = np.asarray(self.map.start, dtype=np.int64)
         self._steps = 0
         self._reached = False
@@ -251,12 +311,106 @@ class GridPathEnv(gym.Env[NDArray[np.int64], np.int64]):
         """Cells visited since the last reset, start included."""
         return list(self._trajectory)
 
-    def render(self) -> str | None:  # type: ignore[override]
-        if self.render_mode != "ansi":
+    def render(self) -> NDArray[np.uint8] | str | None:  # type: ignore[override]
+        if self.render_mode is None:
             return None
-        from gradband.world.render import ascii_render
+        position = (int(self._pos[0]), int(self._pos[1]))
+        if self.render_mode == "ansi":
+            from gradband.world.render import ascii_frame
 
-        return ascii_render(self.map, trajectory=self._trajectory)
+            return ascii_frame(self.map, position, self._trajectory)
+        from gradband.world.render import rgb_frame
+
+        return rgb_frame(self.map, position, self._trajectory, cell_px=frame_cell_px(self.map))
+
+
+def frame_cell_px(gm: GridMap) -> int:
+    """Pixels per cell of an ``rgb_array`` frame: 16, fewer on maps wider than 64 cells, so the
+    longer side of a frame is at most 1024 pixels (one pixel per cell at least)."""
+    return max(1, min(16, 1024 // max(gm.shape)))
+
+
+class GridPathRandomEnv(GridPathEnv):
+    """:class:`GridPathEnv` on a new random map at every reset (``gradband/GridPathRandom-v0``).
+
+    The map of an episode is ``generate_random_map(size, density, s, connectivity=config.connectivity)``
+    where ``s`` is the seed of ``reset(seed=s)``; a reset without a seed draws ``s`` from the
+    environment's own RNG (``np_random``, seeded by the last seeded reset), so every episode has
+    a new layout and a seeded sequence of resets repeats its maps. ``info["map_seed"]`` is ``s``.
+    ``reset(options={"map": gm})`` still plays ``gm`` (``info["map_seed"]`` is then None).
+
+    Args:
+        config: an :class:`EnvConfig`, or its fields as keywords (not both).
+        size: ``N`` of the N x N maps (or ``(height, width)``); fixed, so the observation space
+            is the same for every episode.
+        density: obstacle probability of the maps.
+        seed: the seed of the first reset that gives none (``reset()`` then acts as
+            ``reset(seed=seed)`` once); None: Gymnasium's fresh entropy.
+        render_mode: as :class:`GridPathEnv`.
+    """
+
+    def __init__(
+        self,
+        config: EnvConfig | None = None,
+        *,
+        size: int | tuple[int, int] = 20,
+        density: float = 0.1,
+        seed: int | None = None,
+        render_mode: str | None = None,
+        **fields: Any,
+    ) -> None:
+        cfg = _config_from_kwargs(config, fields)
+        self.size = size
+        self.density = float(density)
+        self._first_seed = seed
+        first = generate_random_map(size, density, seed if seed is not None else 0, connectivity=cfg.connectivity)
+        super().__init__(first, cfg, render_mode=render_mode)
+        self.map_seed: int | None = None
+
+    def _next_map(self, seed: int | None) -> GridMap | None:
+        if seed is None and self._first_seed is not None:
+            seed, self._first_seed = self._first_seed, None
+            self._np_random, self._np_random_seed = seeding.np_random(seed)
+        elif seed is not None:
+            self._first_seed = None
+        s = int(seed) if seed is not None else int(self.np_random.integers(2**63 - 1))
+        self.map_seed = s
+        return generate_random_map(self.size, self.density, s, connectivity=self.config.connectivity)
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[NDArray[np.int64], dict[str, Any]]:
+        self.map_seed = None
+        obs, info = super().reset(seed=seed, options=options)
+        info["map_seed"] = self.map_seed
+        return obs, info
+
+    def step(self, action: int | np.integer) -> tuple[NDArray[np.int64], float, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = super().step(action)
+        info["map_seed"] = self.map_seed
+        return obs, reward, terminated, truncated, info
+
+
+class EpisodeLimitFromSpec(
+    gym.Wrapper[NDArray[np.int64], np.int64, NDArray[np.int64], np.int64], RecordConstructorArgs
+):
+    """Hands ``gymnasium.make``'s ``max_episode_steps`` to the environment (a pass-through otherwise).
+
+    Gymnasium applies ``max_episode_steps`` as a ``TimeLimit`` wrapper that the environment
+    never sees, so the environment's own ``T_max`` (4 (H + W) by default) would end the episode
+    first. Both registered ids list this wrapper in their spec's ``additional_wrappers``, which
+    ``make`` applies outside the ``TimeLimit``: it reads the limit from ``env.spec`` and calls
+    :meth:`GridPathEnv.set_episode_limit`, so ``max_episode_steps`` wins over
+    ``EnvConfig.max_steps`` and both truncate at the same step.
+    """
+
+    def __init__(self, env: gym.Env[NDArray[np.int64], np.int64]) -> None:
+        RecordConstructorArgs.__init__(self)
+        gym.Wrapper.__init__(self, env)
+        limit = env.spec.max_episode_steps if env.spec is not None else None
+        inner = env.unwrapped
+        if limit is not None and isinstance(inner, GridPathEnv):
+            inner.set_episode_limit(limit)
 
 
 def register_envs() -> None:

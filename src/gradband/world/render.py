@@ -306,3 +306,74 @@ def save_png(fig: Figure, path: str | os.PathLike[str], *, dpi: float | None = N
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=dpi if dpi is not None else "figure", bbox_inches="tight")
     return atomic_write_bytes(path, buf.getvalue())
+
+
+# ---------------------------------------------------------------------------------------------
+# Environment frames (NumPy only: no figure, fast enough for every step of a video)
+# ---------------------------------------------------------------------------------------------
+#: Colour of the robot in :func:`rgb_frame` and its character in :func:`ascii_frame`.
+ROBOT_COLOR = "#ffbf00"
+ROBOT_CHAR = "@"
+#: Colour of a cell the robot has visited in :func:`rgb_frame` (a light tint of the trajectory colour).
+VISITED_COLOR = "#bfe5bf"
+
+
+def _rgb8(color: str) -> NDArray[np.uint8]:
+    return np.round(np.asarray(to_rgb(color)) * 255).astype(np.uint8)
+
+
+def rgb_frame(
+    gm: GridMap,
+    position: Cell | None = None,
+    trajectory: Cells | None = None,
+    cell_px: int = 16,
+) -> NDArray[np.uint8]:
+    """The map as an RGB image ``(height * cell_px, width * cell_px, 3)``, dtype uint8.
+
+    Each cell is a ``cell_px`` x ``cell_px`` block: free cells white, obstacles dark, cells of
+    ``trajectory`` light green, the start blue, the destination red (the colours of
+    :func:`plot_map`); the robot at ``position`` is a filled square of :data:`ROBOT_COLOR` in the
+    middle of its cell (half the cell's side, at least one pixel), drawn over every other layer.
+    Row ``y`` of the map is pixel rows ``y * cell_px .. (y + 1) * cell_px - 1`` (the origin is the
+    top-left corner, as in the text map).
+
+    Raises:
+        MapError: a cell outside the map, or ``cell_px`` below 1.
+    """
+    if int(cell_px) < 1:
+        raise MapError(f"cell_px must be at least 1, got {cell_px}")
+    px = int(cell_px)
+    path = _as_cells(gm, trajectory, "trajectory")
+    cells = np.empty(gm.shape + (3,), dtype=np.uint8)
+    cells[...] = _rgb8(FREE_COLOR)
+    cells[path[:, 1], path[:, 0]] = _rgb8(VISITED_COLOR)
+    cells[gm.obstacles] = _rgb8(OBSTACLE_COLOR)
+    cells[gm.start[1], gm.start[0]] = _rgb8(START_COLOR)
+    cells[gm.goal[1], gm.goal[0]] = _rgb8(GOAL_COLOR)
+    frame = np.repeat(np.repeat(cells, px, axis=0), px, axis=1)
+    if position is not None:
+        (x, y) = (int(c) for c in _as_cells(gm, [position], "position")[0])
+        side = max(1, px // 2)
+        lo = (px - side) // 2
+        frame[y * px + lo : y * px + lo + side, x * px + lo : x * px + lo + side] = _rgb8(ROBOT_COLOR)
+    return frame
+
+
+def ascii_frame(gm: GridMap, position: Cell | None = None, trajectory: Cells | None = None) -> str:
+    """:func:`ascii_render` of the map and ``trajectory`` with the robot at ``position`` as ``@``.
+
+    On the start and on the destination the robot is not drawn (``S`` / ``G`` stay), so the
+    frame at a reset, robot on the start, equals :meth:`GridMap.to_text`.
+
+    Raises:
+        MapError: a cell outside the map.
+    """
+    text = ascii_render(gm, trajectory=trajectory)
+    if position is None:
+        return text
+    (x, y) = (int(c) for c in _as_cells(gm, [position], "position")[0])
+    if (x, y) in (gm.start, gm.goal):
+        return text
+    lines = text.split("\n")
+    lines[y] = lines[y][:x] + ROBOT_CHAR + lines[y][x + 1 :]
+    return "\n".join(lines)
