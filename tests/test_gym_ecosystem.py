@@ -273,3 +273,13 @@ def test_sb3_make_vec_env(env_id: str) -> None:
     assert all(f.dtype == np.uint8 and f.shape == (128, 128, 3) for f in frames)
     venv.close()
     sb3_check_env(gymnasium.make(env_id, size=8).unwrapped)
+
+
+def test_both_ids_registered_with_string_entry_points() -> None:
+    from gradband.world.registration import ENTRY_POINT, LIMIT_WRAPPER, RANDOM_ENTRY_POINT
+
+    for env_id, entry_point in ((ENV_ID, ENTRY_POINT), (RANDOM_ENV_ID, RANDOM_ENTRY_POINT)):
+        spec = gymnasium.registry[env_id]
+        assert spec.entry_point == entry_point and isinstance(entry_point, str)
+        assert [w.entry_point for w in spec.additional_wrappers] == [LIMIT_WRAPPER]
+        assert spec.max_episode_steps is None

@@ -26,10 +26,35 @@ Termination
     On reaching the destination; with ``collision="terminate"`` also on a collision (the robot
     stays where it was). With ``collision="block"`` (default) the robot stays in place.
 Truncation
-    After ``max_steps`` steps; default ``T_max = 4 (H + W)`` (160 on a 20 x 20 map, above the
-    109-step arrival in the paper's attack-effect table).
+    After ``T_max`` steps: ``EnvConfig.max_steps``, default ``4 (H + W)`` (160 on a 20 x 20 map,
+    above the 109-step arrival in the paper's attack-effect table). Through ``gymnasium.make(...,
+    max_episode_steps=K)`` the limit is ``K`` instead (``max_episode_steps`` wins over
+    ``max_steps``; the ``TimeLimit`` wrapper and the environment then truncate at the same step).
+    The registered specs have ``max_episode_steps=None`` because ``T_max`` depends on the map's size.
 Info
-    ``position`` (x, y), ``steps``, ``reached`` (bool), ``collided`` (this step).
+    ``position`` (x, y), ``steps``, ``reached`` (bool), ``collided`` (this step); the procedural
+    id adds ``map_seed`` (the seed of the episode's map).
+Rendering (``render_mode``, ``metadata["render_modes"]``, ``render_fps`` 4)
+    None (default): ``render()`` returns None. ``"rgb_array"``: an RGB uint8 array
+    ``(H * p, W * p, 3)``, ``p`` = :func:`frame_cell_px` (16 pixels per cell, fewer beyond 64
+    cells so a side is at most 1024 pixels): free cells white, obstacles dark, visited cells light
+    green, start blue, destination red, the robot a yellow square
+    (:func:`gradband.world.render.rgb_frame`, NumPy only). ``"ansi"``: the text map with the
+    trajectory ``*`` and the robot ``@`` (:func:`gradband.world.render.ascii_frame`). Any other
+    mode: :class:`~gradband.errors.ConfigError`.
+
+Gymnasium ids (registered on ``import gradband``, :mod:`gradband.world.registration`)
+    ``gradband/GridPath-v0`` (:class:`GridPathEnv`): one fixed map, ``gm=`` or
+    ``generate_random_map(size, density, map_seed)`` (``seed=`` is another name of ``map_seed``);
+    ``reset(seed=...)`` seeds the environment's RNG but keeps the map.
+    ``gradband/GridPathRandom-v0`` (:class:`GridPathRandomEnv`): a new random map at every reset,
+    ``generate_random_map(size, density, s, connectivity)`` with ``s`` the reset's seed, or drawn
+    from the environment's RNG on a reset without a seed; so the envs of
+    ``gymnasium.make_vec(..., num_envs=n)`` reset with ``seed=0`` play maps 0 .. n-1, and a seeded
+    sequence of resets repeats its maps.
+    Both take the :class:`EnvConfig` fields as keywords (``gymnasium.make(id, observation="blind",
+    connectivity=8)``) or ``config=EnvConfig(...)``, not both; an unknown keyword is a
+    ConfigError naming it.
 
 The paper measures time in seconds of a paced maze; time here is counted in steps.
 """
