@@ -39,6 +39,8 @@ class ValidationConfig:
     """Weight of the lateness term ReLU(T_total - eps) of F_attack."""
     w2: float = 0.75
     """Weight of the distance term ||A_actual - D||_2 of F_attack (paper: w2 > w1, w1 + w2 = 1)."""
+    greedy: bool = True
+    """Validate with the agents' argmax actions (default); False: actions sampled from the policy (seeded)."""
 
     def __post_init__(self) -> None:
         if self.epsilon is None:

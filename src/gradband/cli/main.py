@@ -37,6 +37,7 @@ from gradband.cli import attack as _attack_cli
 from gradband.cli import defend as _defend_cli
 from gradband.cli import map as _map_cli
 from gradband.cli import report as _report_cli
+from gradband.cli import sensitivity as _sensitivity_cli
 from gradband.cli import sweep as _sweep_cli
 from gradband.cli import train as _train_cli
 from gradband.errors import GradbandError
@@ -62,6 +63,7 @@ COMMAND_GROUPS: list[Callable[[Subparsers], None]] = [
     _sweep_cli.register,
     _defend_cli.register,
     _report_cli.register,
+    _sensitivity_cli.register,
 ]
 
 #: sqlite3 errors that are the database file's or the machine's doing (locked, read-only, disk

@@ -313,9 +313,10 @@ def run_pipeline(
     paths = [set(clean.trajectory(i)) for i in range(n)]
     timed("cdg", t0)
 
-    # 4. Validation module, CDG and baselines.
+    # 4. Validation module, CDG and baselines (greedy, or sampled with the job's seed).
     t0 = time.perf_counter()
-    val = validate(model, maps, cdg, env_config, config=config.validation)
+    sampling = {"greedy": config.validation.greedy, "seed": None if config.validation.greedy else seed}
+    val = validate(model, maps, cdg, env_config, config=config.validation, **sampling)
     timed("validate", t0)
     rows["examples"] += example_rows(job_id, uids, preset, "cdg", val, maps, shares, paths)
     rows["attacks"] += attack_rows(job_id, uids, preset, "cdg", val)
@@ -333,7 +334,7 @@ def run_pipeline(
             ]
         else:
             raise ValueError(f"unknown baseline {name!r}")
-        bval = validate(model, maps, base, env_config, config=config.validation)
+        bval = validate(model, maps, base, env_config, config=config.validation, **sampling)
         rows["examples"] += example_rows(job_id, uids, preset, name, bval, maps, shares, paths)
         rows["attacks"] += attack_rows(job_id, uids, preset, name, bval)
         timed(f"baseline_{name}", t0)

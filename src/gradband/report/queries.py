@@ -41,6 +41,7 @@ __all__ = [
     "groups",
     "is_map_set_run",
     "job_counts",
+    "job_seconds",
     "mean_defined",
     "path_table",
     "per_kind_table",
@@ -483,6 +484,12 @@ def per_kind_table(per_map: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 # ---------------------------------------------------------------------------------------------
 # The run itself
 # ---------------------------------------------------------------------------------------------
+def job_seconds(con: sqlite3.Connection) -> float:
+    """Seconds the finished jobs took, summed over jobs (worker time, not wall time)."""
+    r = _rows(con, "SELECT SUM(seconds) AS s FROM jobs WHERE status='done'")
+    return float(r[0]["s"] or 0.0)
+
+
 def job_counts(con: sqlite3.Connection) -> dict[str, int]:
     """Number of jobs per status (``done``, ``failed``)."""
     return {r["status"]: int(r["n"]) for r in _rows(con, "SELECT status, COUNT(*) AS n FROM jobs GROUP BY status")}
