@@ -40,7 +40,7 @@ class ValidationConfig:
     w2: float = 0.75
     """Weight of the distance term ||A_actual - D||_2 of F_attack (paper: w2 > w1, w1 + w2 = 1)."""
     greedy: bool = True
-    """Validate with the agents' argmax actions (default); False: actions sampled from the policy (seeded)."""
+    """Attack validation with argmax actions (default); False: sampled, seeded by the job (defences stay greedy)."""
 
     def __post_init__(self) -> None:
         if self.epsilon is None:

@@ -85,6 +85,6 @@ def register(subparsers: Subparsers) -> None:
         "--report", default=None, metavar="DIR", help=with_default("where the aggregate is written", "RUN_DIR/report")
     )
     p.add_argument("--report-only", action="store_true", help="run nothing; write the aggregate of what has run")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars of the readings' sweeps on stderr")
     p.add_argument("--job-fn", default=None, metavar="MODULE:FUNC", help="per-job function (advanced, tests)")
     p.set_defaults(func=cmd_sensitivity)

@@ -1,0 +1,171 @@
+"""The sensitivity study: its configuration, its runner (one sweep per reading) and its aggregate."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from gradband.attack.criteria import ValidationConfig
+from gradband.cli.main import main
+from gradband.errors import ConfigError
+from gradband.experiments.sensitivity import load_study_config, run_study
+from gradband.report.sensitivity import CSV_FILE, FIGURE_FILE
+
+CapSys = pytest.CaptureFixture[str]
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+#: Two readings on two 8 x 8 maps, one preset, small budgets: a few seconds in all.
+TINY_STUDY = """
+reference = "base"
+
+[base]
+sizes = [8]
+maps_per_size = 2
+maps_per_job = 2
+presets = ["blind"]
+defences = ["gb"]
+baselines = ["random"]
+
+[base.train]
+max_updates = 1500
+max_seconds = 20.0
+
+[base.defence]
+max_updates = 60
+max_seconds = 5.0
+
+[base.execution]
+workers = 1
+max_retries = 0
+
+[[readings]]
+name = "base"
+factor = "defaults"
+overrides = {}
+
+[[readings]]
+name = "degree-1"
+factor = "degree"
+overrides = { cdg = { degree = 1 }, "validation.epsilon_factor" = 2.0 }
+"""
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "study.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def test_readings_are_the_base_with_their_overrides(tmp_path: Path) -> None:
+    study = load_study_config(_write(tmp_path, TINY_STUDY))
+    assert [r.name for r in study.readings] == ["base", "degree-1"]
+    base, deg = study.readings
+    assert base.config == study.base and base.overrides == ()
+    assert deg.config.cdg.degree == 1 and deg.config.validation.epsilon_factor == 2.0
+    assert dict(deg.overrides) == {"cdg.degree": 1, "validation.epsilon_factor": 2.0}
+    # everything else is the base's
+    assert deg.config.train == study.base.train and deg.config.sizes == (8,)
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, int, str]:
+    """The tiny study, run once through the command line."""
+    tmp = tmp_path_factory.mktemp("sensitivity")
+    config = _write(tmp, TINY_STUDY)
+    out = tmp / "runs"
+    code = main(["sensitivity", "--config", str(config), "--out", str(out), "--no-progress"])
+    return config, out, code, (out / "report" / "report.md").read_text(encoding="utf-8")
+
+
+def test_tiny_study_writes_every_reading_and_the_aggregate(tiny_run: tuple[Path, Path, int, str]) -> None:
+    _, out, code, report = tiny_run
+    assert code == 0
+    for name in ("base", "degree-1"):
+        assert (out / name / "results.sqlite").is_file()
+    assert (out / "report" / FIGURE_FILE).read_bytes().startswith(PNG_MAGIC)
+    with (out / "report" / CSV_FILE).open(encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [(r["reading"], r["factor"], r["size"], r["preset"]) for r in rows] == [
+        ("base", "defaults", "8", "blind"),
+        ("degree-1", "degree", "8", "blind"),
+    ]
+    assert [r["reference"] for r in rows] == ["1", "0"]
+    for r in rows:
+        assert r["maps"] == "2.0"
+        cdg, lo, hi = float(r["cdg_precision"]), float(r["cdg_ci_low"]), float(r["cdg_ci_high"])
+        assert 0.0 <= cdg <= 1.0
+        assert lo != lo or lo <= cdg <= hi  # NaN with fewer than two maps of precision
+        rnd = float(r["random_precision"])
+        if rnd > 0:
+            assert float(r["lift"]) == pytest.approx(cdg / rnd)
+        assert 0.0 <= float(r["descent_stuck"]) <= 1.0
+        assert float(r["critic_error"]) >= 0.0
+    assert "| degree | degree-1 |" in report and "**base**" in report
+    assert "`cdg.degree = 1`" in report and "Readings run: 2 of 2" in report
+
+
+def test_resume_skips_finished_readings(tiny_run: tuple[Path, Path, int, str], capsys: CapSys) -> None:
+    config, out, _, _ = tiny_run
+    before = (out / "base" / "results.sqlite").stat().st_mtime_ns
+    assert main(["sensitivity", "--config", str(config), "--out", str(out), "--resume", "--no-progress"]) == 0
+    assert "report:" in capsys.readouterr().out
+    assert (out / "base" / "results.sqlite").stat().st_mtime_ns >= before
+    # without --resume a finished reading's directory is refused, as a sweep's is
+    assert main(["sensitivity", "--config", str(config), "--out", str(out), "--no-progress"]) == 2
+    assert "run directory is not empty" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (
+            TINY_STUDY.replace('"validation.epsilon_factor" = 2.0', '"cdg.nope" = 1'),
+            "reading 'degree-1': unknown key 'cdg.nope'",
+        ),
+        (TINY_STUDY.replace("{ degree = 1 }", "{ degree = -1 }"), "reading 'degree-1'"),
+        (TINY_STUDY.replace('name = "degree-1"', 'name = "BASE"'), "reading name 'BASE' given twice"),
+        (TINY_STUDY.replace('name = "degree-1"', 'name = "../x"'), "readings[1]: key 'name'"),
+        (TINY_STUDY.replace('reference = "base"', 'reference = "nope"'), "key 'reference'"),
+        (TINY_STUDY.replace('factor = "degree"', "factor = 3"), "key 'factor'"),
+        (TINY_STUDY.replace("maps_per_size = 2", "maps_per_size = 0"), "[base]"),
+        (TINY_STUDY.split("[[readings]]")[0], "key 'readings'"),
+        ("color = 1\n" + TINY_STUDY, "unknown key 'color'"),
+    ],
+)
+def test_bad_study_is_one_line_and_exit_2(tmp_path: Path, capsys: CapSys, text: str, message: str) -> None:
+    path = _write(tmp_path, text)
+    assert main(["sensitivity", "--config", str(path), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("gradband: error: ") and message in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_only_names_readings(tmp_path: Path) -> None:
+    study = load_study_config(_write(tmp_path, TINY_STUDY))
+    with pytest.raises(ConfigError, match="no reading named 'nope'"):
+        run_study(study, tmp_path / "out", only=["nope"])
+
+
+def test_validation_greedy_is_a_setting_the_pipeline_honours(monkeypatch: pytest.MonkeyPatch) -> None:
+    """ValidationConfig.greedy reaches every validate call of the pipeline, sampled ones seeded."""
+    import gradband.experiments.pipeline as pipeline
+    from gradband.experiments.sweep_config import SweepConfig, load_sweep_config
+
+    assert ValidationConfig().greedy is True
+    seen: list[tuple[Any, Any]] = []
+    real = pipeline.validate
+
+    def spy(*args: Any, **kw: Any) -> Any:
+        seen.append((kw.get("greedy", True), kw.get("seed")))
+        return real(*args, **kw)
+
+    monkeypatch.setattr(pipeline, "validate", spy)
+    maps = pipeline.job_maps(6, 0.1, 0, [0])
+    base = load_sweep_config(None, {"train.max_updates": 1500, "train.max_seconds": 10.0}, base=SweepConfig())
+    for greedy in (True, False):
+        cfg = load_sweep_config(None, {"validation.greedy": greedy, "baselines": ["random"], "defences": []}, base=base)
+        pipeline.run_pipeline("job-g", maps, ["m0"], "blind", 7, cfg)
+    assert seen == [(True, None), (True, None), (False, 7), (False, 7)]
