@@ -173,6 +173,17 @@ def study_markdown(study: StudyConfig, rows: Sequence[Row], meta: dict[str, Row]
             f"| {reading.name} | {reading.factor} | {_overrides_text(study, reading.name)} | "
             f"{m['jobs'].get('done', 0)} | {m['jobs'].get('failed', 0)} | {m['seconds']:.0f} |"
         )
+    short = [
+        f"{r['reading']} ({r['size']} x {r['size']}, {r['preset']}: {r['well_trained']:.0f} of {r['maps']:.0f})"
+        for r in rows
+        if r["well_trained"] < r["maps"]
+    ]
+    lines += [
+        "",
+        "Well trained: every agent of every reading run."
+        if not short
+        else "Not every agent well trained (precision counts the well-trained maps only): " + "; ".join(short) + ".",
+    ]
     lines += [
         "",
         "Columns: CDG generation precision % (mean over well-trained maps of successful / valid "
@@ -210,11 +221,12 @@ def study_figure(rows: Sequence[Row]) -> Any:
     """CDG's generation precision per reading with its 95 % CI, one panel per (size, preset);
     a line at the paper's figure and one at the reference reading."""
     from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
 
     panels = sorted({(r["size"], r["preset"]) for r in rows})
     readings = list(dict.fromkeys(r["reading"] for r in rows))
     factors = {r["reading"]: r["factor"] for r in rows}
-    height = max(3.0, 0.28 * len(readings) + 1.2)
+    height = max(3.0, 0.28 * len(readings) + 1.6)
     fig = Figure(figsize=(4.2 * max(1, len(panels)) + 1.8, height), layout="constrained")
     axes = fig.subplots(1, max(1, len(panels)), sharey=True, squeeze=False)[0]
     ypos = {name: i for i, name in enumerate(readings)}
@@ -230,17 +242,22 @@ def study_figure(rows: Sequence[Row]) -> Any:
                 ax.plot([100 * r["random_precision"]], [y], "x", color="C1", ms=4)
         ref = [r for r in sel if r["reference"]]
         if ref:
-            ax.axvline(100 * ref[0]["cdg_precision"], color="C0", ls="--", lw=1, label="reference reading")
+            ax.axvline(100 * ref[0]["cdg_precision"], color="C0", ls="--", lw=1)
         paper = paper_precision(int(size))[0]
         if not math.isnan(paper):
-            ax.axvline(100 * paper, color="k", lw=1.5, alpha=0.6, label=f"paper ({100 * paper:.1f} %)")
-        ax.plot([], [], "o", color="C0", label="CDG, 95 % CI")
-        ax.plot([], [], "x", color="C1", label="random baffles")
+            ax.axvline(100 * paper, color="k", lw=1.5, alpha=0.6)
         ax.set_xlim(0, 100)
         ax.set_xlabel("generation precision (%)")
-        ax.set_title(f"{size} x {size}, {preset}")
+        title = f"{size} x {size}, {preset}"
+        ax.set_title(title if math.isnan(paper) else f"{title} (paper {100 * paper:.1f} %)")
         ax.grid(axis="x", alpha=0.3)
-        ax.legend(fontsize=7, loc="lower right")
+    handles = [
+        Line2D([], [], marker="o", color="C0", ls="", label="CDG, 95 % CI"),
+        Line2D([], [], marker="x", color="C1", ls="", label="random baffles"),
+        Line2D([], [], color="C0", ls="--", lw=1, label="reference reading (CDG)"),
+        Line2D([], [], color="k", lw=1.5, alpha=0.6, label="paper (CDG)"),
+    ]
+    fig.legend(handles=handles, loc="outside upper center", ncols=4, fontsize=8)
     axes[0].set_yticks(range(len(readings)), [f"{n} [{factors[n]}]" for n in readings], fontsize=7)
     axes[0].invert_yaxis()
     return fig
