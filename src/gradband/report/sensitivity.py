@@ -7,7 +7,9 @@ of CDG's valid examples whose baffle lies on the clean agent's greedy path, the 
 the share of maps whose CDG descent did not leave the start, and the gradient-band defence's
 immune precision (held-out examples). :func:`write_study_report` writes ``report.md``, the rows as
 ``sensitivity.csv`` and one figure, ``precision.png`` (CDG's precision per reading with its CI,
-one panel per size and preset, the paper's figure and the reference reading as lines).
+one panel per size and preset, the paper's figure and the reference reading as lines). The
+reference rows are those of the readings of the reference reading's factor (``defaults`` at
+each size, say).
 """
 
 from __future__ import annotations
@@ -55,6 +57,11 @@ def _get(row: Row | None, key: str) -> float:
     return float(row[key])
 
 
+def _reference_factor(study: StudyConfig) -> str:
+    """The reference reading's factor: its readings (one per size, say) are the reference rows."""
+    return next(r.factor for r in study.readings if r.name == study.reference)
+
+
 def _reading_rows(study: StudyConfig, name: str, factor: str, run_dir: Path) -> tuple[list[Row], Row]:
     """The rows of one reading, and what its run records (revision, jobs, seconds)."""
     con = connect(run_dir)
@@ -82,7 +89,7 @@ def _reading_rows(study: StudyConfig, name: str, factor: str, run_dir: Path) -> 
             {
                 "reading": name,
                 "factor": factor,
-                "reference": int(name == study.reference),
+                "reference": int(factor == _reference_factor(study)),
                 "size": c["size"],
                 "preset": c["preset"],
                 "density": c["density"],
@@ -156,7 +163,8 @@ def study_markdown(study: StudyConfig, rows: Sequence[Row], meta: dict[str, Row]
         + f". Machine: {platform.system()} {platform.machine()}, {os.cpu_count()} CPU(s), Python "
         f"{platform.python_version()}.",
         "",
-        f"Readings run: {len(meta)} of {len(study.readings)}; reference reading: `{study.reference}`. "
+        f"Readings run: {len(meta)} of {len(study.readings)}; reference: the readings of factor "
+        f"`{_reference_factor(study)}` (in bold). "
         "Each reading is one sweep (its own results store); 'seconds' is the sum of its jobs' seconds.",
         "",
         "| reading | factor | overrides | jobs done | failed | seconds |",
