@@ -158,17 +158,16 @@ def study_markdown(study: StudyConfig, rows: Sequence[Row], meta: dict[str, Row]
         "",
         f"Regenerate: `{command}`.",
         "",
-        f"Code: this report was written by `{code_revision()}`; the readings were run by "
-        + ", ".join(sorted({f"`{m['revision']}`" for m in meta.values() if m["revision"]}) or ["(not recorded)"])
-        + f". Machine: {platform.system()} {platform.machine()}, {os.cpu_count()} CPU(s), Python "
-        f"{platform.python_version()}.",
+        f"Code: this report was written by `{code_revision()}`; each reading's run records the revision "
+        "that made it (the table below). Machine: "
+        f"{platform.system()} {platform.machine()}, {os.cpu_count()} CPU(s), Python {platform.python_version()}.",
         "",
         f"Readings run: {len(meta)} of {len(study.readings)}; reference: the readings of factor "
         f"`{_reference_factor(study)}` (in bold). "
         "Each reading is one sweep (its own results store); 'seconds' is the sum of its jobs' seconds.",
         "",
-        "| reading | factor | overrides | jobs done | failed | seconds |",
-        "|---|---|---|---:|---:|---:|",
+        "| reading | factor | overrides | jobs done | failed | seconds | revision |",
+        "|---|---|---|---:|---:|---:|---|",
     ]
     for reading in study.readings:
         m = meta.get(reading.name)
@@ -179,7 +178,8 @@ def study_markdown(study: StudyConfig, rows: Sequence[Row], meta: dict[str, Row]
             continue
         lines.append(
             f"| {reading.name} | {reading.factor} | {_overrides_text(study, reading.name)} | "
-            f"{m['jobs'].get('done', 0)} | {m['jobs'].get('failed', 0)} | {m['seconds']:.0f} |"
+            f"{m['jobs'].get('done', 0)} | {m['jobs'].get('failed', 0)} | {m['seconds']:.0f} | "
+            f"`{m['revision'] or 'not recorded'}` |"
         )
     short = [
         f"{r['reading']} ({r['size']} x {r['size']}, {r['preset']}: {r['well_trained']:.0f} of {r['maps']:.0f})"
