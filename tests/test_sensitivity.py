@@ -169,3 +169,16 @@ def test_validation_greedy_is_a_setting_the_pipeline_honours(monkeypatch: pytest
         cfg = load_sweep_config(None, {"validation.greedy": greedy, "baselines": ["random"], "defences": []}, base=base)
         pipeline.run_pipeline("job-g", maps, ["m0"], "blind", 7, cfg)
     assert seen == [(True, None), (True, None), (False, 7), (False, 7)]
+
+
+def test_readings_whose_ci_is_apart_from_the_reference_are_named() -> None:
+    from gradband.report.sensitivity import _apart_line
+
+    def row(name: str, est: float, lo: float, hi: float, ref: bool = False) -> dict[str, Any]:
+        return {"reading": name, "cdg_precision": est, "cdg_ci_low": lo, "cdg_ci_high": hi, "reference": int(ref)}
+
+    ref = row("defaults", 0.15, 0.1, 0.2, ref=True)
+    line = _apart_line([ref, row("up", 0.35, 0.3, 0.4), row("near", 0.25, 0.19, 0.31), row("down", 0.05, 0.0, 0.09)])
+    assert line.startswith("95 % CI apart from the reference's: up (+20.0 points), down (-10.0 points);")
+    assert "near" not in line
+    assert _apart_line([ref, row("near", 0.25, 0.19, 0.31)]) == "Every reading's 95 % CI overlaps the reference's."

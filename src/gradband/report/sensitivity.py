@@ -39,7 +39,13 @@ from gradband.report.queries import (
     write_csv,
 )
 
-__all__ = ["CSV_FILE", "FIGURE_FILE", "study_rows", "study_figure", "write_study_report"]
+__all__ = [
+    "CSV_FILE",
+    "FIGURE_FILE",
+    "study_rows",
+    "study_figure",
+    "write_study_report",
+]
 
 Row = dict[str, Any]
 #: The aggregate's table and figure (in the report directory).
@@ -79,6 +85,8 @@ def _reading_rows(study: StudyConfig, name: str, factor: str, run_dir: Path) -> 
         }
     finally:
         con.close()
+    reading = next(r for r in study.readings if r.name == name)
+    setting = ", ".join(f"{k} = {v!r}" for k, v in reading.overrides if k != "sizes") or "(base)"
     out = []
     for c in cdg:
         key = (c["size"], c["preset"], c["density"])
@@ -89,6 +97,7 @@ def _reading_rows(study: StudyConfig, name: str, factor: str, run_dir: Path) -> 
             {
                 "reading": name,
                 "factor": factor,
+                "setting": setting,
                 "reference": int(factor == _reference_factor(study)),
                 "size": c["size"],
                 "preset": c["preset"],
@@ -149,6 +158,26 @@ def _overrides_text(study: StudyConfig, name: str) -> str:
     if not reading.overrides:
         return "(base)"
     return ", ".join(f"`{k} = {v!r}`" for k, v in reading.overrides)
+
+
+def _apart_line(sel: Sequence[Row]) -> str:
+    """The readings of one (size, preset) whose CDG CI does not overlap the reference's."""
+    ref = next((r for r in sel if r["reference"]), None)
+    if ref is None or math.isnan(ref["cdg_ci_low"]):
+        return "No reference reading with a CI at this size and preset."
+    apart = [
+        r
+        for r in sel
+        if not r["reference"]
+        and not math.isnan(r["cdg_ci_low"])
+        and (r["cdg_ci_low"] > ref["cdg_ci_high"] or r["cdg_ci_high"] < ref["cdg_ci_low"])
+    ]
+    if not apart:
+        return "Every reading's 95 % CI overlaps the reference's."
+    moves = ", ".join(
+        f"{r['reading']} ({100 * (r['cdg_precision'] - ref['cdg_precision']):+.1f} points)" for r in apart
+    )
+    return f"95 % CI apart from the reference's: {moves}; every other reading's CI overlaps it."
 
 
 def study_markdown(study: StudyConfig, rows: Sequence[Row], meta: dict[str, Row], command: str) -> str:
@@ -221,30 +250,47 @@ def study_markdown(study: StudyConfig, rows: Sequence[Row], meta: dict[str, Row]
                 f"{_pct(r['share_on_path'])} | {err} | {_pct(r['descent_stuck'])} | "
                 f"{_ci(r['gb_immune'], r['gb_ci_low'], r['gb_ci_high'])} |"
             )
-    lines += ["", f"Figure: [{FIGURE_FILE}]({FIGURE_FILE}); table: [{CSV_FILE}]({CSV_FILE}).", ""]
+        lines += ["", _apart_line(sel)]
+    lines += [
+        "",
+        f"Figure: [{FIGURE_FILE}]({FIGURE_FILE}); table: [{CSV_FILE}]({CSV_FILE}).",
+        "",
+    ]
     return "\n".join(lines)
 
 
 def study_figure(rows: Sequence[Row]) -> Any:
-    """CDG's generation precision per reading with its 95 % CI, one panel per (size, preset);
-    a line at the paper's figure and one at the reference reading."""
+    """CDG's generation precision per reading with its 95 % CI, one panel per (size, preset), one
+    line of the y axis per setting (a reading's overrides less ``sizes``: the same setting at two
+    sizes shares its line); a line at the paper's figure and one at the reference reading."""
     from matplotlib.figure import Figure
     from matplotlib.lines import Line2D
 
     panels = sorted({(r["size"], r["preset"]) for r in rows})
-    readings = list(dict.fromkeys(r["reading"] for r in rows))
-    factors = {r["reading"]: r["factor"] for r in rows}
-    height = max(3.0, 0.28 * len(readings) + 1.6)
-    fig = Figure(figsize=(4.2 * max(1, len(panels)) + 1.8, height), layout="constrained")
+    settings = list(dict.fromkeys((r["factor"], r["setting"]) for r in rows))
+    height = max(3.0, 0.26 * len(settings) + 1.6)
+    fig = Figure(figsize=(3.6 * max(1, len(panels)) + 2.4, height), layout="constrained")
     axes = fig.subplots(1, max(1, len(panels)), sharey=True, squeeze=False)[0]
-    ypos = {name: i for i, name in enumerate(readings)}
+    ypos = {key: i for i, key in enumerate(settings)}
     for ax, (size, preset) in zip(axes, panels, strict=False):
         sel = [r for r in rows if r["size"] == size and r["preset"] == preset]
         for r in sel:
-            y = ypos[r["reading"]]
+            y = ypos[(r["factor"], r["setting"])]
             x = 100 * r["cdg_precision"]
+            if math.isnan(x):
+                ax.text(
+                    2,
+                    y,
+                    "no map judged",
+                    fontsize=6,
+                    va="center",
+                )
+                continue
             lo, hi = 100 * r["cdg_ci_low"], 100 * r["cdg_ci_high"]
-            xerr = [[0.0 if math.isnan(lo) else x - lo], [0.0 if math.isnan(hi) else hi - x]]
+            xerr = [
+                [0.0 if math.isnan(lo) else x - lo],
+                [0.0 if math.isnan(hi) else hi - x],
+            ]
             ax.errorbar([x], [y], xerr=xerr, fmt="o", color="C0", capsize=2, ms=4)
             if not math.isnan(r["random_precision"]):
                 ax.plot([100 * r["random_precision"]], [y], "x", color="C1", ms=4)
@@ -266,13 +312,20 @@ def study_figure(rows: Sequence[Row]) -> Any:
         Line2D([], [], color="k", lw=1.5, alpha=0.6, label="paper (CDG)"),
     ]
     fig.legend(handles=handles, loc="outside upper center", ncols=4, fontsize=8)
-    axes[0].set_yticks(range(len(readings)), [f"{n} [{factors[n]}]" for n in readings], fontsize=7)
+    axes[0].set_yticks(
+        range(len(settings)),
+        [f"{setting} [{factor}]" for factor, setting in settings],
+        fontsize=7,
+    )
     axes[0].invert_yaxis()
     return fig
 
 
 def write_study_report(
-    study: StudyConfig, out_dir: str | os.PathLike[str], report_dir: str | os.PathLike[str], command: str
+    study: StudyConfig,
+    out_dir: str | os.PathLike[str],
+    report_dir: str | os.PathLike[str],
+    command: str,
 ) -> Path:
     """Write ``report.md``, :data:`CSV_FILE` and :data:`FIGURE_FILE` into ``report_dir`` for the
     readings run so far under ``out_dir``. Returns the markdown's path."""
