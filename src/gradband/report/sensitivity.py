@@ -180,14 +180,16 @@ def _apart_line(sel: Sequence[Row]) -> str:
     return f"95 % CI apart from the reference's: {moves}; every other reading's CI overlaps it."
 
 
-def study_markdown(study: StudyConfig, rows: Sequence[Row], meta: dict[str, Row], command: str) -> str:
+def study_markdown(
+    study: StudyConfig, rows: Sequence[Row], meta: dict[str, Row], command: str, revision: str | None = None
+) -> str:
     """``report.md`` of the study: how it was made, the readings, the table per size and preset."""
     lines = [
         "# Sensitivity study",
         "",
         f"Regenerate: `{command}`.",
         "",
-        f"Code: this report was written by `{code_revision()}`; each reading's run records the revision "
+        f"Code: this report was written by `{revision or code_revision()}`; each reading's run records the revision "
         "that made it (the table below). Machine: "
         f"{platform.system()} {platform.machine()}, {os.cpu_count()} CPU(s), Python {platform.python_version()}.",
         "",
@@ -329,6 +331,7 @@ def write_study_report(
 ) -> Path:
     """Write ``report.md``, :data:`CSV_FILE` and :data:`FIGURE_FILE` into ``report_dir`` for the
     readings run so far under ``out_dir``. Returns the markdown's path."""
+    revision = code_revision()  # before the report's own files change the checkout
     rows, meta = study_rows(study, out_dir)
     if not rows:
         raise GradbandError(f"{out_dir}: no reading of the study has results yet")
@@ -337,5 +340,5 @@ def write_study_report(
     write_csv(target / CSV_FILE, rows)
     study_figure(rows).savefig(target / FIGURE_FILE, dpi=110)
     path = target / "report.md"
-    atomic_write_text(path, study_markdown(study, rows, meta, command))
+    atomic_write_text(path, study_markdown(study, rows, meta, command, revision))
     return path
