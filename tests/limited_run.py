@@ -6,10 +6,29 @@ limit proves the limit is in force. Shared by the hostile-input tests."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
+
+import gradband
+
+TESTS = Path(__file__).resolve().parent
+
+
+def subprocess_env(**extra: str) -> dict[str, str]:
+    """The environment of a child process: this checkout's ``src`` and ``tests`` first on the path,
+    one thread per numeric library, matplotlib without a display, plus ``extra``."""
+    src = str(Path(gradband.__file__).resolve().parents[1])
+    env = dict(os.environ, MPLBACKEND="Agg")
+    env["PYTHONPATH"] = os.pathsep.join([str(TESTS), src, *filter(None, [env.get("PYTHONPATH")])])
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        env[var] = "1"
+    env.update(extra)
+    return env
+
 
 _RUNNER = r"""
 import contextlib, importlib, io, json, resource, sys, time

@@ -32,7 +32,6 @@ import torch
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import gradband
 import limited_run
 from cli_helpers import CapSys, assert_one_line_error, run
 from gradband.agents.checkpoint import (
@@ -256,17 +255,8 @@ def decompression_bomb(side: int = 40_000) -> bytes:
     return zip_bytes([("obstacles.npy", b"".join(parts), crc, size), *START_GOAL])
 
 
-def _subprocess_env() -> dict[str, str]:
-    src = str(Path(gradband.__file__).resolve().parents[1])
-    env = dict(os.environ, MPLBACKEND="Agg")
-    env["PYTHONPATH"] = src + os.pathsep + env.get("PYTHONPATH", "")
-    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS"):
-        env[var] = "1"
-    return env
-
-
 def run_limited(cases: dict[str, list[str]], limit: int, timeout: float = 90) -> dict:  # type: ignore[type-arg]
-    return limited_run.run_limited(cases, limit, _subprocess_env(), timeout=timeout)
+    return limited_run.run_limited(cases, limit, limited_run.subprocess_env(), timeout=timeout)
 
 
 def check_refused(name: str, result: dict, fragment: str, file: str) -> None:  # type: ignore[type-arg]
@@ -489,7 +479,10 @@ def test_checkpoint_bytes_are_deterministic(tmp_path: Path, monkeypatch: pytest.
     monkeypatch.setattr(sys, "argv", ["save", str(tmp_path / "a")])
     exec(compile(_SAVE_SCRIPT, "<save>", "exec"), {"__name__": "save"})
     subprocess.run(
-        [sys.executable, "-c", _SAVE_SCRIPT, str(tmp_path / "b")], check=True, env=_subprocess_env(), timeout=120
+        [sys.executable, "-c", _SAVE_SCRIPT, str(tmp_path / "b")],
+        check=True,
+        env=limited_run.subprocess_env(),
+        timeout=120,
     )
     for name in (META_FILE, WEIGHTS_FILE):
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name

@@ -36,7 +36,6 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import gradband
 from cli_helpers import CapSys, assert_one_line_error, run
 from gradband.agents.config import _MAX_AREA, MAX_SEED, ModelConfig, TrainConfig
 from gradband.errors import ConfigError
@@ -62,6 +61,7 @@ from gradband.limits import MAX_MAGNITUDE, MAX_STEPS
 from gradband.world.env import EnvConfig
 from gradband.world.maps import MAX_SIZE
 from limited_run import run_limited
+from limited_run import subprocess_env as env_with_tests
 
 TESTS = Path(__file__).parent
 SECONDS = 1.0  # every refusal of a configuration takes milliseconds; the bugs took 15 s, or minutes
@@ -73,16 +73,6 @@ FAKE = ("--job-fn", "fake_jobs:fake_job", "--no-progress")
 TINY = SweepConfig(
     sizes=(10,), maps_per_size=4, maps_per_job=1, presets=("blind",), defences=("gb",), execution=Execution(workers=1)
 )
-
-
-def env_with_tests(**extra: str) -> dict[str, str]:
-    src = str(Path(gradband.__file__).resolve().parents[1])
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(TESTS), src, *filter(None, [env.get("PYTHONPATH")])])
-    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS"):
-        env[var] = "1"
-    env.update(extra)
-    return env
 
 
 def timed_run(capsys: CapSys, *argv: str | Path, seconds: float = SECONDS) -> tuple[int, str, str]:

@@ -85,8 +85,8 @@ def f_attack_batch(
     destination: ArrayLike,
     total_time: ArrayLike,
     epsilon: float,
-    w1: float = 0.25,
-    w2: float = 0.75,
+    w1: float = ValidationConfig.w1,
+    w2: float = ValidationConfig.w2,
 ) -> NDArray[np.float64]:
     """Vectorised ``F_attack``: ``actual (B, 2)`` final positions, ``total_time (B,)`` -> ``(B,)``.
 
@@ -117,8 +117,8 @@ def f_attack(
     destination: ArrayLike,
     total_time: float,
     epsilon: float,
-    w1: float = 0.25,
-    w2: float = 0.75,
+    w1: float = ValidationConfig.w1,
+    w2: float = ValidationConfig.w2,
 ) -> float:
     """``F_attack`` of one rollout (paper Section 3.2): final position ``actual`` ``(x, y)``, ``total_time`` steps.
 
