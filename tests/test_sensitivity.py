@@ -182,3 +182,15 @@ def test_readings_whose_ci_is_apart_from_the_reference_are_named() -> None:
     assert line.startswith("95 % CI apart from the reference's: up (+20.0 points), down (-10.0 points);")
     assert "near" not in line
     assert _apart_line([ref, row("near", 0.25, 0.19, 0.31)]) == "Every reading's 95 % CI overlaps the reference's."
+
+
+def test_maps_without_precision_are_named_with_the_reason() -> None:
+    from gradband.report.sensitivity import _unjudged_line
+
+    def row(name: str, judged: int, trained: int) -> dict[str, Any]:
+        return {"reading": name, "size": 20, "preset": "blind", "cdg_judged": judged, "well_trained": trained}
+
+    assert _unjudged_line([row("defaults", 32, 32)]) == ""
+    line = _unjudged_line([row("defaults", 32, 32), row("eps30", 0, 32), row("sparse", 30, 31)])
+    assert "eps30 (20 x 20, blind: 0 of 32)" in line and "sparse (20 x 20, blind: 30 of 31)" in line
+    assert "defaults" not in line and "F_attack > 0" in line

@@ -108,6 +108,7 @@ def _reading_rows(study: StudyConfig, name: str, factor: str, run_dir: Path) -> 
                 "cdg_ci_low": c["ci_low"],
                 "cdg_ci_high": c["ci_high"],
                 "cdg_valid": c["valid"],
+                "cdg_judged": c["maps_with_precision"],
                 "cdg_success": c["success"],
                 "random_precision": _get(r, "precision"),
                 "random_ci_low": _get(r, "ci_low"),
@@ -180,6 +181,22 @@ def _apart_line(sel: Sequence[Row]) -> str:
     return f"95 % CI apart from the reference's: {moves}; every other reading's CI overlaps it."
 
 
+def _unjudged_line(rows: Sequence[Row]) -> str:
+    """The readings with well-trained maps that have no precision, and why (empty if none)."""
+    short = [
+        f"{r['reading']} ({r['size']} x {r['size']}, {r['preset']}: {r['cdg_judged']:.0f} of {r['well_trained']:.0f})"
+        for r in rows
+        if r["cdg_judged"] < r["well_trained"]
+    ]
+    if not short:
+        return ""
+    return (
+        "Maps with no precision, left out of CDG % (a map has none when no CDG example is valid, or "
+        "when its clean run already counts as attacked, F_attack > 0, as with eps below the clean path's "
+        "length): " + "; ".join(short) + "."
+    )
+
+
 def study_markdown(
     study: StudyConfig, rows: Sequence[Row], meta: dict[str, Row], command: str, revision: str | None = None
 ) -> str:
@@ -223,6 +240,7 @@ def study_markdown(
         if not short
         else "Not every agent well trained (precision counts the well-trained maps only): " + "; ".join(short) + ".",
     ]
+    lines += ["", _unjudged_line(rows)] if _unjudged_line(rows) else []
     lines += [
         "",
         "Columns: CDG generation precision % (mean over well-trained maps of successful / valid "
