@@ -115,6 +115,7 @@ def _reading_rows(study: StudyConfig, name: str, factor: str, run_dir: Path) -> 
                 "random_ci_high": _get(r, "ci_high"),
                 "lift": lift,
                 "share_on_path": _get(p, "share_on_path"),
+                "success_on_path": _get(p, "success_on_path"),
                 "critic_error": _get(q, "critic_error"),
                 "descent_stuck": 1.0 - _get(q, "descent_left_start"),
                 "gb_immune": _get(g, "immune_fair"),
@@ -245,7 +246,8 @@ def study_markdown(
         "",
         "Columns: CDG generation precision % (mean over well-trained maps of successful / valid "
         "examples, 95 % Student-t CI); the random baffles of CDG's lengths; lift = CDG / random; "
-        "on path = share of CDG's valid examples whose baffle lies on the clean greedy path; critic "
+        "on path = share of CDG's valid examples whose baffle lies on the clean greedy path; on-path "
+        "success = share of those that succeed; critic "
         "error = mean absolute error of the value map CDG read against the exact value of the "
         "agent's greedy policy; stuck = share of maps whose descent did not leave the start; GB "
         "immune = gradient-band defence, held-out examples, 95 % CI.",
@@ -256,8 +258,8 @@ def study_markdown(
             "",
             f"## {size} x {size}, {preset} (paper: {_pct(paper_precision(int(size))[0])} %)",
             "",
-            "| factor | reading | density | well trained | CDG % | random % | lift | on path % | critic error | stuck % | GB immune % |",
-            "|---|---|---:|---:|---|---|---:|---:|---:|---:|---|",
+            "| factor | reading | density | well trained | CDG % | random % | lift | on path % | on-path success % | critic error | stuck % | GB immune % |",
+            "|---|---|---:|---:|---|---|---:|---:|---:|---:|---:|---|",
         ]
         for r in sel:
             lift = "-" if math.isnan(r["lift"]) else f"{r['lift']:.2f}"
@@ -267,7 +269,7 @@ def study_markdown(
                 f"| {r['factor']} | {name} | {r['density']:g} | {r['well_trained']:.0f} / {r['maps']:.0f} | "
                 f"{_ci(r['cdg_precision'], r['cdg_ci_low'], r['cdg_ci_high'])} | "
                 f"{_ci(r['random_precision'], r['random_ci_low'], r['random_ci_high'])} | {lift} | "
-                f"{_pct(r['share_on_path'])} | {err} | {_pct(r['descent_stuck'])} | "
+                f"{_pct(r['share_on_path'])} | {_pct(r['success_on_path'])} | {err} | {_pct(r['descent_stuck'])} | "
                 f"{_ci(r['gb_immune'], r['gb_ci_low'], r['gb_ci_high'])} |"
             )
         lines += ["", _apart_line(sel)]
