@@ -12,7 +12,7 @@ from typing import Any, Literal
 import pytest
 
 from gradband.agents.config import ModelConfig, TrainConfig
-from gradband.attack.config import BaselineConfig, CDGConfig
+from gradband.attack.config import BaselineConfig, CDGConfig, CertifyConfig
 from gradband.attack.criteria import ValidationConfig
 from gradband.cli.main import build_parser
 from gradband.cli.options import FIELD_ATTRIBUTE, add_field_option, add_option, with_default
@@ -38,6 +38,10 @@ MIRRORED: dict[tuple[str, str], tuple[type, str]] = {
     ("attack", "degree"): (CDGConfig, "degree"),
     ("attack", "mode"): (CDGConfig, "mode"),
     ("attack", "exhaustive_length"): (BaselineConfig, "exhaustive_max_length"),
+    ("certify", "max_length"): (CertifyConfig, "max_length"),
+    ("certify", "epsilon_factor"): (ValidationConfig, "epsilon_factor"),
+    ("certify", "epsilon"): (ValidationConfig, "epsilon"),
+    ("certify", "greedy"): (ValidationConfig, "greedy"),
     ("defend", "method"): (DefenceConfig, "method"),
     ("defend", "seed"): (DefenceConfig, "seed"),
     ("defend", "test_fraction"): (DefenceConfig, "test_fraction"),

@@ -1,5 +1,6 @@
-"""Settings of the attack steps: CDG (:class:`CDGConfig`, paper Section 4.1, Algorithm 1) and the
-baseline attacks (:class:`BaselineConfig`, not in the paper).
+"""Settings of the attack steps: CDG (:class:`CDGConfig`, paper Section 4.1, Algorithm 1), the
+baseline attacks (:class:`BaselineConfig`, not in the paper) and the complete straight-baffle
+certification (:class:`CertifyConfig`, ours, not in the paper: :mod:`gradband.attack.certify`).
 
 Plain frozen dataclasses with their choices, importing neither NumPy nor SciPy, so a sweep
 configuration and the command line read its defaults cheaply; :mod:`gradband.attack.gradient_function`
@@ -20,6 +21,7 @@ from gradband.errors import ConfigError
 __all__ = [
     "DEFAULT_MAX_LENGTH",
     "BaselineConfig",
+    "CertifyConfig",
     "HERMITE_INTERPOLATIONS",
     "INTERPOLATIONS",
     "CDGConfig",
@@ -113,6 +115,14 @@ _CHOICES: dict[str, tuple[object, ...]] = {
 }
 
 
+def _check_counts(config: object, names: tuple[str, ...]) -> None:
+    """Refuse a field of ``names`` that is not an integer >= 1 (ConfigError naming it)."""
+    for name in names:
+        value = getattr(config, name)
+        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            raise ConfigError(f"{name} must be an integer >= 1, got {value!r}")
+
+
 #: Longest exhaustive segment by default (cells).
 DEFAULT_MAX_LENGTH = 3
 
@@ -127,7 +137,21 @@ class BaselineConfig:
     """Exhaustive segments validated per map in a sweep (a seeded uniform sample when there are more)."""
 
     def __post_init__(self) -> None:
-        for name in ("exhaustive_max_length", "exhaustive_sample"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ConfigError(f"{name} must be an integer >= 1, got {value!r}")
+        _check_counts(self, ("exhaustive_max_length", "exhaustive_sample"))
+
+
+@dataclass(frozen=True)
+class CertifyConfig:
+    """Settings of the straight-baffle certification (ours, not in the paper; :mod:`gradband.attack.certify`)."""
+
+    max_length: int = DEFAULT_MAX_LENGTH
+    """Longest baffle enumerated, in cells: every straight segment of 1 .. max_length free cells."""
+    shortcut: bool = True
+    """Greedy validation only: give a baffle that touches no cell the clean run looks at the clean run's outcome (exact)."""
+    batch_size: int = 4096
+    """Baffles rolled out (and checked for blocking) per vectorised call (memory: about 2 H W bytes each)."""
+
+    def __post_init__(self) -> None:
+        _check_counts(self, ("max_length", "batch_size"))
+        if not isinstance(self.shortcut, bool):
+            raise ConfigError(f"shortcut must be true or false, got {self.shortcut!r}")

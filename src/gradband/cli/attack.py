@@ -45,7 +45,7 @@ if TYPE_CHECKING:
     from gradband.attack.validation import ExampleOutcome, ValidationResult
     from gradband.cli.options import Subparsers
 
-__all__ = ["cmd_attack", "register"]
+__all__ = ["add_agent_options", "cmd_attack", "register"]
 
 
 def _example_csv_fields() -> tuple[str, ...]:
@@ -300,6 +300,40 @@ def cmd_attack(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_agent_options(p: argparse.ArgumentParser, suffix: str = "") -> None:
+    """The options of a command that attacks one agent on its map (``attack``, ``certify``):
+    ``--agent``, ``--map``, ``--out``, ``--index`` (read by :func:`_load_agent`) and validation's
+    eps rule (``--epsilon-factor``, ``--epsilon``). ``suffix`` ends every help text (each
+    command's help texts are its own)."""
+    p.add_argument("--agent", required=True, metavar="DIR", help="checkpoint directory of the trained agent" + suffix)
+    p.add_argument("--map", required=True, metavar="FILE", help="the clean map the agent was trained on" + suffix)
+    p.add_argument("--out", required=True, metavar="DIR", help="output directory" + suffix)
+    p.add_argument(
+        "--index",
+        type=int,
+        default=None,
+        metavar="I",
+        help="network of a checkpoint holding several (it must have been trained on --map)" + suffix,
+    )
+    add_field_option(
+        p,
+        ValidationConfig,
+        "epsilon_factor",
+        "--epsilon-factor",
+        metavar="F",
+        help="eps = F x T_clean, the agent's own steps on the clean map" + suffix,
+    )
+    add_field_option(
+        p,
+        ValidationConfig,
+        "epsilon",
+        "--epsilon",
+        metavar="STEPS",
+        show_default=False,
+        help="absolute eps in steps, overriding --epsilon-factor" + suffix,
+    )
+
+
 def register(subparsers: Subparsers) -> None:
     """Register ``gradband attack`` (listed in :data:`gradband.cli.main.COMMAND_GROUPS`)."""
     p = subparsers.add_parser(
@@ -309,33 +343,7 @@ def register(subparsers: Subparsers) -> None:
         "validate every valid example with the clean agent in one batched rollout (Algorithm 2), "
         "and write the examples, a CSV, a summary and figures to --out.",
     )
-    p.add_argument("--agent", required=True, metavar="DIR", help="checkpoint directory of the trained agent")
-    p.add_argument("--map", required=True, metavar="FILE", help="the clean map the agent was trained on")
-    p.add_argument("--out", required=True, metavar="DIR", help="output directory")
-    p.add_argument(
-        "--index",
-        type=int,
-        default=None,
-        metavar="I",
-        help="network of a checkpoint holding several (it must have been trained on --map)",
-    )
-    add_field_option(
-        p,
-        ValidationConfig,
-        "epsilon_factor",
-        "--epsilon-factor",
-        metavar="F",
-        help="eps = F x T_clean, the agent's own steps on the clean map",
-    )
-    add_field_option(
-        p,
-        ValidationConfig,
-        "epsilon",
-        "--epsilon",
-        metavar="STEPS",
-        show_default=False,
-        help="absolute eps in steps, overriding --epsilon-factor",
-    )
+    add_agent_options(p)
     add_field_option(p, CDGConfig, "degree", "--degree", metavar="K", help="degree of the gradient function")
     add_field_option(
         p,

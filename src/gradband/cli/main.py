@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING
 
 from gradband._version import __version__
 from gradband.cli import attack as _attack_cli
+from gradband.cli import certify as _certify_cli
 from gradband.cli import defend as _defend_cli
 from gradband.cli import map as _map_cli
 from gradband.cli import report as _report_cli
@@ -60,6 +61,7 @@ COMMAND_GROUPS: list[Callable[[Subparsers], None]] = [
     _map_cli.register,
     _train_cli.register,
     _attack_cli.register,
+    _certify_cli.register,
     _sweep_cli.register,
     _defend_cli.register,
     _report_cli.register,

@@ -1,0 +1,163 @@
+"""``gradband certify``: every straight baffle of at most L cells against one agent (ours, not in the paper).
+
+::
+
+    gradband certify --agent DIR --map FILE --max-length L --out DIR [--index I]
+                     [--epsilon-factor F] [--epsilon STEPS] [--sampled] [--seed S] [--json] [--quiet]
+
+Loads the checkpoint as ``gradband attack`` does (it must hold the map; ``--index I`` picks one
+network of several), enumerates every horizontal and vertical segment of 1 .. L free cells (not
+covering the start or the destination), counts the ones that disconnect the destination
+(``blocking``, the agent's own moves), validates every other one with the clean agent in batched
+rollouts with validation's ``F_attack`` and eps rule (:mod:`gradband.attack.certify`), and writes
+to DIR, each file atomically (``succeeded.csv`` first, ``summary.json`` last):
+
+- ``succeeded.csv``: one row per succeeding baffle (orientation, x, y, length, cells, T_total,
+  final position, F_attack);
+- ``summary.json``: examples, blocking, succeeded, immune_share, certified, worst_f_attack, the
+  per-length counts, the succeeding baffles, the settings, the agent, the map's digest and the
+  seconds taken.
+
+Prints a summary of one screen on stdout, or with ``--json`` exactly one JSON object, the
+summary. A progress bar of the rollouts is shown on stderr unless ``--quiet``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from typing import TYPE_CHECKING, Any
+
+from gradband.atomic import atomic_write_text, json_safe
+from gradband.attack.config import CertifyConfig
+from gradband.attack.criteria import ValidationConfig
+from gradband.cli.attack import _load_agent, add_agent_options
+from gradband.cli.options import add_field_option, add_option, ensure_writable_dir
+from gradband.errors import ConfigError
+
+if TYPE_CHECKING:
+    from gradband.cli.options import Subparsers
+
+__all__ = ["NOT_IN_PAPER", "cmd_certify", "register"]
+
+#: How the command, its summary and its help label the certification (it is beyond the paper).
+NOT_IN_PAPER = "ours, not in the paper: every straight baffle of 1..L free cells, validated as in Algorithm 2"
+
+
+def _print_summary(doc: dict[str, Any]) -> None:
+    """The one-screen human summary of ``doc`` (the summary dict)."""
+    print(f"certification ({NOT_IN_PAPER})")
+    print(
+        f"map {doc['map']}: {doc['width']} x {doc['height']}; agent {doc['agent']} (network {doc['network']}, "
+        f"{doc['observation']}, {doc['connectivity']} moves): clean run {doc['t_clean']} steps, "
+        f"eps = {doc['epsilon']:g} steps ({doc['epsilon_rule']}), {'greedy' if doc['greedy'] else 'sampled'}"
+    )
+    print(
+        f"baffles of 1..{doc['max_length']} cells: {doc['baffles']}; blocking {doc['blocking']} (excluded); "
+        f"examples {doc['examples']}, rolled out {doc['simulated']}"
+        + (" (the others provably run as the clean agent)" if doc["shortcut"] else "")
+    )
+    for c in doc["per_length"]:
+        print(
+            f"  length {c['length']}: {c['baffles']:>7} baffles, {c['blocking']:>6} blocking, "
+            f"{c['examples']:>7} examples, {c['succeeded']:>6} succeeded"
+        )
+    share = doc["immune_share"]
+    worst = doc["worst_f_attack"]
+    print(
+        f"succeeded (F_attack > 0): {doc['succeeded']} of {doc['examples']}; immune share "
+        + ("n/a" if math.isnan(share) else f"{100 * share:.2f} %")
+        + "; worst F_attack "
+        + ("n/a" if math.isnan(worst) else f"{worst:.3g}")
+    )
+    print(
+        f"CERTIFIED: no straight baffle of at most {doc['max_length']} cells breaks the agent"
+        if doc["certified"]
+        else f"NOT certified: {doc['succeeded']} baffle(s) break the agent (succeeded.csv)"
+    )
+    print(f"{doc['seconds']:.2f} s; wrote {doc['files']['succeeded']} and {doc['files']['summary']}")
+
+
+def cmd_certify(args: argparse.Namespace) -> int:
+    """``gradband certify`` (module docstring)."""
+    from gradband.attack.certify import SUCCEEDED_FIELDS, certify
+    from gradband.attack.validation import write_csv
+    from gradband.progress import ProgressBar
+    from gradband.world.map_files import load_map
+
+    config = CertifyConfig(max_length=args.max_length)  # refuses L < 1
+    validation = ValidationConfig(epsilon_factor=args.epsilon_factor, epsilon=args.epsilon, greedy=args.greedy)
+    gm = load_map(args.map)
+    longest = max(gm.height, gm.width)
+    if config.max_length > longest:
+        raise ConfigError(
+            f"--max-length {config.max_length}: longer than the {gm.width} x {gm.height} map {args.map} (at most {longest})"
+        )
+    ckpt, index = _load_agent(args.agent, gm, args.index)
+    out = ensure_writable_dir(args.out)
+
+    bar = ProgressBar(0, desc="certify", unit="baffle", enabled=not args.quiet, counting="baffles rolled out")
+
+    def progress(done: int, total: int) -> None:
+        bar.set_total(total)
+        bar.set_count(done)
+
+    try:
+        result = certify(
+            ckpt.model, gm, ckpt.env_config, config, validation, net=index, seed=args.seed, progress=progress
+        )
+    finally:
+        bar.close()
+
+    csv_path, summary_path = out / "succeeded.csv", out / "summary.json"
+    write_csv(csv_path, [o.to_row() for o in result.succeeded_baffles()], SUCCEEDED_FIELDS)
+    doc: dict[str, Any] = {
+        "command": "certify",
+        "note": NOT_IN_PAPER,
+        "agent": str(args.agent),
+        "map": str(args.map),
+        **result.summary(),
+        "seed": args.seed,
+        "files": {"succeeded": str(csv_path), "summary": str(summary_path)},
+    }
+    atomic_write_text(summary_path, json.dumps(json_safe(doc), indent=1) + "\n")
+    if args.json:
+        print(json.dumps(json_safe(doc)))
+    else:
+        _print_summary(doc)
+    return 0
+
+
+def register(subparsers: Subparsers) -> None:
+    """Register ``gradband certify`` (listed in :data:`gradband.cli.main.COMMAND_GROUPS`)."""
+    p = subparsers.add_parser(
+        "certify",
+        help="validate every straight baffle of at most L cells against a trained agent (ours, not in the paper)",
+        description="Certification (ours, not in the paper): enumerate every horizontal and vertical "
+        "segment of 1..L free cells (not the start or the destination), exclude and count the ones "
+        "that disconnect the destination, validate all others with the clean agent in batched "
+        "rollouts (F_attack and eps of the paper's validation, Algorithm 2), and write "
+        "succeeded.csv and summary.json to --out. Certified: no baffle succeeds.",
+    )
+    add_agent_options(p, " (certification)")
+    add_field_option(
+        p,
+        CertifyConfig,
+        "max_length",
+        "--max-length",
+        required=True,
+        metavar="L",
+        help="longest baffle, in cells (at least 1, at most the map's longer side)",
+    )
+    add_field_option(
+        p,
+        ValidationConfig,
+        "greedy",
+        "--sampled",
+        help="sampled actions instead of greedy ones (every example rolled out)",
+    )
+    add_option(p, "--seed", type=int, default=0, help="seed of the sampled actions")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object instead of text")
+    p.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
+    p.set_defaults(func=cmd_certify)
