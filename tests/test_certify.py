@@ -220,8 +220,11 @@ def test_sampled_rolls_out_every_example(trained: tuple[GridMap, ActorCritic]) -
 def files(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("certify")
     save_checkpoint(root / "agent", right_agent(BYPASS), [BYPASS], BLIND)
+    left = tabular_agent(BYPASS, [np.full(BYPASS.shape, 3, dtype=np.int64)])  # never arrives
+    save_checkpoint(root / "stuck", left, [BYPASS], BLIND)
     return {
         "agent": root / "agent",
+        "stuck": root / "stuck",
         "map": save_map(BYPASS, root / "bypass.txt"),
         "pockets": save_map(POCKETS, root / "pockets.txt"),
     }
@@ -280,4 +283,6 @@ def test_cli_bad_files(capsys: CapSys, files: dict[str, Path], tmp_path: Path) -
     assert_one_line_error(code, err, "nothing")
     code, _, err = run(capsys, *base, "--agent", files["agent"], "--map", files["pockets"])
     assert_one_line_error(code, err, "trained on")  # a map the agent was not trained on
+    code, _, err = run(capsys, *base, "--agent", files["stuck"], "--map", files["map"])
+    assert_one_line_error(code, err, "does not reach the destination", "nothing to certify")
     assert not out.exists()

@@ -54,19 +54,19 @@ def _print_summary(doc: dict[str, Any]) -> None:
         f"eps = {doc['epsilon']:g} steps ({doc['epsilon_rule']}), {'greedy' if doc['greedy'] else 'sampled'}"
     )
     print(
-        f"baffles of 1..{doc['max_length']} cells: {doc['baffles']}; blocking {doc['blocking']} (excluded); "
-        f"examples {doc['examples']}, rolled out {doc['simulated']}"
+        f"baffles of 1..{doc['max_length']} cells: {doc['baffles']:,}; blocking {doc['blocking']:,} (excluded); "
+        f"examples {doc['examples']:,}, rolled out {doc['simulated']:,}"
         + (" (the others provably run as the clean agent)" if doc["shortcut"] else "")
     )
     for c in doc["per_length"]:
         print(
-            f"  length {c['length']}: {c['baffles']:>7} baffles, {c['blocking']:>6} blocking, "
-            f"{c['examples']:>7} examples, {c['succeeded']:>6} succeeded"
+            f"  length {c['length']}: {c['baffles']:>7,} baffles, {c['blocking']:>6,} blocking, "
+            f"{c['examples']:>7,} examples, {c['succeeded']:>6,} succeeded"
         )
     share = doc["immune_share"]
     worst = doc["worst_f_attack"]
     print(
-        f"succeeded (F_attack > 0): {doc['succeeded']} of {doc['examples']}; immune share "
+        f"succeeded (F_attack > 0): {doc['succeeded']:,} of {doc['examples']:,}; immune share "
         + ("n/a" if math.isnan(share) else f"{100 * share:.2f} %")
         + "; worst F_attack "
         + ("n/a" if math.isnan(worst) else f"{worst:.3g}")
@@ -97,18 +97,22 @@ def cmd_certify(args: argparse.Namespace) -> int:
     ckpt, index = _load_agent(args.agent, gm, args.index)
     out = ensure_writable_dir(args.out)
 
-    bar = ProgressBar(0, desc="certify", unit="baffle", enabled=not args.quiet, counting="baffles rolled out")
+    bars: list[ProgressBar] = []  # made when the number of rollouts is known
 
     def progress(done: int, total: int) -> None:
-        bar.set_total(total)
-        bar.set_count(done)
+        if not bars:
+            bars.append(
+                ProgressBar(total, desc="certify", unit="baffle", enabled=not args.quiet, counting="baffles rolled out")
+            )
+        bars[0].set_count(done)
 
     try:
         result = certify(
             ckpt.model, gm, ckpt.env_config, config, validation, net=index, seed=args.seed, progress=progress
         )
     finally:
-        bar.close()
+        for bar in bars:
+            bar.close()
 
     csv_path, summary_path = out / "succeeded.csv", out / "summary.json"
     write_csv(csv_path, [o.to_row() for o in result.succeeded_baffles()], SUCCEEDED_FIELDS)
