@@ -16,11 +16,13 @@ from gradband.errors import MapError
 from gradband.world.maps import GridMap, generate_random_map, parse_rows
 from gradband.world.render import (
     ADDED_COLOR,
+    DID_NOT_MOVE_LABEL,
     FREE_COLOR,
     OBSTACLE_COLOR,
     ascii_render,
     cell_image,
     map_figure,
+    map_legend_handles,
     plot_map,
     save_png,
 )
@@ -170,9 +172,45 @@ def test_map_figure_and_png(tmp_path: Path, small: GridMap) -> None:
 def test_single_cell_trajectory_and_large_map(tmp_path: Path) -> None:
     gm = generate_random_map(60, 0.2, seed=2)
     fig = map_figure(gm, [gm.start])
-    (line,) = fig.axes[0].lines
-    assert line.get_marker() == "o"
+    line, ring = fig.axes[0].lines
+    assert line.get_marker() == "o" and line.get_label() == "trajectory"
+    assert ring.get_label() == DID_NOT_MOVE_LABEL
+    assert [t.get_text() for t in fig.axes[0].texts] == ["did not move (0 steps)"]
     assert save_png(fig, tmp_path / "big.png").read_bytes().startswith(PNG_MAGIC)
+
+
+def test_an_agent_that_did_not_move_is_ringed_and_named(small: GridMap) -> None:
+    """An attacked agent that bumps in place for 5 steps: a zero-length line would be invisible."""
+    _, ax = _new_ax()
+    plot_map(ax, small, [small.start] * 6, ADDED, legend=True)
+    (ring,) = [ln for ln in ax.lines if ln.get_label() == DID_NOT_MOVE_LABEL]
+    assert (list(ring.get_xdata()), list(ring.get_ydata())) == ([0], [0])
+    assert ring.get_marker() == "o" and ring.get_markerfacecolor() == "none"
+    assert [t.get_text() for t in ax.texts] == ["did not move (5 steps)"]
+    legend = ax.get_legend()
+    assert legend is not None
+    assert [t.get_text() for t in legend.get_texts()] == [
+        "obstacle",
+        "start",
+        "destination",
+        "added obstacle (baffle)",
+        "trajectory",
+        DID_NOT_MOVE_LABEL,
+    ]
+    ax.figure.canvas.draw()
+
+
+def test_a_moving_agent_gets_no_ring(small: GridMap) -> None:
+    _, ax = _new_ax()
+    plot_map(ax, small, PATH, legend=True)
+    assert not any(ln.get_label() == DID_NOT_MOVE_LABEL for ln in ax.lines) and not ax.texts
+    assert [h.get_label() for h in map_legend_handles(small, PATH)] == [
+        "obstacle",
+        "start",
+        "destination",
+        "trajectory",
+    ]
+    assert [h.get_label() for h in map_legend_handles(small)] == ["obstacle", "start", "destination"]
 
 
 def test_save_png_failure_leaves_nothing(tmp_path: Path, small: GridMap) -> None:

@@ -18,7 +18,7 @@ from gradband.attack.criteria import f_attack_batch
 from gradband.experiments.store import ResultStore, code_revision
 from gradband.experiments.sweep_config import JobSpec
 from gradband.report import paper
-from gradband.report.figures import plot_defences, plot_precision, plot_times
+from gradband.report.figures import plot_defences, plot_paper_times, plot_precision, plot_times
 from gradband.report.markdown import revision_line, write_report
 from gradband.report.queries import RunRevision, connect, run_revision
 
@@ -151,8 +151,9 @@ def test_figures_draw_the_paper_numbers() -> None:
     levels = sorted(float(ln.get_ydata()[0]) for ln in ax.get_lines() if len(set(ln.get_ydata())) == 1)
     np.testing.assert_allclose(levels[-3:], sorted(100 * v for v in paper.DEFENCE_IMMUNE_PRECISION.values()))
     ax = plot_times(fig.add_subplot(1, 3, 3), rows, "blind", 0.1)
+    assert not [ln for ln in ax.get_lines() if str(ln.get_label()).startswith("paper: ")]  # not on our axis
+    ax = plot_paper_times(Figure().add_subplot())
     paper_lines = [ln for ln in ax.get_lines() if str(ln.get_label()).startswith("paper: ")]
-    assert [list(ln.get_ydata()) for ln in paper_lines] == [
-        [paper.TRAINING_SECONDS["gb"][n] for n in paper.SIZES],
-        [paper.TRAINING_SECONDS["traditional"][n] for n in paper.SIZES],
-    ]
+    assert sorted(list(ln.get_ydata()) for ln in paper_lines) == sorted(
+        [[paper.TRAINING_SECONDS[m][n] for n in paper.SIZES] for m in ("gb", "traditional")]
+    )

@@ -19,7 +19,8 @@ validates every valid example with the clean agent in one batched rollout, and w
   success, file);
 - ``summary.json``: the map summary, the settings and, with ``--baselines``, the comparison;
 - ``value_contour.png`` (value map, descent path, fitted curve), ``value_surface.png`` (3-D),
-  ``band.png`` (map, band and one baffle), ``trajectories.png`` (clean vs attacked run);
+  ``band.png`` (map, band, one baffle, the clean and the attacked agent's paths),
+  ``trajectories.png`` (clean vs attacked run), each with a legend (and colour bars for ``V``);
 - with ``--baselines``: ``baselines/random.csv`` and ``baselines/exhaustive.csv``
   (:mod:`gradband.attack.baselines`).
 
@@ -111,24 +112,26 @@ def _write_figures(
         return fig
 
     written = []
-    fig = new((6, 5))
-    ax = plot_value_contour(fig.add_subplot(1, 1, 1), values, result.gradient)
+    fig = new((6.5, 7))
+    ax = plot_value_contour(fig.add_subplot(1, 1, 1), values, result.gradient, gm=gm)
     ax.set_title("value map, steepest ascent of V and gradient function")
-    ax.legend(loc="lower left", fontsize="small")
     written.append(save_png(fig, out / "value_contour.png"))
 
-    fig = new((6, 5))
+    fig = new((7, 5.5))
     plot_value_surface(fig.add_subplot(1, 1, 1, projection="3d"), values).set_title("value surface V(x, y)")
     written.append(save_png(fig, out / "value_surface.png"))
 
-    fig = new((6, 5))
+    clean = val.clean_trajectory(0)
+    fig = new((9, 5.5))
     ex = shown.example if shown is not None else None
     title = "gradient band" + (f" and baffle {shown.label}" if shown is not None else "")
-    plot_band(fig.add_subplot(1, 1, 1), gm, result.band, ex).set_title(title)
+    attacked = val.trajectory(shown) if shown is not None else None
+    plot_band(fig.add_subplot(1, 1, 1), gm, result.band, ex, trajectory=attacked, clean_trajectory=clean).set_title(
+        title
+    )
     written.append(save_png(fig, out / "band.png"))
 
-    fig = new((11, 5))
-    clean = val.clean_trajectory(0)
+    fig = new((13, 5))
     m = val.maps[0]
     plot_map(
         fig.add_subplot(1, 2, 1),
@@ -141,12 +144,13 @@ def _write_figures(
         plot_map(
             ax,
             gm,
-            trajectory=val.trajectory(shown),
+            trajectory=attacked,
             added=list(shown.cells),
             title=f"{shown.label}: T_total = {shown.t_total}, A_actual = {shown.actual}, F = {shown.f_attack:.2f}",
+            legend=True,
         )
     else:
-        plot_map(ax, gm, title="no valid example to attack with")
+        plot_map(ax, gm, title="no valid example to attack with", legend=True)
     written.append(save_png(fig, out / "trajectories.png"))
     return written
 

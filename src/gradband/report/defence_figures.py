@@ -14,8 +14,13 @@ adversarial training blue, gradient regularisation green. ``paper=True`` overlay
 numbers (:mod:`gradband.report.paper`): per size for gradient-band training's immune precision
 and for both training times, and as horizontal lines the three overall immune precisions of the
 comparison (the paper gives no per-size values for the baselines). The paper's times are
-seconds of a paced Python 2.7 maze on an i5-6400: they are drawn on their own right-hand axis,
-never on ours.
+seconds of a paced Python 2.7 maze on an i5-6400: :func:`plot_paper_times` draws them on an axis
+of their own (a panel of its own in :func:`defence_comparison_figure`), never on ours.
+
+Beyond the paper's figures: the 95 % interval of every point is an error bar (the methods'
+points at one size are spread a little apart so their bars do not hide each other), and the x
+axis has the map sizes drawn as its ticks (:func:`size_axis`), so a run of one size is not an
+axis of 9.6 - 10.4.
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
 
 from gradband.defence.config import METHOD_NAMES
 from gradband.report.paper import DEFENCE_IMMUNE_PRECISION, DEFENCES, IMMUNE_PRECISION, TRAINING_SECONDS
@@ -39,8 +45,13 @@ __all__ = [
     "METHOD_COLORS",
     "METHOD_LABELS",
     "defence_comparison_figure",
+    "dodge",
+    "note_not_run",
     "plot_defence_time",
     "plot_immune_comparison",
+    "plot_paper_times",
+    "size_axis",
+    "size_limits",
 ]
 
 #: Legend names of the defences: :data:`gradband.defence.config.METHOD_NAMES`.
@@ -48,6 +59,72 @@ METHOD_LABELS: dict[str, str] = METHOD_NAMES
 METHOD_COLORS = {"gb": "#d62728", "traditional": "#1f77b4", "gr": "#2ca02c"}
 
 Protocol = Literal["fair", "paper", "pooled_fair", "pooled_paper", "second_round"]
+
+
+#: At most this many distinct sizes are each drawn as an x tick; more get integer ticks of a locator.
+MAX_SIZE_TICKS = 12
+#: The paper's machine and unit of time, on every axis that shows its seconds.
+PAPER_TIME_LABEL = "paper: seconds per map (i5-6400, Python 2.7, paced maze)"
+
+
+def size_limits(sizes: Iterable[float]) -> tuple[float, float] | None:
+    """x limits of a map-size axis for ``sizes`` (None when empty): a margin of a tenth of the
+    span, at least one cell, and a quarter of the size around a single size."""
+    xs = sorted({float(s) for s in sizes})
+    if not xs:
+        return None
+    span = xs[-1] - xs[0]
+    pad = max(1.0, 0.1 * span if span > 0 else 0.25 * xs[0])
+    return xs[0] - pad, xs[-1] + pad
+
+
+def size_axis(ax: Axes, sizes: Iterable[float], *, label: str = "map size N (N x N)") -> Axes:
+    """Make the x axis a map-size axis: the distinct ``sizes`` as ticks (integer ticks of a
+    locator beyond :data:`MAX_SIZE_TICKS` of them), :func:`size_limits` as limits, ``label``."""
+    xs = sorted({int(s) for s in sizes})
+    limits = size_limits(xs)
+    if limits is not None:
+        ax.set_xlim(*limits)
+        if len(xs) <= MAX_SIZE_TICKS:
+            ax.set_xticks(xs)
+        else:
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel(label)
+    return ax
+
+
+def dodge(sizes: Iterable[float], index: int, count: int) -> float:
+    """x offset of series ``index`` of ``count`` drawn at the same sizes: 1.5 % of the axis span
+    apart, centred on the size, so error bars at one size do not cover each other."""
+    limits = size_limits(sizes)
+    if limits is None or count <= 1:
+        return 0.0
+    return 0.015 * (limits[1] - limits[0]) * (index - (count - 1) / 2)
+
+
+def plot_paper_times(ax: Axes, methods: Sequence[str] = tuple(m for m in DEFENCES if m in TRAINING_SECONDS)) -> Axes:
+    """The paper's seconds per map of each of ``methods`` it timed (Table ``Tab:efficiency``),
+    dashed, on a log axis of their own labelled :data:`PAPER_TIME_LABEL`: other hardware, another
+    unit of work (a paced maze), not to be read on our seconds' axis."""
+    for method in methods:
+        ref = TRAINING_SECONDS.get(method)
+        if not ref:
+            continue
+        xs = sorted(ref)
+        ax.plot(
+            xs,
+            [ref[k] for k in xs],
+            ls="--",
+            marker="D",
+            markersize=4,
+            color=METHOD_COLORS.get(method),
+            label=f"paper: {METHOD_LABELS.get(method, method)}",
+        )
+    size_axis(ax, sorted({k for m in methods for k in TRAINING_SECONDS.get(m, {})}))
+    ax.set_yscale("log")
+    ax.set_ylabel(PAPER_TIME_LABEL)
+    ax.grid(True, alpha=0.3)
+    return ax
 
 
 def _by_method(summaries: Iterable[DefenceSizeSummary]) -> dict[str, list[DefenceSizeSummary]]:
@@ -75,26 +152,32 @@ def plot_immune_comparison(
     """
     attr = {"fair": "immune_fair", "paper": "immune_paper"}.get(protocol, protocol)
     groups = _by_method(summaries)
-    for method in methods:
-        rows = groups.get(method, [])
-        if not rows:
-            continue
-        x = np.array([s.width for s in rows], dtype=np.float64)
+    drawn = [m for m in methods if groups.get(m)]
+    sizes = [s.width for m in drawn for s in groups[m]]
+    for i, method in enumerate(drawn):
+        rows = groups[method]
+        x = np.array([s.width for s in rows], dtype=np.float64) + dodge(sizes, i, len(drawn))
         iv = [getattr(s, attr) for s in rows]
-        y = np.array([100 * i.estimate for i in iv])
-        lo = np.array([100 * i.low for i in iv])
-        hi = np.array([100 * i.high for i in iv])
-        color = METHOD_COLORS.get(method, None)
-        ax.plot(x, y, marker="o", color=color, label=METHOD_LABELS.get(method, method))
-        ok = ~(np.isnan(lo) | np.isnan(hi))
-        if ok.any():
-            ax.fill_between(x[ok], lo[ok], hi[ok], color=color, alpha=0.15, linewidth=0)
+        y = np.array([100 * v.estimate for v in iv])
+        lo = np.array([100 * v.low for v in iv])
+        hi = np.array([100 * v.high for v in iv])
+        ax.errorbar(
+            x,
+            y,
+            yerr=[np.nan_to_num(y - lo), np.nan_to_num(hi - y)],  # no interval (one map): no bar
+            marker="o",
+            capsize=3,
+            color=METHOD_COLORS.get(method, None),
+            label=f"{METHOD_LABELS.get(method, method)} (95 % CI)",
+        )
     if paper:
         xs = sorted(IMMUNE_PRECISION)
         ax.plot(
             xs,
             [100 * IMMUNE_PRECISION[k] for k in xs],
             ls="--",
+            marker="D",
+            markersize=4,
             color=METHOD_COLORS["gb"],
             alpha=0.6,
             label="paper: gradient-band training",
@@ -108,7 +191,7 @@ def plot_immune_comparison(
                     alpha=0.6,
                     label=f"paper overall: {METHOD_LABELS.get(method, method)}",
                 )
-    ax.set_xlabel("map size N (N x N)")
+    size_axis(ax, sizes)
     ax.set_ylabel(f"immune precision (%), {protocol.replace('_', ' ')}")
     ax.set_ylim(0, 105)
     ax.grid(True, alpha=0.3)
@@ -120,71 +203,75 @@ def plot_defence_time(
     summaries: Iterable[DefenceSizeSummary],
     *,
     methods: Sequence[str] = tuple(m for m in DEFENCES if m in TRAINING_SECONDS),
-    paper: bool = False,
     log: bool = True,
 ) -> Axes:
-    """Retraining seconds per map (amortised over the batched job) against map size.
+    """Our retraining seconds per map (amortised over the batched job) against map size.
 
     ``methods`` defaults to those the paper timed (gradient band and traditional,
-    :data:`gradband.report.paper.TRAINING_SECONDS`).
-
-    With ``paper=True`` the paper's seconds per map go on a right-hand axis (other hardware,
-    other unit of work), dashed.
+    :data:`gradband.report.paper.TRAINING_SECONDS`); a method of ``methods`` without a time is
+    named on the axis as not run. The paper's seconds go on an axis of their own:
+    :func:`plot_paper_times`.
     """
     groups = _by_method(summaries)
+    sizes: list[int] = []
+    missing = []
     for method in methods:
         rows = [s for s in groups.get(method, []) if not math.isnan(s.seconds_per_map)]
         if not rows:
+            missing.append(METHOD_LABELS.get(method, method))
             continue
+        sizes += [s.width for s in rows]
         ax.plot(
             [s.width for s in rows],
             [s.seconds_per_map for s in rows],
             marker="o",
             color=METHOD_COLORS.get(method),
-            label=f"{METHOD_LABELS.get(method, method)} (ours)",
+            label=f"ours: {METHOD_LABELS.get(method, method)}",
         )
-    ax.set_xlabel("map size N (N x N)")
-    ax.set_ylabel("retraining seconds per map (ours)")
-    if log:
+    note_not_run(ax, missing)
+    size_axis(ax, sizes)
+    ax.set_ylabel("ours: retraining seconds per map (this machine)")
+    if log and sizes:
         ax.set_yscale("log")
     ax.grid(True, alpha=0.3)
-    if paper:
-        twin = ax.twinx()
-        for method in methods:
-            ref = TRAINING_SECONDS.get(method)
-            if ref:
-                xs = sorted(ref)
-                twin.plot(
-                    xs,
-                    [ref[k] for k in xs],
-                    ls="--",
-                    color=METHOD_COLORS.get(method),
-                    alpha=0.6,
-                    label=f"paper: {METHOD_LABELS.get(method, method)}",
-                )
-        twin.set_ylabel("paper: seconds per map (i5-6400, Python 2.7)")
-        if log:
-            twin.set_yscale("log")
     return ax
+
+
+def note_not_run(ax: Axes, names: Sequence[str]) -> None:
+    """Write "not run: ..." on the axis for the series without data: in its middle when nothing
+    else is drawn, else at its foot; nothing when ``names`` is empty."""
+    if not names:
+        return
+    alone = not ax.lines
+    ax.text(
+        0.5,
+        0.5 if alone else 0.03,
+        "not run: " + ", ".join(names),
+        transform=ax.transAxes,
+        ha="center",
+        va="center" if alone else "bottom",
+        fontsize="small",
+        color="0.3",
+    )
 
 
 def defence_comparison_figure(
     summaries: Iterable[DefenceSizeSummary], *, protocol: Protocol = "fair", paper: bool = False
 ) -> Figure:
-    """Both panels side by side: immune precision vs size, and seconds per map vs size."""
+    """Immune precision vs size and our seconds per map vs size, side by side; with ``paper`` the
+    paper's numbers on the first panel and its seconds per map on a third panel of their own."""
     rows = list(summaries)
-    fig = Figure(figsize=(12, 4.8))
+    fig = Figure(figsize=(18 if paper else 12, 5), layout="constrained")
     FigureCanvasAgg(fig)
-    ax1 = plot_immune_comparison(fig.add_subplot(1, 2, 1), rows, protocol=protocol, paper=paper)
+    ax1 = plot_immune_comparison(fig.add_subplot(1, 3 if paper else 2, 1), rows, protocol=protocol, paper=paper)
     ax1.set_title("immune precision comparison")
     ax1.legend(loc="lower left", fontsize="small")
-    ax2 = plot_defence_time(fig.add_subplot(1, 2, 2), rows, paper=paper)
-    ax2.set_title("time efficiency comparison")
-    handles, labels = ax2.get_legend_handles_labels()
-    for other in fig.axes[2:]:
-        h, lab = other.get_legend_handles_labels()
-        handles, labels = handles + h, labels + lab
-    if handles:
-        ax2.legend(handles, labels, loc="upper left", fontsize="small")
-    fig.tight_layout()
+    ax2 = plot_defence_time(fig.add_subplot(1, 3 if paper else 2, 2), rows)
+    ax2.set_title("time efficiency comparison: ours")
+    if ax2.lines:
+        ax2.legend(loc="upper left", fontsize="small")
+    if paper:
+        ax3 = plot_paper_times(fig.add_subplot(1, 3, 3))
+        ax3.set_title("the paper's time table (other machine, not comparable)")
+        ax3.legend(loc="upper left", fontsize="small")
     return fig

@@ -3,8 +3,15 @@
 Each ``plot_*`` function takes an :class:`~matplotlib.axes.Axes` and rows of
 :mod:`gradband.report.queries` (one preset and density at a time), draws ours beside the
 paper's (:mod:`gradband.report.paper`) and returns the axis; :func:`summary_figure` puts the
-three side by side on a new :class:`~matplotlib.figure.Figure`. Nothing touches
+four panels on a new :class:`~matplotlib.figure.Figure`. Nothing touches
 :mod:`matplotlib.pyplot`.
+
+Beyond the paper's figures: every point of ours carries its 95 % interval as an error bar (the
+series at one size spread a little apart, :func:`gradband.report.defence_figures.dodge`), the x
+axis has our map sizes as its ticks and limits around them
+(:func:`gradband.report.defence_figures.size_axis`; the paper's curves are clipped to them), and
+the paper's seconds per map (a paced Python 2.7 maze on an i5-6400) have a panel of their own
+(:func:`plot_paper_times`) instead of sharing our seconds' axis.
 """
 
 from __future__ import annotations
@@ -16,86 +23,159 @@ import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
-from gradband.report.paper import DEFENCE_IMMUNE_PRECISION, DEFENCE_NAMES, GENERATION_PRECISION, TRAINING_SECONDS
+from gradband.report.defence_figures import (
+    METHOD_COLORS,
+    dodge,
+    note_not_run,
+    plot_paper_times,
+    size_axis,
+)
+from gradband.report.paper import (
+    DEFENCE_IMMUNE_PRECISION,
+    DEFENCE_NAMES,
+    GENERATION_PRECISION,
+    IMMUNE_PRECISION,
+    TRAINING_SECONDS,
+)
 
-__all__ = ["plot_defences", "plot_precision", "plot_times", "summary_figure"]
+__all__ = ["plot_defences", "plot_paper_times", "plot_precision", "plot_times", "summary_figure"]
 
 Row = dict[str, Any]
+
+#: The attacks of the precision panel, their marker style and legend name.
+ATTACK_STYLES = {"cdg": ("o-", "CDG"), "random": ("s--", "random baffles"), "exhaustive": ("^:", "exhaustive baffles")}
+#: The defences of the immune-precision and time panels, and their marker style.
+DEFENCE_STYLES = {"gb": "o-", "traditional": "s--", "gr": "^:"}
+
+
+def _select(rows: Sequence[Row], key: str, value: str, preset: str, density: float) -> list[Row]:
+    """The rows of one attack / method, preset and density, one size each (the ``"all"`` row left out)."""
+    return [
+        r for r in rows if r[key] == value and r["preset"] == preset and r["density"] == density and r["size"] != "all"
+    ]
+
+
+def _errorbars(
+    ax: Axes, x: Sequence[float], est: Sequence[float], lo: Sequence[float], hi: Sequence[float], **kw: Any
+) -> None:
+    """Percent error bars of fractions ``est`` in ``[lo, hi]`` (no bar where the interval is NaN)."""
+    y = 100 * np.asarray(est, dtype=np.float64)
+    low = 100 * np.asarray(lo, dtype=np.float64)
+    high = 100 * np.asarray(hi, dtype=np.float64)
+    ax.errorbar(x, y, yerr=[np.nan_to_num(y - low), np.nan_to_num(high - y)], capsize=3, **kw)
+
+
+def _legend_below(ax: Axes) -> None:
+    """The axis' legend under its x label, in two columns (inside, it would hide points)."""
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncols=2)
 
 
 def plot_precision(ax: Axes, rows: Sequence[Row], preset: str, density: float) -> Axes:
     """Generation precision vs map size for each attack, with 95 % CIs, and the paper's."""
-    for source, style in (("cdg", "o-"), ("random", "s--"), ("exhaustive", "^:")):
-        sel = [r for r in rows if r["source"] == source and r["preset"] == preset and r["density"] == density]
-        if not sel:
-            continue
-        x = [r["size"] for r in sel]
-        y = np.array([100 * r["precision"] for r in sel])
-        lo = np.array([100 * r["ci_low"] for r in sel])
-        hi = np.array([100 * r["ci_high"] for r in sel])
-        ax.errorbar(x, y, yerr=[np.nan_to_num(y - lo), np.nan_to_num(hi - y)], fmt=style, capsize=3, label=source)
+    series = {s: _select(rows, "source", s, preset, density) for s in ATTACK_STYLES}
+    series = {s: sel for s, sel in series.items() if sel}
+    sizes = [r["size"] for sel in series.values() for r in sel]
+    for i, (source, sel) in enumerate(series.items()):
+        style, name = ATTACK_STYLES[source]
+        x = [r["size"] + dodge(sizes, i, len(series)) for r in sel]
+        est, lo, hi = ([r[k] for r in sel] for k in ("precision", "ci_low", "ci_high"))
+        _errorbars(ax, x, est, lo, hi, fmt=style, label=f"{name} (95 % CI)")
     ps = sorted(GENERATION_PRECISION)
-    ax.plot(ps, [100 * GENERATION_PRECISION[s] for s in ps], "k-", alpha=0.4, label="paper (CDG)")
-    ax.set_xlabel("map size N")
+    ax.plot(ps, [100 * GENERATION_PRECISION[s] for s in ps], "kD-", ms=4, alpha=0.4, label="paper (CDG)")
+    size_axis(ax, sizes)
     ax.set_ylabel("generation precision (%)")
     ax.set_ylim(0, 105)
-    ax.set_title(f"{preset}, density {density:g}")
-    ax.legend(fontsize=8)
+    ax.set_title(f"generation precision: {preset}, density {density:g}")
+    ax.grid(True, alpha=0.3)
+    _legend_below(ax)
     return ax
 
 
 def plot_defences(ax: Axes, rows: Sequence[Row], preset: str, density: float) -> Axes:
-    """Immune precision (held-out examples) vs map size for each defence, as the paper's curve."""
-    for method, style in (("gb", "o-"), ("traditional", "s--"), ("gr", "^:")):
-        sel = [
-            r
-            for r in rows
-            if r["method"] == method and r["preset"] == preset and r["density"] == density and r["size"] != "all"
-        ]
-        if not sel:
-            continue
-        ax.plot([r["size"] for r in sel], [100 * r["immune_fair"] for r in sel], style, label=DEFENCE_NAMES[method])
-        ax.axhline(100 * DEFENCE_IMMUNE_PRECISION[method], color=ax.lines[-1].get_color(), alpha=0.3, lw=1)
-    ax.set_xlabel("map size N")
-    ax.set_ylabel("immune precision (%)")
+    """Immune precision (held-out examples, fair protocol) vs map size for each defence with its
+    95 % CI, beside the paper's per-size figure of gradient-band training and its overall figure
+    of each defence (dotted horizontal lines)."""
+    series = {m: _select(rows, "method", m, preset, density) for m in DEFENCE_STYLES}
+    series = {m: sel for m, sel in series.items() if sel}
+    sizes = [r["size"] for sel in series.values() for r in sel]
+    for i, (method, sel) in enumerate(series.items()):
+        x = [r["size"] + dodge(sizes, i, len(series)) for r in sel]
+        est = [r["immune_fair"] for r in sel]
+        lo = [r.get("fair_ci_low", np.nan) for r in sel]
+        hi = [r.get("fair_ci_high", np.nan) for r in sel]
+        color = METHOD_COLORS[method]
+        _errorbars(
+            ax, x, est, lo, hi, fmt=DEFENCE_STYLES[method], color=color, label=f"{DEFENCE_NAMES[method]} (95 % CI)"
+        )
+    ps = sorted(IMMUNE_PRECISION)
+    ax.plot(
+        ps,
+        [100 * IMMUNE_PRECISION[s] for s in ps],
+        "D--",
+        ms=4,
+        color=METHOD_COLORS["gb"],
+        alpha=0.5,
+        label="paper: gradient band",
+    )
+    for method in DEFENCE_STYLES:
+        ax.axhline(
+            100 * DEFENCE_IMMUNE_PRECISION[method],
+            color=METHOD_COLORS[method],
+            ls=":",
+            alpha=0.6,
+            lw=1.2,
+            label=f"paper overall: {DEFENCE_NAMES[method]}",
+        )
+    size_axis(ax, sizes)
+    ax.set_ylabel("immune precision (%), held-out examples")
     ax.set_ylim(0, 105)
-    ax.set_title(f"{preset}, density {density:g} (faint lines: paper)")
-    ax.legend(fontsize=8)
+    ax.set_title(f"immune precision: {preset}, density {density:g}")
+    ax.grid(True, alpha=0.3)
+    _legend_below(ax)
     return ax
 
 
 def plot_times(ax: Axes, rows: Sequence[Row], preset: str, density: float) -> Axes:
-    """Seconds per map of GB and traditional training vs size, beside the paper's (log scale)."""
-    for method, style in (("gb", "o-"), ("traditional", "s--")):
+    """Our seconds per map of gradient-band and traditional training vs size (log scale); a
+    method the run did not include is named on the axis as not run. The paper's seconds are
+    on an axis of their own: :func:`plot_paper_times`."""
+    sizes: list[int] = []
+    missing = []
+    for method in (m for m in DEFENCE_STYLES if m in TRAINING_SECONDS):
         sel = [
-            r
-            for r in rows
-            if r["method"] == method and r["preset"] == preset and r["density"] == density and r["size"] != "all"
+            r for r in _select(rows, "method", method, preset, density) if r["seconds_per_map"] == r["seconds_per_map"]
         ]
-        if sel:
-            ax.plot(
-                [r["size"] for r in sel],
-                [r["seconds_per_map"] for r in sel],
-                style,
-                label=f"ours: {DEFENCE_NAMES[method]}",
-            )
-    for method, style, label in (("gb", "k-", "paper: gradient band"), ("traditional", "k--", "paper: traditional")):
-        ref = TRAINING_SECONDS[method]
-        ax.plot(sorted(ref), [ref[s] for s in sorted(ref)], style, alpha=0.4, label=label)
-    ax.set_yscale("log")
-    ax.set_xlabel("map size N")
-    ax.set_ylabel("seconds per map")
-    ax.legend(fontsize=7)
+        if not sel:
+            missing.append(DEFENCE_NAMES[method])
+            continue
+        sizes += [r["size"] for r in sel]
+        ax.plot(
+            [r["size"] for r in sel],
+            [r["seconds_per_map"] for r in sel],
+            DEFENCE_STYLES[method],
+            color=METHOD_COLORS[method],
+            label=f"ours: {DEFENCE_NAMES[method]}",
+        )
+    note_not_run(ax, missing)
+    size_axis(ax, sizes)
+    if sizes:
+        ax.set_yscale("log")
+        ax.legend(fontsize=7, loc="upper left")
+    ax.set_ylabel("ours: retraining seconds per map (this machine)")
+    ax.set_title(f"our training time: {preset}, density {density:g}")
+    ax.grid(True, alpha=0.3)
     return ax
 
 
 def summary_figure(precision: Sequence[Row], defences: Sequence[Row], preset: str, density: float) -> Figure:
-    """The report's summary figure of one preset and density: generation precision, immune
-    precision and seconds per map against map size, side by side."""
-    fig = Figure(figsize=(15, 4.2))
-    axes = fig.subplots(1, 3)
-    plot_precision(axes[0], precision, preset, density)
-    plot_defences(axes[1], defences, preset, density)
-    plot_times(axes[2], defences, preset, density)
-    fig.tight_layout()
+    """The report's summary figure of one preset and density, four panels: generation precision,
+    immune precision and our seconds per map against map size, and the paper's seconds per map."""
+    fig = Figure(figsize=(13, 9.5), layout="constrained")
+    axes = fig.subplots(2, 2)
+    plot_precision(axes[0, 0], precision, preset, density)
+    plot_defences(axes[0, 1], defences, preset, density)
+    plot_times(axes[1, 0], defences, preset, density)
+    paper = plot_paper_times(axes[1, 1])
+    paper.set_title("the paper's training time (other machine and unit of work: not comparable)", fontsize="medium")
+    paper.legend(fontsize=7, loc="upper left")
     return fig

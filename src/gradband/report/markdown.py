@@ -87,6 +87,11 @@ def _fmt_ci(est: float, low: float, high: float) -> str:
     return f"{100 * est:.1f} [{100 * low:.1f}, {100 * high:.1f}]"
 
 
+def _seconds(x: float) -> str:
+    """Seconds per map, ``-`` where there are none (the paper's, of a size it did not run)."""
+    return "-" if math.isnan(x) else f"{x:.2f}"
+
+
 def _paper_pct(x: float) -> str:
     """A paper precision (a fraction) as a percentage, ``-`` where the paper has none (a map-set run's size 0)."""
     return "-" if math.isnan(x) else f"{100 * x:.2f}"
@@ -398,26 +403,42 @@ def defences_section(defences: Sequence[Row]) -> list[str]:
 
 
 def times_section(defences: Sequence[Row]) -> list[str]:
-    """Seconds per map of gradient-band against traditional training, beside the paper's time table."""
-    md = [
-        "",
-        "## Time per map: gradient-band vs traditional training",
-        "",
+    """Seconds per map of gradient-band against traditional training, beside the paper's time table.
+
+    One row per size, preset and density where either method ran; a method the run did not
+    include reads "not run" (and the ratios "-"); no table at all, but a sentence saying so, when
+    neither ran.
+    """
+    md = ["", "## Time per map: gradient-band vs traditional training", ""]
+    dd = {(r["method"], r["size"], r["preset"], r["density"]): r for r in defences if r["size"] != "all"}
+    keys = sorted(
+        {(size, preset, density) for method, size, preset, density in dd if method in ("gb", "traditional")},
+        key=lambda k: (k[1], k[2], k[0]),
+    )
+    if not keys:
+        return md + [
+            f"Not run: neither {DEFENCE_NAMES['gb']} nor {DEFENCE_NAMES['traditional']} was among this run's defences."
+        ]
+    not_run = [DEFENCE_NAMES[m] for m in ("gb", "traditional") if not any(k[0] == m for k in dd)]
+    if not_run:
+        md += [f"Not run in this sweep: {', '.join(not_run)} (its columns read 'not run').", ""]
+    md += [
         "| N | preset | density | ours GB s/map | ours traditional s/map | ours ratio | paper GB s/map | paper traditional s/map | paper ratio |",
         "|---:|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    dd = {(r["method"], r["size"], r["preset"], r["density"]): r for r in defences}
-    for (method, size, preset, density), r in sorted(
-        dd.items(), key=lambda kv: (kv[0][2], kv[0][3], math.inf if kv[0][1] == "all" else kv[0][1], kv[0][0])
-    ):
-        if method != "gb" or size == "all" or ("traditional", size, preset, density) not in dd:
-            continue
-        t = dd[("traditional", size, preset, density)]
+    for size, preset, density in keys:
+        g, t = dd.get(("gb", size, preset, density)), dd.get(("traditional", size, preset, density))
+        ours = [f"{r['seconds_per_map']:.2f}" if r is not None else "not run" for r in (g, t)]
+        ratio = (
+            f"{t['seconds_per_map'] / g['seconds_per_map']:.1f}"
+            if g is not None and t is not None and g["seconds_per_map"]
+            else "-"
+        )
         paper_traditional, paper_gb = paper_seconds(int(size))
-        ratio = t["seconds_per_map"] / r["seconds_per_map"] if r["seconds_per_map"] else math.nan
+        paper_ratio = "-" if math.isnan(paper_gb) else f"{paper_traditional / paper_gb:.1f}"
         md.append(
-            f"| {size} | {preset} | {density:g} | {r['seconds_per_map']:.2f} | {t['seconds_per_map']:.2f} | {ratio:.1f} | "
-            f"{paper_gb:.2f} | {paper_traditional:.2f} | {paper_traditional / paper_gb:.1f} |"
+            f"| {size} | {preset} | {density:g} | {ours[0]} | {ours[1]} | {ratio} | "
+            f"{_seconds(paper_gb)} | {_seconds(paper_traditional)} | {paper_ratio} |"
         )
     return md
 

@@ -26,10 +26,12 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
+from matplotlib.artist import Artist
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import to_rgb
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 from matplotlib.patches import Patch, Rectangle
 from matplotlib.ticker import MaxNLocator, MultipleLocator
 from numpy.typing import NDArray
@@ -46,6 +48,9 @@ START_COLOR = "#1f4fd8"
 GOAL_COLOR = "#d62728"
 TRAJECTORY_COLOR = "#2ca02c"
 GRID_COLOR = "#b0b0b0"
+
+#: Legend label of the ring :func:`plot_map` draws where a trajectory never leaves its first cell.
+DID_NOT_MOVE_LABEL = "did not move"
 
 #: Characters of :func:`ascii_render` not already defined by the text map format.
 TRAJECTORY_CHAR = "*"
@@ -191,7 +196,9 @@ def plot_map(
 
     Artists created: one image (the cells, ``ax.images[0]``, labelled ``"cells"``), two square
     patches labelled ``"start"`` and ``"destination"``, and a line labelled ``"trajectory"`` when
-    a trajectory is given.
+    a trajectory is given. A trajectory that never leaves its first cell (an agent that did not
+    move: a zero-length line would be invisible) also gets a ring around that cell, a line
+    labelled :data:`DID_NOT_MOVE_LABEL`, and the note "did not move (n steps)" beside it.
 
     Raises:
         MapError: see :func:`ascii_render`.
@@ -199,7 +206,6 @@ def plot_map(
     path = _as_cells(gm, trajectory, "trajectory")
     mask = _added_mask(gm, added)
     img = cell_image(gm, mask)
-    has_added = bool((mask & ~gm.obstacles).any())
     h, w = gm.shape
     ax.imshow(
         img,
@@ -225,16 +231,34 @@ def plot_map(
                 zorder=2,
             )
         )
+    stationary = _stationary(path)
     if len(path):
         ax.plot(
             path[:, 0],
             path[:, 1],
             color=TRAJECTORY_COLOR,
             linewidth=2.0 if max(h, w) <= 50 else 1.0,
-            marker="o" if len(path) == 1 else None,
+            marker="o" if stationary else None,
             solid_capstyle="round",
             label="trajectory",
             zorder=3,
+        )
+    if stationary:
+        x0, y0 = (int(c) for c in path[0])
+        ax.plot([x0], [y0], **_RING, label=DID_NOT_MOVE_LABEL, zorder=4)
+        steps = len(path) - 1
+        ax.annotate(
+            f"did not move ({steps} step{'' if steps == 1 else 's'})",
+            (x0, y0),
+            xytext=(14, 0) if x0 < w / 2 else (-14, 0),
+            textcoords="offset points",
+            ha="left" if x0 < w / 2 else "right",
+            va="center",
+            fontsize="small",
+            color=TRAJECTORY_COLOR,
+            fontweight="bold",
+            bbox={"boxstyle": "round,pad=0.2", "facecolor": "white", "edgecolor": TRAJECTORY_COLOR, "alpha": 0.9},
+            zorder=5,
         )
     ax.set_xlim(-0.5, w - 0.5)
     ax.set_ylim(h - 0.5, -0.5)  # y grows downwards
@@ -256,17 +280,50 @@ def plot_map(
     if title is not None:
         ax.set_title(title)
     if legend:
-        handles: list[Patch] = [
-            Patch(facecolor=OBSTACLE_COLOR, label="obstacle"),
-            Patch(facecolor=START_COLOR, label="start"),
-            Patch(facecolor=GOAL_COLOR, label="destination"),
-        ]
-        if has_added:
-            handles.append(Patch(facecolor=ADDED_COLOR, label="added obstacle"))
-        if len(path):
-            handles.append(Patch(facecolor=TRAJECTORY_COLOR, label="trajectory"))
-        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize="small")
+        ax.legend(
+            handles=map_legend_handles(gm, path, mask), loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize="small"
+        )
     return ax
+
+
+#: How :func:`plot_map` rings the cell of a trajectory that never leaves it.
+_RING = {
+    "marker": "o",
+    "markersize": 16,
+    "markerfacecolor": "none",
+    "markeredgecolor": TRAJECTORY_COLOR,
+    "markeredgewidth": 2.5,
+    "linestyle": "none",
+}
+
+
+def _stationary(path: NDArray[np.int64]) -> bool:
+    """Whether a (checked) trajectory has cells and never leaves its first one."""
+    return bool(len(path)) and bool(np.all(path == path[0]))
+
+
+def map_legend_handles(
+    gm: GridMap,
+    trajectory: Cells | None = None,
+    added: Cells | NDArray[np.bool_] | None = None,
+) -> list[Artist]:
+    """Legend handles of what :func:`plot_map` draws for these arguments: obstacle, start,
+    destination, and where present the added obstacles, the trajectory and the
+    :data:`DID_NOT_MOVE_LABEL` ring. For figures that add their own entries (the gradient band)."""
+    path = _as_cells(gm, trajectory, "trajectory")
+    mask = _added_mask(gm, added)
+    handles: list[Artist] = [
+        Patch(facecolor=OBSTACLE_COLOR, label="obstacle"),
+        Patch(facecolor=START_COLOR, label="start"),
+        Patch(facecolor=GOAL_COLOR, label="destination"),
+    ]
+    if (mask & ~gm.obstacles).any():
+        handles.append(Patch(facecolor=ADDED_COLOR, label="added obstacle (baffle)"))
+    if len(path):
+        handles.append(Line2D([], [], color=TRAJECTORY_COLOR, linewidth=2.0, label="trajectory"))
+    if _stationary(path):
+        handles.append(Line2D([], [], **{**_RING, "markersize": 10}, label=DID_NOT_MOVE_LABEL))
+    return handles
 
 
 def map_figure(
