@@ -120,12 +120,10 @@ def test_band_legend_names_everything_and_the_paths_are_drawn(setup) -> None:  #
     moved = [(0, 0), (1, 0), (1, 1), (2, 1)]
     clean = [(0, 0), (0, 1), (0, 2)]
     plot_band(ax, gm, band, result.valid[0], trajectory=moved, clean_trajectory=clean)
-    sources = {s for p, s in ((band.upper_point, band.upper_source), (band.lower_point, band.lower_source)) if p}
+    sources = [s for p, s in ((band.upper_point, band.upper_source), (band.lower_point, band.lower_source)) if p]
     assert sources  # the fixture's band passes through at least one point
     expected = ["obstacle", "start", "destination", "added obstacle (baffle)", "trajectory", "clean agent's path"]
-    expected += list(BAND_LABELS.values()) + [
-        BOUND_POINT_LABELS[s] for s in sorted(sources, key=list(BOUND_POINT_LABELS).index)
-    ]
+    expected += list(BAND_LABELS.values()) + list(dict.fromkeys(BOUND_POINT_LABELS[s] for s in sources))
     assert _legend_labels(ax) == expected
     (path,) = [ln for ln in ax.lines if ln.get_label() == "trajectory"]
     assert list(zip(path.get_xdata(), path.get_ydata())) == moved

@@ -193,3 +193,38 @@ def test_defence_figures_without_data() -> None:
     assert not ax.get_lines() and ax.get_yscale() == "linear"
     assert [t.get_text() for t in ax.texts] == ["not run: gradient band (1:N), traditional adv. training"]
     np.testing.assert_allclose(ax.get_xlim(), (0.0, 1.0))  # nothing to place: matplotlib's default
+
+
+def test_sensitivity_figure_names_its_marks_and_keeps_titles_apart() -> None:
+    from gradband.report.sensitivity import study_figure
+
+    rows = [
+        {
+            "size": size,
+            "preset": preset,
+            "factor": factor,
+            "setting": setting,
+            "reading": f"{factor}-{size}",
+            "reference": int(factor == "defaults"),
+            "cdg_precision": 0.3,
+            "cdg_ci_low": 0.2,
+            "cdg_ci_high": 0.45,
+            "random_precision": 0.1,
+        }
+        for size in (20, 40)
+        for preset in ("blind",)
+        for factor, setting in (("defaults", "(base)"), ("degree", "cdg.degree = 1"))
+    ]
+    fig = study_figure(rows)
+    left, right = fig.axes
+    assert [t.get_text() for t in fig.legends[0].get_texts()] == [
+        "CDG, 95 % CI",
+        "random baffles",
+        "reference reading (CDG)",
+        "paper (CDG)",
+    ]
+    assert len(_bars(left)) == 2
+    xerr = [float(x) for c in _bars(left) for s in c.lines[2][0].get_segments() for x in (s[0][0], s[1][0])]
+    assert xerr == pytest.approx([20.0, 45.0, 20.0, 45.0])  # the CI as a horizontal bar
+    assert left.get_title() == "20 x 20, blind\n(paper 96.6 %)" and right.get_title().startswith("40 x 40, blind\n")
+    fig.savefig(io.BytesIO(), format="png", dpi=30)

@@ -25,6 +25,7 @@ from matplotlib.cm import ScalarMappable
 from matplotlib.colors import to_rgba
 from matplotlib.figure import Figure
 from matplotlib.patches import Patch
+from matplotlib.ticker import MaxNLocator
 from numpy.typing import ArrayLike, NDArray
 
 from gradband.attack.cdg import CDGResult
@@ -71,6 +72,8 @@ def _map_axes(ax: Axes, height: int, width: int) -> None:
     ax.set_xlim(-0.5, width - 0.5)
     ax.set_ylim(height - 0.5, -0.5)  # y grows downwards, as in the map figures
     ax.set_aspect("equal")
+    ax.xaxis.set_major_locator(MaxNLocator(nbins="auto", integer=True))  # cells: integer ticks
+    ax.yaxis.set_major_locator(MaxNLocator(nbins="auto", integer=True))
     ax.set_xlabel("x (cell)")
     ax.set_ylabel("y (cell)")
 
@@ -196,13 +199,15 @@ def plot_band(
             label="clean agent's path",
             zorder=2.5,
         )
-    for which, color, style in (
-        ("curve", CURVE_COLOR, "--"),
+    lines: dict[str, Artist] = {}
+    for which, color, style in (  # the curve last: where the band is thin the bounds would hide it
         ("upper", BOUND_COLOR, "-"),
         ("lower", BOUND_COLOR, "-."),
+        ("curve", CURVE_COLOR, "--"),
     ):
         pts = _inside(band.bound_points(which), h, w)  # type: ignore[arg-type]
-        handles += ax.plot(pts[:, 0], pts[:, 1], color=color, linestyle=style, linewidth=1.4, label=BAND_LABELS[which])
+        (lines[which],) = ax.plot(*pts.T, color=color, linestyle=style, linewidth=1.4, label=BAND_LABELS[which])
+    handles += [lines[which] for which in BAND_LABELS]  # the legend in the order curve, upper, lower
     seen: set[str] = set()
     for point, source in ((band.upper_point, band.upper_source), (band.lower_point, band.lower_source)):
         if point is None:

@@ -265,7 +265,7 @@ def defence_comparison_figure(
     FigureCanvasAgg(fig)
     ax1 = plot_immune_comparison(fig.add_subplot(1, 3 if paper else 2, 1), rows, protocol=protocol, paper=paper)
     ax1.set_title("immune precision comparison")
-    ax1.legend(loc="lower left", fontsize="small")
+    ax1.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), ncols=2, fontsize="small")  # inside, it hides points
     ax2 = plot_defence_time(fig.add_subplot(1, 3 if paper else 2, 2), rows)
     ax2.set_title("time efficiency comparison: ours")
     if ax2.lines:

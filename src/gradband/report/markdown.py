@@ -473,8 +473,14 @@ def failures_section(distance: Sequence[Row], band: Sequence[Row]) -> list[str]:
 
 
 def figures_section(figures: Sequence[str]) -> list[str]:
-    """Links to the figures (paths relative to the run directory)."""
-    return ["", "## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
+    """Links to the figures (paths relative to the run directory), after a line on what they show."""
+    legend = (
+        "One summary figure per preset and density: generation precision and immune precision against map "
+        "size (ours with 95 % intervals as error bars, the paper's figures as grey / faint lines), our "
+        "retraining seconds per map, and, on a panel of its own, the paper's seconds per map (an i5-6400 "
+        "running a paced Python 2.7 maze: not comparable with ours)."
+    )
+    return ["", "## Figures", "", legend, ""] + [f"![{f}]({f})" for f in figures] + [""]
 
 
 # ---------------------------------------------------------------------------------------------

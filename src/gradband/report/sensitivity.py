@@ -303,9 +303,11 @@ def study_figure(rows: Sequence[Row]) -> Any:
         if not math.isnan(paper):
             ax.axvline(100 * paper, color="k", lw=1.5, alpha=0.6)
         ax.set_xlim(0, 100)
+        ax.set_xticks([0, 25, 50, 75, 100])
         ax.set_xlabel("generation precision (%)")
         title = f"{size} x {size}, {preset}"
-        ax.set_title(title if math.isnan(paper) else f"{title} (paper {100 * paper:.1f} %)")
+        # two lines: on one, the titles of narrow neighbouring panels run into each other
+        ax.set_title(title if math.isnan(paper) else f"{title}\n(paper {100 * paper:.1f} %)", fontsize="medium")
         ax.grid(axis="x", alpha=0.3)
     handles = [
         Line2D([], [], marker="o", color="C0", ls="", label="CDG, 95 % CI"),
@@ -314,6 +316,8 @@ def study_figure(rows: Sequence[Row]) -> Any:
         Line2D([], [], color="k", lw=1.5, alpha=0.6, label="paper (CDG)"),
     ]
     fig.legend(handles=handles, loc="outside upper center", ncols=4, fontsize=8)
+    # room between the panels, so that one panel's "100" does not run into the next one's "0"
+    fig.get_layout_engine().set(wspace=0.06)  # type: ignore[call-arg, union-attr]
     axes[0].set_yticks(
         range(len(settings)),
         [f"{setting} [{factor}]" for factor, setting in settings],
