@@ -68,6 +68,17 @@ def test_contour_has_a_colorbar_obstacles_and_a_legend(setup) -> None:  # type: 
     fig.savefig(io.BytesIO(), format="png", dpi=30)
 
 
+def test_contour_names_a_descent_that_did_not_leave_the_start(setup) -> None:  # type: ignore[no-untyped-def]
+    gm, value, _ = setup
+    uphill = -value  # V highest at the start: the steepest ascent has nowhere to go
+    result = generate_examples(gm, uphill)
+    assert np.ptp(result.gradient.descent.points, axis=0).max() < 0.5
+    ax = plot_value_contour(Figure().add_subplot(), uphill, result.gradient, gm=gm)
+    (ascent,) = [ln for ln in ax.lines if str(ln.get_label()).startswith("steepest ascent")]
+    assert str(ascent.get_label()).endswith(": did not leave the start)")
+    assert ascent.get_zorder() > max(ln.get_zorder() for ln in ax.lines if ln.get_label() == "start")
+
+
 def test_contour_without_map_colorbar_or_legend(setup) -> None:  # type: ignore[no-untyped-def]
     _, value, result = setup
     fig = Figure()

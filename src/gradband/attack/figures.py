@@ -129,8 +129,11 @@ def plot_value_contour(
     if gradient is not None:
         pts = gradient.descent.points
         mode = _MODE_NAMES.get(gradient.descent.mode, gradient.descent.mode)
-        ascent = f"steepest ascent of V ({mode})"
-        handles += ax.plot(*pts.T, color=PATH_COLOR, marker="o", markersize=3, label=ascent, zorder=3)
+        # a descent that stays within half a cell of the start would hide under the start's square
+        stuck = bool(np.ptp(pts, axis=0).max() < 0.5) if len(pts) else False
+        ascent = f"steepest ascent of V ({mode}{': did not leave the start' if stuck else ''})"
+        size, z = (7, 5) if stuck else (3, 3)
+        handles += ax.plot(*pts.T, color=PATH_COLOR, marker="o", markersize=size, label=ascent, zorder=z)
         curve = _inside(gradient.curve_points(w, h), h, w)
         fit = f"gradient function (degree {gradient.degree} fit)"
         handles += ax.plot(*curve.T, color=CURVE_COLOR, linestyle="--", linewidth=1.8, label=fit, zorder=3)
