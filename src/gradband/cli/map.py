@@ -60,7 +60,7 @@ def cmd_map_show(args: argparse.Namespace) -> int:
     print(ascii_render(gm), end="")
     print(f"{args.file}: {map_summary(gm)}")
     if args.png is not None:
-        fig = map_figure(gm, title=gm.name or None)
+        fig = map_figure(gm, title=gm.name or None, legend=True)
         png = save_png(fig, args.png)
         print(f"wrote {png}")
     return 0
