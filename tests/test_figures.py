@@ -14,6 +14,7 @@ from matplotlib.figure import Figure
 
 from gradband.attack.cdg import generate_examples, synthetic_value_map
 from gradband.attack.figures import (
+    ATTACKED_PATH_LABEL,
     BAND_LABELS,
     BOUND_POINT_LABELS,
     VALUE_LABEL,
@@ -133,7 +134,14 @@ def test_band_legend_names_everything_and_the_paths_are_drawn(setup) -> None:  #
     plot_band(ax, gm, band, result.valid[0], trajectory=moved, clean_trajectory=clean)
     sources = [s for p, s in ((band.upper_point, band.upper_source), (band.lower_point, band.lower_source)) if p]
     assert sources  # the fixture's band passes through at least one point
-    expected = ["obstacle", "start", "destination", "added obstacle (baffle)", "trajectory", "clean agent's path"]
+    expected = [
+        "obstacle",
+        "start",
+        "destination",
+        "added obstacle (baffle)",
+        ATTACKED_PATH_LABEL,
+        "clean agent's path",
+    ]
     expected += list(BAND_LABELS.values()) + list(dict.fromkeys(BOUND_POINT_LABELS[s] for s in sources))
     assert _legend_labels(ax) == expected
     (path,) = [ln for ln in ax.lines if ln.get_label() == "trajectory"]

@@ -47,6 +47,8 @@ CURVE_COLOR = "#ff7f0e"
 BOUND_COLOR = "#1f77b4"
 #: Colour of the clean agent's path in :func:`plot_band` (the attacked path has the map's trajectory colour).
 CLEAN_PATH_COLOR = "#9467bd"
+#: Legend label of the attacked agent's path in :func:`plot_band`.
+ATTACKED_PATH_LABEL = "attacked agent's path"
 #: Colour-bar label of the value map.
 VALUE_LABEL = "V(x, y), critic's value"
 #: Legend labels of :func:`plot_band`'s curves and of the points the bounds pass through, by source.
@@ -191,6 +193,9 @@ def plot_band(
     plot_map(ax, gm, trajectory=trajectory, added=added)
     h, w = gm.shape
     handles = map_legend_handles(gm, trajectory, added)
+    for handle in handles:  # beside the clean agent's path, say whose the trajectory is
+        if handle.get_label() == "trajectory":
+            handle.set_label(ATTACKED_PATH_LABEL)
     if clean_trajectory is not None:
         clean = np.asarray(list(clean_trajectory), dtype=np.float64).reshape(-1, 2)
         handles += ax.plot(
