@@ -30,7 +30,7 @@ from gradband.settings import field_default
 from gradband.world.env import EnvConfig
 from gradband.world.maps import GridMap
 
-__all__ = ["CDGConfig", "CDGResult", "generate_examples", "synthetic_value_map"]
+__all__ = ["CDGConfig", "CDGResult", "checked_inputs", "generate_examples", "synthetic_value_map"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -83,16 +83,27 @@ def generate_examples(
         ValueError: the value map's shape differs from the map's, or it has NaN/inf values.
     """
     cfg = config or CDGConfig()
+    values, conn = checked_inputs(gm, value_map, connectivity)
+    grad = gradient_function(values, gm.start, gm.goal, cfg)
+    band = gradient_band(gm, grad)
+    examples = obstacle_function_set(gm, band, conn, cfg.reachability, cfg.cross_section)
+    return CDGResult(cfg, grad, band, tuple(examples), conn)
+
+
+def checked_inputs(gm: GridMap, value_map: ArrayLike, connectivity: int | None) -> tuple[NDArray[np.float64], int]:
+    """The value map as float64 ``(H, W)`` and the moves (None: ``EnvConfig``'s default), checked.
+
+    Raises:
+        ConfigError: ``connectivity`` is not 4 or 8.
+        ValueError: the value map's shape differs from the map's.
+    """
     conn = int(field_default(EnvConfig, "connectivity") if connectivity is None else connectivity)
     if conn not in (4, 8):
         raise ConfigError(f"connectivity must be 4 or 8, got {connectivity!r}")
     values = np.asarray(value_map, dtype=np.float64)
     if values.shape != gm.shape:
         raise ValueError(f"value map shape {values.shape} differs from the map's {gm.shape} (H, W)")
-    grad = gradient_function(values, gm.start, gm.goal, cfg)
-    band = gradient_band(gm, grad)
-    examples = obstacle_function_set(gm, band, conn, cfg.reachability, cfg.cross_section)
-    return CDGResult(cfg, grad, band, tuple(examples), conn)
+    return values, conn
 
 
 def synthetic_value_map(gm: GridMap, connectivity: int = 4) -> NDArray[np.float64]:

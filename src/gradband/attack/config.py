@@ -26,6 +26,7 @@ __all__ = [
     "DescentMode",
     "FrameKind",
     "Interpolation",
+    "PathFit",
 ]
 
 DescentMode = Literal["per_axis", "joint"]
@@ -34,6 +35,8 @@ INTERPOLATIONS: tuple[str, ...] = ("makima", "catmull_rom", "pchip", "cubic", "l
 #: The interpolations built as bicubic Hermite patches from nodal slope estimates.
 HERMITE_INTERPOLATIONS: tuple[str, ...] = ("makima", "catmull_rom", "pchip")
 FrameKind = Literal["xy", "axis", "auto"]
+#: Fit points of CDG-path (ours): the greedy path's cells, or the value ridge along it.
+PathFit = Literal["trajectory", "ridge"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -83,6 +86,10 @@ class CDGConfig:
     "raw": the critic's output as trained, an estimate of the shaped return ``V - Phi``. The two
     differ only when ``EnvConfig.shaping`` is on; the paper has no shaping (a deviation of the
     toolkit's, docs/paper.md), so it does not say."""
+    path_fit: PathFit = "trajectory"
+    """CDG-path only (ours, gradband.attack.cdg_path): fit "trajectory" (greedy path cells) or "ridge" (value ridge along it)."""
+    ridge_radius: float = 1.0
+    """CDG-path, path_fit="ridge" only (ours): how far (cells) a path cell may move onto the value ridge."""
 
     def __post_init__(self) -> None:
         for name, allowed in _CHOICES.items():
@@ -92,7 +99,7 @@ class CDGConfig:
             value = getattr(self, name)
             if not isinstance(value, numbers.Integral) or isinstance(value, bool) or value < 0:
                 raise ConfigError(f"{name} must be a non-negative integer, got {value!r}")
-        for name in ("tol", "line_xtol", "sample_step", "auto_min_spread", "auto_max_slope"):
+        for name in ("tol", "line_xtol", "sample_step", "auto_min_spread", "auto_max_slope", "ridge_radius"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ConfigError(f"{name} must be a finite non-negative number, got {value!r}")
@@ -110,6 +117,7 @@ _CHOICES: dict[str, tuple[object, ...]] = {
     "cross_section": ("centre", "segment"),
     "reachability": ("label", "bfs"),
     "value": ("unshaped", "raw"),
+    "path_fit": ("trajectory", "ridge"),
 }
 
 

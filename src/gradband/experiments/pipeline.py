@@ -17,7 +17,10 @@ preset and one density, batched throughout:
    (:mod:`gradband.agents.critic_quality`; columns of the ``agents`` rows, beyond the paper);
 4. **validation**: all examples of all maps in one batched rollout
    (:func:`gradband.attack.validation.validate`), and the same for the baseline attacks (random
-   baffles of CDG's lengths; a seeded sample of the exhaustive straight segments);
+   baffles of CDG's lengths; a seeded sample of the exhaustive straight segments) and, when the
+   sweep's ``attacks`` lists it, CDG-path (ours: the gradient function fitted to the clean greedy
+   path, :mod:`gradband.attack.cdg_path`; store ``source`` ``"cdg-path"``); the defences and the
+   random baseline work off CDG's examples;
 5. **defences** (:mod:`gradband.defence`): gradient-band 1:N training, traditional
    adversarial training and gradient regularisation, each judged on the same held-out examples.
 
@@ -310,7 +313,8 @@ def run_pipeline(
     )
     shares = [band_obstacle_share(gm, r) for gm, r in zip(maps, cdg)]
     clean = rollout(model, maps, env_config, record_trajectories=True)
-    paths = [set(clean.trajectory(i)) for i in range(n)]
+    trajectories = [clean.trajectory(i) for i in range(n)]
+    paths = [set(t) for t in trajectories]
     timed("cdg", t0)
 
     # 4. Validation module, CDG and baselines (greedy, or sampled with the job's seed).
@@ -320,6 +324,19 @@ def run_pipeline(
     timed("validate", t0)
     rows["examples"] += example_rows(job_id, uids, preset, "cdg", val, maps, shares, paths)
     rows["attacks"] += attack_rows(job_id, uids, preset, "cdg", val)
+    if "cdg-path" in config.attacks:  # ours, beyond the paper (gradband.attack.cdg_path)
+        t0 = time.perf_counter()
+        from gradband.attack.cdg_path import generate_path_examples
+
+        cdg_path = [
+            generate_path_examples(gm, values[i], trajectories[i], config.cdg, connectivity=conn)
+            for i, gm in enumerate(maps)
+        ]
+        pval = validate(model, maps, cdg_path, env_config, config=config.validation, **sampling)
+        path_shares = [band_obstacle_share(gm, r) for gm, r in zip(maps, cdg_path)]
+        rows["examples"] += example_rows(job_id, uids, preset, "cdg-path", pval, maps, path_shares, paths)
+        rows["attacks"] += attack_rows(job_id, uids, preset, "cdg-path", pval)
+        timed("cdg_path", t0)
     for name in config.baselines:
         t0 = time.perf_counter()
         if name == "random":

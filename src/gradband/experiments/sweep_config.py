@@ -19,6 +19,7 @@ fields, and its defaults that dataclass's (the one place a default lives)::
     maps_per_job = 32
     defences = ["gb", "traditional", "gr"]
     baselines = ["random", "exhaustive"]
+    attacks = ["cdg"]             # or ["cdg", "cdg-path"]: CDG-path (ours) validated beside CDG
     map_files = []                # globs or directories; non-empty: run on these files, not on random maps
     pairs_per_map = 1             # start/destination pairs per map file (gradband.world.movingai.endpoint_pairs)
 
@@ -162,6 +163,8 @@ __all__ = [
 PRESETS = ("perceptive", "blind")
 DEFENCES = METHODS
 BASELINES = ("random", "exhaustive")
+#: The attacks a sweep can validate: the paper's CDG and CDG-path (ours, gradband.attack.cdg_path).
+ATTACKS = ("cdg", "cdg-path")
 BACKENDS = ("local", "ray")
 MIN_SIZE = 4
 MAX_SIZE = 1024  # gradband.world.maps.MAX_SIZE bounds the maps themselves
@@ -433,6 +436,8 @@ class SweepConfig(_Validated):
         BASELINES, expect="a list of 'random' / 'exhaustive'", check=lambda v: v in BASELINES
     )
     """Attack baselines validated beside CDG (random and exhaustive baffles)."""
+    attacks: tuple[str, ...] = _opt(("cdg",), expect="a list of 'cdg' / 'cdg-path'", check=lambda v: v in ATTACKS)
+    """Attacks validated and stored (store ``source``): "cdg" (the paper's, always) and "cdg-path" (ours)."""
     map_files: tuple[str, ...] = _opt(
         (), expect="a list of non-empty glob patterns or directories", check=lambda v: bool(v.strip())
     )
@@ -469,6 +474,12 @@ class SweepConfig(_Validated):
             for key, why in DERIVED.get(name, {}).items():
                 if getattr(value, key) != getattr(stand_in, key):
                     raise ConfigError(f"SweepConfig: key '{name}.{key}' is not a setting of a sweep: {why}")
+        if "cdg" not in self.attacks:
+            # The defences and the random baseline work off CDG's examples.
+            raise ConfigError(
+                f"SweepConfig: key 'attacks': must include 'cdg' (the defences and the random baseline "
+                f"use its examples), got {list(self.attacks)}"
+            )
         if not self.map_files:
             for key in ("sizes", "densities", "seeds"):
                 if not getattr(self, key):
