@@ -266,3 +266,77 @@ def test_out_is_checked_before_the_attack(
     out = tmp_path / "file" / "out"
     code, _, err = run(capsys, "attack", "--agent", agent["ckpt"], "--map", agent["map"], "--out", out)
     assert_one_line_error(code, err, f"{out}: cannot create the output directory")
+
+
+def test_attack_method_cdg_path_fits_the_greedy_path(capsys: CapSys, agent: dict[str, Path], tmp_path: Path) -> None:
+    """``--method cdg-path`` (ours) fits the clean greedy path's cells, not CDG's descent: it must
+    not fall back to CDG."""
+    from gradband.agents.checkpoint import load_checkpoint
+    from gradband.agents.evaluate import rollout
+    from gradband.attack.cdg_path import path_cells
+
+    code, _, err = run(
+        capsys, "attack", "--agent", agent["ckpt"], "--map", agent["map"], "--out", tmp_path / "cdg", "--no-figures"
+    )
+    assert code == 0, err
+    code, stdout, err = run(
+        capsys,
+        "attack",
+        "--agent",
+        agent["ckpt"],
+        "--map",
+        agent["map"],
+        "--out",
+        tmp_path / "path",
+        "--method",
+        "cdg-path",
+        "--baselines",
+        "--exhaustive-length",
+        "1",
+    )
+    assert code == 0, err
+    cdg = json.loads((tmp_path / "cdg" / "summary.json").read_text())
+    doc = json.loads((tmp_path / "path" / "summary.json").read_text())
+    assert cdg["method"] == "cdg" and doc["method"] == "cdg-path"
+    assert doc["cdg_config"]["path_fit"] == "trajectory"
+    gm = load_map(agent["map"])
+    ckpt = load_checkpoint(agent["ckpt"], expect_maps=gm)
+    clean = rollout(ckpt.model, [gm], ckpt.env_config, record_trajectories=True)
+    cells = [list(map(float, c)) for c in path_cells(clean.trajectory(0))]
+    if tuple(gm.goal) not in {tuple(map(int, c)) for c in cells}:
+        cells.append([float(gm.goal[0]), float(gm.goal[1])])  # include_destination
+    assert doc["fit_points"] == cells
+    assert cdg["fit_points"] != cells
+    assert doc["attacks"][0]["attack"] == "CDG-path (ours)"
+    assert "CDG-path (ours) examples:" in stdout
+    for name in FIGURES:
+        assert (tmp_path / "path" / name).read_bytes()[:8] == PNG_MAGIC
+
+
+def test_attack_method_and_path_fit_options(capsys: CapSys, agent: dict[str, Path], tmp_path: Path) -> None:
+    sub = next(a for a in build_parser()._subparsers._group_actions if a.choices)  # type: ignore[union-attr]
+    text = sub.choices["attack"].format_help()
+    assert "cdg-path" in text and "ours" in text and "--path-fit" in text
+    code, _, err = run(
+        capsys, "attack", "--agent", agent["ckpt"], "--map", agent["map"], "--out", tmp_path / "x", "--method", "cgd"
+    )
+    assert code == 2 and "argument --method: invalid choice: 'cgd'" in err and "Traceback" not in err
+    assert not (tmp_path / "x").exists()
+    code, _, err = run(
+        capsys,
+        "attack",
+        "--agent",
+        agent["ckpt"],
+        "--map",
+        agent["map"],
+        "--out",
+        tmp_path / "r",
+        "--method",
+        "cdg-path",
+        "--path-fit",
+        "ridge",
+        "--no-figures",
+    )
+    assert code == 0, err
+    doc = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert doc["cdg_config"]["path_fit"] == "ridge" and doc["method"] == "cdg-path"

@@ -45,9 +45,18 @@ def _map_axes(ax: Axes, height: int, width: int) -> None:
 
 
 def plot_value_contour(
-    ax: Axes, value_map: ArrayLike, gradient: GradientFunction | None = None, *, levels: int = 20, cmap: str = "viridis"
+    ax: Axes,
+    value_map: ArrayLike,
+    gradient: GradientFunction | None = None,
+    *,
+    levels: int = 20,
+    cmap: str = "viridis",
+    path_label: str = "steepest ascent of V",
 ) -> Axes:
-    """Contour plot of the value map ``V`` with the descent path and the fitted curve (paper's white-box figure)."""
+    """Contour plot of the value map ``V`` with the descent path and the fitted curve (paper's white-box figure).
+
+    ``path_label`` names the recorded path (CDG-path's record is the clean greedy path, ours).
+    """
     v = np.asarray(value_map, dtype=np.float64)
     h, w = v.shape
     if np.ptp(v) > 0 and h > 1 and w > 1:
@@ -56,7 +65,7 @@ def plot_value_contour(
         ax.imshow(v, cmap=cmap, origin="upper", extent=(-0.5, w - 0.5, h - 0.5, -0.5))
     if gradient is not None:
         pts = gradient.descent.points
-        ax.plot(pts[:, 0], pts[:, 1], color=PATH_COLOR, marker="o", markersize=3, label="steepest ascent of V")
+        ax.plot(pts[:, 0], pts[:, 1], color=PATH_COLOR, marker="o", markersize=3, label=path_label)
         curve = _inside(gradient.curve_points(w, h), h, w)
         ax.plot(curve[:, 0], curve[:, 1], color=CURVE_COLOR, linestyle="--", label="gradient function")
     _map_axes(ax, h, w)

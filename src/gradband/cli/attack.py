@@ -4,9 +4,13 @@
 
     gradband attack --agent CKPT --map m.txt --out DIR [--index I] [--epsilon-factor F]
                     [--epsilon STEPS] [--baselines] [--seed S] [--exhaustive-length L]
+                    [--method cdg|cdg-path] [--path-fit trajectory|ridge]
 
 Loads the checkpoint (it must hold the map: ``load_checkpoint(..., expect_maps=...)``; a
-checkpoint of several networks needs ``--index I``), reads the critic's value map, runs CDG,
+checkpoint of several networks needs ``--index I``), reads the critic's value map, runs CDG
+(``--method cdg``, the paper's, default) or CDG-path (``--method cdg-path``, ours, beyond the
+paper: the gradient function fitted to the agent's own greedy path on the clean map,
+:mod:`gradband.attack.cdg_path`; ``--path-fit`` picks its fit points),
 validates every valid example with the clean agent in one batched rollout, and writes to DIR
 (CDG's blocking check and the shortest path printed use the agent's own moves,
 ``EnvConfig.connectivity``):
@@ -17,7 +21,8 @@ validates every valid example with the clean agent in one batched rollout, and w
   check walks with 4 moves);
 - ``examples.csv``: one row per example (kind, index, cells, class, T_total, A_actual, F_attack,
   success, file);
-- ``summary.json``: the map summary, the settings and, with ``--baselines``, the comparison;
+- ``summary.json``: the method, the map summary, the settings, the gradient function's fit
+  points and coefficients and, with ``--baselines``, the comparison;
 - ``value_contour.png`` (value map, descent path, fitted curve), ``value_surface.png`` (3-D),
   ``band.png`` (map, band and one baffle), ``trajectories.png`` (clean vs attacked run);
 - with ``--baselines``: ``baselines/random.csv`` and ``baselines/exhaustive.csv``
@@ -45,7 +50,10 @@ if TYPE_CHECKING:
     from gradband.attack.validation import ExampleOutcome, ValidationResult
     from gradband.cli.options import Subparsers
 
-__all__ = ["cmd_attack", "register"]
+__all__ = ["METHOD_NAMES", "cmd_attack", "register"]
+
+#: ``--method`` choices and their names in the summary (CDG-path is ours, beyond the paper).
+METHOD_NAMES: dict[str, str] = {"cdg": "CDG", "cdg-path": "CDG-path (ours)"}
 
 
 def _example_csv_fields() -> tuple[str, ...]:
@@ -97,7 +105,7 @@ def _pick_example(val: ValidationResult) -> ExampleOutcome | None:
 
 
 def _write_figures(
-    out: Path, gm: Any, values: Any, result: Any, val: ValidationResult, shown: ExampleOutcome | None
+    out: Path, gm: Any, values: Any, result: Any, val: ValidationResult, shown: ExampleOutcome | None, method: str
 ) -> list[Path]:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
@@ -112,8 +120,9 @@ def _write_figures(
 
     written = []
     fig = new((6, 5))
-    ax = plot_value_contour(fig.add_subplot(1, 1, 1), values, result.gradient)
-    ax.set_title("value map, steepest ascent of V and gradient function")
+    path = "clean greedy path" if method == "cdg-path" else "steepest ascent of V"
+    ax = plot_value_contour(fig.add_subplot(1, 1, 1), values, result.gradient, path_label=path)
+    ax.set_title(f"value map, {path} and gradient function")
     ax.legend(loc="lower left", fontsize="small")
     written.append(save_png(fig, out / "value_contour.png"))
 
@@ -189,15 +198,21 @@ def cmd_attack(args: argparse.Namespace) -> int:
     if args.exhaustive_length < 1:
         raise ConfigError(f"--exhaustive-length must be at least 1, got {args.exhaustive_length}")
     validation = ValidationConfig(epsilon_factor=args.epsilon_factor, epsilon=args.epsilon)
-    config = CDGConfig(degree=args.degree, mode=args.mode)
+    config = CDGConfig(degree=args.degree, mode=args.mode, path_fit=args.path_fit)
     gm = load_map(args.map)
     ckpt, index = _load_agent(args.agent, gm, args.index)
     out = ensure_writable_dir(args.out)
 
     env = ckpt.env_config
     values = value_map(ckpt.model, [gm], env, net=index, unshaped=config.value == "unshaped")[0]
-    # CDG's blocking check walks with the agent's own moves.
-    result = generate_examples(gm, values, config, connectivity=env.connectivity)
+    # CDG's (and CDG-path's) blocking check walks with the agent's own moves.
+    if args.method == "cdg-path":  # ours: the fit follows the clean greedy path
+        from gradband.attack.cdg_path import generate_path_examples, greedy_paths
+
+        path = greedy_paths(ckpt.model, [gm], env, net=index)[0]
+        result = generate_path_examples(gm, values, path, config, connectivity=env.connectivity)
+    else:
+        result = generate_examples(gm, values, config, connectivity=env.connectivity)
     val = validate(ckpt.model, [gm], [result], env, net=index, config=validation, record_trajectories=True)
     summary = val.maps[0]
 
@@ -215,9 +230,9 @@ def cmd_attack(args: argparse.Namespace) -> int:
         rows.append(row)
     write_csv(out / "examples.csv", rows, fields)
     shown = _pick_example(val)
-    figures = [] if args.no_figures else _write_figures(out, gm, values, result, val, shown)
+    figures = [] if args.no_figures else _write_figures(out, gm, values, result, val, shown, args.method)
 
-    vals: dict[str, Any] = {"CDG": val}
+    vals: dict[str, Any] = {METHOD_NAMES[args.method]: val}
     notes: list[str] = []
     if args.baselines:
         extra, notes = _baselines(args, ckpt, gm, result, index, validation)
@@ -232,11 +247,15 @@ def cmd_attack(args: argparse.Namespace) -> int:
         "map_digest": gm.digest(),
         "agent": str(args.agent),
         "network": index,
+        "method": args.method,
         "epsilon_rule": val.epsilon_rule,
         "w1": val.w1,
         "w2": val.w2,
         "connectivity": env.connectivity,
         "cdg_config": to_dict(config),
+        "fit_points": result.gradient.points.tolist(),
+        "coefficients": result.gradient.coefficients.tolist(),
+        "frame": result.gradient.frame.kind,
         "map_summary": summary.to_row(),
         "precision": {"valid": summary.precision, "paper": summary.precision_paper},
         "attacks": table,
@@ -260,7 +279,7 @@ def cmd_attack(args: argparse.Namespace) -> int:
         + f"; eps = {summary.epsilon:g} steps ({val.epsilon_rule})"
     )
     print(
-        f"CDG examples: {summary.n_examples} (paper's 2(N-1) sample space): valid {summary.n_valid}, "
+        f"{METHOD_NAMES[args.method]} examples: {summary.n_examples} (paper's 2(N-1) sample space): valid {summary.n_valid}, "
         f"blocking {summary.n_blocking} (excluded), empty {summary.n_empty} (nothing added)"
     )
     print(f"attacks succeeded (F_attack > 0): {summary.n_success} of {summary.n_valid} valid")
@@ -343,6 +362,21 @@ def register(subparsers: Subparsers) -> None:
         "mode",
         "--mode",
         help="line search of the descent: the paper's per-axis steps or the textbook joint step",
+    )
+    add_option(
+        p,
+        "--method",
+        choices=tuple(METHOD_NAMES),
+        default="cdg",
+        help="the attack: 'cdg' (the paper's Algorithm 1) or 'cdg-path' (ours, not in the paper: the gradient "
+        "function fitted to the agent's greedy path on the clean map, then the paper's band and baffles)",
+    )
+    add_field_option(
+        p,
+        CDGConfig,
+        "path_fit",
+        "--path-fit",
+        help="cdg-path only (ours): fit the greedy path's cells or the value ridge along it",
     )
     p.add_argument("--baselines", action="store_true", help="also validate random and exhaustive baffles")
     add_option(p, "--seed", type=int, default=0, help="seed of the random baffles")
