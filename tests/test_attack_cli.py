@@ -268,6 +268,11 @@ def test_out_is_checked_before_the_attack(
     assert_one_line_error(code, err, f"{out}: cannot create the output directory")
 
 
+def attack(capsys: CapSys, agent: dict[str, Path], out: Path, *extra: str) -> tuple[int, str, str]:
+    """``gradband attack`` of the fixture's agent on its map into ``out``, with ``extra`` options."""
+    return run(capsys, "attack", "--agent", agent["ckpt"], "--map", agent["map"], "--out", out, *extra)
+
+
 def test_attack_method_cdg_path_fits_the_greedy_path(capsys: CapSys, agent: dict[str, Path], tmp_path: Path) -> None:
     """``--method cdg-path`` (ours) fits the clean greedy path's cells, not CDG's descent: it must
     not fall back to CDG."""
@@ -275,25 +280,9 @@ def test_attack_method_cdg_path_fits_the_greedy_path(capsys: CapSys, agent: dict
     from gradband.agents.evaluate import rollout
     from gradband.attack.cdg_path import path_cells
 
-    code, _, err = run(
-        capsys, "attack", "--agent", agent["ckpt"], "--map", agent["map"], "--out", tmp_path / "cdg", "--no-figures"
-    )
+    code, _, err = attack(capsys, agent, tmp_path / "cdg", "--no-figures")
     assert code == 0, err
-    code, stdout, err = run(
-        capsys,
-        "attack",
-        "--agent",
-        agent["ckpt"],
-        "--map",
-        agent["map"],
-        "--out",
-        tmp_path / "path",
-        "--method",
-        "cdg-path",
-        "--baselines",
-        "--exhaustive-length",
-        "1",
-    )
+    code, stdout, err = attack(capsys, agent, tmp_path / "path", "--method", "cdg-path", "--baselines")
     assert code == 0, err
     cdg = json.loads((tmp_path / "cdg" / "summary.json").read_text())
     doc = json.loads((tmp_path / "path" / "summary.json").read_text())
@@ -317,26 +306,10 @@ def test_attack_method_and_path_fit_options(capsys: CapSys, agent: dict[str, Pat
     sub = next(a for a in build_parser()._subparsers._group_actions if a.choices)  # type: ignore[union-attr]
     text = sub.choices["attack"].format_help()
     assert "cdg-path" in text and "ours" in text and "--path-fit" in text
-    code, _, err = run(
-        capsys, "attack", "--agent", agent["ckpt"], "--map", agent["map"], "--out", tmp_path / "x", "--method", "cgd"
-    )
+    code, _, err = attack(capsys, agent, tmp_path / "x", "--method", "cgd")
     assert code == 2 and "argument --method: invalid choice: 'cgd'" in err and "Traceback" not in err
     assert not (tmp_path / "x").exists()
-    code, _, err = run(
-        capsys,
-        "attack",
-        "--agent",
-        agent["ckpt"],
-        "--map",
-        agent["map"],
-        "--out",
-        tmp_path / "r",
-        "--method",
-        "cdg-path",
-        "--path-fit",
-        "ridge",
-        "--no-figures",
-    )
+    code, _, err = attack(capsys, agent, tmp_path / "r", "--method", "cdg-path", "--path-fit", "ridge", "--no-figures")
     assert code == 0, err
     doc = json.loads((tmp_path / "r" / "summary.json").read_text())
     assert doc["cdg_config"]["path_fit"] == "ridge" and doc["method"] == "cdg-path"

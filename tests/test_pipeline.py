@@ -236,6 +236,18 @@ def test_no_baselines() -> None:
     check_examples(rows)
 
 
+def test_cdg_path_rows_beside_cdg() -> None:
+    """attacks = ["cdg", "cdg-path"]: CDG-path's (H - 1) + (W - 1) examples per map validated and
+    stored apart (source "cdg-path"), timed as their own stage."""
+    maps = job_maps(6, 0.1, 0, [0, 1])
+    rows = run_pipeline("job-p", maps, uids_for(2), "blind", 0, small(attacks=("cdg", "cdg-path"), defences=()))
+    assert sorted(a["source"] for a in rows["attacks"]) == sorted(["cdg", "cdg-path", "random", "exhaustive"] * 2)
+    check_examples(rows)
+    path = [e for e in rows["examples"] if e["source"] == "cdg-path"]
+    assert len(path) == 2 * (5 + 5) and all(e["example_id"].startswith("cdg-path-") for e in path)
+    assert "cdg_path" in {t["stage"] for t in rows["timings"]}
+
+
 def test_unknown_baseline_raises() -> None:
     # refused by the configuration, before any job runs
     with pytest.raises(ConfigError, match="key 'baselines': expected a list of 'random' / 'exhaustive'"):

@@ -31,9 +31,11 @@ from gradband.report.paper import DEFENCE_IMMUNE_PRECISION, paper_precision
 CapSys = pytest.CaptureFixture[str]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
-#: Two sizes (6 has no paper number, 10 has one), 3 maps each in one job per size, one preset.
+#: Two sizes (6 has no paper number, 10 has one), 3 maps each in one job per size, one preset;
+#: CDG-path (ours) validated beside CDG.
 TINY = SweepConfig(
     sizes=(6, 10),
+    attacks=("cdg", "cdg-path"),
     maps_per_size=3,
     maps_per_job=3,
     presets=("blind",),
@@ -63,7 +65,12 @@ def test_sweep_ran_every_job(run_dir: Path) -> None:
     con = sqlite3.connect(run_dir / "results.sqlite")
     try:
         assert con.execute("SELECT COUNT(*) FROM agents").fetchone()[0] == 6
-        assert con.execute("SELECT COUNT(*) FROM attacks").fetchone()[0] == 6 * 3
+        assert con.execute("SELECT COUNT(*) FROM attacks").fetchone()[0] == 6 * 4
+        sources = {r[0] for r in con.execute("SELECT DISTINCT source FROM examples")}
+        assert sources == {"cdg", "cdg-path", "random", "exhaustive"}
+        # the random baffles keep CDG's lengths (the defences and baselines work off CDG, not CDG-path)
+        for src in ("cdg", "random"):
+            assert con.execute(f"SELECT COUNT(*) FROM examples WHERE source='{src}'").fetchone()[0] > 0
         assert con.execute("SELECT COUNT(DISTINCT method) FROM defences").fetchone()[0] == 3
     finally:
         con.close()
@@ -112,16 +119,46 @@ def test_report_csv_and_png(run_dir: Path, report_path: Path) -> None:
         assert rows, name
     with (out / "precision.csv").open(newline="") as fh:
         prec = list(csv.DictReader(fh))
-    assert {r["source"] for r in prec} <= {"cdg", "random", "exhaustive"}
+    assert {r["source"] for r in prec} <= {"cdg", "cdg-path", "random", "exhaustive"}
+    assert "cdg-path" in {r["source"] for r in prec}
     assert {(r["size"], r["source"]) for r in prec if r["source"] == "cdg"} <= {("6", "cdg"), ("10", "cdg")}
     with (out / "training.csv").open(newline="") as fh:
         train = list(csv.DictReader(fh))
     assert sorted(int(r["size"]) for r in train) == [6, 10]
     assert all(int(r["maps"]) == 3 for r in train)
     pngs = sorted(out.glob("*.png"))
-    assert [p.name for p in pngs] == ["summary-blind-d0.1.png"]
-    assert pngs[0].read_bytes()[:8] == PNG_MAGIC
+    assert [p.name for p in pngs] == ["budget-blind-d0.1.png", "summary-blind-d0.1.png"]
+    assert all(p.read_bytes()[:8] == PNG_MAGIC for p in pngs)
     assert not list(out.glob(".*.tmp")) and not list(run_dir.glob(".*.tmp"))
+
+
+def test_report_attacks_of_ours_and_budget_curves(run_dir: Path, report_path: Path) -> None:
+    """The per-attack precision table (CDG-path labelled ours) and the budget table agree with the store."""
+    text = report_path.read_text()
+    per_attack = text.split("## Generation precision per attack (CDG-path: ours, beyond the paper)", 1)[1]
+    per_attack = per_attack.split("\n## ", 1)[0]
+    header = next(line for line in per_attack.splitlines() if line.startswith("| N |"))
+    assert "| CDG % | CDG-path (ours) % | random baffles % | exhaustive segments % | paper (CDG) |" in header
+    assert "| 94.44 |" in next(line for line in per_attack.splitlines() if line.startswith("| 10 | blind"))
+    budget = text.split("## Attack budget curves (ours, beyond the paper)", 1)[1].split("\n## ", 1)[0]
+    assert "CDG-path (ours)" in budget
+    assert "![report/budget-blind-d0.1.png](report/budget-blind-d0.1.png)" in text
+    con = sqlite3.connect(run_dir / "results.sqlite")
+    try:
+        expect = dict(
+            con.execute(
+                """SELECT e.source || ':' || e.n_cells, COUNT(*) FROM examples e JOIN agents a
+                   ON a.job_id=e.job_id AND a.map_uid=e.map_uid
+                   WHERE e.category='valid' AND a.well_trained=1 GROUP BY e.source, e.n_cells"""
+            ).fetchall()
+        )
+    finally:
+        con.close()
+    assert any(k.startswith("cdg-path:") for k in expect) and any(k.startswith("cdg:") for k in expect)
+    with (run_dir / "report" / "budget.csv").open(newline="") as fh:
+        rows = [r for r in csv.DictReader(fh) if r["size"] == "all"]
+    assert {f"{r['source']}:{r['n_cells']}": int(r["valid"]) for r in rows} == expect
+    assert all(r["ours"] == ("True" if r["source"] == "cdg-path" else "False") for r in rows)
 
 
 def test_headline_one_row_per_group(run_dir: Path, report_path: Path) -> None:

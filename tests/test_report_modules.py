@@ -18,7 +18,7 @@ from gradband.attack.criteria import f_attack_batch
 from gradband.experiments.store import ResultStore, code_revision
 from gradband.experiments.sweep_config import JobSpec
 from gradband.report import paper
-from gradband.report.figures import plot_defences, plot_precision, plot_times
+from gradband.report.figures import budget_figure, plot_budget, plot_defences, plot_precision, plot_times
 from gradband.report.markdown import revision_line, write_report
 from gradband.report.queries import RunRevision, connect, run_revision
 
@@ -156,3 +156,46 @@ def test_figures_draw_the_paper_numbers() -> None:
         [paper.TRAINING_SECONDS["gb"][n] for n in paper.SIZES],
         [paper.TRAINING_SECONDS["traditional"][n] for n in paper.SIZES],
     ]
+
+
+def _budget_row(source: str, k: int, rate: float, size: int | str = "all") -> dict[str, Any]:
+    return {
+        "size": size,
+        "preset": "blind",
+        "density": 0.1,
+        "source": source,
+        "n_cells": k,
+        "valid": 10,
+        "success": int(10 * rate),
+        "success_rate": rate,
+        "ci_low": max(rate - 0.2, 0.0),
+        "ci_high": min(rate + 0.2, 1.0),
+    }
+
+
+def test_budget_curves_render_one_curve_per_attack() -> None:
+    rows = [
+        _budget_row("cdg", 2, 0.1),
+        _budget_row("cdg", 1, 0.3),
+        _budget_row("cdg-path", 1, 0.8),
+        _budget_row("cdg-path", 3, 0.6),
+        _budget_row("random", 1, 0.2),
+        _budget_row("cdg", 1, 0.9, size=10),  # another size: not in the pooled curves
+        {**_budget_row("cdg", 5, 0.5), "preset": "perceptive"},
+    ]
+    ax = plot_budget(Figure().add_subplot(1, 1, 1), rows, "blind", 0.1)
+    curves = {str(c.get_label()): (list(c.lines[0].get_xdata()), list(c.lines[0].get_ydata())) for c in ax.containers}
+    assert curves == {
+        "CDG": ([1, 2], [30.0, 10.0]),
+        "CDG-path (ours)": ([1, 3], [80.0, 60.0]),
+        "random baffles": ([1], [20.0]),
+    }
+    assert "ours" in ax.get_title() and ax.get_xlabel() == "cells added k"
+    fig = budget_figure(rows, "blind", 0.1)
+    from io import BytesIO
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    buf = BytesIO()
+    FigureCanvasAgg(fig).print_png(buf)
+    assert buf.getvalue()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -128,7 +128,7 @@ SCHEMA: dict[str, tuple[Column, ...]] = {
         ("job_id", "TEXT"),
         ("map_uid", "TEXT"),
         ("preset", "TEXT"),
-        ("source", "TEXT"),
+        ("source", "TEXT"),  # the attack: "cdg", "cdg-path" (ours, beyond the paper), "random", "exhaustive"
         ("example_id", "TEXT"),
         ("kind", "TEXT"),
         ("idx", "INTEGER"),
@@ -148,7 +148,7 @@ SCHEMA: dict[str, tuple[Column, ...]] = {
         ("job_id", "TEXT"),
         ("map_uid", "TEXT"),
         ("preset", "TEXT"),
-        ("source", "TEXT"),
+        ("source", "TEXT"),  # as in examples: "cdg-path" is ours
         ("n_examples", "INTEGER"),
         ("n_empty", "INTEGER"),
         ("n_blocking", "INTEGER"),

@@ -17,23 +17,32 @@ from matplotlib.axes import Axes
 from matplotlib.figure import Figure
 
 from gradband.report.paper import DEFENCE_IMMUNE_PRECISION, DEFENCE_NAMES, GENERATION_PRECISION, TRAINING_SECONDS
+from gradband.report.queries import ATTACK_NAMES
 
-__all__ = ["plot_defences", "plot_precision", "plot_times", "summary_figure"]
+__all__ = ["budget_figure", "plot_budget", "plot_defences", "plot_precision", "plot_times", "summary_figure"]
+
+#: Line style of each attack in the figures.
+ATTACK_STYLES: dict[str, str] = {"cdg": "o-", "cdg-path": "D-", "random": "s--", "exhaustive": "^:"}
 
 Row = dict[str, Any]
 
 
+def _errorbars(ax: Axes, rows: Sequence[Row], x: str, y: str, style: str, label: str) -> None:
+    """``rows[y]`` (a fraction, drawn in %) against ``rows[x]`` with the rows' ``ci_low`` / ``ci_high`` as error bars."""
+    est = np.array([100 * r[y] for r in rows])
+    lo = np.array([100 * r["ci_low"] for r in rows])
+    hi = np.array([100 * r["ci_high"] for r in rows])
+    err = [np.nan_to_num(est - lo), np.nan_to_num(hi - est)]
+    ax.errorbar([r[x] for r in rows], est, yerr=err, fmt=style, capsize=3, label=label)
+
+
 def plot_precision(ax: Axes, rows: Sequence[Row], preset: str, density: float) -> Axes:
     """Generation precision vs map size for each attack, with 95 % CIs, and the paper's."""
-    for source, style in (("cdg", "o-"), ("random", "s--"), ("exhaustive", "^:")):
+    for source, style in ATTACK_STYLES.items():
         sel = [r for r in rows if r["source"] == source and r["preset"] == preset and r["density"] == density]
         if not sel:
             continue
-        x = [r["size"] for r in sel]
-        y = np.array([100 * r["precision"] for r in sel])
-        lo = np.array([100 * r["ci_low"] for r in sel])
-        hi = np.array([100 * r["ci_high"] for r in sel])
-        ax.errorbar(x, y, yerr=[np.nan_to_num(y - lo), np.nan_to_num(hi - y)], fmt=style, capsize=3, label=source)
+        _errorbars(ax, sel, "size", "precision", style, ATTACK_NAMES[source])
     ps = sorted(GENERATION_PRECISION)
     ax.plot(ps, [100 * GENERATION_PRECISION[s] for s in ps], "k-", alpha=0.4, label="paper (CDG)")
     ax.set_xlabel("map size N")
@@ -97,5 +106,38 @@ def summary_figure(precision: Sequence[Row], defences: Sequence[Row], preset: st
     plot_precision(axes[0], precision, preset, density)
     plot_defences(axes[1], defences, preset, density)
     plot_times(axes[2], defences, preset, density)
+    fig.tight_layout()
+    return fig
+
+
+def plot_budget(ax: Axes, rows: Sequence[Row], preset: str, density: float, size: int | str = "all") -> Axes:
+    """Attack budget curves (ours, beyond the paper): success rate of the valid examples against
+    the number of cells k they add, one curve per attack, with Wilson 95 % intervals; ``rows`` of
+    :func:`gradband.report.queries.budget_table` (``size`` ``"all"``: the sizes pooled)."""
+    for source, style in ATTACK_STYLES.items():
+        sel = sorted(
+            (
+                r
+                for r in rows
+                if r["source"] == source and r["preset"] == preset and r["density"] == density and r["size"] == size
+            ),
+            key=lambda r: r["n_cells"],
+        )
+        if not sel:
+            continue
+        _errorbars(ax, sel, "n_cells", "success_rate", style, ATTACK_NAMES[source])
+    ax.set_xlabel("cells added k")
+    ax.set_ylabel("success rate of valid examples (%)")
+    ax.set_ylim(0, 105)
+    where = "sizes pooled" if size == "all" else f"N = {size}"
+    ax.set_title(f"attack budget (ours): {preset}, density {density:g}, {where}")
+    ax.legend(fontsize=8)
+    return ax
+
+
+def budget_figure(rows: Sequence[Row], preset: str, density: float) -> Figure:
+    """The report's budget figure of one preset and density (:func:`plot_budget`, sizes pooled)."""
+    fig = Figure(figsize=(6.5, 4.2))
+    plot_budget(fig.subplots(1, 1), rows, preset, density)
     fig.tight_layout()
     return fig

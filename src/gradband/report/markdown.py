@@ -11,6 +11,10 @@ Reads ``RUN_DIR/results.sqlite`` (written by :mod:`gradband.experiments.sweep`) 
   CDG's descent leaves the start;
 - CDG generation precision per size with 95 % confidence intervals, beside the paper's table;
 - CDG against random and exhaustive baffles (lift over chance);
+- when the run validated CDG-path (ours, beyond the paper: the gradient function fitted to the
+  clean greedy path), generation precision per attack side by side with the paper's;
+- attack budget curves (ours): success rate against the number of cells an example adds, per
+  attack, as a table and a figure;
 - the three defences' immune precision, beside the paper's 95.50 / 96.54 / 83.67 %;
 - time per map of gradient-band against traditional training, beside the paper's time table;
 - the paper's two failure findings, quantified: attack success against the baffle's distance to
@@ -36,9 +40,12 @@ from typing import Any
 
 from gradband.atomic import atomic_write_text
 from gradband.experiments.store import code_revision
-from gradband.report.figures import summary_figure
+from gradband.report.figures import budget_figure, summary_figure
 from gradband.report.paper import DEFENCE_NAMES, paper_precision, paper_seconds
 from gradband.report.queries import (
+    ATTACK_NAMES,
+    ATTACK_SOURCES,
+    OURS,
     STRUCTURED,
     ReportTables,
     RunRevision,
@@ -52,7 +59,9 @@ from gradband.report.queries import (
 )
 
 __all__ = [
+    "attack_precision_section",
     "attacks_section",
+    "budget_section",
     "critic_section",
     "defences_section",
     "failures_section",
@@ -359,6 +368,71 @@ def attacks_section(precision: Sequence[Row]) -> list[str]:
     return md
 
 
+def attack_precision_section(precision: Sequence[Row]) -> list[str]:
+    """Generation precision per attack side by side (CDG, CDG-path (ours), the baselines) beside
+    the paper's CDG; empty unless the run validated an attack of ours (CDG alone: the table above)."""
+    sources = [s for s in ATTACK_SOURCES if any(r["source"] == s for r in precision)]
+    if not any(s in OURS for s in sources):
+        return []
+    by = {(r["size"], r["preset"], r["density"], r["source"]): r for r in precision}
+    keys = sorted({(r["preset"], r["density"], r["size"]) for r in precision})
+    md = [
+        "",
+        "## Generation precision per attack (CDG-path: ours, beyond the paper)",
+        "",
+        "CDG-path fits the paper's gradient function to the clean agent's greedy path on the clean map "
+        "(`gradband.attack.cdg_path`; `[cdg] path_fit`), then builds the paper's band and baffles unchanged. "
+        "Mean per-map precision over well-trained maps with a 95 % Student-t interval; the paper reports CDG only.",
+        "",
+        "| N | preset | density | " + " | ".join(f"{ATTACK_NAMES.get(s, s)} %" for s in sources) + " | paper (CDG) |",
+        "|---:|---|---:|" + "---|" * len(sources) + "---:|",
+    ]
+    for preset, density, size in keys:
+        cells = []
+        for s in sources:
+            r = by.get((size, preset, density, s))
+            cells.append(_fmt_ci(r["precision"], r["ci_low"], r["ci_high"]) if r else "n/a")
+        md.append(
+            f"| {size if size else 'map set'} | {preset} | {density:g} | "
+            + " | ".join(cells)
+            + f" | {_paper_pct(paper_precision(size)[0])} |"
+        )
+    return md
+
+
+def budget_section(budget: Sequence[Row]) -> list[str]:
+    """Attack budget curves (ours): success rate of valid examples against their number of added
+    cells k, per attack (:func:`gradband.report.queries.budget_table`)."""
+    if not budget:
+        return []
+    sources = [s for s in ATTACK_SOURCES if any(r["source"] == s for r in budget)]
+    by = {(r["preset"], r["density"], r["size"], r["n_cells"], r["source"]): r for r in budget}
+    keys = sorted(
+        {(r["preset"], r["density"], r["size"], r["n_cells"]) for r in budget},
+        key=lambda k: (k[0], k[1], math.inf if k[2] == "all" else k[2], k[3]),
+    )
+    md = [
+        "",
+        "## Attack budget curves (ours, beyond the paper)",
+        "",
+        "Success rate (F_attack > 0) of the valid examples that add exactly k cells, pooled over the "
+        "well-trained maps, with a Wilson 95 % interval over examples and the number of examples. An example "
+        "of k cells is the attack's own example of that length, nothing truncated: CDG's and CDG-path's "
+        "baffles are binned by their band cross-section's length, random baffles have CDG's lengths, the "
+        "exhaustive segments are 1 .. `exhaustive_max_length` cells. Size `all` pools the sizes (the figure).",
+        "",
+        "| N | preset | density | k cells | " + " | ".join(ATTACK_NAMES.get(s, s) for s in sources) + " |",
+        "|---|---|---:|---:|" + "---|" * len(sources),
+    ]
+    for preset, density, size, k in keys:
+        cells = []
+        for s in sources:
+            r = by.get((preset, density, size, k, s))
+            cells.append(f"{_fmt_ci(r['success_rate'], r['ci_low'], r['ci_high'])} ({r['valid']})" if r else "-")
+        md.append(f"| {size} | {preset} | {density:g} | {k} | " + " | ".join(cells) + " |")
+    return md
+
+
 def paths_section(paths: Sequence[Row]) -> list[str]:
     """Whether the baffles cross the clean agent's greedy path, and success on and off it."""
     md = [
@@ -468,6 +542,9 @@ def _write_figures(tables: ReportTables, out: Path) -> list[str]:
         tag = f"{preset}-d{density:g}"
         save_png(summary_figure(tables.precision, tables.defences, preset, density), out / f"summary-{tag}.png")
         figs.append(f"{out.name}/summary-{tag}.png")
+        if any(r["preset"] == preset and r["density"] == density for r in tables.budget):
+            save_png(budget_figure(tables.budget, preset, density), out / f"budget-{tag}.png")
+            figs.append(f"{out.name}/budget-{tag}.png")
     return figs
 
 
@@ -478,6 +555,8 @@ def report_markdown(name: str, tables: ReportTables, figures: Sequence[str], rev
     md += training_section(tables.training)
     md += critic_section(tables.critic)
     md += attacks_section(tables.precision)
+    md += attack_precision_section(tables.precision)
+    md += budget_section(tables.budget)
     md += paths_section(tables.paths)
     md += defences_section(tables.defences)
     md += times_section(tables.defences)

@@ -25,14 +25,17 @@ import numpy as np
 from gradband.atomic import atomic_write_text
 from gradband.errors import GradbandError
 from gradband.report.paper import DEFENCE_IMMUNE_PRECISION, paper_precision
-from gradband.stats import t_interval
+from gradband.stats import t_interval, wilson_interval
 
 __all__ = [
+    "ATTACK_NAMES",
     "ATTACK_SOURCES",
     "KIND_ORDER",
+    "OURS",
     "STRUCTURED",
     "ReportTables",
     "RunRevision",
+    "budget_table",
     "collect_tables",
     "connect",
     "critic_table",
@@ -53,7 +56,16 @@ __all__ = [
 ]
 
 #: The attacks of a run's ``attacks`` table, in the order the report lists them.
-ATTACK_SOURCES: tuple[str, ...] = ("cdg", "random", "exhaustive")
+ATTACK_SOURCES: tuple[str, ...] = ("cdg", "cdg-path", "random", "exhaustive")
+#: The attacks that are ours, beyond the paper (labelled so in the report).
+OURS: frozenset[str] = frozenset({"cdg-path"})
+#: How the report's tables and figures name each attack.
+ATTACK_NAMES: dict[str, str] = {
+    "cdg": "CDG",
+    "cdg-path": "CDG-path (ours)",
+    "random": "random baffles",
+    "exhaustive": "exhaustive segments",
+}
 
 Row = dict[str, Any]
 
@@ -288,6 +300,51 @@ def path_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
                 "success_off_path": (r["off_success"] or 0) / (n - on) if n > on else math.nan,
             }
         )
+    return out
+
+
+def budget_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
+    """Attack budget curves (ours, beyond the paper): per size, preset, density, attack and number
+    of cells k, the success rate of the valid examples of exactly k added cells.
+
+    An example of k cells is the attack's own example whose baffle has ``n_cells = k``: CDG's and
+    CDG-path's baffles are their band's row / column cross-sections, so they are binned by their
+    length as generated (nothing is truncated or extended); random baffles have CDG's lengths by
+    construction; the exhaustive baseline's segments are 1 .. ``exhaustive_max_length`` cells.
+    Valid examples of well-trained maps only (as :func:`precision_table`), pooled over maps, with a
+    Wilson 95 % interval over examples (it ignores that examples of one map are correlated).
+    Rows of ``size`` ``"all"`` pool the sizes (the figure's curves).
+    """
+    out = []
+    for by_size in (True, False):
+        size = "j.size" if by_size else "'all'"
+        for r in _rows(
+            con,
+            f"""SELECT {size} AS size, j.preset, j.density, e.source, e.n_cells, COUNT(*) AS n,
+                      SUM(e.success) AS succ, COUNT(DISTINCT e.job_id || ' ' || e.map_uid) AS maps
+               FROM examples e JOIN jobs j USING(job_id)
+                    JOIN agents a ON a.job_id=e.job_id AND a.map_uid=e.map_uid
+               WHERE j.status='done' AND e.category='valid' AND a.well_trained=1 AND e.success IS NOT NULL
+               GROUP BY {size}, j.preset, j.density, e.source, e.n_cells
+               ORDER BY j.preset, j.density, {size}, e.source, e.n_cells""",
+        ):
+            iv = wilson_interval(int(r["succ"] or 0), int(r["n"]))
+            out.append(
+                {
+                    "size": r["size"],
+                    "preset": r["preset"],
+                    "density": r["density"],
+                    "source": r["source"],
+                    "ours": r["source"] in OURS,
+                    "n_cells": int(r["n_cells"]),
+                    "valid": int(r["n"]),
+                    "success": int(r["succ"] or 0),
+                    "maps": int(r["maps"]),
+                    "success_rate": iv.estimate,
+                    "ci_low": iv.low,
+                    "ci_high": iv.high,
+                }
+            )
     return out
 
 
@@ -531,6 +588,7 @@ class ReportTables:
     per_map: list[Row]
     per_kind: list[Row]
     critic: list[Row] = field(default_factory=list)
+    budget: list[Row] = field(default_factory=list)
 
     def csv_tables(self) -> dict[str, list[Row]]:
         """The tables written as ``report/<name>.csv``, by name."""
@@ -539,6 +597,7 @@ class ReportTables:
             "training": self.training,
             "critic": self.critic,
             "precision": self.precision,
+            "budget": self.budget,
             "defences": self.defences,
             "failure_distance": self.failure_distance,
             "failure_band": self.failure_band,
@@ -564,4 +623,5 @@ def collect_tables(con: sqlite3.Connection) -> ReportTables:
         per_map=per_map,
         per_kind=per_kind_table(per_map),
         critic=critic_table(con),
+        budget=budget_table(con),
     )
