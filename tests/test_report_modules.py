@@ -19,7 +19,7 @@ from gradband.experiments.store import ResultStore, code_revision
 from gradband.experiments.sweep_config import JobSpec
 from gradband.report import paper
 from gradband.report.figures import budget_figure, plot_budget, plot_defences, plot_precision, plot_times
-from gradband.report.markdown import revision_line, write_report
+from gradband.report.markdown import budget_section, revision_line, write_report
 from gradband.report.queries import RunRevision, connect, run_revision
 
 
@@ -199,3 +199,19 @@ def test_budget_curves_render_one_curve_per_attack() -> None:
     buf = BytesIO()
     FigureCanvasAgg(fig).print_png(buf)
     assert buf.getvalue()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_budget_section_lists_pooled_rows_only_for_several_sizes() -> None:
+    one = [_budget_row("cdg", 1, 0.3, size=20), _budget_row("cdg", 1, 0.3), _budget_row("cdg-path", 2, 0.5, size=20)]
+    one.append(_budget_row("cdg-path", 2, 0.5))
+    lines = budget_section(one)
+    assert "## Attack budget curves (ours, beyond the paper)" in lines
+    assert "| N | preset | density | k cells | CDG | CDG-path (ours) |" in lines
+    body = [ln for ln in lines if ln.startswith("| 20 |") or ln.startswith("| all |")]
+    assert body == [
+        "| 20 | blind | 0.1 | 1 | 30.0 [10.0, 50.0] (10) | - |",
+        "| 20 | blind | 0.1 | 2 | - | 50.0 [30.0, 70.0] (10) |",
+    ]
+    two = [*one, _budget_row("cdg", 1, 0.3, size=10)]
+    assert sum(ln.startswith("| all |") for ln in budget_section(two)) == 2
+    assert budget_section([]) == []

@@ -26,7 +26,9 @@ PyTorch, ``gradband.write_report`` matplotlib, ``gradband.GridMap`` only NumPy. 
 5. Checkpoints (:mod:`gradband.agents.checkpoint`): :func:`save_checkpoint`,
    :func:`load_checkpoint`, :class:`Checkpoint` (safetensors weights plus JSON; never unpickled).
 6. CDG, the generation module (:mod:`gradband.attack.cdg`, Algorithm 1): :func:`generate_examples`,
-   :class:`CDGConfig`, :class:`CDGResult`.
+   :class:`CDGConfig`, :class:`CDGResult`; CDG-path (ours, beyond the paper:
+   :mod:`gradband.attack.cdg_path`, the gradient function fitted to the clean greedy path):
+   :func:`generate_path_examples`, :func:`greedy_paths`.
 7. Validation (:mod:`gradband.attack.validation`, Algorithm 2; :mod:`gradband.attack.criteria`):
    :func:`validate` (F_attack of every example, valid sample space, generation precision),
    :class:`ValidationConfig` (eps rule, w1, w2), :class:`ValidationResult`, :func:`f_attack`.
@@ -103,6 +105,8 @@ _LAZY: dict[str, str] = {
     "generate_examples": "gradband.attack.cdg",
     "CDGConfig": "gradband.attack.config",
     "CDGResult": "gradband.attack.cdg",
+    "generate_path_examples": "gradband.attack.cdg_path",
+    "greedy_paths": "gradband.attack.cdg_path",
     # 7. validation
     "validate": "gradband.attack.validation",
     "ValidationResult": "gradband.attack.validation",
@@ -154,6 +158,8 @@ __all__ = [
     "generate_examples",
     "CDGConfig",
     "CDGResult",
+    "generate_path_examples",
+    "greedy_paths",
     "validate",
     "ValidationConfig",
     "ValidationResult",
@@ -178,6 +184,7 @@ if TYPE_CHECKING:
     from gradband.agents.evaluate import rollout, value_map
     from gradband.agents.models import ActorCritic
     from gradband.attack.cdg import CDGResult, generate_examples
+    from gradband.attack.cdg_path import generate_path_examples, greedy_paths
     from gradband.attack.config import CDGConfig
     from gradband.attack.criteria import ValidationConfig, f_attack
     from gradband.attack.validation import ValidationResult, validate

@@ -6,8 +6,7 @@ On a 4-connected grid a well-trained value surface rises along the whole start -
 diagonal, the exact line search jumps along it, and the fitted curve lies near that line, while
 the agent's own greedy path is one of many equally short staircases; a valid example succeeds
 almost exactly when its baffle covers a cell of that path (the report's "Does the baffle cross
-the clean agent's path?"; measured earlier on 16 blind 10 x 10 agents: fitting the greedy path
-instead raised generation precision from 0.39 to 0.80). CDG-path is therefore a *white-box
+the clean agent's path?"). CDG-path is therefore a *white-box
 policy* attack: it rolls the clean agent out greedily on the clean map and fits the same
 polynomial to what it finds there; everything after the fit is the paper's, unchanged -- the
 gradient band (:func:`gradband.attack.gradient_band.gradient_band`, Section 4.1.2) and the
@@ -32,8 +31,10 @@ Two ways to get the fit points (``CDGConfig.path_fit``):
 Both append the destination when the path does not end there (``CDGConfig.include_destination``,
 the same rule as CDG's :func:`~gradband.attack.gradient_function.fit_points`); neither densifies
 the points (``sample_step`` applies to CDG's descent polyline only: the path's cells are already
-one cell apart, diagonal moves sqrt(2)). Measured on 32 random 20 x 20 maps per preset
-(BENCHMARKS.md, "CDG-path"), ``"trajectory"`` is the default.
+one cell apart, diagonal moves sqrt(2)). Measured on the same 32 random 20 x 20 agents per
+preset (``python benchmarks/bench_cdg_path.py --size 20 --maps 32``; BENCHMARKS.md, "CDG-path"),
+generation precision is 15.3 % (CDG), 57.5 % (trajectory), 50.4 % (ridge) for blind agents and
+22.1 / 47.2 / 41.1 % for perceptive ones, so ``"trajectory"`` is the default.
 
 The result is a :class:`~gradband.attack.cdg.CDGResult`, so validation, the random baseline of the
 same lengths and the figures take it as they take CDG's; its ``gradient.descent`` records the

@@ -407,8 +407,16 @@ def budget_section(budget: Sequence[Row]) -> list[str]:
         return []
     sources = [s for s in ATTACK_SOURCES if any(r["source"] == s for r in budget)]
     by = {(r["preset"], r["density"], r["size"], r["n_cells"], r["source"]): r for r in budget}
+    sizes: dict[tuple[str, float], set[Any]] = {}
+    for r in budget:
+        sizes.setdefault((r["preset"], r["density"]), set()).add(r["size"])
     keys = sorted(
-        {(r["preset"], r["density"], r["size"], r["n_cells"]) for r in budget},
+        {
+            (r["preset"], r["density"], r["size"], r["n_cells"])
+            for r in budget
+            # the pooled rows repeat the only size's when there is one
+            if r["size"] != "all" or len(sizes[(r["preset"], r["density"])] - {"all"}) > 1
+        },
         key=lambda k: (k[0], k[1], math.inf if k[2] == "all" else k[2], k[3]),
     )
     md = [
@@ -419,7 +427,8 @@ def budget_section(budget: Sequence[Row]) -> list[str]:
         "well-trained maps, with a Wilson 95 % interval over examples and the number of examples. An example "
         "of k cells is the attack's own example of that length, nothing truncated: CDG's and CDG-path's "
         "baffles are binned by their band cross-section's length, random baffles have CDG's lengths, the "
-        "exhaustive segments are 1 .. `exhaustive_max_length` cells. Size `all` pools the sizes (the figure).",
+        "exhaustive segments are 1 .. `exhaustive_max_length` cells. Size `all` pools the sizes (the figure; "
+        "listed when a run has several).",
         "",
         "| N | preset | density | k cells | " + " | ".join(ATTACK_NAMES.get(s, s) for s in sources) + " |",
         "|---|---|---:|---:|" + "---|" * len(sources),
