@@ -37,6 +37,7 @@ MIRRORED: dict[tuple[str, str], tuple[type, str]] = {
     ("attack", "epsilon"): (ValidationConfig, "epsilon"),
     ("attack", "degree"): (CDGConfig, "degree"),
     ("attack", "mode"): (CDGConfig, "mode"),
+    ("attack", "path_fit"): (CDGConfig, "path_fit"),
     ("attack", "exhaustive_length"): (BaselineConfig, "exhaustive_max_length"),
     ("defend", "method"): (DefenceConfig, "method"),
     ("defend", "seed"): (DefenceConfig, "seed"),
