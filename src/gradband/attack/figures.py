@@ -103,13 +103,15 @@ def plot_value_contour(
     cmap: str = "viridis",
     colorbar: bool = True,
     legend: bool = True,
+    path_label: str | None = None,
 ) -> Axes:
     """Contour plot of the value map ``V`` with the descent path and the fitted curve (paper's white-box figure).
 
     With ``gm`` the map's obstacles are drawn over the contour (the critic's value there is
     meaningless: the agent never stands on them) and its start and destination are marked.
     ``colorbar`` adds a colour bar of ``V`` (an axis labelled :data:`VALUE_LABEL` on the figure);
-    ``legend`` a legend of what is drawn, outside the axis on the right.
+    ``legend`` a legend of what is drawn, outside the axis on the right. ``path_label`` names the
+    recorded path when it is not CDG's steepest ascent (CDG-path's record is the clean greedy path, ours).
     """
     v = np.asarray(value_map, dtype=np.float64)
     h, w = v.shape
@@ -133,7 +135,7 @@ def plot_value_contour(
         mode = _MODE_NAMES.get(gradient.descent.mode, gradient.descent.mode)
         # a descent that stays within half a cell of the start would hide under the start's square
         stuck = bool(np.ptp(pts, axis=0).max() < 0.5) if len(pts) else False
-        ascent = f"steepest ascent of V ({mode}{': did not leave the start' if stuck else ''})"
+        ascent = path_label or f"steepest ascent of V ({mode}{': did not leave the start' if stuck else ''})"
         size, z = (7, 5) if stuck else (3, 3)
         handles += ax.plot(*pts.T, color=PATH_COLOR, marker="o", markersize=size, label=ascent, zorder=z)
         curve = _inside(gradient.curve_points(w, h), h, w)

@@ -38,12 +38,25 @@ from gradband.report.paper import (
     TRAINING_SECONDS,
 )
 
-__all__ = ["plot_defences", "plot_paper_times", "plot_precision", "plot_times", "summary_figure"]
+from gradband.report.queries import ATTACK_NAMES
+
+__all__ = [
+    "budget_figure",
+    "plot_budget",
+    "plot_defences",
+    "plot_paper_times",
+    "plot_precision",
+    "plot_times",
+    "summary_figure",
+]
 
 Row = dict[str, Any]
 
 #: The attacks of the precision panel, their marker style and legend name.
-ATTACK_STYLES = {"cdg": ("o-", "CDG"), "random": ("s--", "random baffles"), "exhaustive": ("^:", "exhaustive baffles")}
+ATTACK_STYLES: dict[str, tuple[str, str]] = {
+    s: (style, ATTACK_NAMES[s])
+    for s, style in (("cdg", "o-"), ("cdg-path", "D-"), ("random", "s--"), ("exhaustive", "^:"))
+}
 #: The defences of the immune-precision and time panels, and their marker style.
 DEFENCE_STYLES = {"gb": "o-", "traditional": "s--", "gr": "^:"}
 
@@ -178,4 +191,38 @@ def summary_figure(precision: Sequence[Row], defences: Sequence[Row], preset: st
     paper = plot_paper_times(axes[1, 1])
     paper.set_title("the paper's training time (other machine and unit of work: not comparable)", fontsize="medium")
     paper.legend(fontsize=7, loc="upper left")
+    return fig
+
+
+def plot_budget(ax: Axes, rows: Sequence[Row], preset: str, density: float, size: int | str = "all") -> Axes:
+    """Attack budget curves (ours, beyond the paper): success rate of the valid examples against
+    the number of cells k they add, one curve per attack, with Wilson 95 % intervals; ``rows`` of
+    :func:`gradband.report.queries.budget_table` (``size`` ``"all"``: the sizes pooled)."""
+    for source, (style, name) in ATTACK_STYLES.items():
+        sel = sorted(
+            (
+                r
+                for r in rows
+                if r["source"] == source and r["preset"] == preset and r["density"] == density and r["size"] == size
+            ),
+            key=lambda r: r["n_cells"],
+        )
+        if not sel:
+            continue
+        est, lo, hi = ([r[k] for r in sel] for k in ("success_rate", "ci_low", "ci_high"))
+        _errorbars(ax, [r["n_cells"] for r in sel], est, lo, hi, fmt=style, label=name)
+    ax.set_xlabel("cells added k")
+    ax.set_ylabel("success rate of valid examples (%)")
+    ax.set_ylim(0, 105)
+    where = "sizes pooled" if size == "all" else f"N = {size}"
+    ax.set_title(f"attack budget (ours): {preset}, density {density:g}, {where}")
+    ax.legend(fontsize=8)
+    return ax
+
+
+def budget_figure(rows: Sequence[Row], preset: str, density: float) -> Figure:
+    """The report's budget figure of one preset and density (:func:`plot_budget`, sizes pooled)."""
+    fig = Figure(figsize=(6.5, 4.2))
+    plot_budget(fig.subplots(1, 1), rows, preset, density)
+    fig.tight_layout()
     return fig
