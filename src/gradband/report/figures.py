@@ -37,7 +37,6 @@ from gradband.report.paper import (
     IMMUNE_PRECISION,
     TRAINING_SECONDS,
 )
-
 from gradband.report.queries import ATTACK_NAMES
 
 __all__ = [
