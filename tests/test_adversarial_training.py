@@ -355,13 +355,15 @@ def test_every_list_of_methods_is_methods() -> None:
     import typing
 
     from gradband.cli.main import build_parser
-    from gradband.defence.config import METHOD_NAMES, METHODS, Method
+    from gradband.defence.config import METHOD_NAMES, METHODS, PAPER_METHODS, Method
     from gradband.experiments.sweep_config import DEFENCES, SweepConfig
     from gradband.report import defence_figures, paper
 
     assert typing.get_args(Method) == METHODS
-    assert DEFENCES is METHODS and SweepConfig().defences == METHODS
-    assert paper.DEFENCES == METHODS and paper.DEFENCE_NAMES is METHOD_NAMES
+    assert DEFENCES is METHODS and SweepConfig().defences == PAPER_METHODS  # ours ("gb-iterated") opt-in
+    assert METHODS[: len(PAPER_METHODS)] == PAPER_METHODS and set(METHODS) - set(PAPER_METHODS) == {"gb-iterated"}
+    assert paper.DEFENCES == PAPER_METHODS and paper.DEFENCE_NAMES is METHOD_NAMES
+    assert "ours" in METHOD_NAMES["gb-iterated"]
     assert defence_figures.METHOD_LABELS is METHOD_NAMES and set(METHOD_NAMES) == set(METHODS)
     sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
     method = next(a for a in sub.choices["defend"]._actions if a.dest == "method")
@@ -398,6 +400,7 @@ def test_plan_map_same_split_for_every_method(clean_agent: tuple[ActorCritic, li
     plans = {m: plan_map(m, CLEAN, valid, cfg, True) for m in METHODS}
     assert len({(tuple(p.train), tuple(p.test)) for p in plans.values()}) == 1
     gb, trad, gr = plans["gb"], plans["traditional"], plans["gr"]
+    assert plans["gb-iterated"].trained_digests == gb.trained_digests  # its first round is GB's draw
     assert len(gb.trained_digests) == 1 and gb.trained_digests <= set(gb.train)
     assert [g.digest() for g in gb.training] == list(gb.trained_digests)
     assert trad.training[0] == CLEAN and trad.trained_digests == set(trad.train)

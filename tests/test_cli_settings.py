@@ -48,6 +48,7 @@ MIRRORED: dict[tuple[str, str], tuple[type, str]] = {
     ("defend", "traditional_examples"): (DefenceConfig, "traditional_examples"),
     ("defend", "traditional_include_clean"): (DefenceConfig, "traditional_include_clean"),
     ("defend", "epsilon_reference"): (DefenceConfig, "epsilon_reference"),
+    ("defend", "iterated_rounds"): (DefenceConfig, "iterated_rounds"),
     ("defend", "second_round"): (DefenceConfig, "second_round"),
     ("defend", "epsilon_factor"): (ValidationConfig, "epsilon_factor"),
     ("defend", "epsilon"): (ValidationConfig, "epsilon"),

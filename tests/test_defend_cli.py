@@ -85,7 +85,7 @@ def test_registered() -> None:
     assert "defend" in build_parser().format_help()
 
 
-@pytest.mark.parametrize("method", ["gb", "traditional", "gr"])
+@pytest.mark.parametrize("method", ["gb", "traditional", "gr", "gb-iterated"])
 def test_defend_writes_everything_and_the_checkpoint_loads_back(
     capsys: CapSys, attacked: dict[str, Path], tmp_path: Path, method: str
 ) -> None:
@@ -105,9 +105,19 @@ def test_defend_writes_everything_and_the_checkpoint_loads_back(
         "400",
         "--gr-updates",
         "20",
+        "--rounds",
+        "3",
     )
     assert code == 0, err
     assert "maps well trained" in err  # the progress bar
+    if method == "gb-iterated":  # ours: one line and one rounds.csv row per round
+        rounds = read_csv(out / "rounds.csv")
+        assert [int(r["round"]) for r in rounds] == list(range(1, len(rounds) + 1)) and len(rounds) <= 3
+        assert "round 1: retrained 1/1 map(s)" in err
+        assert all(f"round {r['round']}:" in err for r in rounds)
+        assert len(rounds) == 3 or rounds[-1]["n_train_success"] == "0"
+    else:
+        assert not (out / "rounds.csv").exists()
     ck = load_checkpoint(out / "agent", expect_maps=[CLEAN])
     assert ck.extra["defence"]["method"] == method and ck.train_config is not None
     rows = read_csv(out / "immune.csv")

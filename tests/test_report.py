@@ -37,8 +37,9 @@ TINY = SweepConfig(
     maps_per_size=3,
     maps_per_job=3,
     presets=("blind",),
+    defences=("gb", "traditional", "gr", "gb-iterated"),
     train=TrainConfig(max_seconds=5.0, max_updates=800),
-    defence=DefenceConfig(max_seconds=2.0, max_updates=60),
+    defence=DefenceConfig(max_seconds=2.0, max_updates=60, iterated_rounds=2),
     baseline=BaselineConfig(exhaustive_sample=20),
     execution=Execution(workers=1, max_retries=0),
 )
@@ -64,7 +65,7 @@ def test_sweep_ran_every_job(run_dir: Path) -> None:
     try:
         assert con.execute("SELECT COUNT(*) FROM agents").fetchone()[0] == 6
         assert con.execute("SELECT COUNT(*) FROM attacks").fetchone()[0] == 6 * 3
-        assert con.execute("SELECT COUNT(DISTINCT method) FROM defences").fetchone()[0] == 3
+        assert con.execute("SELECT COUNT(DISTINCT method) FROM defences").fetchone()[0] == 4
     finally:
         con.close()
 
@@ -100,6 +101,36 @@ def test_report_markdown(run_dir: Path, report_path: Path) -> None:
     revision = code_revision()
     assert f"Code: this report was written by `{revision}`; the run was made by `{revision}`." in text
     assert "![report/summary-blind-d0.1.png](report/summary-blind-d0.1.png)" in text
+
+
+def test_iterated_rounds_are_stored_and_reported(run_dir: Path, report_path: Path) -> None:
+    con = sqlite3.connect(run_dir / "results.sqlite")
+    con.row_factory = sqlite3.Row
+    try:
+        rounds = con.execute("SELECT * FROM defence_rounds ORDER BY job_id, map_uid, round").fetchall()
+        defended = con.execute(
+            "SELECT map_uid FROM defences WHERE method='gb-iterated' AND retention IS NOT NULL ORDER BY job_id, map_uid"
+        ).fetchall()
+        gb = {r["map_uid"]: r for r in con.execute("SELECT * FROM defences WHERE method='gb'")}
+    finally:
+        con.close()
+    assert rounds and {r["method"] for r in rounds} == {"gb-iterated"}
+    by_map: dict[str, list[sqlite3.Row]] = {}
+    for r in rounds:
+        by_map.setdefault(r["map_uid"], []).append(r)
+    assert sorted(by_map) == sorted(r["map_uid"] for r in defended)  # every defended map, no other
+    n_rounds = {len(rs) for rs in by_map.values()}
+    assert len(n_rounds) == 1 and n_rounds <= {1, 2}  # same rounds for every map of a job here (one job per size)
+    for uid, rs in by_map.items():
+        assert [r["round"] for r in rs] == list(range(1, len(rs) + 1))
+        assert rs[0]["immune_fair"] == gb[uid]["immune_fair"] and rs[0]["retention"] == gb[uid]["retention"]
+        assert rs[0]["retrained"] == 1 and rs[0]["trained_id"]
+    text = report_path.read_text()
+    section = text.split("## Iterated gradient band (ours, not in the paper)", 1)[1].split("\n## ", 1)[0]
+    rows = [line for line in section.splitlines() if line.startswith("| ") and not line.startswith("| N ")]
+    assert len(rows) == len({(r["job_id"], r["round"]) for r in rounds})  # one row per size and round here
+    assert all(line.rstrip().endswith(f"| {100 * DEFENCE_IMMUNE_PRECISION['gb']:.2f} |") for line in rows)
+    assert (run_dir / "report" / "rounds.csv").is_file()
 
 
 def test_report_csv_and_png(run_dir: Path, report_path: Path) -> None:

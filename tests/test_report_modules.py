@@ -44,9 +44,9 @@ def test_the_paper_tables_cover_the_same_sizes_as_fractions() -> None:
 
 
 def test_the_paper_defences_are_the_defence_methods() -> None:
-    from gradband.defence.config import METHODS
+    from gradband.defence.config import METHODS, PAPER_METHODS
 
-    assert paper.DEFENCES == METHODS
+    assert paper.DEFENCES == PAPER_METHODS
     assert set(paper.DEFENCE_NAMES) == set(METHODS)
 
 

@@ -275,3 +275,54 @@ def test_export_parquet(store: ResultStore, tmp_path: Path) -> None:
     assert table.column_names == [n for n, _ in SCHEMA["examples"]]
     assert table.to_pylist() == store.table_rows("examples")
     assert pq.read_table(tmp_path / "pq" / "attacks.parquet").num_rows == 0
+
+
+def round_rows(spec: JobSpec) -> list[dict[str, Any]]:
+    """Iterated-GB rows (ours): map m0 two rounds (retrained, then immune and kept), m1 one."""
+    base = {"preset": spec.preset, "method": "gb-iterated", "n_train": 3, "n_test": 4, "well_trained": True}
+    return [
+        {**base, "map_uid": "m0", "round": 1, "retrained": True, "trained_id": "row_02", "n_train_success": 1,
+         "immune_fair": 0.5, "immune_paper": 0.4, "retention": True, "second_round": None, "updates": 30,
+         "seconds_per_map": 0.2},
+        {**base, "map_uid": "m0", "round": 2, "retrained": True, "trained_id": "column_03", "n_train_success": 0,
+         "immune_fair": 0.75, "immune_paper": 0.8, "retention": False, "second_round": 1.0, "updates": 12,
+         "seconds_per_map": 0.1},
+        {**base, "map_uid": "m1", "round": 1, "retrained": True, "trained_id": "row_01", "n_train_success": 0,
+         "immune_fair": 1.0, "immune_paper": 1.0, "retention": True, "second_round": None, "updates": 5,
+         "seconds_per_map": 0.2},
+    ]  # fmt: skip
+
+
+def test_defence_rounds_round_trip_and_old_stores(tmp_path: Path) -> None:
+    from gradband.report.queries import connect, round_table
+
+    run = tmp_path / "run"
+    run.mkdir()
+    db = run / "results.sqlite"
+    with ResultStore(db) as s:
+        counts = s.write_job(SPEC, 1.0, {**rows_for(SPEC), "defence_rounds": round_rows(SPEC)})
+        assert counts["defence_rounds"] == 3
+        back = s.table_rows("defence_rounds")
+        assert [(r["map_uid"], r["round"], r["retrained"], r["trained_id"]) for r in back] == [
+            ("m0", 1, 1, "row_02"), ("m0", 2, 1, "column_03"), ("m1", 1, 1, "row_01")
+        ]  # fmt: skip
+        assert back[1]["immune_fair"] == 0.75 and back[1]["retention"] == 0 and back[0]["second_round"] is None
+    con = connect(run)
+    try:
+        rows = round_table(con)
+    finally:
+        con.close()
+    assert [(r["round"], r["maps"], r["train_still_succeeding"]) for r in rows] == [(1, 2, 1), (2, 1, 0)]
+    assert rows[0]["immune_fair"] == pytest.approx(0.75) and rows[1]["retention"] == 0.0
+    # A store made before the table existed: the report has no rounds, and opening it adds the table.
+    raw = sqlite3.connect(db)
+    raw.execute("DROP TABLE defence_rounds")
+    raw.commit()
+    raw.close()
+    con = connect(run)
+    try:
+        assert round_table(con) == []
+    finally:
+        con.close()
+    with ResultStore(db) as s:
+        assert s.table_rows("defence_rounds") == [] and s.done_jobs() == {SPEC.job_id}

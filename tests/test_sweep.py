@@ -521,7 +521,7 @@ def test_export_cli(tmp_path: Path, capsys: CapSys) -> None:
     run = tmp_path / "run"
     run_sweep(SMALL, run, job_fn=fake_jobs.fake_job, progress=False)
     assert main(["export", str(run), "--format", "csv"]) == 0
-    assert "wrote 8 csv file(s)" in capsys.readouterr().out
+    assert f"wrote {len(SCHEMA)} csv file(s)" in capsys.readouterr().out  # one per table
     assert sorted(p.name for p in (run / "csv").iterdir()) == sorted(f"{t}.csv" for t in SCHEMA)
     lines = (run / "csv" / "maps.csv").read_text().splitlines()
     assert len(lines) == 1 + 8 * 2

@@ -2,8 +2,9 @@
 
 ::
 
-    gradband defend --method gb|traditional|gr --agent CKPT --examples DIR [--examples DIR ...]
+    gradband defend --method gb|traditional|gr|gb-iterated --agent CKPT --examples DIR [--examples DIR ...]
                     --out OUT [--seed S] [--test-fraction F] [--max-updates N] [--max-seconds S]
+                    [--rounds R]
                     [--gr-lambda L] [--gr-updates N] [--traditional-examples K] [--no-clean]
                     [--epsilon-factor F | --epsilon STEPS] [--epsilon-reference clean|self]
                     [--no-second-round] [--quiet]
@@ -33,7 +34,10 @@ in one batched job (:func:`gradband.defence.defend.defend`). Written to OUT:
   split, trained, F_attack against the clean agent and against agent_new, immune;
 - ``maps.csv``: one row per map (ids of the splits, immune precisions, retention, second round,
   updates, seconds);
-- ``summary.json``: settings, per-size summary with 95 % intervals, totals.
+- ``summary.json``: settings, per-size summary with 95 % intervals, totals;
+- ``rounds.csv`` (``--method gb-iterated`` only; ours, not in the paper): one row per map and
+  round of iterated gradient-band training (:mod:`gradband.defence.iterated`): immune precision on
+  the held-out split, retention, train-split examples still succeeding.
 
 A progress bar (tqdm, stderr) shows the maps well trained during the retraining. Bad input: one
 ``gradband: error: ...`` line and exit status 2.
@@ -46,6 +50,7 @@ import csv
 import json
 import math
 import re
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -56,11 +61,13 @@ from gradband.cli.options import add_field_option, add_option, ensure_writable_d
 from gradband.defence.config import DefenceConfig
 from gradband.errors import ConfigError
 from gradband.progress import TrainerProgress
+from gradband.progress import write as progress_write
 
 if TYPE_CHECKING:
     from gradband.agents.checkpoint import Checkpoint
     from gradband.attack.obstacle_set import AdversarialExample
     from gradband.cli.options import Subparsers
+    from gradband.defence.records import MapRound
     from gradband.world.maps import GridMap
 
 __all__ = ["AttackExamples", "cmd_defend", "read_attack_dir", "register"]
@@ -69,6 +76,7 @@ METHOD_NAMES = {
     "gb": "gradient-band adversarial training (1:N)",
     "traditional": "traditional adversarial training",
     "gr": "gradient regularisation",
+    "gb-iterated": "iterated gradient-band training (ours, not in the paper)",
 }
 _REQUIRED_COLUMNS = ("kind", "index", "cells", "category")
 
@@ -257,10 +265,56 @@ def _config_from_args(args: argparse.Namespace, sources: list[AttackExamples]) -
         "epsilon_reference": args.epsilon_reference,
         "second_round": args.second_round,
         "cdg": _cdg_config(sources),
+        "iterated_rounds": args.iterated_rounds,
     }
     if args.max_seconds is not None:
         kwargs["max_seconds"] = args.max_seconds
     return DefenceConfig(**kwargs)
+
+
+def _mean_defined(values: Sequence[float]) -> float:
+    """Mean of the values that are not NaN (NaN if none)."""
+    ok = [v for v in values if not math.isnan(v)]
+    return sum(ok) / len(ok) if ok else math.nan
+
+
+class _Progress(TrainerProgress):
+    """The retraining's bar; iterated GB's records carry ``round``, shown first."""
+
+    def postfix(self, rec: Mapping[str, float]) -> str:
+        base = super().postfix(rec)
+        return f"round {int(rec['round'])}, {base}" if "round" in rec else base
+
+
+def _round_summary(rounds: Sequence[MapRound]) -> list[dict[str, Any]]:
+    """Per round of iterated GB: maps, retrained, pooled test immunity, retention, train examples still succeeding."""
+    out = []
+    for rnd in sorted({r.round for r in rounds}):
+        recs = [r for r in rounds if r.round == rnd]
+        n_test = sum(r.n_test for r in recs)
+        out.append(
+            {
+                "round": rnd,
+                "maps": len(recs),
+                "retrained": sum(r.retrained for r in recs),
+                "immune_fair_mean": _mean_defined([r.immune_fair for r in recs]),
+                "test_immune": sum(r.n_test_immune for r in recs),
+                "test": n_test,
+                "retention": sum(r.retention for r in recs),
+                "train_still_succeeding": sum(r.n_train_success for r in recs),
+                "train": sum(r.n_train for r in recs),
+            }
+        )
+    return out
+
+
+def _round_line(rnd: int, recs: Sequence[MapRound]) -> str:
+    """One line after a round of iterated GB (ours)."""
+    (s,) = _round_summary(recs)
+    return (
+        f"round {rnd}: retrained {s['retrained']}/{s['maps']} map(s); held-out test immune {s['test_immune']}/{s['test']}; "
+        f"retention {s['retention']}/{s['maps']}; train-split examples still succeeding {s['train_still_succeeding']}/{s['train']}"
+    )
 
 
 def cmd_defend(args: argparse.Namespace) -> int:
@@ -268,7 +322,8 @@ def cmd_defend(args: argparse.Namespace) -> int:
     from gradband.agents.checkpoint import load_checkpoint, save_checkpoint
     from gradband.attack.validation import write_csv
     from gradband.defence.defend import defend
-    from gradband.defence.records import DEFENCE_EXAMPLE_FIELDS, DEFENCE_MAP_FIELDS
+    from gradband.defence.iterated import iterated_gradient_band
+    from gradband.defence.records import DEFENCE_EXAMPLE_FIELDS, DEFENCE_MAP_FIELDS, DEFENCE_ROUND_FIELDS
 
     if args.max_updates < 1:
         raise ConfigError(f"--max-updates must be at least 1, got {args.max_updates}")
@@ -290,20 +345,23 @@ def cmd_defend(args: argparse.Namespace) -> int:
     import torch
 
     torch.set_num_threads(max(1, args.threads))
-    progress = TrainerProgress(
+    progress = _Progress(
         len(maps), desc=f"defend ({args.method})", counting="maps well trained", enabled=not args.quiet
     )
+    common: dict[str, Any] = {"net": nets, "clean_train_config": ckpt.train_config, "progress": progress}
     try:
-        result = defend(
-            ckpt.model,
-            maps,
-            [s.examples for s in sources],
-            ckpt.env_config,
-            config,
-            net=nets,
-            clean_train_config=ckpt.train_config,
-            progress=progress,
-        )
+        if config.method == "gb-iterated":
+            result = iterated_gradient_band(
+                ckpt.model,
+                maps,
+                [s.examples for s in sources],
+                ckpt.env_config,
+                config,
+                on_round=lambda rnd, recs: progress_write(_round_line(rnd, recs), bars_shown=not args.quiet),
+                **common,
+            )
+        else:
+            result = defend(ckpt.model, maps, [s.examples for s in sources], ckpt.env_config, config, **common)
     finally:
         progress.close()
 
@@ -337,6 +395,10 @@ def cmd_defend(args: argparse.Namespace) -> int:
     )
     write_csv(out / "immune.csv", result.example_rows(), DEFENCE_EXAMPLE_FIELDS)
     write_csv(out / "maps.csv", per_map_rows, DEFENCE_MAP_FIELDS)
+    files = {"agent": "agent", "examples": "immune.csv", "maps": "maps.csv"}
+    if config.method == "gb-iterated":
+        write_csv(out / "rounds.csv", result.round_rows(), DEFENCE_ROUND_FIELDS)
+        files["rounds"] = "rounds.csv"
     n_def = summary.n_defended
     doc = {
         **defence_doc,
@@ -352,7 +414,8 @@ def cmd_defend(args: argparse.Namespace) -> int:
             "updates": None if result.report is None else result.report.updates,
             "n_envs": result.train_config.n_envs,
         },
-        "files": {"agent": "agent", "examples": "immune.csv", "maps": "maps.csv"},
+        "files": files,
+        "rounds": _round_summary(result.rounds),
     }
     atomic_write_text(out / "summary.json", json.dumps(json_safe(doc), indent=1) + "\n")
 
@@ -399,7 +462,7 @@ def cmd_defend(args: argparse.Namespace) -> int:
             f"second-round attack (CDG on agent_new's value map): {sum(r.second_immune for r in pm)} of "
             f"{sum(r.second_valid for r in pm)} fresh valid examples immune ({_pct(summary.second_round.estimate)} mean over maps)"
         )
-    print(f"wrote {out / 'agent'}, {out / 'immune.csv'}, {out / 'maps.csv'}, {out / 'summary.json'}")
+    print(f"wrote {', '.join(str(out / f) for f in files.values())}, {out / 'summary.json'}")
     return 0
 
 
@@ -490,6 +553,15 @@ def register(subparsers: Subparsers) -> None:
     )
     add_field_option(
         p, DefenceConfig, "second_round", "--no-second-round", help="skip the second-round CDG attack on agent_new"
+    )
+    add_field_option(
+        p,
+        DefenceConfig,
+        "iterated_rounds",
+        "--rounds",
+        dest="iterated_rounds",
+        metavar="R",
+        help="gb-iterated (ours, not in the paper): at most R rounds of 1:N training, each on one example still succeeding",
     )
     add_option(p, "--threads", type=int, default=1, metavar="T", help="torch intra-op threads")
     p.add_argument("--quiet", action="store_true", help="do not show the retraining progress bar")

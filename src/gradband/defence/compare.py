@@ -7,6 +7,8 @@ one after the other on the same clean agents, maps and examples, sharing one fir
 (so ``V``, its split -- seeded per map, :mod:`gradband.defence.split` -- and ``eps`` are the same
 for every method), and, not in the paper, gives gradient regularisation per map at least the
 updates gradient-band training used (the same compute; the paper gives GR's budget nowhere).
+Beyond the paper, ``"gb-iterated"`` (:mod:`gradband.defence.iterated`) may be selected too; its
+first round is GB's result when GB runs in the same call.
 """
 
 from __future__ import annotations
@@ -24,8 +26,9 @@ from gradband.agents.models import ActorCritic
 from gradband.attack.cdg import CDGResult
 from gradband.attack.obstacle_set import AdversarialExample
 from gradband.attack.validation import validate
-from gradband.defence.config import METHODS, DefenceConfig, Method
+from gradband.defence.config import METHODS, PAPER_METHODS, DefenceConfig, Method
 from gradband.defence.defend import defend
+from gradband.defence.iterated import iterated_gradient_band
 from gradband.defence.records import DefenceResult
 from gradband.errors import ConfigError
 from gradband.world.env import EnvConfig
@@ -41,7 +44,7 @@ def compare_defences(
     env_config: EnvConfig | None = None,
     config: DefenceConfig | None = None,
     *,
-    methods: Sequence[Method] = METHODS,
+    methods: Sequence[Method] = PAPER_METHODS,
     net: int | Sequence[int] | NDArray[np.integer] | None = None,
     clean_train_config: TrainConfig | None = None,
     gr_match_gb: bool = True,
@@ -52,6 +55,7 @@ def compare_defences(
     ``config`` gives everything but the method (its ``method`` is replaced per entry of
     ``methods``). With ``gr_match_gb`` (default) and ``"gb"`` run before ``"gr"``, GR trains
     each map at least as many updates as gradient-band training needed on it (same compute).
+    ``"gb-iterated"`` (ours) reuses GB's result as its first round when ``"gb"`` ran before it.
     """
     base = config if config is not None else DefenceConfig()
     if not methods or any(m not in METHODS for m in methods):
@@ -68,6 +72,20 @@ def compare_defences(
     )
     out: dict[str, DefenceResult] = {}
     for method in methods:
+        if method == "gb-iterated":
+            out[method] = iterated_gradient_band(
+                model,
+                maps,
+                examples,
+                env,
+                base,
+                net=map_net,
+                clean_train_config=clean_train_config,
+                validation=val,
+                first_round=out.get("gb"),
+                progress=progress,
+            )
+            continue
         gr_min = None
         if method == "gr" and gr_match_gb and "gb" in out:
             gr_min = np.maximum([md.updates for md in out["gb"].per_map], 1)

@@ -21,23 +21,39 @@ from gradband.attack.config import CDGConfig
 from gradband.attack.criteria import ValidationConfig
 from gradband.errors import ConfigError
 
-__all__ = ["DEFAULT_GR_LAMBDA", "METHODS", "METHOD_NAMES", "DefenceConfig", "EpsilonReference", "Method"]
+__all__ = [
+    "DEFAULT_GR_LAMBDA",
+    "MAX_ITERATED_ROUNDS",
+    "METHODS",
+    "METHOD_NAMES",
+    "PAPER_METHODS",
+    "DefenceConfig",
+    "EpsilonReference",
+    "Method",
+]
 
-Method = Literal["gb", "traditional", "gr"]
+Method = Literal["gb", "traditional", "gr", "gb-iterated"]
 """A defence: ``"gb"`` gradient-band "1:N" training (:mod:`gradband.defence.gradient_band`),
 ``"traditional"`` adversarial training (:mod:`gradband.defence.traditional`), ``"gr"``
-input-gradient regularisation (:mod:`gradband.defence.gradient_regularisation`)."""
+input-gradient regularisation (:mod:`gradband.defence.gradient_regularisation`), and, ours (not
+in the paper), ``"gb-iterated"``: 1:N training repeated for up to ``iterated_rounds`` rounds
+(:mod:`gradband.defence.iterated`)."""
 
-#: The three defences, in the order of the paper's comparison. Gradient-band training comes
-#: before gradient regularisation, which :func:`gradband.defence.compare.compare_defences` relies
-#: on to give GR the updates GB used.
-METHODS: tuple[Method, ...] = ("gb", "traditional", "gr")
+#: The paper's three defences, in the order of its comparison (the default of a sweep and of
+#: :func:`gradband.defence.compare.compare_defences`).
+PAPER_METHODS: tuple[Method, ...] = ("gb", "traditional", "gr")
+
+#: Every defence: the paper's three, then ours. Gradient-band training comes before gradient
+#: regularisation, which :func:`gradband.defence.compare.compare_defences` relies on to give GR
+#: the updates GB used, and before iterated GB, whose first round is GB's.
+METHODS: tuple[Method, ...] = (*PAPER_METHODS, "gb-iterated")
 
 #: How reports, tables and figures name the defences (the one place for these names).
 METHOD_NAMES: dict[str, str] = {
     "gb": "gradient band (1:N)",
     "traditional": "traditional adv. training",
     "gr": "gradient regularisation",
+    "gb-iterated": "iterated gradient band (ours)",
 }
 
 EpsilonReference = Literal["clean", "self"]
@@ -54,6 +70,9 @@ EpsilonReference = Literal["clean", "self"]
 #: ``DefenceConfig.gr_lambda``. (The paper gives no lambda for its GR baseline.)
 DEFAULT_GR_LAMBDA = 1.0
 
+#: Upper bound of ``DefenceConfig.iterated_rounds`` (a sanity limit, not a property of the method).
+MAX_ITERATED_ROUNDS = 1000
+
 
 @dataclass(frozen=True)
 class DefenceConfig:
@@ -64,7 +83,7 @@ class DefenceConfig:
     """
 
     method: Method = "gb"
-    """Which defence: 'gb' (gradient band, 1:N), 'traditional' (brute force) or 'gr' (gradient regularisation)."""
+    """Which defence: 'gb' (gradient band, 1:N), 'traditional' (brute force), 'gr' (gradient regularisation) or 'gb-iterated' (ours)."""
     train: TrainConfig | None = None
     """Trainer hyper-parameters; None: the clean agent's own TrainConfig (else TrainConfig()); budget and seed below replace its."""
     max_updates: int = 2_000
@@ -91,6 +110,8 @@ class DefenceConfig:
     """Run CDG again on agent_new's value map and attack agent_new with the fresh examples."""
     cdg: CDGConfig | None = None
     """CDG settings of the second round (None: CDGConfig())."""
+    iterated_rounds: int = 5
+    """'gb-iterated' (ours): at most this many rounds of 1:N training, each on one example still succeeding."""
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -109,6 +130,8 @@ class DefenceConfig:
             raise ConfigError(f"traditional_examples must be at least 1, got {self.traditional_examples}")
         if not isinstance(self.validation, ValidationConfig):
             raise ConfigError(f"validation must be a ValidationConfig, got {self.validation!r}")
+        if not 1 <= self.iterated_rounds <= MAX_ITERATED_ROUNDS:
+            raise ConfigError(f"iterated_rounds must be in 1..{MAX_ITERATED_ROUNDS}, got {self.iterated_rounds}")
         if self.epsilon_reference not in ("clean", "self"):
             raise ConfigError(f"epsilon_reference must be 'clean' or 'self', got {self.epsilon_reference!r}")
 
@@ -146,4 +169,5 @@ class DefenceConfig:
             "w2": self.validation.w2,
             "second_round": self.second_round,
             "cdg": None if self.cdg is None else {"degree": self.cdg.degree, "mode": self.cdg.mode},
+            "iterated_rounds": self.iterated_rounds,
         }

@@ -58,7 +58,7 @@ from gradband.errors import ConfigError
 from gradband.world.env import EnvConfig
 from gradband.world.maps import GridMap
 
-__all__ = ["defend", "plan_map"]
+__all__ = ["defend", "defend_plans", "plan_map"]
 
 _WARM = False
 
@@ -109,7 +109,7 @@ def plan_map(method: Method, gm: GridMap, valid: list[ValidExample], config: Def
     trained: list[str] = []
     if defended:
         by_digest = examples_by_digest(valid)
-        if method == "gb":
+        if method in ("gb", "gb-iterated"):  # iterated GB's first round is GB's draw
             training, trained = gradient_band_training(train, by_digest, rng)
         elif method == "traditional":
             training, trained = traditional_training(gm, train, by_digest, config)
@@ -295,6 +295,11 @@ def defend(
             of maps in the batched job, besides the trainer's keys.
     """
     cfg = config if config is not None else DefenceConfig()
+    if cfg.method == "gb-iterated":
+        raise ConfigError(
+            "method 'gb-iterated' runs several rounds: call gradband.defence.iterated.iterated_gradient_band "
+            "(or compare_defences)"
+        )
     env = env_config if env_config is not None else EnvConfig()
     maps = list(maps)
     _check_inputs(maps, examples)
@@ -306,15 +311,56 @@ def defend(
         validation = validate(clean, maps, examples, env, config=cfg.validation)
     elif len(validation.maps) != n:
         raise ConfigError(f"validation covers {len(validation.maps)} map(s), not {n}")
-    # 2. plan, 3. retrain, 4. second validation.
+    # 2. plan; 3.-5. retrain, second validation, assemble.
     plans = _plans(maps, validation, cfg)
+    return defend_plans(
+        clean,
+        maps,
+        plans,
+        validation,
+        env,
+        cfg,
+        networks=map_net,
+        clean_train_config=clean_train_config,
+        gr_updates=gr_updates,
+        progress=progress,
+    )
+
+
+def defend_plans(
+    clean: ActorCritic,
+    maps: Sequence[GridMap],
+    plans: Sequence[MapPlan],
+    validation: ValidationResult,
+    env: EnvConfig,
+    cfg: DefenceConfig,
+    *,
+    networks: Sequence[int] | NDArray[np.integer],
+    clean_train_config: TrainConfig | None = None,
+    gr_updates: Sequence[int] | NDArray[np.integer] | None = None,
+    progress: ProgressFn | None = None,
+) -> DefenceResult:
+    """Steps 3-5 of :func:`defend` for plans already made: retrain, second validation, assemble.
+
+    Args:
+        clean: the agents to retrain, network ``m`` for ``maps[m]`` (not modified).
+        maps: the clean maps, all of one size.
+        plans: per map, ``V``, its split and what to train on (no training: not retrained).
+        validation: the clean agent's first validation (``V`` and eps come from it).
+        env: the environment.
+        cfg: the defence (its seed seeds the retraining; the split is the plans').
+        networks: the clean agent's network of each map (recorded only).
+        clean_train_config: the clean agent's TrainConfig (used when ``cfg.train`` is None).
+        gr_updates: GR only: per map, the minimum updates.
+        progress: the trainer's progress callback (:func:`defend`).
+    """
     active = [m for m, p in enumerate(plans) if p.training]
     tc = _train_config(cfg, clean_train_config, plans, active)
     job = _retrain(cfg, clean, plans, active, env, tc, gr_updates, progress)
     second = second_validation(job.model, maps, plans, active, env, cfg, validation)
     # 5. assemble.
     per_map = [
-        _map_defence(m, gm, plans[m], int(map_net[m]), validation, job, second, env, tc.path_ratio, len(active))
+        _map_defence(m, gm, plans[m], int(networks[m]), validation, job, second, env, tc.path_ratio, len(active))
         for m, gm in enumerate(maps)
     ]
     return DefenceResult(

@@ -16,6 +16,10 @@ examples with ``F_attack = 0``, averaged over the maps of a size. Per map
     The wall time of the batched retraining job (trainer construction, training and the final
     stop-rule evaluation; not the immunity evaluation) divided by the number of maps in it
     (amortised seconds per map), plus the updates each map needed.
+*Rounds* (ours, ``"gb-iterated"``)
+    Iterated gradient-band training (:mod:`gradband.defence.iterated`) records every defended map
+    after every round (:class:`MapRound`): immune precision on the held-out split, retention and
+    the train-split examples still succeeding; :attr:`DefenceResult.rounds`.
 Maps left out
     A map whose clean run fails (``MapSummary.clean_ok`` False: every example would "succeed")
     or whose ``V`` is empty is not retrained (its new network is the clean one) and has no
@@ -42,10 +46,12 @@ if TYPE_CHECKING:
 __all__ = [
     "DEFENCE_EXAMPLE_FIELDS",
     "DEFENCE_MAP_FIELDS",
+    "DEFENCE_ROUND_FIELDS",
     "DefenceResult",
     "DefenceSizeSummary",
     "ExampleImmunity",
     "MapDefence",
+    "MapRound",
     "summarize_defences",
 ]
 
@@ -108,6 +114,33 @@ DEFENCE_MAP_FIELDS = (
     "well_trained",
     "updates",
     "seconds",
+)
+
+
+#: Column order of :meth:`DefenceResult.round_rows` (iterated gradient band, ours).
+DEFENCE_ROUND_FIELDS = (
+    "method",
+    "map_id",
+    "map_name",
+    "round",
+    "retrained",
+    "trained_id",
+    "n_train",
+    "n_train_success",
+    "n_test",
+    "n_test_immune",
+    "immune_fair",
+    "n_remaining",
+    "n_remaining_immune",
+    "immune_paper",
+    "retention",
+    "second_valid",
+    "second_immune",
+    "second_precision",
+    "well_trained",
+    "updates",
+    "seconds",
+    "train_immune",
 )
 
 
@@ -174,8 +207,42 @@ def _share(k: int, n: int) -> float:
     return k / n if n else math.nan
 
 
+class _Precisions:
+    """The precisions of a record with the counts ``n_test(_immune)``, ``n_remaining(_immune)``, ``second_valid`` / ``second_immune``."""
+
+    n_test: int
+    n_test_immune: int
+    n_remaining: int
+    n_remaining_immune: int
+    second_valid: int
+    second_immune: int
+
+    @property
+    def immune_fair(self) -> float:
+        """Immune precision on the held-out test split (NaN if empty)."""
+        return _share(self.n_test_immune, self.n_test)
+
+    @property
+    def immune_paper(self) -> float:
+        """Immune precision on the remaining examples of V (paper protocol; NaN if none)."""
+        return _share(self.n_remaining_immune, self.n_remaining)
+
+    @property
+    def second_precision(self) -> float:
+        """Share of the second-round valid examples with F_attack = 0 (NaN if none)."""
+        return _share(self.second_immune, self.second_valid)
+
+    def _row(self, method: str, fields: tuple[str, ...]) -> dict[str, Any]:
+        """This record as one row: ``method``, then ``fields[1:]`` (tuples of ids joined by ``;``)."""
+        row: dict[str, Any] = {"method": method}
+        for k in fields[1:]:
+            v = getattr(self, k)
+            row[k] = ";".join(v) if isinstance(v, tuple) else v
+        return row
+
+
 @dataclass(frozen=True)
-class MapDefence:
+class MapDefence(_Precisions):
     """Per-map outcome of one defence."""
 
     map_id: int
@@ -229,28 +296,56 @@ class MapDefence:
     seconds: float
     """Amortised wall seconds: batched job time / defended maps (NaN if not defended)."""
 
-    @property
-    def immune_fair(self) -> float:
-        """Immune precision on the held-out test split (NaN if empty)."""
-        return _share(self.n_test_immune, self.n_test)
-
-    @property
-    def immune_paper(self) -> float:
-        """Immune precision on the remaining examples of V (paper protocol; NaN if none)."""
-        return _share(self.n_remaining_immune, self.n_remaining)
-
-    @property
-    def second_precision(self) -> float:
-        """Share of the second-round valid examples with F_attack = 0 (NaN if none)."""
-        return _share(self.second_immune, self.second_valid)
-
     def to_row(self, method: str) -> dict[str, Any]:
         """This map as one row of ``method``'s map table (keys :data:`DEFENCE_MAP_FIELDS`; id lists joined by ``;``)."""
-        row: dict[str, Any] = {"method": method}
-        for k in DEFENCE_MAP_FIELDS[1:]:
-            v = getattr(self, k)
-            row[k] = ";".join(v) if isinstance(v, tuple) else v
-        return row
+        return self._row(method, DEFENCE_MAP_FIELDS)
+
+
+@dataclass(frozen=True)
+class MapRound(_Precisions):
+    """One defended map after one round of iterated gradient-band training (ours; :mod:`gradband.defence.iterated`).
+
+    A map whose train split became immune is not retrained in later rounds; its agent, and so
+    this record, stays as it was (``retrained`` False), so every round averages the same maps.
+    ``immune_paper`` here is over the examples of V not trained on in any round so far.
+    """
+
+    map_id: int
+    map_name: str
+    round: int
+    """1, 2, ...: round 1 is the paper's 1:N training (GB's draw from the train split)."""
+    retrained: bool
+    """The map was retrained in this round (False: its train split was immune already)."""
+    trained_id: str
+    """Id of the example this round trained on ('' when not retrained)."""
+    n_train: int
+    """Examples of the train split of V."""
+    n_train_success: int
+    """Of those, F_attack > 0 against the agent after this round (0: the train split is immune)."""
+    n_test: int
+    n_test_immune: int
+    n_remaining: int
+    """Examples of V never trained on in rounds 1..round (paper protocol)."""
+    n_remaining_immune: int
+    retention: bool
+    """The agent after this round is still well trained on the clean map."""
+    second_valid: int
+    second_immune: int
+    well_trained: bool
+    """This round's retraining met its stop rule (the last retraining's, when not retrained)."""
+    updates: int
+    """Updates of this round's retraining (0 when not retrained)."""
+    seconds: float
+    """Amortised wall seconds of this round's batched job (NaN when not retrained)."""
+
+    @property
+    def train_immune(self) -> bool:
+        """No example of the train split succeeds any more (the loop's stop rule)."""
+        return self.n_train_success == 0
+
+    def to_row(self, method: str) -> dict[str, Any]:
+        """This record as one row (keys :data:`DEFENCE_ROUND_FIELDS`)."""
+        return self._row(method, DEFENCE_ROUND_FIELDS)
 
 
 @dataclass(frozen=True)
@@ -340,7 +435,9 @@ class DefenceResult:
     training_maps: tuple[tuple[GridMap, ...], ...]
     """Per map, what its trainer walked (empty if not defended): read off the trainer."""
     defended_maps: tuple[int, ...] = field(default=())
-    """Indices of the maps that were retrained, in trainer order."""
+    """Indices of the maps that were retrained, in trainer order (gb-iterated: in its first round)."""
+    rounds: tuple[MapRound, ...] = field(default=())
+    """gb-iterated (ours): every defended map after every round, by round then map; empty for the other methods."""
 
     def to_rows(self) -> list[dict[str, Any]]:
         """One dict per map (keys :data:`DEFENCE_MAP_FIELDS`)."""
@@ -349,6 +446,10 @@ class DefenceResult:
     def example_rows(self) -> list[dict[str, Any]]:
         """One dict per example (keys :data:`DEFENCE_EXAMPLE_FIELDS`)."""
         return [e.to_row(self.method) for e in self.examples]
+
+    def round_rows(self) -> list[dict[str, Any]]:
+        """One dict per map and round (keys :data:`DEFENCE_ROUND_FIELDS`; empty unless gb-iterated)."""
+        return [r.to_row(self.method) for r in self.rounds]
 
     def summary_by_size(self, confidence: float = 0.95) -> list[DefenceSizeSummary]:
         """:func:`summarize_defences` of this result alone."""

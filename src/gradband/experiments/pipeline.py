@@ -19,7 +19,8 @@ preset and one density, batched throughout:
    (:func:`gradband.attack.validation.validate`), and the same for the baseline attacks (random
    baffles of CDG's lengths; a seeded sample of the exhaustive straight segments);
 5. **defences** (:mod:`gradband.defence`): gradient-band 1:N training, traditional
-   adversarial training and gradient regularisation, each judged on the same held-out examples.
+   adversarial training and gradient regularisation, each judged on the same held-out examples;
+   optionally (ours) iterated gradient-band training, with one ``defence_rounds`` row per map and round.
 
 Every setting comes from the sweep's configuration
 (:class:`gradband.experiments.sweep_config.SweepConfig`: its sections are the settings
@@ -49,6 +50,7 @@ from gradband.world.maps import GridMap, stream_map
 
 if TYPE_CHECKING:
     from gradband.agents.config import TrainConfig
+    from gradband.defence.records import MapRound
     from gradband.experiments.sweep_config import JobSpec, SweepConfig
 
 Rows = dict[str, list[dict[str, Any]]]
@@ -244,7 +246,7 @@ def run_pipeline(
             f"vectorised per shape), got {', '.join(f'{h} x {w}' for h, w in shapes)}"
         )
     torch.set_num_threads(1)
-    rows: Rows = {k: [] for k in ("maps", "agents", "examples", "attacks", "defences", "timings")}
+    rows: Rows = {k: [] for k in ("maps", "agents", "examples", "attacks", "defences", "timings", "defence_rounds")}
     n = len(maps)
     env_config, train_config = job_settings(config, preset, seed)
     conn = env_config.connectivity
@@ -359,8 +361,9 @@ def _defence_rows(
     config: SweepConfig,
     rows: Rows,
 ) -> list[dict[str, Any]]:
-    """The three defences on the same held-out split (:func:`compare_defences`), one batched
-    retraining job per defence: the sweep's ``[defence]`` with the job's seed, the ``[cdg]`` and
+    """The defences on the same held-out split (:func:`compare_defences`), one batched
+    retraining job per defence (per round for ``gb-iterated``, ours, whose per-round rows go to
+    ``rows["defence_rounds"]``): the sweep's ``[defence]`` with the job's seed, the ``[cdg]`` and
     ``[validation]`` sections, retraining from the clean agents' ``train_config``."""
     from gradband.defence.compare import compare_defences
     from gradband.defence.config import METHODS
@@ -372,6 +375,7 @@ def _defence_rows(
     )
     out: list[dict[str, Any]] = []
     for method, result in results.items():
+        rows["defence_rounds"] += [_round_row(job_id, uids[r.map_id], preset, method, r) for r in result.rounds]
         rows["timings"].append(
             {"job_id": job_id, "stage": f"defence_{method}", "seconds": result.job_seconds, "n_maps": len(maps)}
         )
@@ -393,6 +397,29 @@ def _defence_rows(
                 }
             )
     return out
+
+
+def _round_row(job_id: str, uid: str, preset: str, method: str, r: MapRound) -> dict[str, Any]:
+    """One ``defence_rounds`` row from a :class:`gradband.defence.records.MapRound`."""
+    return {
+        "job_id": job_id,
+        "map_uid": uid,
+        "preset": preset,
+        "method": method,
+        "round": r.round,
+        "retrained": int(r.retrained),
+        "trained_id": r.trained_id or None,
+        "n_train": r.n_train,
+        "n_train_success": r.n_train_success,
+        "n_test": r.n_test,
+        "immune_fair": _finite(r.immune_fair),
+        "immune_paper": _finite(r.immune_paper),
+        "retention": int(r.retention),
+        "second_round": _finite(r.second_precision),
+        "well_trained": int(r.well_trained),
+        "updates": r.updates,
+        "seconds_per_map": _finite(r.seconds),
+    }
 
 
 def _critic_columns(agents: list[dict[str, Any]], quality: Sequence[Any], cdg: Sequence[CDGResult]) -> None:

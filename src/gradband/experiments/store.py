@@ -9,7 +9,8 @@ since the database was made (``ALTER TABLE ... ADD COLUMN``), so extending a tab
   ``jobs`` (the expanded job list, JSON), and after a resume ``resumed`` / ``resumed_revision``;
 - ``jobs``: one row per job with its status (``done`` / ``failed``), seconds and finish time;
 - the *result tables* (:data:`RESULT_TABLES`: ``maps``, ``agents``, ``examples``, ``attacks``,
-  ``defences``, ``timings``): what a job computed, each row carrying its ``job_id``.
+  ``defences``, ``timings``, and ``defence_rounds``, the per-round rows of iterated
+  gradient-band training, ours): what a job computed, each row carrying its ``job_id``.
 
 Durability: the database is in WAL mode with ``synchronous=FULL``. A job's rows and its ``jobs``
 row are written by :meth:`ResultStore.write_job` in ONE transaction, so a job is either wholly
@@ -173,6 +174,27 @@ SCHEMA: dict[str, tuple[Column, ...]] = {
         ("well_trained", "INTEGER"),
     ),
     "timings": (("job_id", "TEXT"), ("stage", "TEXT"), ("seconds", "REAL"), ("n_maps", "INTEGER")),
+    # Iterated gradient-band training (ours, not in the paper; gradband.defence.iterated): one row
+    # per defended map and round. Absent in stores made before it was recorded.
+    "defence_rounds": (
+        ("job_id", "TEXT"),
+        ("map_uid", "TEXT"),
+        ("preset", "TEXT"),
+        ("method", "TEXT"),
+        ("round", "INTEGER"),  # 1, 2, ...: round 1 is the paper's 1:N training
+        ("retrained", "INTEGER"),  # 0: the train split was immune already, agent unchanged
+        ("trained_id", "TEXT"),  # the example trained on in this round (NULL when not retrained)
+        ("n_train", "INTEGER"),
+        ("n_train_success", "INTEGER"),  # train-split examples still succeeding after the round
+        ("n_test", "INTEGER"),
+        ("immune_fair", "REAL"),
+        ("immune_paper", "REAL"),  # over the examples of V never trained on so far
+        ("retention", "INTEGER"),
+        ("second_round", "REAL"),
+        ("well_trained", "INTEGER"),
+        ("updates", "INTEGER"),
+        ("seconds_per_map", "REAL"),
+    ),
 }
 
 #: Primary keys (other tables have none; they are indexed on ``job_id``).
@@ -187,6 +209,7 @@ TIMING_COLUMNS: dict[str, frozenset[str]] = {
     "agents": frozenset({"train_seconds"}),
     "defences": frozenset({"seconds_per_map"}),
     "timings": frozenset({"seconds"}),
+    "defence_rounds": frozenset({"seconds_per_map"}),
 }
 
 _SQL_TYPES = ("INTEGER", "REAL", "TEXT", "BLOB")

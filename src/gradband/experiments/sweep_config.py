@@ -17,7 +17,7 @@ fields, and its defaults that dataclass's (the one place a default lives)::
     presets = ["perceptive", "blind"]
     densities = [0.1]
     maps_per_job = 32
-    defences = ["gb", "traditional", "gr"]
+    defences = ["gb", "traditional", "gr"]   # also "gb-iterated" (ours; rounds: [defence] iterated_rounds)
     baselines = ["random", "exhaustive"]
     map_files = []                # globs or directories; non-empty: run on these files, not on random maps
     pairs_per_map = 1             # start/destination pairs per map file (gradband.world.movingai.endpoint_pairs)
@@ -130,7 +130,7 @@ import tomllib
 from gradband.agents.config import MAX_SEED, ModelConfig, TrainConfig
 from gradband.attack.config import BaselineConfig, CDGConfig
 from gradband.attack.criteria import ValidationConfig
-from gradband.defence.config import METHODS, DefenceConfig
+from gradband.defence.config import METHODS, PAPER_METHODS, DefenceConfig
 from gradband.errors import ConfigError
 from gradband.files import MiB, read_file_text
 from gradband.settings import SettingError, convert, replace_checked, settable_fields, to_dict, to_plain, type_hints
@@ -426,9 +426,9 @@ class SweepConfig(_Validated):
     maps_per_job: int = _opt(32, expect="an integer >= 1", check=lambda v: v >= 1, most=MAX_MAPS_PER_SIZE)
     """Maps per job (chunk size): a job trains them together and is written in one transaction."""
     defences: tuple[str, ...] = _opt(
-        DEFENCES, expect="a list of 'gb' / 'traditional' / 'gr'", check=lambda v: v in DEFENCES
+        PAPER_METHODS, expect="a list of " + " / ".join(f"'{m}'" for m in DEFENCES), check=lambda v: v in DEFENCES
     )
-    """Defences to evaluate: gradient-band 1:N, traditional adversarial training, gradient regularisation."""
+    """Defences to evaluate: the paper's three (default: gb, traditional, gr) and 'gb-iterated' (ours: GB repeated)."""
     baselines: tuple[str, ...] = _opt(
         BASELINES, expect="a list of 'random' / 'exhaustive'", check=lambda v: v in BASELINES
     )

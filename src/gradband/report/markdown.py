@@ -12,6 +12,8 @@ Reads ``RUN_DIR/results.sqlite`` (written by :mod:`gradband.experiments.sweep`) 
 - CDG generation precision per size with 95 % confidence intervals, beside the paper's table;
 - CDG against random and exhaustive baffles (lift over chance);
 - the three defences' immune precision, beside the paper's 95.50 / 96.54 / 83.67 %;
+- where the run has it, iterated gradient-band training (ours): immune precision and retention
+  after each round, beside GB's one round and the paper's 95.50 %;
 - time per map of gradient-band against traditional training, beside the paper's time table;
 - the paper's two failure findings, quantified: attack success against the baffle's distance to
   start and destination, and immunity failure against the density of original obstacles on the
@@ -65,6 +67,7 @@ __all__ = [
     "paths_section",
     "report_markdown",
     "revision_line",
+    "rounds_section",
     "structure_findings",
     "times_section",
     "title_section",
@@ -392,7 +395,34 @@ def defences_section(defences: Sequence[Row]) -> list[str]:
         md.append(
             f"| {DEFENCE_NAMES.get(r['method'], r['method'])} | {r['size']} | {r['preset']} | {r['density']:g} | {r['maps']} | "
             f"{_fmt_ci(r['immune_fair'], r['fair_ci_low'], r['fair_ci_high'])} | {_fmt_ci(r['immune_paper_protocol'], r['paper_ci_low'], r['paper_ci_high'])} | "
-            f"{100 * r['paper']:.2f} | {_pct(r['retention'])} | {_fmt_ci(r['second_round'], r['second_ci_low'], r['second_ci_high'])} | {r['seconds_per_map']:.2f} |"
+            f"{_paper_pct(r['paper'])} | {_pct(r['retention'])} | {_fmt_ci(r['second_round'], r['second_ci_low'], r['second_ci_high'])} | {r['seconds_per_map']:.2f} |"
+        )
+    return md
+
+
+def rounds_section(rounds: Sequence[Row]) -> list[str]:
+    """Iterated gradient band (ours) after each round, beside GB's one round and the paper's 95.50 % (none: no lines)."""
+    if not rounds:
+        return []
+    md = [
+        "",
+        "## Iterated gradient band (ours, not in the paper): immune precision after each round",
+        "",
+        "Round 1 is the paper's 1:N training; each later round retrains the current agent on ONE train-split "
+        "example that still succeeds against it, until the train split is immune or the rounds end "
+        "(`defence.iterated_rounds`). A map whose train split became immune keeps its agent in later rounds. "
+        "Immune precision is on the held-out test split (never trained on); retention: the agent is still "
+        "well trained on the clean map.",
+        "",
+        "| N | preset | density | round | maps | retrained | train examples still succeeding | immune % fair [95 % CI] | retention % | GB (1 round) immune % [95 % CI] | GB retention % | paper GB |",
+        "|---:|---|---:|---:|---:|---:|---|---|---:|---|---:|---:|",
+    ]
+    for r in rounds:
+        md.append(
+            f"| {r['size']} | {r['preset']} | {r['density']:g} | {r['round']} | {r['maps']} | {r['retrained']} | "
+            f"{r['train_still_succeeding']} / {r['train_examples']} | {_fmt_ci(r['immune_fair'], r['fair_ci_low'], r['fair_ci_high'])} | "
+            f"{_pct(r['retention'])} | {_fmt_ci(r['gb_immune_fair'], r['gb_ci_low'], r['gb_ci_high'])} | "
+            f"{_pct(r['gb_retention'])} | {_paper_pct(r['paper_gb'])} |"
         )
     return md
 
@@ -480,6 +510,7 @@ def report_markdown(name: str, tables: ReportTables, figures: Sequence[str], rev
     md += attacks_section(tables.precision)
     md += paths_section(tables.paths)
     md += defences_section(tables.defences)
+    md += rounds_section(tables.rounds)
     md += times_section(tables.defences)
     md += failures_section(tables.failure_distance, tables.failure_band)
     md += map_set_markdown(tables.per_map, tables.per_kind)

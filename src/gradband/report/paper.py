@@ -80,13 +80,13 @@ IMMUNE_PRECISION: dict[int, float] = {
 }
 
 #: Overall immune precision of the three defences (the baseline comparison, figure ``Fig:comparison``),
-#: keyed by :data:`gradband.defence.config.METHODS`.
+#: keyed by :data:`gradband.defence.config.PAPER_METHODS` (the paper has no number for ours).
 DEFENCE_IMMUNE_PRECISION: dict[str, float] = {"gb": 0.9550, "traditional": 0.9654, "gr": 0.8367}
 
 #: The paper's three defences, in the order of its comparison.
 DEFENCES: tuple[str, ...] = tuple(DEFENCE_IMMUNE_PRECISION)
 
-#: How the report names the three defences (:data:`gradband.defence.config.METHOD_NAMES`).
+#: How the report names the defences, the paper's and ours (:data:`gradband.defence.config.METHOD_NAMES`).
 DEFENCE_NAMES: dict[str, str] = METHOD_NAMES
 
 #: Training seconds per map (Table ``Tab:efficiency``): method -> size -> seconds; i5-6400, Python 2.7.

@@ -47,6 +47,7 @@ __all__ = [
     "per_kind_table",
     "per_map_table",
     "precision_table",
+    "round_table",
     "run_revision",
     "training_table",
     "write_csv",
@@ -256,6 +257,57 @@ def defence_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
                         "seconds_per_map": float(np.mean(secs)) if secs else math.nan,
                         "well_trained": sum(int(x["well_trained"] or 0) for x in rs),
                         "paper": DEFENCE_IMMUNE_PRECISION.get(method, math.nan),
+                    }
+                )
+    return out
+
+
+def _has_table(con: sqlite3.Connection, table: str) -> bool:
+    """Whether the database has ``table`` (a store made before the table existed has not)."""
+    return bool(_rows(con, "SELECT 1 FROM sqlite_master WHERE type='table' AND name=?", (table,)))
+
+
+def round_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
+    """Iterated gradient-band training (ours), per preset, density, size and round: immune precision
+    (fair protocol) with its 95 % CI, retention, maps retrained and train-split examples still
+    succeeding, beside GB's one round on the same maps (the ``defences`` rows of ``"gb"``) and
+    the paper's overall GB immune precision. Empty for a run without ``"gb-iterated"`` (or a store
+    made before the ``defence_rounds`` table existed)."""
+    if not _has_table(con, "defence_rounds"):
+        return []
+    gb = {(r["preset"], r["density"], r["size"]): r for r in defence_table(con) if r["method"] == "gb"}
+    out = []
+    for preset, density in groups(con):
+        for size in _sizes(con):
+            q = """SELECT d.* FROM defence_rounds d JOIN jobs j USING(job_id)
+                   WHERE j.status='done' AND d.method='gb-iterated' AND j.preset=? AND j.density=? AND j.size=?"""
+            rs = _rows(con, q, (preset, density, size))
+            one = gb.get((preset, density, size))
+            for rnd in sorted({int(x["round"]) for x in rs}):
+                sel = [x for x in rs if int(x["round"]) == rnd]
+                fe, fl, fh, fn = _ci(x["immune_fair"] for x in sel)
+                re_, _, _, _ = _ci(x["retention"] for x in sel)
+                out.append(
+                    {
+                        "size": size,
+                        "preset": preset,
+                        "density": density,
+                        "round": rnd,
+                        "maps": len(sel),
+                        "retrained": sum(int(x["retrained"]) for x in sel),
+                        "train_still_succeeding": sum(int(x["n_train_success"]) for x in sel),
+                        "train_examples": sum(int(x["n_train"]) for x in sel),
+                        "maps_train_immune": sum(int(x["n_train_success"]) == 0 for x in sel),
+                        "immune_fair": fe,
+                        "fair_ci_low": fl,
+                        "fair_ci_high": fh,
+                        "maps_judged": fn,
+                        "retention": re_,
+                        "gb_immune_fair": one["immune_fair"] if one else math.nan,
+                        "gb_ci_low": one["fair_ci_low"] if one else math.nan,
+                        "gb_ci_high": one["fair_ci_high"] if one else math.nan,
+                        "gb_retention": one["retention"] if one else math.nan,
+                        "paper_gb": DEFENCE_IMMUNE_PRECISION["gb"],
                     }
                 )
     return out
@@ -531,6 +583,8 @@ class ReportTables:
     per_map: list[Row]
     per_kind: list[Row]
     critic: list[Row] = field(default_factory=list)
+    rounds: list[Row] = field(default_factory=list)
+    """Iterated gradient band per round (ours; :func:`round_table`)."""
 
     def csv_tables(self) -> dict[str, list[Row]]:
         """The tables written as ``report/<name>.csv``, by name."""
@@ -544,6 +598,7 @@ class ReportTables:
             "failure_band": self.failure_band,
             "per_map": self.per_map,
             "per_kind": self.per_kind,
+            "rounds": self.rounds,
         }
 
 
@@ -564,4 +619,5 @@ def collect_tables(con: sqlite3.Connection) -> ReportTables:
         per_map=per_map,
         per_kind=per_kind_table(per_map),
         critic=critic_table(con),
+        rounds=round_table(con),
     )
