@@ -33,6 +33,9 @@ PyTorch, ``gradband.write_report`` matplotlib, ``gradband.GridMap`` only NumPy. 
 8. Defences (:mod:`gradband.defence`): :func:`defend` (one method: "gb" 1:N gradient band,
    "traditional", "gr" gradient regularisation; :mod:`gradband.defence.defend`),
    :func:`compare_defences` (all three on the same splits; :mod:`gradband.defence.compare`),
+   and, ours (not in the paper), :func:`iterated_gradient_band` (1:N training repeated;
+   :mod:`gradband.defence.iterated`) and :func:`judge_examples` (a defended agent's immune
+   precision on any example set; :mod:`gradband.defence.second_validation`),
    :class:`DefenceConfig` (:mod:`gradband.defence.config`), :class:`DefenceResult`
    (:mod:`gradband.defence.records`).
 9. Sweeps (:mod:`gradband.experiments.sweep`, :mod:`gradband.experiments.sweep_config`):
@@ -111,6 +114,8 @@ _LAZY: dict[str, str] = {
     # 8. defences
     "defend": "gradband.defence.defend",
     "compare_defences": "gradband.defence.compare",
+    "iterated_gradient_band": "gradband.defence.iterated",
+    "judge_examples": "gradband.defence.second_validation",
     "DefenceConfig": "gradband.defence.config",
     "DefenceResult": "gradband.defence.records",
     # 9. sweeps
@@ -160,6 +165,8 @@ __all__ = [
     "f_attack",
     "defend",
     "compare_defences",
+    "iterated_gradient_band",
+    "judge_examples",
     "DefenceConfig",
     "DefenceResult",
     "run_sweep",
@@ -184,7 +191,9 @@ if TYPE_CHECKING:
     from gradband.defence.compare import compare_defences
     from gradband.defence.config import DefenceConfig
     from gradband.defence.defend import defend
+    from gradband.defence.iterated import iterated_gradient_band
     from gradband.defence.records import DefenceResult
+    from gradband.defence.second_validation import judge_examples
     from gradband.experiments.store import StoreError
     from gradband.experiments.sweep import SweepError, run_sweep, sweep_summary
     from gradband.experiments.sweep_config import SweepConfig, load_sweep_config

@@ -357,7 +357,7 @@ def cmd_defend(args: argparse.Namespace) -> int:
                 [s.examples for s in sources],
                 ckpt.env_config,
                 config,
-                on_round=lambda rnd, recs: progress_write(_round_line(rnd, recs), bars_shown=not args.quiet),
+                on_round=None if args.quiet else (lambda rnd, recs: progress_write(_round_line(rnd, recs))),
                 **common,
             )
         else:
@@ -439,12 +439,22 @@ def cmd_defend(args: argparse.Namespace) -> int:
             f"not retrained: {summary.n_excluded_clean} map(s) whose clean run fails, "
             f"{summary.n_without_valid} with an empty V"
         )
-    if n_def:
+    if n_def and not result.rounds:
         print(
             f"retrained {n_def} map(s) in one batched job: {summary.n_well_trained}/{n_def} well trained on "
             f"their training maps, {result.report.updates if result.report else 0} updates, "
             f"{result.job_seconds:.1f} s ({summary.seconds_per_map:.2f} s per map)"
         )
+    if n_def and result.rounds:
+        n_rounds = max(r.round for r in result.rounds)
+        print(
+            f"retrained {n_def} map(s) in {n_rounds} round(s) (at most {config.iterated_rounds}), one batched job each: "
+            f"{summary.n_well_trained}/{n_def} well trained in their last retraining, "
+            f"{result.job_seconds:.1f} s in all ({summary.seconds_per_map:.2f} s per map)"
+        )
+        for rnd in range(1, n_rounds + 1):
+            print(_round_line(rnd, [r for r in result.rounds if r.round == rnd]))
+        print("after the last round:")
     print(
         f"immune precision, fair (held-out test split): {summary.immune_fair.format()} mean over maps; "
         f"pooled {sum(r.n_test_immune for r in pm)}/{sum(r.n_test for r in pm)} = {summary.pooled_fair.format()}"

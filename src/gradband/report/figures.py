@@ -46,7 +46,7 @@ def plot_precision(ax: Axes, rows: Sequence[Row], preset: str, density: float) -
 
 def plot_defences(ax: Axes, rows: Sequence[Row], preset: str, density: float) -> Axes:
     """Immune precision (held-out examples) vs map size for each defence, as the paper's curve."""
-    for method, style in (("gb", "o-"), ("traditional", "s--"), ("gr", "^:")):
+    for method, style in (("gb", "o-"), ("traditional", "s--"), ("gr", "^:"), ("gb-iterated", "D-.")):
         sel = [
             r
             for r in rows
@@ -55,7 +55,8 @@ def plot_defences(ax: Axes, rows: Sequence[Row], preset: str, density: float) ->
         if not sel:
             continue
         ax.plot([r["size"] for r in sel], [100 * r["immune_fair"] for r in sel], style, label=DEFENCE_NAMES[method])
-        ax.axhline(100 * DEFENCE_IMMUNE_PRECISION[method], color=ax.lines[-1].get_color(), alpha=0.3, lw=1)
+        if method in DEFENCE_IMMUNE_PRECISION:  # the paper has no number for ours (gb-iterated)
+            ax.axhline(100 * DEFENCE_IMMUNE_PRECISION[method], color=ax.lines[-1].get_color(), alpha=0.3, lw=1)
     ax.set_xlabel("map size N")
     ax.set_ylabel("immune precision (%)")
     ax.set_ylim(0, 105)
