@@ -151,3 +151,13 @@ def test_judge_examples_errors(clean_agent: tuple[ActorCritic, list[tuple[int, i
     other = GridMap(np.zeros((6, 6), dtype=np.bool_), (0, 0), (5, 4))
     with pytest.raises(ConfigError, match="another map"):
         judge_examples(model, CLEAN, [baffle_example(other, "row", 2, [(2, 2)])], BLIND, clean=model)
+
+
+def test_first_round_must_match(
+    iterated: dict[str, DefenceResult], clean_agent: tuple[ActorCritic, list[tuple[int, int]]]
+) -> None:
+    model, path = clean_agent
+    gb = iterated["gb"]
+    other = replace(iterated["gb-iterated"].config, max_updates=10)
+    with pytest.raises(ConfigError, match="same maps and settings"):
+        iterated_gradient_band(model, [CLEAN], [path_examples(path)], BLIND, other, first_round=gb)

@@ -486,7 +486,9 @@ def register(subparsers: Subparsers) -> None:
         "regularisation), all maps in one batched job, and measure the immune precision on a "
         "held-out test split and on the paper's remaining examples, retention and a second-round attack.",
     )
-    add_field_option(p, DefenceConfig, "method", "--method", required=True, help="the defence")
+    add_field_option(
+        p, DefenceConfig, "method", "--method", required=True, help="the defence (gb-iterated: ours, not in the paper)"
+    )
     p.add_argument("--agent", required=True, metavar="DIR", help="checkpoint of the clean agent(s)")
     p.add_argument(
         "--examples",

@@ -157,8 +157,8 @@ def iterated_gradient_band(
             validation=validation,
             progress=round_progress(1),
         )
-    elif first_round.method != "gb" or first_round.maps != tuple(maps):
-        raise ConfigError("first_round must be the 'gb' result of the same maps")
+    elif first_round.method != "gb" or first_round.maps != tuple(maps) or first_round.config != gb_cfg:
+        raise ConfigError("first_round must be the 'gb' result of the same maps and settings")
     else:
         first = first_round
     validation = first.clean_validation
