@@ -56,7 +56,7 @@ __all__ = [
 
 #: Legend names of the defences: :data:`gradband.defence.config.METHOD_NAMES`.
 METHOD_LABELS: dict[str, str] = METHOD_NAMES
-METHOD_COLORS = {"gb": "#d62728", "traditional": "#1f77b4", "gr": "#2ca02c"}
+METHOD_COLORS = {"gb": "#d62728", "traditional": "#1f77b4", "gr": "#2ca02c", "gb-iterated": "#9467bd"}
 
 Protocol = Literal["fair", "paper", "pooled_fair", "pooled_paper", "second_round"]
 

@@ -57,7 +57,7 @@ ATTACK_STYLES: dict[str, tuple[str, str]] = {
     for s, style in (("cdg", "o-"), ("cdg-path", "D-"), ("random", "s--"), ("exhaustive", "^:"))
 }
 #: The defences of the immune-precision and time panels, and their marker style.
-DEFENCE_STYLES = {"gb": "o-", "traditional": "s--", "gr": "^:"}
+DEFENCE_STYLES = {"gb": "o-", "traditional": "s--", "gr": "^:", "gb-iterated": "D-."}
 
 
 def _select(rows: Sequence[Row], key: str, value: str, preset: str, density: float) -> list[Row]:
@@ -129,7 +129,7 @@ def plot_defences(ax: Axes, rows: Sequence[Row], preset: str, density: float) ->
         alpha=0.5,
         label="paper: gradient band",
     )
-    for method in DEFENCE_STYLES:
+    for method in (m for m in DEFENCE_STYLES if m in DEFENCE_IMMUNE_PRECISION):  # none for ours (gb-iterated)
         ax.axhline(
             100 * DEFENCE_IMMUNE_PRECISION[method],
             color=METHOD_COLORS[method],
