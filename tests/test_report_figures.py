@@ -90,7 +90,7 @@ def test_precision_has_error_bars_and_integer_size_ticks(sizes: tuple[int, ...])
     assert [c.get_label() for c in bars] == [
         "CDG (95 % CI)",
         "random baffles (95 % CI)",
-        "exhaustive baffles (95 % CI)",
+        "exhaustive segments (95 % CI)",
     ]
     assert _bar_spans(bars[0]) == pytest.approx([30.0, 60.0] * len(sizes))
     assert _ticks(ax) == list(sizes)
