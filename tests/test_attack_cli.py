@@ -266,3 +266,29 @@ def test_out_is_checked_before_the_attack(
     out = tmp_path / "file" / "out"
     code, _, err = run(capsys, "attack", "--agent", agent["ckpt"], "--map", agent["map"], "--out", out)
     assert_one_line_error(code, err, f"{out}: cannot create the output directory")
+
+
+def test_json_summary_on_stdout_and_force_leaves_no_stale_files(
+    capsys: CapSys, agent: dict[str, Path], tmp_path: Path
+) -> None:
+    out = tmp_path / "out"
+    argv = ("attack", "--agent", agent["ckpt"], "--map", agent["map"], "--out", out)
+    code, stdout, err = run(capsys, *argv, "--baselines", "--exhaustive-length", "2", "--json")
+    assert code == 0, err
+    doc = json.loads(stdout)  # exactly one JSON object, nothing else on stdout
+    assert doc == {
+        **json.loads((out / "summary.json").read_text()),
+        **{k: doc[k] for k in ("command", "out", "figures")},
+    }
+    assert doc["command"] == "attack" and doc["out"] == str(out) and len(doc["figures"]) == len(FIGURES)
+    assert "generation precision" in err  # the human summary went to stderr
+    assert (out / "baselines").is_dir() and all((out / f).is_file() for f in FIGURES)
+
+    code, stdout, err = run(capsys, *argv, "--no-figures")
+    assert_one_line_error(code, err, str(out), "not empty", "--force")
+    assert stdout == "" and (out / "baselines").is_dir()  # refused: nothing touched
+
+    code, stdout, err = run(capsys, *argv, "--no-figures", "--force")
+    assert code == 0, err
+    left = sorted(p.name for p in out.iterdir())
+    assert left == ["examples", "examples.csv", "summary.json"]  # no old PNGs, no old baselines/

@@ -147,7 +147,7 @@ def make_read_only() -> Iterator[Callable[[Path], None]]:
             path.chmod(0o755 if path.is_dir() else 0o644)
 
 
-JOB = ["--job-fn", "fake_jobs:fake_job", "--no-progress", "--workers", "1"]
+JOB = ["--job-fn", "fake_jobs:fake_job", "--quiet", "--workers", "1"]
 
 
 @pytest.fixture(scope="module")

@@ -31,6 +31,7 @@ MIRRORED: dict[tuple[str, str], tuple[type, str]] = {
     ("train", "encoding"): (ModelConfig, "encoding"),
     ("train", "hidden"): (ModelConfig, "hidden"),
     ("train", "max_updates"): (TrainConfig, "max_updates"),
+    ("train", "log_every"): (TrainConfig, "log_every"),
     ("train", "max_seconds"): (TrainConfig, "max_seconds"),
     ("train", "seed"): (TrainConfig, "seed"),
     ("attack", "epsilon_factor"): (ValidationConfig, "epsilon_factor"),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import importlib.util
 import json
 from collections.abc import Iterator
 from pathlib import Path
@@ -11,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from cli_helpers import CapSys, run
+from cli_helpers import CapSys, run, tensorboard_scalars
 from cli_helpers import assert_one_line_error as _assert_one_line_error
 from gradband.agents.a2c import train_agents
 from gradband.agents.checkpoint import load_checkpoint, save_checkpoint
@@ -315,3 +316,36 @@ def test_out_is_checked_before_the_retraining(
         capsys, "defend", "--method", "gb", "--agent", attacked["agent"], "--examples", attacked["att"], "--out", out
     )
     assert_one_line_error(code, err, f"{out}: cannot create the output directory")
+
+
+def test_json_summary_and_force(capsys: CapSys, attacked: dict[str, Path], tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    argv = ("defend", "--method", "gb", "--agent", attacked["agent"], "--examples", attacked["att0"], "--out", out)
+    code, stdout, err = run(capsys, *argv, "--no-second-round", "--quiet", "--json")
+    assert code == 0, err
+    doc = json.loads(stdout)
+    assert doc == {"command": "defend", "out": str(out), **json.loads((out / "summary.json").read_text())}
+    assert "immune precision, fair" in err
+    code, stdout, err = run(capsys, *argv, "--no-second-round", "--quiet")
+    _assert_one_line_error(code, err, str(out), "not empty", "--force")
+    (out / "agent" / "stale.txt").write_text("old")
+    code, stdout, err = run(capsys, *argv, "--no-second-round", "--quiet", "--force")
+    assert code == 0, err
+    assert sorted(p.name for p in out.iterdir()) == ["agent", "immune.csv", "maps.csv", "summary.json"]
+    assert not (out / "agent" / "stale.txt").exists()
+
+
+@pytest.mark.skipif(importlib.util.find_spec("tensorboard") is None, reason="tensorboard is not installed")
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+def test_tensorboard_logs_the_retraining_and_its_results(
+    capsys: CapSys, attacked: dict[str, Path], tmp_path: Path
+) -> None:
+    tb = tmp_path / "tb"
+    argv = ("defend", "--method", "gb", "--agent", attacked["agent"], "--examples", attacked["att0"])
+    code, _, err = run(capsys, *argv, "--out", tmp_path / "out", "--quiet", "--json", "--tensorboard", tb)
+    assert code == 0, err
+    scalars = tensorboard_scalars(tb)
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())["summary"]
+    fair = scalars["defence/gb/results/immune_fair"]
+    assert len(fair) == 1 and fair[0][1] == pytest.approx(summary["immune_fair"], abs=1e-6)
+    assert "defence/gb/losses/policy" in scalars and "defence/gb/results/retention" in scalars

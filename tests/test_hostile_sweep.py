@@ -67,7 +67,7 @@ TESTS = Path(__file__).parent
 SECONDS = 1.0  # every refusal of a configuration takes milliseconds; the bugs took 15 s, or minutes
 STORE_SECONDS = 5.0  # a refusal by the store: the run's setup (its code revision, from git) first
 FUZZ = settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-FAKE = ("--job-fn", "fake_jobs:fake_job", "--no-progress")
+FAKE = ("--job-fn", "fake_jobs:fake_job", "--quiet")
 
 #: A tiny sweep: 1 size x 4 maps, 1 map per job, one preset: 4 jobs.
 TINY = SweepConfig(

@@ -180,7 +180,14 @@ def test_report_groups_a_map_set_run_per_map_and_per_kind(swept: tuple[Path, Pat
     with open(run / "report" / "per_map.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 6 and {r["kind"] for r in rows} == {"random", "maze", "room"}
-    assert (run / "report" / "per_kind.csv").is_file()
+    assert {r["well_trained"] for r in rows} <= {"true", "false"}  # a boolean column (data dictionary)
+    assert all("." not in r["pair"] + r["height"] + r["seed"] for r in rows)
+    from gradband.report.columns import REPORT_COLUMNS
+
+    assert list(rows[0]) == [c.name for c in REPORT_COLUMNS["per_map"]]
+    with open(run / "report" / "per_kind.csv", newline="") as fh:
+        kinds = list(csv.DictReader(fh))
+    assert kinds and list(kinds[0]) == [c.name for c in REPORT_COLUMNS["per_kind"]]
 
 
 def test_a_random_map_run_has_no_per_map_section(tmp_path: Path) -> None:
@@ -394,7 +401,7 @@ def test_map_sets_that_find_no_map_are_refused(tmp_path: Path) -> None:
 def test_cli_maps_option_runs_a_map_set(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     map_dir = make_map_dir(tmp_path)
     run = tmp_path / "run"
-    common = ["--presets", "blind", "--workers", "1", "--no-progress", "--job-fn", "fake_jobs:fake_job"]
+    common = ["--presets", "blind", "--workers", "1", "--quiet", "--job-fn", "fake_jobs:fake_job"]
     assert main(["sweep", "--out", str(run), "--maps", str(map_dir), "--pairs-per-map", "2", *common]) == 0
     assert "2 of 2 job(s) done" in capsys.readouterr().out
     saved = tomllib.loads((run / "config.toml").read_text())

@@ -143,6 +143,42 @@ def test_report_cli_on_run(run_dir: Path, capsys: CapSys) -> None:
     assert out.rstrip().endswith(f"report: {run_dir / 'report.md'}")
 
 
+def test_report_leaves_no_wal_or_shm_files(run_dir: Path, capsys: CapSys) -> None:
+    db = run_dir / "results.sqlite"
+    # What a read-only reader (the report before) left behind: the report's close removes it.
+    con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+    con.execute("SELECT COUNT(*) FROM jobs").fetchone()
+    con.close()
+    assert (run_dir / "results.sqlite-wal").exists() or (run_dir / "results.sqlite-shm").exists()
+    before = db.read_bytes()
+    assert main(["report", str(run_dir)]) == 0
+    capsys.readouterr()
+    assert sorted(p.name for p in run_dir.glob("results.sqlite*")) == ["results.sqlite"]
+    assert db.read_bytes() == before  # the report wrote nothing into the database
+
+
+def test_every_report_column_is_in_the_data_dictionary(run_dir: Path, report_path: Path) -> None:
+    """Each table's rows have exactly the dictionary's columns, and each CSV its header."""
+    from gradband.report.columns import REPORT_COLUMNS
+    from gradband.report.queries import collect_tables, connect
+
+    con = connect(run_dir)
+    try:
+        tables = collect_tables(con).csv_tables()
+    finally:
+        con.close()
+    assert set(tables) == set(REPORT_COLUMNS)
+    for name, rows in tables.items():
+        names = [c.name for c in REPORT_COLUMNS[name]]
+        assert all(list(r) == names for r in rows), name
+        with (run_dir / "report" / f"{name}.csv").open(newline="") as fh:
+            assert next(csv.reader(fh)) == names, name
+    with (run_dir / "report" / "training.csv").open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert all("." not in r["maps"] and "." not in r["well_trained"] for r in rows)
+    assert not any("nan" in v for r in rows for v in r.values())
+
+
 def test_report_cli_without_database(tmp_path: Path, capsys: CapSys) -> None:
     assert main(["report", str(tmp_path)]) == 2
     captured = capsys.readouterr()

@@ -76,7 +76,7 @@ def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, int,
     tmp = tmp_path_factory.mktemp("sensitivity")
     config = _write(tmp, TINY_STUDY)
     out = tmp / "runs"
-    code = main(["sensitivity", "--config", str(config), "--out", str(out), "--no-progress"])
+    code = main(["sensitivity", "--config", str(config), "--out", str(out), "--quiet"])
     return config, out, code, (out / "report" / "report.md").read_text(encoding="utf-8")
 
 
@@ -110,11 +110,11 @@ def test_tiny_study_writes_every_reading_and_the_aggregate(tiny_run: tuple[Path,
 def test_resume_skips_finished_readings(tiny_run: tuple[Path, Path, int, str], capsys: CapSys) -> None:
     config, out, _, _ = tiny_run
     before = (out / "base" / "results.sqlite").stat().st_mtime_ns
-    assert main(["sensitivity", "--config", str(config), "--out", str(out), "--resume", "--no-progress"]) == 0
+    assert main(["sensitivity", "--config", str(config), "--out", str(out), "--resume", "--quiet"]) == 0
     assert "report:" in capsys.readouterr().out
     assert (out / "base" / "results.sqlite").stat().st_mtime_ns >= before
     # without --resume a finished reading's directory is refused, as a sweep's is
-    assert main(["sensitivity", "--config", str(config), "--out", str(out), "--no-progress"]) == 2
+    assert main(["sensitivity", "--config", str(config), "--out", str(out), "--quiet"]) == 2
     assert "run directory is not empty" in capsys.readouterr().err
 
 

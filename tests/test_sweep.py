@@ -5,6 +5,7 @@ fake job functions of tests/fake_jobs.py."""
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 import math
 import os
 import signal
@@ -298,10 +299,10 @@ def test_failing_job_is_recorded_and_the_sweep_goes_on(tmp_path: Path, capsys: C
     log = (run / "sweep.log").read_text()
     assert "Traceback (most recent call last)" in log and "failing_job" in log
     # The CLI reports the failures with exit status 1; a resume reruns them.
-    code = main(["sweep", "--out", str(run), "--resume", "--job-fn", "fake_jobs:failing_job", "--no-progress"])
+    code = main(["sweep", "--out", str(run), "--resume", "--job-fn", "fake_jobs:failing_job", "--quiet"])
     assert code == 1
     assert "4 job(s) failed" in capsys.readouterr().err
-    code = main(["sweep", "--out", str(run), "--resume", "--job-fn", "fake_jobs:fake_job", "--no-progress"])
+    code = main(["sweep", "--out", str(run), "--resume", "--job-fn", "fake_jobs:fake_job", "--quiet"])
     assert code == 0
     assert "8 of 8 job(s) done, 0 failed" in capsys.readouterr().out
     run_sweep(SMALL, tmp_path / "clean", job_fn=fake_jobs.fake_job, progress=False)
@@ -392,7 +393,7 @@ def test_run_directory_rules(tmp_path: Path, capsys: CapSys) -> None:
     with pytest.raises(SweepError, match="not a sweep run directory"):
         run_sweep(SMALL, tmp_path / "junk", resume=True, job_fn=fake_jobs.fake_job, progress=False)
     # CLI: --resume without --config continues with the saved configuration.
-    assert main(["sweep", "--out", str(run), "--resume", "--job-fn", "fake_jobs:fake_job", "--no-progress"]) == 0
+    assert main(["sweep", "--out", str(run), "--resume", "--job-fn", "fake_jobs:fake_job", "--quiet"]) == 0
     assert "8 of 8 job(s) done" in capsys.readouterr().out
     assert main(["sweep", "--out", str(run), "--job-fn", "fake_jobs:fake_job"]) == 2
     assert "run directory is not empty" in capsys.readouterr().err
@@ -487,7 +488,7 @@ def test_resume_after_sigkill_gives_the_uninterrupted_rows(tmp_path: Path) -> No
     for job_id in done:
         assert counts[job_id] == expected_counts(by_id[job_id], CONFIG_16)
     # Resume (the CLI, saved configuration) and compare with an uninterrupted run.
-    code = main(["sweep", "--out", str(run), "--resume", "--job-fn", "fake_jobs:fake_job", "--no-progress"])
+    code = main(["sweep", "--out", str(run), "--resume", "--job-fn", "fake_jobs:fake_job", "--quiet"])
     assert code == 0
     assert f"{len(done)} done, {16 - len(done)} to run" in (run / "sweep.log").read_text()
     run_sweep(CONFIG_16, tmp_path / "whole", job_fn=fake_jobs.fake_job, progress=False)
@@ -702,3 +703,33 @@ def test_committed_configs_load(path: Path) -> None:
 
 def test_committed_configs_exist() -> None:
     assert len(list((TESTS.parent / "results").glob("*/config.toml"))) >= 3
+
+
+def test_on_job_sees_every_job_once(tmp_path: Path) -> None:
+    seen: list[tuple[str, bool, bool]] = []
+    run_sweep(
+        SMALL,
+        tmp_path / "run",
+        job_fn=fake_jobs.failing_job,
+        progress=False,
+        on_job=lambda job, ok, tables: seen.append((job.job_id, ok, tables is not None)),
+    )
+    assert sorted(j for j, _, _ in seen) == sorted(j.job_id for j in expand_jobs(SMALL))
+    assert all(ok == has_rows for _, ok, has_rows in seen) and sum(ok for _, ok, _ in seen) == 4
+
+
+@pytest.mark.skipif(importlib.util.find_spec("tensorboard") is None, reason="tensorboard is not installed")
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+def test_sweep_tensorboard(tmp_path: Path, capsys: CapSys) -> None:
+    from cli_helpers import tensorboard_scalars
+
+    config = tmp_path / "sweep.toml"
+    config.write_text(to_toml(SMALL))
+    tb = tmp_path / "tb"
+    argv = ["sweep", "--config", str(config), "--out", str(tmp_path / "run"), "--quiet", "--tensorboard", str(tb)]
+    assert main([*argv, "--job-fn", "fake_jobs:fake_job"]) == 0
+    capsys.readouterr()
+    scalars = tensorboard_scalars(tb)
+    assert [int(v) for _, v in scalars["sweep/jobs_done"]] == list(range(1, 9))
+    assert len(scalars["sweep/precision_cdg"]) == 8 and all(0 <= v <= 1 for _, v in scalars["sweep/precision_cdg"])
+    assert len(scalars["sweep/immune_fair_gb"]) == 8

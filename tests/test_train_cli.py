@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from cli_helpers import CapSys, assert_one_line_error, run
+from cli_helpers import CapSys, assert_one_line_error, run, tensorboard_scalars
 from gradband.agents.checkpoint import load_checkpoint
 from gradband.agents.config import TrainConfig
 from gradband.cli import train as train_cli
@@ -136,8 +136,9 @@ def test_train_not_well_trained_is_listed_and_exits_0(tmp_path: Path, capsys: Ca
     m = tmp_path / "snake.txt"
     m.write_text(SNAKE)
     out_dir = tmp_path / "agent"
-    for _ in range(2):  # the second run replaces the first checkpoint
-        code, out, err = run(capsys, "train", "--map", str(m), "--out", str(out_dir), "--max-updates", "1", "--quiet")
+    for force in ((), ("--force",)):  # the second run replaces the first checkpoint
+        argv = ("train", "--map", str(m), "--out", str(out_dir), "--max-updates", "1", "--quiet", *force)
+        code, out, err = run(capsys, *argv)
         assert code == 0, err
         rows = table_rows(out)
         assert len(rows) == 1 and "NO" in rows[0]
@@ -289,7 +290,9 @@ def test_train_refuses_unusable_out_before_training(tmp_path: Path, capsys: CapS
     full.mkdir()
     (full / "keep.txt").write_text("precious")
     code, out, err = run(capsys, "train", "--size", "8", "--out", str(full))
-    assert_one_line_error(code, err, "not replacing it")
+    assert_one_line_error(code, err, str(full), "not empty", "--force")
+    code, out, err = run(capsys, "train", "--size", "8", "--out", str(full), "--force")
+    assert_one_line_error(code, err, str(full), "'keep.txt'", "does not write")  # not ours: not cleared
     assert (full / "keep.txt").read_text() == "precious" and out == ""
 
 
@@ -300,7 +303,9 @@ def test_eval_missing_agent(tmp_path: Path, capsys: CapSys) -> None:
 
 
 def test_tensorboard_missing_is_one_line(tmp_path: Path, capsys: CapSys, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(train_cli, "_tensorboard_available", lambda: False)
+    import gradband.progress
+
+    monkeypatch.setattr(gradband.progress, "tensorboard_available", lambda: False)
     code, out, err = run(
         capsys, "train", "--size", "8", "--tensorboard", str(tmp_path / "tb"), "--out", str(tmp_path / "out")
     )
@@ -327,6 +332,11 @@ def test_tensorboard_logs_scalars(tmp_path: Path, capsys: CapSys) -> None:
     )
     assert code == 0, err
     assert any(p.name.startswith("events.out.tfevents") for p in tb.rglob("*"))
+    scalars = tensorboard_scalars(tb)
+    updates = len(scalars["losses/policy"])
+    assert updates == int(scalars["charts/updates"][-1][1])  # every update logged (--log-every 1)
+    assert {"charts/episodic_return", "charts/episodic_length", "charts/solved_share"} <= set(scalars)
+    assert all(1 <= v <= 4 * (5 + 5) for _, v in scalars["charts/episodic_length"])  # T_max = 4 (H + W)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -361,3 +371,25 @@ def test_report_json_is_plain(trained: tuple[Path, int, str, str]) -> None:
     doc = json.loads((trained[0] / "checkpoint.json").read_text())
     assert doc["report"]["criterion"]["path_ratio"] == 1.25
     assert len(doc["report"]["maps"]) == 4
+
+
+def test_train_and_eval_json(tmp_path: Path, capsys: CapSys, trained: tuple[Path, int, str, str]) -> None:
+    m = tmp_path / "snake.txt"
+    m.write_text(SNAKE)
+    out_dir = tmp_path / "agent"
+    code, out, err = run(capsys, "train", "--map", m, "--out", out_dir, "--max-updates", "1", "--quiet", "--json")
+    assert code == 0, err
+    doc = json.loads(out)  # one JSON object and nothing else
+    assert doc["command"] == "train" and doc["out"] == str(out_dir)
+    assert doc["totals"] == load_checkpoint(out_dir).report["totals"]  # type: ignore[index]
+    assert doc["maps"][0]["solved"] is False and len(doc["map_files"]) == 1
+    assert "NOT well trained" in err  # the table and summary line went to stderr
+
+    agents = trained[0]
+    code, out, err = run(capsys, "eval", "--agent", agents, "--json")
+    assert code == 0, err
+    doc = json.loads(out)
+    assert doc["command"] == "eval" and doc["mode"] == "greedy" and doc["total"] == 4
+    assert doc["reached"] == sum(m["reached"] for m in doc["maps"])
+    assert [m["net"] for m in doc["maps"]] == [0, 1, 2, 3]
+    assert "reached the destination" in err

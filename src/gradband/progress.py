@@ -1,24 +1,33 @@
 """Progress bars on stderr (tqdm), shared by the commands and the sweep driver.
 
 - :class:`ProgressBar`: one bar; it counts up to a total, shows a postfix text and, with
-  ``enabled=False`` (``--quiet``, ``--no-progress``), draws nothing;
+  ``enabled=False`` (``--quiet``), draws nothing;
 - :class:`TrainerProgress`: the progress callback of the batched trainer
   (:meth:`gradband.agents.a2c.BatchedTrainer.train`): a bar of the agents well trained so far,
   read from the records' ``charts/solved_share`` (and ``agents``, the number of agents, where the
   caller adds it), with a postfix made from each record;
-- :func:`write`: a line on stderr that does not break the bars.
+- :func:`write`: a line on stderr that does not break the bars;
+- :class:`ScalarLog`: TensorBoard scalars (``--tensorboard DIR`` of ``train``, ``defend`` and
+  ``sweep``, ours), through ``torch.utils.tensorboard`` (``pip install 'gradband[tensorboard]'``).
 
-tqdm is imported when the first bar is made, so importing this module costs nothing.
+tqdm is imported when the first bar is made, TensorBoard's writer when the first log is made, so
+importing this module costs nothing.
 """
 
 from __future__ import annotations
 
+import importlib.util
+import math
 import sys
+import time
 from collections.abc import Mapping
 from types import TracebackType
 from typing import Any
 
-__all__ = ["ProgressBar", "TrainerProgress", "write"]
+__all__ = ["TENSORBOARD_HINT", "ProgressBar", "ScalarLog", "TrainerProgress", "tensorboard_available", "write"]
+
+#: How to install what ``--tensorboard`` needs.
+TENSORBOARD_HINT = "pip install 'gradband[tensorboard]'"
 
 
 class ProgressBar:
@@ -110,8 +119,17 @@ class TrainerProgress:
     ``total`` follows the records' ``agents`` where they carry it.
     """
 
-    def __init__(self, total: int, *, desc: str, counting: str, enabled: bool = True) -> None:
+    #: Seconds between two redraws when the count does not change (records may come every update).
+    REDRAW_SECONDS = 0.1
+
+    def __init__(
+        self, total: int, *, desc: str, counting: str, enabled: bool = True, log: ScalarLog | None = None
+    ) -> None:
         self.bar = ProgressBar(total, desc=desc, unit="map", enabled=enabled, counting=counting)
+        self.log = log
+        """Where every record's scalars also go (None: nowhere)."""
+        self._drawn = -math.inf
+        self._pending: Mapping[str, float] | None = None
 
     @property
     def solved(self) -> int:
@@ -123,18 +141,71 @@ class TrainerProgress:
         return f"update {int(rec['update'])}, {rec['seconds']:.1f} s"
 
     def __call__(self, rec: Mapping[str, float]) -> None:
+        if self.log is not None:
+            self.log.record(rec)
         total = int(rec.get("agents", 0))
         if total:
             self.bar.set_total(total)
         share = float(rec["charts/solved_share"])
+        count = int(round(share * (self.bar.total or 1)))
+        now = time.monotonic()
+        if count == self.bar.count and now - self._drawn < self.REDRAW_SECONDS:
+            self._pending = rec  # nothing new to show yet: shown at the next redraw or the close
+            return
+        self._drawn, self._pending = now, None
         self.bar.set_postfix(self.postfix(rec))
-        self.bar.set_count(int(round(share * (self.bar.total or 1))))
+        self.bar.set_count(count)
 
     def close(self, solved: int | None = None) -> None:
-        """Show ``solved`` (when given) as the final count and close the bar."""
+        """Show ``solved`` (when given) as the final count and close the bar (the log stays
+        open: its owner closes it)."""
+        if self._pending is not None:
+            self.bar.set_postfix(self.postfix(self._pending))
         if solved is not None:
             self.bar.set_count(solved)
         self.bar.close()
+
+
+def tensorboard_available() -> bool:
+    """Whether the ``tensorboard`` package can be imported (``torch.utils.tensorboard`` needs it)."""
+    return importlib.util.find_spec("tensorboard") is not None
+
+
+class ScalarLog:
+    """TensorBoard scalars in ``log_dir`` (ours; needs :data:`TENSORBOARD_HINT`).
+
+    :meth:`record` logs a trainer record (:class:`TrainerProgress`): every key with a ``/``
+    (``losses/...``, ``charts/...``, CleanRL's names: ``charts/episodic_return``,
+    ``charts/episodic_length``) plus ``charts/samples_per_second`` and ``charts/updates``, at
+    step ``samples``, under ``prefix`` (``"defence/gb/"``: one series per defence);
+    :meth:`scalars` logs any values at a given step.
+    """
+
+    def __init__(self, log_dir: str, prefix: str = "") -> None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.writer = SummaryWriter(log_dir=log_dir)
+        self.prefix = prefix
+        """Put before every tag."""
+
+    def scalars(self, values: Mapping[str, float | None], step: int) -> None:
+        """Log each defined value (None and NaN are skipped) as ``prefix + tag`` at ``step``."""
+        for tag, value in values.items():
+            if value is not None and math.isfinite(float(value)):
+                self.writer.add_scalar(self.prefix + tag, float(value), global_step=step)
+
+    def record(self, rec: Mapping[str, float]) -> None:
+        """Log one trainer record at step ``samples``."""
+        update, samples, seconds = rec["update"], rec["samples"], rec["seconds"]
+        values: dict[str, float | None] = {k: v for k, v in rec.items() if "/" in k}
+        values["charts/samples_per_second"] = samples / max(seconds, 1e-9)
+        values["charts/updates"] = update
+        self.scalars(values, int(samples))
+
+    def close(self) -> None:
+        """Flush and close the writer (idempotent)."""
+        self.writer.flush()
+        self.writer.close()
 
 
 def write(message: str, bars_shown: bool = True) -> None:

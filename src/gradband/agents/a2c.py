@@ -338,6 +338,13 @@ class BatchedTrainer:
         self.samples = 0
         self.seconds = 0.0
         self.history: list[dict[str, float]] = []
+        # Episode statistics for the progress records (ours; kept only while train() has a
+        # progress callback): the running return and length per environment, and the sums over
+        # the episodes ended since the last record.
+        self.track_episodes = False
+        self._ep_return: NDArray[np.float64] | None = None
+        self._ep_length: NDArray[np.int64] | None = None
+        self._ended = [0.0, 0.0, 0]  # return sum, length sum, episodes
         self.last_rows: torch.Tensor | None = None
         # fused.compact_rows' scratch, one entry per table row, all -1 between calls.
         self._pos_scratch = np.full(self.model.emb.shape[0] if self.model.rows_per_model else 0, -1, dtype=np.int64)
@@ -493,11 +500,43 @@ class BatchedTrainer:
                     boot,
                     cfg.gamma,
                 )
+        if self.track_episodes:
+            self._track_episodes(rew, term, trunc)
         per_agent = lambda x: x.reshape(t_len, m, e, -1).permute(1, 0, 2, 3).reshape(m, t_len * e, -1)  # noqa: E731
         obs_all = per_agent(torch.from_numpy(obs_buf))
         self.last_rows = None if rows_buf is None else per_agent(torch.from_numpy(rows_buf))
         flat = lambda x: x.permute(1, 0, 2).reshape(m, t_len * e)  # noqa: E731
         return obs_all, flat(act_buf), flat(returns), torch.from_numpy(rew).view(shape)
+
+    def _track_episodes(self, rew: NDArray[np.float32], term: NDArray[np.bool_], trunc: NDArray[np.bool_]) -> None:
+        """Add the rollout's ``(T, B)`` rewards to each environment's running episode and count
+        the episodes that ended (terminated, or truncated at the episode horizon or T_max). The
+        return is the training reward's undiscounted sum (shaped: paper deviation, see
+        :class:`gradband.world.env.EnvConfig`). A change of the batch's environments (agents
+        leaving it, growing ones) restarts the running episodes: those are not counted."""
+        b = rew.shape[1]
+        if self._ep_return is None or self._ep_length is None or self._ep_return.shape[0] != b:
+            self._ep_return, self._ep_length = np.zeros(b), np.zeros(b, dtype=np.int64)
+        ret, length = self._ep_return, self._ep_length
+        for t in range(rew.shape[0]):
+            ret += rew[t]
+            length += 1
+            ended = term[t] | trunc[t]
+            if ended.any():
+                self._ended[0] += float(ret[ended].sum())
+                self._ended[1] += float(length[ended].sum())
+                self._ended[2] += int(ended.sum())
+                ret[ended] = 0.0
+                length[ended] = 0
+
+    def _episode_record(self) -> dict[str, float]:
+        """``charts/episodic_return`` and ``charts/episodic_length`` (CleanRL's names): means over
+        the episodes ended since the last call (nothing when none ended); the sums restart."""
+        total, length, n = self._ended
+        self._ended = [0.0, 0.0, 0]
+        if not n:
+            return {}
+        return {"charts/episodic_return": total / n, "charts/episodic_length": length / n}
 
     def _fused_gradients(
         self, actions: torch.Tensor, returns: torch.Tensor
@@ -676,15 +715,20 @@ class BatchedTrainer:
         self._restored.clear()
         self.evaluate()
         last: dict[str, float] = {}
+        self.track_episodes = progress is not None
+        self._episode_record()  # counts from an earlier train() call do not carry over
         while not self.finished.all() and self.updates < cfg.max_updates:
             if time.perf_counter() - t0 >= cfg.max_seconds:
                 break
             last = self.update()
-            if self.updates % cfg.eval_every == 0:
+            evaluated = self.updates % cfg.eval_every == 0
+            if evaluated:
                 self.evaluate()
                 todo = self.batch[~self.finished[self.batch]]
                 if cfg.drop_solved and 0 < 2 * todo.size <= self.batch.size:
                     self._set_batch(todo)
+            logged = progress is not None and self.updates % cfg.log_every == 0
+            if evaluated or logged:
                 self.seconds = time.perf_counter() - t0
                 rec = {
                     "update": float(self.updates),
@@ -694,9 +738,10 @@ class BatchedTrainer:
                     "charts/done_share": float(self.done.mean()),
                     **last,
                 }
-                self.history.append(rec)
+                if evaluated:
+                    self.history.append(rec)  # the history keeps the evaluations' records only
                 if progress is not None:
-                    progress(rec)
+                    progress({**rec, **self._episode_record()})
         self.seconds = time.perf_counter() - t0
         for i, state in self._frozen.items():
             self.model.load_network_state(i, state)

@@ -92,6 +92,7 @@ _MOST = {
     "n_envs": MAX_ENVS_PER_MAP,
     "n_steps": MAX_ROLLOUT_STEPS,
     "eval_every": MAX_UPDATES,
+    "log_every": MAX_UPDATES,
     "max_updates": MAX_UPDATES,
 }
 #: Largest ``area_per_env_block``: the area of the largest legal map (gradband.world.maps.MAX_SIZE ** 2).
@@ -149,6 +150,9 @@ class TrainConfig:
     'torch': PyTorch operations and autograd throughout (the reference)."""
     eval_every: int = 10
     """Updates between greedy evaluations (stop rule)."""
+    log_every: int = 1
+    """Updates between two records to a progress callback (the bar, TensorBoard scalars; ours);
+    a record also follows every evaluation. No callback: nothing is recorded."""
     path_ratio: float = 1.25
     """'Well trained': greedy path reaches the destination within path_ratio x BFS length."""
     max_updates: int = 20_000
@@ -189,7 +193,7 @@ class TrainConfig:
             raise ConfigError(f"tail_max_envs must be at least 1 or None, got {self.tail_max_envs}")
         if self.tail_max_envs is not None and self.tail_max_envs > MAX_ENVS_PER_MAP:
             raise ConfigError(f"tail_max_envs must be at most {MAX_ENVS_PER_MAP:,} or None, got {self.tail_max_envs}")
-        for name in ("n_envs", "n_steps", "eval_every", "max_updates"):
+        for name in ("n_envs", "n_steps", "eval_every", "log_every", "max_updates"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
         for name, most in _MOST.items():

@@ -24,7 +24,11 @@ validates every valid example with the clean agent in one batched rollout, and w
   (:mod:`gradband.attack.baselines`).
 
 Every file is written atomically (temporary file, then rename): an interrupted run leaves no
-half-written CSV, map or figure. A summary of one screen is printed.
+half-written CSV, map or figure. A summary of one screen is printed (on stderr with ``--json``,
+ours, which prints ``summary.json``'s object plus ``command``, ``out`` and ``figures`` on stdout).
+A non-empty ``--out`` is refused unless ``--force``, which first clears what an earlier attack
+wrote there (:data:`ATTACK_OUTPUTS`; :func:`gradband.cli.options.prepare_out_dir`), so that no
+old figure or ``baselines/`` survives a run with ``--no-figures`` or without ``--baselines``.
 """
 
 from __future__ import annotations
@@ -38,14 +42,35 @@ from typing import TYPE_CHECKING, Any
 from gradband.atomic import atomic_write_text, json_safe
 from gradband.attack.config import BaselineConfig, CDGConfig
 from gradband.attack.criteria import ValidationConfig
-from gradband.cli.options import add_field_option, add_option, ensure_writable_dir
+from gradband.cli.options import (
+    add_field_option,
+    add_force_option,
+    add_json_option,
+    add_option,
+    emit_json,
+    ensure_writable_dir,
+    human_output,
+    prepare_out_dir,
+)
 from gradband.errors import CheckpointError, ConfigError
 
 if TYPE_CHECKING:
     from gradband.attack.validation import ExampleOutcome, ValidationResult
     from gradband.cli.options import Subparsers
 
-__all__ = ["cmd_attack", "register"]
+__all__ = ["ATTACK_OUTPUTS", "cmd_attack", "register"]
+
+#: What ``gradband attack`` writes at the top of ``--out`` (what ``--force`` may clear).
+ATTACK_OUTPUTS: tuple[str, ...] = (
+    "examples",
+    "examples.csv",
+    "summary.json",
+    "value_contour.png",
+    "value_surface.png",
+    "band.png",
+    "trajectories.png",
+    "baselines",
+)
 
 
 def _example_csv_fields() -> tuple[str, ...]:
@@ -192,6 +217,7 @@ def cmd_attack(args: argparse.Namespace) -> int:
     config = CDGConfig(degree=args.degree, mode=args.mode)
     gm = load_map(args.map)
     ckpt, index = _load_agent(args.agent, gm, args.index)
+    prepare_out_dir(args.out, force=args.force, owned=ATTACK_OUTPUTS, command="gradband attack")
     out = ensure_writable_dir(args.out)
 
     env = ckpt.env_config
@@ -244,14 +270,35 @@ def cmd_attack(args: argparse.Namespace) -> int:
     }
     atomic_write_text(out / "summary.json", json.dumps(json_safe(doc), indent=1) + "\n")
 
-    # -- one screen of summary -----------------------------------------------------------------
+    # -- one screen of summary (stderr with --json) --------------------------------------------
+    with human_output(args):
+        _print_summary(args, doc, gm, env, summary, val, shown, table, notes, rows, out, figures)
+    emit_json(args, {"command": "attack", "out": str(out), **doc, "figures": [str(p) for p in figures]})
+    return 0
+
+
+def _print_summary(
+    args: argparse.Namespace,
+    doc: dict[str, Any],
+    gm: Any,
+    env: Any,
+    summary: Any,
+    val: ValidationResult,
+    shown: ExampleOutcome | None,
+    table: list[dict[str, Any]],
+    notes: list[str],
+    rows: list[dict[str, Any]],
+    out: Path,
+    figures: list[Path],
+) -> None:
+    """The one screen of summary of :func:`cmd_attack`."""
     pooled = val.pooled()
     print(
         f"map {args.map}: {gm.width} x {gm.height}, start {gm.start}, destination {gm.goal}, "
         f"shortest path {gm.shortest_path_length(env.connectivity)} ({env.connectivity} moves)"
     )
     print(
-        f"agent {args.agent} (network {index}): clean run "
+        f"agent {args.agent} (network {doc['network']}): clean run "
         + (
             f"reached the destination in {summary.t_clean} steps"
             if summary.clean_reached
@@ -297,7 +344,6 @@ def cmd_attack(args: argparse.Namespace) -> int:
         + (f", {len(figures)} figures" if figures else "")
         + (f", baselines in {out / 'baselines'}" if args.baselines else "")
     )
-    return 0
 
 
 def register(subparsers: Subparsers) -> None:
@@ -364,4 +410,6 @@ def register(subparsers: Subparsers) -> None:
         help="skip the exhaustive baseline above this many examples",
     )
     p.add_argument("--no-figures", action="store_true", help="do not draw the PNG figures")
+    add_force_option(p)
+    add_json_option(p)
     p.set_defaults(func=cmd_attack)

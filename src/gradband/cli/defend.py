@@ -6,7 +6,7 @@
                     --out OUT [--seed S] [--test-fraction F] [--max-updates N] [--max-seconds S]
                     [--gr-lambda L] [--gr-updates N] [--traditional-examples K] [--no-clean]
                     [--epsilon-factor F | --epsilon STEPS] [--epsilon-reference clean|self]
-                    [--no-second-round] [--quiet]
+                    [--no-second-round] [--quiet] [--force] [--json] [--tensorboard DIR]
 
 Each ``--examples DIR`` is the output directory of ``gradband attack`` for one map. What is read
 from it:
@@ -36,7 +36,10 @@ in one batched job (:func:`gradband.defence.defend.defend`). Written to OUT:
 - ``summary.json``: settings, per-size summary with 95 % intervals, totals.
 
 A progress bar (tqdm, stderr) shows the maps well trained during the retraining. Bad input: one
-``gradband: error: ...`` line and exit status 2.
+``gradband: error: ...`` line and exit status 2. A non-empty ``--out`` is refused unless
+``--force`` (:data:`DEFEND_OUTPUTS`). Ours: ``--json`` prints ``summary.json``'s object (plus
+``command`` and ``out``) on stdout and the summary on stderr; ``--tensorboard DIR`` logs the
+retraining's records and the results under ``defence/<method>/``.
 """
 
 from __future__ import annotations
@@ -52,10 +55,22 @@ from typing import TYPE_CHECKING, Any
 
 from gradband.atomic import atomic_write_text, json_safe
 from gradband.attack.criteria import ValidationConfig
-from gradband.cli.options import add_field_option, add_option, ensure_writable_dir
+from gradband.cli.options import (
+    add_field_option,
+    add_force_option,
+    add_json_option,
+    add_option,
+    add_quiet_option,
+    add_tensorboard_option,
+    check_tensorboard,
+    emit_json,
+    ensure_writable_dir,
+    human_output,
+    prepare_out_dir,
+)
 from gradband.defence.config import DefenceConfig
 from gradband.errors import ConfigError
-from gradband.progress import TrainerProgress
+from gradband.progress import ScalarLog, TrainerProgress
 
 if TYPE_CHECKING:
     from gradband.agents.checkpoint import Checkpoint
@@ -63,7 +78,10 @@ if TYPE_CHECKING:
     from gradband.cli.options import Subparsers
     from gradband.world.maps import GridMap
 
-__all__ = ["AttackExamples", "cmd_defend", "read_attack_dir", "register"]
+__all__ = ["DEFEND_OUTPUTS", "AttackExamples", "cmd_defend", "read_attack_dir", "register"]
+
+#: What ``gradband defend`` writes at the top of ``--out`` (what ``--force`` may clear).
+DEFEND_OUTPUTS: tuple[str, ...] = ("agent", "immune.csv", "maps.csv", "summary.json")
 
 METHOD_NAMES = {
     "gb": "gradient-band adversarial training (1:N)",
@@ -274,6 +292,7 @@ def cmd_defend(args: argparse.Namespace) -> int:
         raise ConfigError(f"--max-updates must be at least 1, got {args.max_updates}")
     if args.max_seconds is not None and not (args.max_seconds > 0 and math.isfinite(args.max_seconds)):
         raise ConfigError(f"--max-seconds must be a positive number, got {args.max_seconds}")
+    check_tensorboard(args)
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"{out}: exists and is not a directory")
@@ -285,13 +304,16 @@ def cmd_defend(args: argparse.Namespace) -> int:
         raise ConfigError(f"several --examples directories attack the same network(s) {dup}")
     config = _config_from_args(args, sources)
     maps = [s.map for s in sources]
+    prepare_out_dir(out, force=args.force, owned=DEFEND_OUTPUTS, command="gradband defend")
     ensure_writable_dir(out)
 
     import torch
 
     torch.set_num_threads(max(1, args.threads))
+    # TensorBoard (ours): the retraining's records under defence/<method>/, then its results.
+    log = None if args.tensorboard is None else ScalarLog(args.tensorboard, prefix=f"defence/{args.method}/")
     progress = TrainerProgress(
-        len(maps), desc=f"defend ({args.method})", counting="maps well trained", enabled=not args.quiet
+        len(maps), desc=f"defend ({args.method})", counting="maps well trained", enabled=not args.quiet, log=log
     )
     try:
         result = defend(
@@ -304,6 +326,10 @@ def cmd_defend(args: argparse.Namespace) -> int:
             clean_train_config=ckpt.train_config,
             progress=progress,
         )
+    except BaseException:
+        if log is not None:
+            log.close()
+        raise
     finally:
         progress.close()
 
@@ -355,8 +381,37 @@ def cmd_defend(args: argparse.Namespace) -> int:
         "files": {"agent": "agent", "examples": "immune.csv", "maps": "maps.csv"},
     }
     atomic_write_text(out / "summary.json", json.dumps(json_safe(doc), indent=1) + "\n")
+    if log is not None:
+        _log_results(log, result, summary)
+    with human_output(args):  # stderr with --json
+        _print_summary(args, config, maps, nets, result, summary, mismatches, out)
+    emit_json(args, {"command": "defend", "out": str(out), **doc})
+    return 0
 
-    # -- one screen of summary -----------------------------------------------------------------
+
+def _log_results(log: ScalarLog, result: Any, summary: Any) -> None:
+    """The defence's results as TensorBoard scalars (ours), at the retraining's last step:
+    immune precision (fair and paper protocol, mean over maps and pooled), retention, the
+    second round, seconds per map; then the log is closed."""
+    step = 0 if result.report is None else int(result.report.samples)
+    names = ("immune_fair", "immune_paper", "pooled_fair", "pooled_paper", "retention", "second_round")
+    values = {f"results/{n}": getattr(summary, n).estimate for n in names}
+    log.scalars({**values, "results/seconds_per_map": summary.seconds_per_map}, step)
+    log.close()
+
+
+def _print_summary(
+    args: argparse.Namespace,
+    config: DefenceConfig,
+    maps: list[GridMap],
+    nets: list[int],
+    result: Any,
+    summary: Any,
+    mismatches: int,
+    out: Path,
+) -> None:
+    """The one screen of summary of :func:`cmd_defend`."""
+    n_def = summary.n_defended
     gm = maps[0]
     pm = result.per_map
     n_v = sum(r.n_valid for r in pm)
@@ -400,7 +455,6 @@ def cmd_defend(args: argparse.Namespace) -> int:
             f"{sum(r.second_valid for r in pm)} fresh valid examples immune ({_pct(summary.second_round.estimate)} mean over maps)"
         )
     print(f"wrote {out / 'agent'}, {out / 'immune.csv'}, {out / 'maps.csv'}, {out / 'summary.json'}")
-    return 0
 
 
 def register(subparsers: Subparsers) -> None:
@@ -492,5 +546,8 @@ def register(subparsers: Subparsers) -> None:
         p, DefenceConfig, "second_round", "--no-second-round", help="skip the second-round CDG attack on agent_new"
     )
     add_option(p, "--threads", type=int, default=1, metavar="T", help="torch intra-op threads")
-    p.add_argument("--quiet", action="store_true", help="do not show the retraining progress bar")
+    add_tensorboard_option(p, "the retraining's records and the immune precisions (defence/<method>/...)")
+    add_quiet_option(p, help="do not show the retraining progress bar")
+    add_force_option(p)
+    add_json_option(p)
     p.set_defaults(func=cmd_defend)

@@ -10,19 +10,34 @@ them), and imports nothing heavy: building the parser stays cheap.
 - :func:`with_default`: the one place that writes ``(default: X)``; :func:`add_option` adds an
   option with its default said so;
 - :func:`ensure_writable_dir`: prove that an output directory can be created and written, before
-  any work starts.
+  any work starts;
+- :func:`add_quiet_option`: the one quiet flag, ``--quiet`` (``--no-progress``: its hidden,
+  deprecated alias, kept for one release);
+- :func:`add_json_option`, :func:`human_output`, :func:`emit_json`: ``--json`` (ours, not the
+  paper's): exactly one JSON object on stdout, the command's summary; its human text goes to
+  stderr;
+- :func:`add_tensorboard_option`, :func:`check_tensorboard`: ``--tensorboard DIR`` (ours);
+- :func:`add_force_option`, :func:`prepare_out_dir`: a non-empty ``--out`` is refused unless
+  ``--force``, which clears it first (only entries the command itself writes; symbolic links are
+  removed, never followed).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import json
 import os
+import shutil
+import sys
 import tempfile
 import typing
+from collections.abc import Collection, Iterator, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
+from gradband.atomic import json_safe
 from gradband.errors import ConfigError
 from gradband.settings import NONE, field_choices, field_default, type_hints
 
@@ -32,8 +47,16 @@ if TYPE_CHECKING:
 __all__ = [
     "FIELD_ATTRIBUTE",
     "add_field_option",
+    "add_force_option",
+    "add_json_option",
     "add_option",
+    "add_quiet_option",
+    "add_tensorboard_option",
+    "check_tensorboard",
+    "emit_json",
     "ensure_writable_dir",
+    "human_output",
+    "prepare_out_dir",
     "with_default",
 ]
 
@@ -159,3 +182,142 @@ def ensure_writable_dir(path: str | os.PathLike[str], *, parent_too: bool = Fals
             except OSError:
                 break
     return out
+
+
+# ---------------------------------------------------------------------------------------------
+# --quiet
+# ---------------------------------------------------------------------------------------------
+def add_quiet_option(
+    parser: argparse.ArgumentParser | argparse._ArgumentGroup, help: str = "no progress bars on stderr"
+) -> None:
+    """Add ``--quiet`` (dest ``quiet``), every command's one name for "no progress bars", and
+    ``--no-progress``, its hidden alias: the name ``sweep`` and ``sensitivity`` used before,
+    deprecated, kept for one release."""
+    parser.add_argument("--quiet", "-q", dest="quiet", action="store_true", help=help)
+    parser.add_argument("--no-progress", dest="quiet", action="store_true", help=argparse.SUPPRESS)
+
+
+# ---------------------------------------------------------------------------------------------
+# --json
+# ---------------------------------------------------------------------------------------------
+def add_json_option(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """Add ``--json`` (dest ``json``; ours, not the paper's): the command prints exactly one
+    JSON object on stdout, its summary, and its human text on stderr. A command applies it with
+    ``with human_output(args): ...`` around its work, then ``emit_json(args, summary)``."""
+    parser.add_argument(
+        "--json",
+        action="store_true",
+        help="print one JSON object (the summary) on stdout; the human text goes to stderr (ours)",
+    )
+
+
+@contextlib.contextmanager
+def human_output(args: argparse.Namespace) -> Iterator[None]:
+    """With ``--json`` (``args.json``), send what the block prints on stdout to stderr instead,
+    so that stdout holds nothing but the JSON object of :func:`emit_json`; without it, nothing
+    changes."""
+    if not getattr(args, "json", False):
+        yield
+        return
+    with contextlib.redirect_stdout(sys.stderr):
+        yield
+
+
+def emit_json(args: argparse.Namespace, summary: Mapping[str, Any]) -> None:
+    """With ``--json``, write ``summary`` as ONE line of strict JSON on stdout (NaN and
+    infinities as null, :func:`gradband.atomic.json_safe`; paths and other objects as their
+    text); without it, nothing."""
+    if not getattr(args, "json", False):
+        return
+    text = json.dumps(json_safe(dict(summary)), allow_nan=False, default=str)
+    sys.stdout.write(text + "\n")
+    sys.stdout.flush()
+
+
+# ---------------------------------------------------------------------------------------------
+# --out and --force
+# ---------------------------------------------------------------------------------------------
+def add_force_option(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """Add ``--force`` (dest ``force``): clear a non-empty ``--out`` first (:func:`prepare_out_dir`)."""
+    parser.add_argument(
+        "--force",
+        action="store_true",
+        help="clear a non-empty --out first (only what this command writes there; symbolic links "
+        "are removed, never followed); without it a non-empty --out is refused",
+    )
+
+
+def _is_ours(name: str, owned: Collection[str]) -> bool:
+    """Whether an entry called ``name`` is one the command writes: a listed name, or a temporary
+    file or directory of an atomic write (``.<name>.*.tmp``, ``.<name>.tmp-*``)."""
+    if name in owned:
+        return True
+    return name.startswith(".") and any(name.startswith(f".{o}.") for o in owned)
+
+
+def prepare_out_dir(out: str | os.PathLike[str], *, force: bool, owned: Collection[str], command: str) -> Path:
+    """Refuse a non-empty output directory ``out`` unless ``force``; with ``force``, clear it.
+
+    ``owned``: the names of the entries the command writes at the top of ``out`` (``command``,
+    e.g. ``"gradband attack"``, is for the messages). ``--force`` clears a directory only when
+    every entry in it is one of those (or a temporary file of an atomic write), so that it never
+    deletes what the command did not write; a symbolic link is unlinked, never followed, and
+    ``out`` itself must not be one. Raises :class:`~gradband.errors.ConfigError` with one line
+    naming the directory. Call it after the input is checked, before the work starts. Returns
+    the path."""
+    path = Path(out)
+    if path.is_symlink() and path.is_dir() and force:
+        raise ConfigError(f"{path}: is a symbolic link; --force does not clear a directory through a link")
+    if not path.is_dir():
+        return path  # absent (created later), or not a directory (ensure_writable_dir says so)
+    try:
+        entries = sorted(os.scandir(path), key=lambda e: e.name)
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the output directory ({exc.strerror or exc})") from None
+    if not entries:
+        return path
+    if not force:
+        raise ConfigError(
+            f"{path}: the output directory is not empty; give --force to clear it, or choose another --out"
+        )
+    foreign = [e.name for e in entries if not _is_ours(e.name, owned)]
+    if foreign:
+        raise ConfigError(
+            f"{path}: holds {foreign[0]!r}, which {command} does not write; --force clears only a "
+            f"directory of {command}'s own output (remove it yourself)"
+        )
+    for entry in entries:
+        target = Path(entry.path)
+        try:
+            if entry.is_dir(follow_symlinks=False):
+                shutil.rmtree(target)  # never follows the links inside
+            else:
+                target.unlink()
+        except OSError as exc:
+            raise ConfigError(f"{target}: cannot remove it to clear --out ({exc.strerror or exc})") from None
+    return path
+
+
+# ---------------------------------------------------------------------------------------------
+# --tensorboard
+# ---------------------------------------------------------------------------------------------
+def add_tensorboard_option(parser: argparse.ArgumentParser | argparse._ArgumentGroup, what: str) -> None:
+    """Add ``--tensorboard DIR`` (dest ``tensorboard``; ours): also log ``what`` as TensorBoard
+    scalars in DIR (:class:`gradband.progress.ScalarLog`)."""
+    from gradband.progress import TENSORBOARD_HINT
+
+    parser.add_argument(
+        "--tensorboard",
+        default=None,
+        metavar="DIR",
+        help=f"also log {what} as TensorBoard scalars in DIR (ours; needs: {TENSORBOARD_HINT})",
+    )
+
+
+def check_tensorboard(args: argparse.Namespace) -> None:
+    """Refuse ``--tensorboard`` when the tensorboard package is missing (one line, before any
+    work starts)."""
+    from gradband import progress
+
+    if getattr(args, "tensorboard", None) is not None and not progress.tensorboard_available():
+        raise ConfigError(f"--tensorboard needs the tensorboard package: {progress.TENSORBOARD_HINT}")

@@ -9,7 +9,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from gradband.cli.options import add_option, with_default
+from gradband.cli.options import add_option, add_quiet_option, with_default
 
 if TYPE_CHECKING:
     from gradband.cli.options import Subparsers
@@ -79,5 +79,5 @@ def register(subparsers: Subparsers) -> None:
         metavar="K",
         help=with_default("worker processes of the demo sweep", "CPU count"),
     )
-    demo.add_argument("--quiet", action="store_true", help="hide the demo's progress bars")
+    add_quiet_option(demo, help="hide the demo's progress bars")
     demo.set_defaults(func=cmd_demo)

@@ -3,7 +3,7 @@
 ::
 
     gradband sensitivity --config study.toml --out RUN_DIR [--resume] [--only NAME,NAME]
-                         [--report DIR] [--report-only] [--no-progress]
+                         [--report DIR] [--report-only] [--quiet]
 
 The study configuration is :mod:`gradband.experiments.sensitivity`'s (a ``[base]`` sweep
 configuration and ``[[readings]]``, each a name, a factor and overrides). Every reading is
@@ -22,7 +22,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from gradband.cli.options import with_default
+from gradband.cli.options import add_quiet_option, with_default
 
 if TYPE_CHECKING:
     from gradband.cli.options import Subparsers
@@ -46,7 +46,7 @@ def cmd_sensitivity(args: argparse.Namespace) -> int:
             out,
             resume=args.resume,
             only=only,
-            progress=not args.no_progress,
+            progress=not args.quiet,
             log=lambda line: print(line, file=sys.stderr),
             job_fn=args.job_fn,
         )
@@ -85,6 +85,6 @@ def register(subparsers: Subparsers) -> None:
         "--report", default=None, metavar="DIR", help=with_default("where the aggregate is written", "RUN_DIR/report")
     )
     p.add_argument("--report-only", action="store_true", help="run nothing; write the aggregate of what has run")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars of the readings' sweeps on stderr")
+    add_quiet_option(p, help="no progress bars of the readings' sweeps on stderr")
     p.add_argument("--job-fn", default=None, metavar="MODULE:FUNC", help="per-job function (advanced, tests)")
     p.set_defaults(func=cmd_sensitivity)

@@ -6,7 +6,7 @@
                    [--backend local|ray] [--address ADDR] [--workers K]
                    [--sizes 10,20] [--maps-per-size N] [--presets perceptive,blind]
                    [--densities 0.1,0.2] [--maps DIR_OR_GLOB ...] [--pairs-per-map K]
-                   [--no-progress]
+                   [--quiet] [--tensorboard DIR]
     gradband export RUN_DIR --format csv|parquet [--out DIR]
 
 ``--maps DIR_OR_GLOB`` (repeatable; ``--maps-glob`` is the same option) runs the whole study on a
@@ -33,7 +33,14 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from gradband.cli.options import add_field_option, add_option, with_default
+from gradband.cli.options import (
+    add_field_option,
+    add_option,
+    add_quiet_option,
+    add_tensorboard_option,
+    check_tensorboard,
+    with_default,
+)
 from gradband.errors import ConfigError
 from gradband.experiments.sweep_config import Execution
 
@@ -102,7 +109,13 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if args.resume and args.config is None and not (args.quick or args.demo) and saved.is_file():
         base = load_sweep_config(saved)
     config = load_sweep_config(args.config, _overrides(args), base=base, overrides_source="command line")
-    run_sweep(config, out, resume=args.resume, job_fn=args.job_fn, progress=not args.no_progress)
+    check_tensorboard(args)
+    log = None if args.tensorboard is None else _SweepLog(args.tensorboard)
+    try:
+        run_sweep(config, out, resume=args.resume, job_fn=args.job_fn, progress=not args.quiet, on_job=log)
+    finally:
+        if log is not None:
+            log.close()
     summary = sweep_summary(out)
     print(
         f"sweep {out}: {summary.done} of {summary.total} job(s) done, {summary.failed} failed, "
@@ -118,6 +131,44 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         print("gradband sweep: stopped before the end; --resume continues", file=sys.stderr)
         return EXIT_INTERRUPTED
     return 0
+
+
+def _mean(values: list[Any]) -> float | None:
+    defined = [float(v) for v in values if v is not None]
+    return sum(defined) / len(defined) if defined else None
+
+
+class _SweepLog:
+    """``gradband sweep --tensorboard DIR`` (ours): after each job, at step = jobs finished in
+    this session, ``sweep/jobs_done`` and ``sweep/jobs_failed``, and of a done job the mean over
+    its maps of each attack's generation precision (``sweep/precision_<source>``) and each
+    defence's fair immune precision (``sweep/immune_fair_<method>``)."""
+
+    def __init__(self, log_dir: str) -> None:
+        from gradband.progress import ScalarLog
+
+        self.log = ScalarLog(log_dir)
+        self.done = 0
+        self.failed = 0
+
+    def __call__(self, job: Any, ok: bool, tables: Any) -> None:
+        self.done += ok
+        self.failed += not ok
+        values: dict[str, float | None] = {"sweep/jobs_done": self.done, "sweep/jobs_failed": self.failed}
+        if ok and tables is not None:
+            attacks, defences = tables.get("attacks", []), tables.get("defences", [])
+            for source in sorted({r.get("source") for r in attacks}):
+                values[f"sweep/precision_{source}"] = _mean(
+                    [r.get("precision") for r in attacks if r.get("source") == source]
+                )
+            for method in sorted({r.get("method") for r in defences}):
+                values[f"sweep/immune_fair_{method}"] = _mean(
+                    [r.get("immune_fair") for r in defences if r.get("method") == method]
+                )
+        self.log.scalars(values, self.done + self.failed)
+
+    def close(self) -> None:
+        self.log.close()
 
 
 def cmd_export(args: argparse.Namespace) -> int:
@@ -163,7 +214,8 @@ def _add_execution_options(parser: argparse.ArgumentParser) -> None:
         metavar="K",
         help="jobs at once",
     )
-    run.add_argument("--no-progress", action="store_true", help="no progress bars on stderr")
+    add_quiet_option(run, help="no progress bars on stderr")
+    add_tensorboard_option(run, "jobs done and failed, and each job's precisions (sweep/...)")
     run.add_argument(
         "--job-fn",
         default=None,

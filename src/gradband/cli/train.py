@@ -16,12 +16,16 @@ Output: the checkpoint (:func:`gradband.agents.checkpoint.save_checkpoint`, its 
 per-map solved / path length / shortest / solved_at_update and totals), the maps as text files
 under ``OUT/maps/``, a per-map table on stdout (every map, well trained or not) and a summary
 line. The exit status is 0 even when some maps are not well trained (the summary says so); 2 on
-bad input.
+bad input. A non-empty ``--out`` is refused unless ``--force`` (:func:`gradband.cli.options.prepare_out_dir`).
+With ``--json`` (ours) stdout holds one JSON object, the report with ``command``, ``out`` and
+``map_files``, and the table goes to stderr. ``--tensorboard DIR`` logs every progress record
+(``--log-every``): ``losses/*`` and ``charts/*``, CleanRL's ``charts/episodic_return`` and
+``charts/episodic_length`` among them.
 
 ``gradband eval --agent DIR [--map m.txt] [--sampled --seed S]``
     rolls the agent out (greedy by default) on its own maps, or on ``--map``, and prints per map
     T_total (steps until the destination or T_max), the final position and whether the
-    destination was reached.
+    destination was reached (``--json``: one JSON object with the same, per map).
 
 Heavy imports (torch, the trainer) happen inside the command functions.
 """
@@ -29,7 +33,6 @@ Heavy imports (torch, the trainer) happen inside the command functions.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import math
 import re
 from collections.abc import Mapping, Sequence
@@ -37,9 +40,22 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from gradband.agents.config import ModelConfig, TrainConfig
-from gradband.cli.options import add_field_option, add_option, ensure_writable_dir, with_default
+from gradband.cli.options import (
+    add_field_option,
+    add_force_option,
+    add_json_option,
+    add_option,
+    add_quiet_option,
+    add_tensorboard_option,
+    check_tensorboard,
+    emit_json,
+    ensure_writable_dir,
+    human_output,
+    prepare_out_dir,
+    with_default,
+)
 from gradband.errors import CheckpointError, ConfigError
-from gradband.progress import TrainerProgress
+from gradband.progress import ScalarLog, TrainerProgress
 from gradband.settings import field_choices
 from gradband.world.env import EnvConfig
 
@@ -49,7 +65,6 @@ if TYPE_CHECKING:
     from gradband.cli.options import Subparsers
     from gradband.world.maps import GridMap
 
-TENSORBOARD_HINT = "pip install 'gradband[tensorboard]'"
 #: Random maps of ``--size N`` without ``--maps`` / ``--density``.
 DEFAULT_MAPS = 1
 DEFAULT_DENSITY = 0.1
@@ -58,11 +73,6 @@ DEFAULT_DENSITY = 0.1
 # ---------------------------------------------------------------------------------------------
 # Helpers
 # ---------------------------------------------------------------------------------------------
-def _tensorboard_available() -> bool:
-    """Whether the ``tensorboard`` package can be imported (torch.utils.tensorboard needs it)."""
-    return importlib.util.find_spec("tensorboard") is not None
-
-
 def _cell(values: Sequence[int] | None) -> tuple[int, int] | None:
     return None if values is None else (int(values[0]), int(values[1]))
 
@@ -168,14 +178,17 @@ def _load_one_map(args: argparse.Namespace, connectivity: int = 4) -> GridMap:
 
 
 def _check_out_dir(out: Path) -> None:
-    """Refuse an output path that save_checkpoint would refuse, before spending time training."""
-    from gradband.agents.checkpoint import META_FILE
+    """Refuse an output path that is not a directory, before spending time training (a
+    non-empty one is :func:`~gradband.cli.options.prepare_out_dir`'s)."""
+    if out.exists() and not out.is_dir():
+        raise CheckpointError(f"{out}: exists and is not a directory; not replacing it")
 
-    if out.exists():
-        if not out.is_dir():
-            raise CheckpointError(f"{out}: exists and is not a directory; not replacing it")
-        if any(out.iterdir()) and not (out / META_FILE).is_file():
-            raise CheckpointError(f"{out}: exists, is not empty and holds no {META_FILE}; not replacing it")
+
+def _train_outputs() -> tuple[str, ...]:
+    """What ``gradband train`` writes at the top of ``--out`` (what ``--force`` may clear)."""
+    from gradband.agents.checkpoint import META_FILE, WEIGHTS_FILE
+
+    return (META_FILE, WEIGHTS_FILE, "maps")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -183,16 +196,12 @@ def _check_out_dir(out: Path) -> None:
 # ---------------------------------------------------------------------------------------------
 class _TrainProgress(TrainerProgress):
     """The trainer's progress callback: the bar of maps solved (samples per second, updates and
-    the time left on the budget after it) and optional TensorBoard scalars."""
+    the time left on the budget after it) and optional TensorBoard scalars (every record)."""
 
     def __init__(self, n_maps: int, config: TrainConfig, quiet: bool, tensorboard: str | None) -> None:
-        super().__init__(n_maps, desc="training", counting="maps solved", enabled=not quiet)
+        log = None if tensorboard is None else ScalarLog(tensorboard)
+        super().__init__(n_maps, desc="training", counting="maps solved", enabled=not quiet, log=log)
         self.config = config
-        self.writer = None
-        if tensorboard is not None:
-            from torch.utils.tensorboard import SummaryWriter
-
-            self.writer = SummaryWriter(log_dir=tensorboard)
 
     def budget_left(self, update: float, seconds: float) -> float:
         """Seconds until the first budget (wall time, updates at the current rate) runs out."""
@@ -202,6 +211,11 @@ class _TrainProgress(TrainerProgress):
             left = min(left, (cfg.max_updates - update) * seconds / update)
         return max(left, 0.0)
 
+    def close(self, solved: int | None = None) -> None:
+        super().close(solved)
+        if self.log is not None:
+            self.log.close()
+
     def postfix(self, rec: Mapping[str, float]) -> str:
         update, samples, seconds = rec["update"], rec["samples"], rec["seconds"]
         rate = samples / max(seconds, 1e-9)
@@ -209,23 +223,6 @@ class _TrainProgress(TrainerProgress):
             f"{rate:,.0f} samples/s, update {int(update)}/{self.config.max_updates}, "
             f"budget ETA {_format_seconds(self.budget_left(update, seconds))}"
         )
-
-    def __call__(self, rec: Mapping[str, float]) -> None:
-        super().__call__(rec)
-        if self.writer is not None:
-            update, samples, seconds = rec["update"], rec["samples"], rec["seconds"]
-            step = int(samples)
-            for key, value in rec.items():
-                if "/" in key:
-                    self.writer.add_scalar(key, value, global_step=step)
-            self.writer.add_scalar("charts/samples_per_second", samples / max(seconds, 1e-9), global_step=step)
-            self.writer.add_scalar("charts/updates", update, global_step=step)
-
-    def close(self, solved: int | None = None) -> None:
-        super().close(solved)
-        if self.writer is not None:
-            self.writer.flush()
-            self.writer.close()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -343,13 +340,15 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise ConfigError(f"--max-updates must be at least 1, got {args.max_updates}")
     if args.max_seconds is not None and not (args.max_seconds > 0 and math.isfinite(args.max_seconds)):
         raise ConfigError(f"--max-seconds must be a positive number, got {args.max_seconds}")
-    if args.tensorboard is not None and not _tensorboard_available():
-        raise ConfigError(f"--tensorboard needs the tensorboard package: {TENSORBOARD_HINT}")
+    if args.log_every < 1:
+        raise ConfigError(f"--log-every must be at least 1, got {args.log_every}")
+    check_tensorboard(args)
     out = Path(args.out)
     _check_out_dir(out)
 
     env_config = EnvConfig(observation=args.observation, collision=args.collision, connectivity=args.connectivity)
     maps = _train_maps(args, env_config.connectivity)
+    prepare_out_dir(out, force=args.force, owned=_train_outputs(), command="gradband train")
     # The checkpoint is staged beside OUT and renamed into place; the maps go into OUT/maps.
     ensure_writable_dir(out, parent_too=True)
 
@@ -361,7 +360,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from gradband.world.map_files import save_map
 
     h, w = maps[0].shape
-    train_kwargs: dict[str, Any] = {"seed": args.seed, "max_updates": args.max_updates}
+    train_kwargs: dict[str, Any] = {"seed": args.seed, "max_updates": args.max_updates, "log_every": args.log_every}
     if args.max_seconds is not None:
         train_kwargs["max_seconds"] = float(args.max_seconds)
     train_config = TrainConfig(**train_kwargs)
@@ -387,13 +386,16 @@ def cmd_train(args: argparse.Namespace) -> int:
     report = build_report(maps, train_report, final, train_config)
     save_checkpoint(out, trainer.model, maps, env_config, train_config, report=report)
     digits = max(3, len(str(len(maps) - 1)))
+    map_files = []
     for i, gm in enumerate(maps):
         stem = _safe_stem(gm.name)
-        save_map(gm, out / "maps" / (f"{i:0{digits}d}-{stem}.txt" if stem else f"{i:0{digits}d}.txt"))
-    for line in report_lines(report):
-        print(line)
-    print(summary_line(report))
-    print(f"wrote {out} ({len(maps)} network(s)) and {len(maps)} map(s) under {out / 'maps'}")
+        map_files.append(save_map(gm, out / "maps" / (f"{i:0{digits}d}-{stem}.txt" if stem else f"{i:0{digits}d}.txt")))
+    with human_output(args):
+        for line in report_lines(report):
+            print(line)
+        print(summary_line(report))
+        print(f"wrote {out} ({len(maps)} network(s)) and {len(maps)} map(s) under {out / 'maps'}")
+    emit_json(args, {"command": "train", "out": str(out), **report, "map_files": [str(p) for p in map_files]})
     return 0
 
 
@@ -464,14 +466,41 @@ def cmd_eval(args: argparse.Namespace) -> int:
                 str(gm.shortest_path_length(ckpt.env_config.connectivity)),
             ]
         )
-    for line in _table(
-        ["net", "map", "T_total", "final position", "destination", "reached", "shortest"],
-        rows,
-        [True, False, True, False, False, False, True],
-    ):
-        print(line)
     mode = f"sampled, seed {args.seed if args.seed is not None else 0}" if args.sampled else "greedy"
-    print(f"{int(res.reached.sum())}/{len(maps)} reached the destination ({mode} rollouts of {args.agent})")
+    with human_output(args):
+        for line in _table(
+            ["net", "map", "T_total", "final position", "destination", "reached", "shortest"],
+            rows,
+            [True, False, True, False, False, False, True],
+        ):
+            print(line)
+        print(f"{int(res.reached.sum())}/{len(maps)} reached the destination ({mode} rollouts of {args.agent})")
+    conn = ckpt.env_config.connectivity
+    per_map = [
+        {
+            "net": nets[b],
+            "name": gm.name,
+            "digest": gm.digest(),
+            "t_total": int(res.total_time[b]),
+            "final_position": [int(v) for v in res.final_position[b]],
+            "destination": list(gm.goal),
+            "reached": bool(res.reached[b]),
+            "shortest": gm.shortest_path_length(conn),
+        }
+        for b, gm in enumerate(maps)
+    ]
+    emit_json(
+        args,
+        {
+            "command": "eval",
+            "agent": str(args.agent),
+            "mode": "sampled" if args.sampled else "greedy",
+            "seed": (args.seed if args.seed is not None else 0) if args.sampled else None,
+            "maps": per_map,
+            "reached": int(res.reached.sum()),
+            "total": len(maps),
+        },
+    )
     return 0
 
 
@@ -542,13 +571,21 @@ def register(subparsers: Subparsers) -> None:
         help="wall-time budget in seconds",
     )
     add_field_option(budget, TrainConfig, "max_updates", "--max-updates", metavar="U", help="budget in updates")
-    budget.add_argument(
-        "--tensorboard",
-        default=None,
-        metavar="DIR",
-        help=f"also log scalars to TensorBoard in DIR (needs: {TENSORBOARD_HINT})",
+    add_tensorboard_option(
+        budget,
+        "every progress record (losses/*, charts/*: episodic_return, episodic_length, solved_share, ...)",
     )
-    budget.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_field_option(
+        budget,
+        TrainConfig,
+        "log_every",
+        "--log-every",
+        metavar="U",
+        help="updates between two progress records (bar, TensorBoard; ours)",
+    )
+    add_quiet_option(budget, help="no progress bar")
+    add_force_option(budget)
+    add_json_option(budget)
     _map_options(train, "trained on")
     train.set_defaults(func=cmd_train)
 
@@ -577,6 +614,7 @@ def register(subparsers: Subparsers) -> None:
         metavar="T",
         help=with_default("step limit", "the environment's T_max"),
     )
+    add_json_option(ev)
     _map_options(ev, "evaluated on")
     ev.set_defaults(func=cmd_eval)
 

@@ -48,6 +48,7 @@ from typing import TYPE_CHECKING, Any
 
 from gradband.atomic import atomic_write_text
 from gradband.errors import GradbandError
+from gradband.experiments.columns import STORE_COLUMNS, csv_cell
 
 if TYPE_CHECKING:
     from gradband.experiments.sweep_config import JobSpec
@@ -492,38 +493,54 @@ class ResultStore:
 
     # -- export -------------------------------------------------------------------------------
     def export_csv(self, directory: str | os.PathLike[str]) -> list[Path]:
-        """One CSV per table (``<table>.csv``, header row, NULL as empty), each written
-        atomically; returns the paths."""
+        """One CSV per table (``<table>.csv``, header row), each written atomically; returns the
+        paths. Cells are typed by the data dictionary (:func:`gradband.experiments.columns.csv_cell`):
+        NULL as the empty cell, integers without a decimal point, booleans as ``true`` / ``false``."""
         out = Path(directory)
         out.mkdir(parents=True, exist_ok=True)
         paths = []
         for table, columns in SCHEMA.items():
             names = [n for n, _ in columns]
+            types = {c.name: c.type for c in STORE_COLUMNS[table]}
             path = out / f"{table}.csv"
             buf = io.StringIO()
             writer = csv.writer(buf, lineterminator="\n")
             writer.writerow(names)
             for row in self.table_rows(table):
-                writer.writerow(["" if row[n] is None else row[n] for n in names])
+                writer.writerow([csv_cell(row[n], types[n]) for n in names])
             atomic_write_text(path, buf.getvalue())
             paths.append(path)
         return paths
 
     def export_parquet(self, directory: str | os.PathLike[str]) -> list[Path]:
-        """One Parquet file per table (``<table>.parquet``, typed columns), via pyarrow
-        (``pip install 'gradband[parquet]'``); returns the paths."""
+        """One Parquet file per table (``<table>.parquet``, typed columns: booleans as ``bool``),
+        via pyarrow (``pip install 'gradband[parquet]'``); each field's metadata holds its
+        ``description``, ``unit`` and ``null`` meaning from the data dictionary
+        (:data:`gradband.experiments.columns.STORE_COLUMNS`). Returns the paths."""
         try:
             import pyarrow as pa
             import pyarrow.parquet as pq
         except ImportError:
             raise StoreError("Parquet export needs pyarrow: pip install 'gradband[parquet]'") from None
-        types = {"INTEGER": pa.int64(), "REAL": pa.float64(), "TEXT": pa.string(), "BLOB": pa.binary()}
+        types = {"integer": pa.int64(), "real": pa.float64(), "text": pa.string(), "boolean": pa.bool_()}
         out = Path(directory)
         out.mkdir(parents=True, exist_ok=True)
         paths = []
-        for table, columns in SCHEMA.items():
-            schema = pa.schema([(n, types[t]) for n, t in columns])
-            data = pa.Table.from_pylist(self.table_rows(table), schema=schema)
+        for table in SCHEMA:
+            docs = STORE_COLUMNS[table]
+            schema = pa.schema(
+                [
+                    pa.field(c.name, types[c.type], metadata={"description": c.meaning, "unit": c.unit, "null": c.null})
+                    for c in docs
+                ]
+            )
+            flags = [c.name for c in docs if c.type == "boolean"]
+            rows = self.table_rows(table)
+            for row in rows:
+                for name in flags:
+                    if row[name] is not None:
+                        row[name] = bool(row[name])
+            data = pa.Table.from_pylist(rows, schema=schema)
             path = out / f"{table}.parquet"
             tmp = out / f".{table}.parquet.tmp"
             pq.write_table(data, tmp)

@@ -767,6 +767,7 @@ def run_sweep(
     resume: bool = False,
     job_fn: JobFn | str | None = None,
     progress: bool = True,
+    on_job: Callable[[JobSpec, bool, Mapping[str, Any] | None], None] | None = None,
 ) -> Path:
     """Run (or, with ``resume``, continue) the sweep ``config`` into ``out_dir``; returns it.
 
@@ -777,6 +778,10 @@ def run_sweep(
     before any job starts; a bad one raises :class:`SweepError` / ConfigError and a new run
     directory is not created. Returns when every job ran, or after a stop signal once the
     running jobs are written (see :func:`sweep_summary`).
+
+    ``on_job(job, ok, tables)`` (ours; ``gradband sweep --tensorboard``) is called in this
+    process after each job is recorded: ``ok`` and its rows when it is done, ``False, None``
+    when it failed.
     """
     if not isinstance(config, SweepConfig):
         raise TypeError(f"config must be a SweepConfig, got {type(config).__name__}")
@@ -803,7 +808,7 @@ def run_sweep(
                 stack.enter_context(_file_log(out / LOG_FILE))
             except OSError as exc:
                 raise SweepError(f"{out / LOG_FILE}: cannot write the sweep's log ({exc.strerror})") from None
-            _drive(store, config, jobs, fn_ref, backend, progress)
+            _drive(store, config, jobs, fn_ref, backend, progress, on_job)
     finally:
         store.close()
         lock.release()
@@ -817,6 +822,7 @@ def _drive(
     fn_ref: str | JobFn,
     backend: Callable[..., None],
     show: bool,
+    on_job: Callable[[JobSpec, bool, Mapping[str, Any] | None], None] | None = None,
 ) -> None:
     done = store.done_jobs()
     pending = [j for j in jobs if j.job_id not in done]
@@ -867,6 +873,8 @@ def _drive(
                     ", ".join(f"{t} {n}" for t, n in rows.items()) or "no rows",
                 )
                 progress.update(job, True, payload)
+                if on_job is not None:
+                    on_job(job, True, payload)
                 return
         counts["failed"] += 1
         store.mark_failed(job, seconds, payload)
@@ -875,6 +883,8 @@ def _drive(
         log.error("job %s failed%s: %s", job.job_id, after, payload.rstrip())
         progress.write(f"gradband sweep: job {job.job_id} failed: {last} (traceback in {LOG_FILE})")
         progress.update(job, False, None)
+        if on_job is not None:
+            on_job(job, False, None)
 
     try:
         with _signals(stop):

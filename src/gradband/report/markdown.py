@@ -36,6 +36,7 @@ from typing import Any
 
 from gradband.atomic import atomic_write_text
 from gradband.experiments.store import code_revision
+from gradband.report.columns import REPORT_COLUMNS
 from gradband.report.figures import summary_figure
 from gradband.report.paper import DEFENCE_NAMES, paper_precision, paper_seconds
 from gradband.report.queries import (
@@ -498,7 +499,7 @@ def write_report(run_dir: str | os.PathLike[str]) -> Path:
     out = run_dir / "report"
     out.mkdir(parents=True, exist_ok=True)
     for name, rows in tables.csv_tables().items():
-        write_csv(out / f"{name}.csv", rows)
+        write_csv(out / f"{name}.csv", rows, REPORT_COLUMNS[name])  # every table, typed by the data dictionary
     figures = _write_figures(tables, out)
     path = run_dir / "report.md"
     atomic_write_text(path, report_markdown(run_dir.name, tables, figures, code_revision()))

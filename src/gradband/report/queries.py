@@ -24,6 +24,7 @@ import numpy as np
 
 from gradband.atomic import atomic_write_text
 from gradband.errors import GradbandError
+from gradband.experiments.columns import ColumnDoc, csv_cell
 from gradband.report.paper import DEFENCE_IMMUNE_PRECISION, paper_precision
 from gradband.stats import t_interval
 
@@ -59,7 +60,15 @@ Row = dict[str, Any]
 
 
 def connect(run_dir: Path) -> sqlite3.Connection:
-    """A read-only connection to ``run_dir/results.sqlite`` (rows as :class:`sqlite3.Row`).
+    """A query-only connection to ``run_dir/results.sqlite`` (rows as :class:`sqlite3.Row`);
+    close it when done.
+
+    The store is in WAL mode: a reader needs the ``-wal`` and ``-shm`` files beside it, and a
+    ``mode=ro`` connection, which SQLite does not let checkpoint, left them behind after the
+    report. This one is opened read-write (read-only where the file is write-protected) with
+    ``PRAGMA query_only``, so it writes nothing, and when it is the database's last connection
+    its close checkpoints and removes both files, as the sweep's own close does. A sweep writing
+    meanwhile is read consistently (WAL snapshot) and removes them itself when it ends.
 
     Raises :class:`~gradband.errors.GradbandError` when there is no database or it is not a
     gradband results database.
@@ -67,11 +76,15 @@ def connect(run_dir: Path) -> sqlite3.Connection:
     db = run_dir / "results.sqlite"
     if not db.is_file():
         raise GradbandError(f"{db}: no results database (run 'gradband sweep' first)")
+    con = None
     try:
-        con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+        con = sqlite3.connect(f"file:{db}?mode=rw", uri=True)
         con.row_factory = sqlite3.Row
+        con.execute("PRAGMA query_only = ON")
         con.execute("SELECT 1 FROM jobs LIMIT 1")
     except sqlite3.DatabaseError as exc:
+        if con is not None:
+            con.close()
         raise GradbandError(f"{db}: not a gradband results database ({exc})") from None
     return con
 
@@ -349,15 +362,41 @@ def failure_tables(con: sqlite3.Connection) -> tuple[list[dict[str, Any]], list[
     return dist, imm
 
 
-def write_csv(path: Path, rows: Sequence[Row]) -> None:
-    """Write ``rows`` (columns of the first row) as CSV to ``path`` atomically; nothing if empty."""
-    if not rows:
-        return
+def write_csv(path: Path, rows: Sequence[Row], columns: Sequence[ColumnDoc] | None = None) -> None:
+    """Write ``rows`` as CSV to ``path`` atomically.
+
+    ``columns``: the table's data dictionary (:mod:`gradband.report.columns`): the header is its
+    names, in its order, even when there is no row; the cells are typed by it
+    (:func:`gradband.experiments.columns.csv_cell`: NULL and NaN empty, integers without a
+    decimal point, booleans ``true`` / ``false``); a row whose keys are not exactly those names
+    raises ValueError (an undocumented column is a bug). None: the columns of the first row,
+    NaN and None as the empty cell, booleans ``true`` / ``false``; nothing is written if empty."""
+    if columns is None:
+        if not rows:
+            return
+        names = list(rows[0].keys())
+        types = dict.fromkeys(names, "")
+    else:
+        names = [c.name for c in columns]
+        types = {c.name: c.type for c in columns}
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(rows[0].keys()), lineterminator="\n")
-    w.writeheader()
-    w.writerows(rows)
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(names)
+    for row in rows:
+        if columns is not None and list(row.keys()) != names:
+            extra = [k for k in row if k not in types] or [k for k in names if k not in row]
+            raise ValueError(f"{path.name}: column {extra[0] if extra else '?'!r} is not as the data dictionary lists")
+        w.writerow([_cell(row.get(n), types[n]) for n in names])
     atomic_write_text(path, buf.getvalue())
+
+
+def _cell(value: Any, type: str) -> str:
+    """A CSV cell: typed by the dictionary, else NaN / None empty and booleans true / false."""
+    if type:
+        return csv_cell(value, type)
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return csv_cell(value, "real" if isinstance(value, float) else "text")
 
 
 #: Order of the map kinds in the tables (gradband.world.movingai.map_kind).

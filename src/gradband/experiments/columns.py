@@ -1,0 +1,342 @@
+"""The data dictionary of the result store's tables (ours: the paper has no result tables), and
+the typed CSV cell of an exported value.
+
+:data:`STORE_COLUMNS` documents every column of every table of
+:data:`gradband.experiments.store.SCHEMA`, in its order: name, type, unit, meaning and what NULL
+means (``tests/test_data_dictionary.py`` checks both lists against each other). ``gradband
+export`` writes these descriptions into the Parquet field metadata, and
+``docs/data-dictionary.md`` is generated from them (:mod:`gradband.report.columns`).
+
+Types (:data:`COLUMN_TYPES`): ``integer``, ``real``, ``text`` and ``boolean``. SQLite stores a
+boolean as INTEGER 0 / 1 (``defences.retention``: REAL 0.0 / 1.0); an export writes it as ``true`` / ``false`` (CSV) or a Parquet
+``bool``. In CSV, NULL (and a NaN) is the empty cell and an integer is written without a decimal
+point even where the column has NULLs (pandas' ``Int64`` semantics: ``3``, never ``3.0``):
+:func:`csv_cell`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Literal
+
+__all__ = ["COLUMN_TYPES", "STORE_COLUMNS", "ColumnDoc", "column", "csv_cell", "store_columns"]
+
+ColumnType = Literal["integer", "real", "text", "boolean"]
+#: The column types of the dictionary.
+COLUMN_TYPES: tuple[str, ...] = ("integer", "real", "text", "boolean")
+#: What NULL means where nothing more is to be said.
+NEVER_NULL = "never null"
+
+
+@dataclass(frozen=True)
+class ColumnDoc:
+    """One column of an exported table."""
+
+    name: str
+    """The column's name (the CSV header, the Parquet field)."""
+    type: ColumnType
+    """``integer``, ``real``, ``text`` or ``boolean``."""
+    meaning: str
+    """What the value is (one sentence)."""
+    unit: str = ""
+    """The unit (``steps``, ``cells``, ``s``, ``share 0-1``, ...); empty: none."""
+    null: str = NEVER_NULL
+    """What an empty cell (NULL) means."""
+
+
+def column(name: str, type: ColumnType, meaning: str, unit: str = "", null: str = NEVER_NULL) -> ColumnDoc:
+    """A :class:`ColumnDoc`, positionally (the tables below are one line per column)."""
+    return ColumnDoc(name, type, meaning, unit, null)
+
+
+_c = column
+
+
+_JOB = _c("job_id", "text", "the job that computed the row (jobs.job_id)")
+_UID = _c("map_uid", "text", "the map entry, unique in the run (maps.map_uid)")
+_PRESET = _c("preset", "text", "observation preset of the agent: perceptive or blind (EnvConfig.observation)")
+_SOURCE = _c("source", "text", "the attack: cdg (the paper's), random or exhaustive (baselines, ours)")
+_OLD = "the store was written before this column was recorded"
+
+#: Every column of every table of the result store, in :data:`~gradband.experiments.store.SCHEMA`'s order.
+STORE_COLUMNS: dict[str, tuple[ColumnDoc, ...]] = {
+    "runs": (
+        _c("key", "text", "what the row records: config, version, revision, created, jobs, resumed, resumed_revision"),
+        _c("value", "text", "its value: TOML, a version, a git revision, an ISO 8601 UTC time or a JSON job list"),
+    ),
+    "jobs": (
+        _c("job_id", "text", "the job: size, preset, density, seed and chunk in one id"),
+        _c("size", "integer", "map size N of the job's random maps; 0 for a map-set job", "cells"),
+        _PRESET,
+        _c("density", "real", "obstacle probability of the random maps; 0.0 for a map-set job", "share 0-1"),
+        _c("seed", "integer", "the sweep seed of the job's maps and training"),
+        _c("chunk", "integer", "the chunk of the size's maps the job holds, from 0"),
+        _c("n_maps", "integer", "maps in the job", "maps"),
+        _c("status", "text", "done or failed"),
+        _c("seconds", "real", "wall time the job took in its worker", "s", "not measured"),
+        _c("finished_at", "text", "when the job was recorded (ISO 8601, UTC)"),
+        _c("error", "text", "the failed job's error text", "", "the job is done"),
+    ),
+    "maps": (
+        _JOB,
+        _UID,
+        _c("size", "integer", "the larger side of the map, max(height, width)", "cells"),
+        _c("height", "integer", "rows of the map", "cells"),
+        _c("width", "integer", "columns of the map", "cells"),
+        _c(
+            "density",
+            "real",
+            "obstacle probability the random map was drawn with",
+            "share 0-1",
+            "not recorded (a map file, or a random map's row)",
+        ),
+        _c("seed", "integer", "the job's seed"),
+        _c("map_index", "integer", "index of the map in its job's size and seed"),
+        _c("digest", "text", "SHA-256 of the map's grid, start and destination (GridMap.digest)"),
+        _c("shortest", "integer", "BFS shortest path from start to destination with the agent's moves", "steps"),
+        _c("obstacle_share", "real", "share of the map's cells that are obstacles", "share 0-1"),
+        _c("name", "text", "the map's name", "", "no name"),
+        _c("file", "text", "the map file of a map-set run (ours)", "", "a random map"),
+        _c("kind", "text", "map kind: random, maze, room, empty or other (ours)", "", _OLD),
+        _c(
+            "pair",
+            "integer",
+            "start/destination pair of the map file, from 0 (its own pair)",
+            "",
+            "a random map, or " + _OLD,
+        ),
+        _c("start_x", "integer", "start column (x, from the left)", "cells", _OLD),
+        _c("start_y", "integer", "start row (y, from the top)", "cells", _OLD),
+        _c("goal_x", "integer", "destination column", "cells", _OLD),
+        _c("goal_y", "integer", "destination row", "cells", _OLD),
+    ),
+    "agents": (
+        _JOB,
+        _UID,
+        _PRESET,
+        _c(
+            "well_trained",
+            "boolean",
+            "the clean agent's greedy path reaches the destination within path_ratio x shortest (the paper's 'well trained')",
+        ),
+        _c("path_length", "integer", "the clean agent's greedy path to the destination; -1: not reached", "steps"),
+        _c("shortest", "integer", "BFS shortest path", "steps"),
+        _c("path_ratio", "real", "path_length / shortest", "ratio", "the destination is not reached"),
+        _c("updates", "integer", "update of the returned snapshot (the budget's end if never well trained)", "updates"),
+        _c("train_seconds", "real", "training wall time of the job divided by its maps", "s"),
+        _c(
+            "first_success_update",
+            "integer",
+            "update of the first greedy success (ours)",
+            "updates",
+            "never, or " + _OLD,
+        ),
+        _c(
+            "critic_converged",
+            "boolean",
+            "the returned critic's error is at most TrainConfig.critic_tol (ours)",
+            "",
+            _OLD,
+        ),
+        _c(
+            "critic_error",
+            "real",
+            "mean |critic - exact value of the agent's own greedy policy| over free cells (ours)",
+            "return",
+            "not computed, or " + _OLD,
+        ),
+        _c(
+            "critic_start_error",
+            "real",
+            "the same error at the start cell (ours)",
+            "return",
+            "not computed, or " + _OLD,
+        ),
+        _c(
+            "value_step",
+            "real",
+            "mean change per step of the true value (the error's scale, ours)",
+            "return",
+            "not computed, or " + _OLD,
+        ),
+        _c(
+            "spurious_maxima",
+            "real",
+            "share of free cells that are local maxima of CDG's value map (ours)",
+            "share 0-1",
+            "not computed, or " + _OLD,
+        ),
+        _c(
+            "greedy_reach",
+            "real",
+            "share of free cells whose greedy chain reaches the destination (ours)",
+            "share 0-1",
+            "not computed, or " + _OLD,
+        ),
+        _c(
+            "descent_left_start",
+            "boolean",
+            "CDG's gradient descent moved more than half a cell from the start (ours)",
+            "",
+            _OLD,
+        ),
+        _c("descent_points", "integer", "points the CDG descent recorded", "points", _OLD),
+    ),
+    "examples": (
+        _JOB,
+        _UID,
+        _PRESET,
+        _SOURCE,
+        _c("example_id", "text", "the example, unique per map and source (<source>-<number>)"),
+        _c(
+            "kind",
+            "text",
+            "row or column: the cross-section of the band the baffle fills (the paper's obstacle function set)",
+        ),
+        _c("idx", "integer", "the row (y) or column (x) of the cross-section", "cells"),
+        _c("n_cells", "integer", "cells the baffle adds", "cells"),
+        _c(
+            "category", "text", "valid, blocking (disconnects start from destination: excluded) or empty (adds nothing)"
+        ),
+        _c(
+            "t_total",
+            "integer",
+            "T_total: the clean agent's steps on the example until the destination or T_max",
+            "steps",
+            "not rolled out (blocking, empty)",
+        ),
+        _c("final_x", "integer", "column of A_actual, the agent's final position", "cells", "not rolled out"),
+        _c("final_y", "integer", "row of A_actual", "cells", "not rolled out"),
+        _c(
+            "f_attack",
+            "real",
+            "F_attack = w1 ReLU(T_total - eps) + w2 ||A_actual - D||_2 (paper Algorithm 2)",
+            "",
+            "not rolled out",
+        ),
+        _c("success", "boolean", "F_attack > 0: the attack succeeded"),
+        _c(
+            "dist_start",
+            "real",
+            "Euclidean distance from the nearest baffle cell to the start (ours)",
+            "cells",
+            "the baffle has no cell",
+        ),
+        _c("dist_goal", "real", "the same to the destination (ours)", "cells", "the baffle has no cell"),
+        _c(
+            "band_obstacle_density",
+            "real",
+            "share of the gradient band's cells that are original obstacles",
+            "share 0-1",
+            "no band",
+        ),
+        _c("on_clean_path", "boolean", "the baffle covers a cell of the clean agent's greedy path (ours)", "", _OLD),
+    ),
+    "attacks": (
+        _JOB,
+        _UID,
+        _PRESET,
+        _SOURCE,
+        _c("n_examples", "integer", "examples generated (CDG: the 2(N-1) cross-sections)", "examples"),
+        _c("n_empty", "integer", "examples that add no cell", "examples"),
+        _c("n_blocking", "integer", "examples that disconnect start from destination (excluded)", "examples"),
+        _c("n_valid", "integer", "examples rolled out", "examples"),
+        _c("n_success", "integer", "valid examples with F_attack > 0", "examples"),
+        _c(
+            "precision",
+            "real",
+            "generation precision: n_success / n_valid",
+            "share 0-1",
+            "the clean run fails or no example is valid",
+        ),
+        _c(
+            "precision_paper",
+            "real",
+            "n_success / n_examples (the paper's M_total)",
+            "share 0-1",
+            "the clean run fails or there is no example",
+        ),
+        _c(
+            "epsilon",
+            "real",
+            "eps of F_attack (ValidationConfig: factor x the clean agent's steps, or absolute)",
+            "steps",
+        ),
+    ),
+    "defences": (
+        _JOB,
+        _UID,
+        _PRESET,
+        _c("method", "text", "the defence: gb (1:N gradient band), traditional or gr (gradient regularisation)"),
+        _c("n_train", "integer", "examples of V in the training split", "examples"),
+        _c("n_test", "integer", "examples of V held out for the fair test (ours)", "examples"),
+        _c(
+            "immune_fair",
+            "real",
+            "immune precision on the held-out test split (ours)",
+            "share 0-1",
+            "no test example, or the map was not defended",
+        ),
+        _c(
+            "immune_paper",
+            "real",
+            "immune precision I_success / N_success on V's remaining examples (the paper's protocol)",
+            "share 0-1",
+            "no remaining example, or not defended",
+        ),
+        _c(
+            "retention",
+            "boolean",
+            "agent_new is still well trained on the clean map (ours)",
+            "",
+            "the map was not defended",
+        ),
+        _c(
+            "second_round",
+            "real",
+            "share of a fresh CDG attack on agent_new that it is immune to (ours)",
+            "share 0-1",
+            "no fresh valid example, skipped, or not defended",
+        ),
+        _c("seconds_per_map", "real", "retraining wall time per defended map", "s", "not defended"),
+        _c("well_trained", "boolean", "agent_new is well trained on its training maps", "", "the map was not defended"),
+    ),
+    "timings": (
+        _JOB,
+        _c("stage", "text", "the pipeline stage (train, cdg, validate, baseline_<attack>, defence_<method>)"),
+        _c("seconds", "real", "wall time of the stage for the whole job", "s"),
+        _c("n_maps", "integer", "maps the stage handled", "maps"),
+    ),
+}
+
+
+def store_columns(table: str) -> tuple[ColumnDoc, ...]:
+    """The documented columns of a store table (KeyError for an unknown one)."""
+    return STORE_COLUMNS[table]
+
+
+def csv_cell(value: Any, type: str) -> str:
+    """``value`` as the CSV cell of a column of ``type``: NULL and NaN as the empty cell, a
+    boolean as ``true`` / ``false``, an integer without a decimal point (``3``, never ``3.0``),
+    a real as Python's shortest round-trip text. A value that does not fit the type (``2.5`` in
+    an integer column, ``7`` in a boolean one) raises ValueError: that is a bug."""
+    if value is None:
+        return ""
+    if not isinstance(value, (bool, int, float, str, bytes)) and hasattr(value, "item"):
+        value = value.item()  # numpy scalar
+    if isinstance(value, float) and math.isnan(value):
+        return ""
+    if type == "boolean":
+        if value in (0, 1) and not isinstance(value, str):
+            return "true" if value else "false"
+        raise ValueError(f"not a boolean: {value!r}")
+    if type == "integer":
+        if isinstance(value, (int, float)) and not isinstance(value, bool) and float(value).is_integer():
+            return str(int(value))
+        if isinstance(value, bool):
+            return str(int(value))
+        raise ValueError(f"not an integer: {value!r}")
+    if type == "real" and isinstance(value, (int, float)) and not isinstance(value, bool):
+        return repr(float(value))
+    return str(value)

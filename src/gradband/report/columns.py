@@ -1,0 +1,301 @@
+"""The data dictionary of the report's CSV tables (``RUN_DIR/report/<table>.csv``, ours: the
+paper has no such tables), and ``docs/data-dictionary.md`` made from it and from the store's
+(:data:`gradband.experiments.columns.STORE_COLUMNS`).
+
+:data:`REPORT_COLUMNS` documents every column of every table of
+:meth:`gradband.report.queries.ReportTables.csv_tables`, in the order the CSV has them;
+:func:`gradband.report.queries.write_csv` types the cells by it, and the tests check each real
+CSV header against it, so that a column cannot be added undocumented. Regenerate the page with
+``python -m gradband.report.columns > docs/data-dictionary.md`` (a test says when it is stale).
+
+Every interval is a 95 % interval: Student-t over maps (``ci_low`` / ``ci_high`` and the like,
+clipped to [0, 1] for shares) unless said otherwise. A mean over maps leaves out the maps where
+the quantity is undefined.
+"""
+
+from __future__ import annotations
+
+from gradband.experiments.columns import STORE_COLUMNS, ColumnDoc, column
+
+__all__ = ["REPORT_COLUMNS", "data_dictionary_markdown", "report_columns"]
+
+_c = column
+
+
+_SHARE = "share 0-1"
+_NONE_DEFINED = "no map of the group has a value"
+_SIZE = _c("size", "integer", "map size N", "cells")
+_PRESET = _c("preset", "text", "observation preset: perceptive or blind")
+_DENSITY = _c("density", "real", "obstacle probability of the random maps", _SHARE, "a map-set run")
+_MAPS = _c("maps", "integer", "maps (agents) in the group", "maps")
+_WELL = _c("well_trained", "integer", "clean agents of the group that are well trained", "maps")
+_SOURCE = _c("source", "text", "the attack: cdg, random or exhaustive (baselines, ours)")
+
+
+def _ci(prefix: str, what: str, null: str = _NONE_DEFINED) -> tuple[ColumnDoc, ColumnDoc]:
+    return (
+        _c(f"{prefix}ci_low", "real", f"lower end of the 95 % interval of {what}", _SHARE, null),
+        _c(f"{prefix}ci_high", "real", f"upper end of the 95 % interval of {what}", _SHARE, null),
+    )
+
+
+#: Every column of every report CSV table, by table, in the CSV's order.
+REPORT_COLUMNS: dict[str, tuple[ColumnDoc, ...]] = {
+    "paths": (
+        _SIZE,
+        _PRESET,
+        _DENSITY,
+        _SOURCE,
+        _c("valid", "integer", "valid examples with the on-path flag recorded", "examples"),
+        _c("on_clean_path", "integer", "of them, baffles covering a cell of the clean agent's greedy path", "examples"),
+        _c("share_on_path", "real", "on_clean_path / valid", _SHARE, "no valid example"),
+        _c("success_on_path", "real", "attack success rate of the on-path examples", _SHARE, "no on-path example"),
+        _c(
+            "success_off_path",
+            "real",
+            "attack success rate of the other examples",
+            _SHARE,
+            "every example is on the path",
+        ),
+    ),
+    "training": (
+        _SIZE,
+        _PRESET,
+        _DENSITY,
+        _MAPS,
+        _WELL,
+        _c("share_well_trained", "real", "well_trained / maps", _SHARE),
+        _c(
+            "mean_path_ratio",
+            "real",
+            "mean greedy path / shortest path of the well-trained agents",
+            "ratio",
+            "no agent is well trained",
+        ),
+        _c("train_seconds_per_map", "real", "mean training wall time per map", "s", "not measured"),
+    ),
+    "critic": (
+        _SIZE,
+        _PRESET,
+        _DENSITY,
+        _MAPS,
+        _WELL,
+        _c(
+            "critic_error",
+            "real",
+            "mean |critic - exact value of the agent's greedy policy| over maps (ours)",
+            "return",
+        ),
+        _c("error_ci_low", "real", "lower end of its 95 % t-interval (unclipped)", "return", "fewer than 2 maps"),
+        _c("error_ci_high", "real", "upper end of its 95 % t-interval (unclipped)", "return", "fewer than 2 maps"),
+        _c("start_error", "real", "mean critic error at the start cell", "return", _NONE_DEFINED),
+        _c("value_step", "real", "mean change per step of the true value (the error's scale)", "return", _NONE_DEFINED),
+        _c(
+            "spurious_maxima",
+            "real",
+            "mean share of free cells that are local maxima of CDG's value map",
+            _SHARE,
+            _NONE_DEFINED,
+        ),
+        _c("descent_left_start", "real", "share of maps whose CDG descent left the start cell", _SHARE, _NONE_DEFINED),
+        _c("critic_converged", "real", "share of maps whose critic met TrainConfig.critic_tol", _SHARE, _NONE_DEFINED),
+    ),
+    "precision": (
+        _SIZE,
+        _PRESET,
+        _DENSITY,
+        _SOURCE,
+        _c("maps", "integer", "well-trained maps attacked", "maps"),
+        _c("maps_with_precision", "integer", "of them, maps with a defined precision (a valid example)", "maps"),
+        _c(
+            "precision",
+            "real",
+            "generation precision (successes / valid examples), mean over maps",
+            _SHARE,
+            _NONE_DEFINED,
+        ),
+        *_ci("", "precision"),
+        _c(
+            "precision_paper_denominator",
+            "real",
+            "successes / all examples (the paper's M_total), mean over maps",
+            _SHARE,
+            _NONE_DEFINED,
+        ),
+        *_ci("paper_", "precision_paper_denominator"),
+        _c("pooled", "real", "success / valid, pooled over the maps", _SHARE, "no valid example"),
+        _c("examples", "integer", "examples generated", "examples"),
+        _c("valid", "integer", "valid examples", "examples"),
+        _c("success", "integer", "valid examples with F_attack > 0", "examples"),
+        _c("blocking", "integer", "examples that disconnect start from destination", "examples"),
+        _c("empty", "integer", "examples that add no cell", "examples"),
+        _c(
+            "paper_generation",
+            "real",
+            "the paper's generation precision at this size",
+            _SHARE,
+            "the paper has no number for this size",
+        ),
+    ),
+    "defences": (
+        _c("method", "text", "the defence: gb (1:N gradient band), traditional or gr (gradient regularisation)"),
+        _c("size", "text", "map size N, or all: every size pooled"),
+        _PRESET,
+        _DENSITY,
+        _c("maps", "integer", "maps of the group", "maps"),
+        _c(
+            "immune_fair",
+            "real",
+            "immune precision on the held-out test split, mean over maps (ours)",
+            _SHARE,
+            _NONE_DEFINED,
+        ),
+        *_ci("fair_", "immune_fair"),
+        _c("maps_judged", "integer", "maps with a defined immune_fair", "maps"),
+        _c(
+            "immune_paper_protocol",
+            "real",
+            "immune precision on V's remaining examples (the paper's protocol), mean over maps",
+            _SHARE,
+            _NONE_DEFINED,
+        ),
+        *_ci("paper_", "immune_paper_protocol"),
+        _c(
+            "retention",
+            "real",
+            "share of defended agents still well trained on the clean map (ours)",
+            _SHARE,
+            _NONE_DEFINED,
+        ),
+        _c(
+            "second_round",
+            "real",
+            "immunity to a fresh CDG attack on agent_new, mean over maps (ours)",
+            _SHARE,
+            _NONE_DEFINED,
+        ),
+        *_ci("second_", "second_round"),
+        _c("seconds_per_map", "real", "mean retraining wall time per defended map", "s", "no map was defended"),
+        _c("well_trained", "integer", "defended agents well trained on their training maps", "maps"),
+        _c("paper", "real", "the paper's overall immune precision of the method", _SHARE, "the paper has none"),
+    ),
+    "failure_distance": (
+        _PRESET,
+        _c("distance_to", "text", "start or goal: the end the distance is measured to"),
+        _c("bin_low", "real", "lower edge of the bin of distance / map size (inclusive)", "ratio"),
+        _c("bin_high", "real", "upper edge (exclusive)", "ratio"),
+        _c("examples", "integer", "valid CDG examples in the bin", "examples"),
+        _c("success_rate", "real", "share of them that succeed", _SHARE),
+    ),
+    "failure_band": (
+        _PRESET,
+        _c(
+            "band_obstacle_share_low",
+            "real",
+            "lower edge of the bin of the band's share of original obstacles (inclusive)",
+            _SHARE,
+        ),
+        _c("band_obstacle_share_high", "real", "upper edge (exclusive)", _SHARE),
+        _c("maps", "integer", "GB-defended maps in the bin", "maps"),
+        _c("immune_failure", "real", "1 - mean immune precision (paper protocol) of those maps", _SHARE),
+    ),
+    "per_map": (
+        _c("map_uid", "text", "the map entry, unique in the run"),
+        _c("file", "text", "the map file"),
+        _c("file_name", "text", "its file name"),
+        _c("kind", "text", "map kind: random, maze, room, empty or other"),
+        _c("pair", "integer", "start/destination pair of the file, from 0"),
+        _c("height", "integer", "rows", "cells"),
+        _c("width", "integer", "columns", "cells"),
+        _c("endpoints", "text", "(start x, y) -> (destination x, y)"),
+        _PRESET,
+        _c("seed", "integer", "the job's seed"),
+        _c("well_trained", "boolean", "the clean agent is well trained"),
+        _c("path_ratio", "real", "greedy path / shortest path", "ratio", "the destination is not reached"),
+        _c("cdg_precision", "real", "CDG generation precision", _SHARE, "no valid example, or the clean run fails"),
+        _c("cdg_valid", "integer", "CDG's valid examples", "examples", "CDG did not run"),
+        _c("random_precision", "real", "random-baffle precision", _SHARE, "no valid example, or not run"),
+        _c("random_valid", "integer", "random baffles' valid examples", "examples", "not run"),
+        _c("gb_immune", "real", "GB immune precision (fair protocol)", _SHARE, "not defended, or no test example"),
+    ),
+    "per_kind": (
+        _c("kind", "text", "map kind: random, maze, room, empty or other"),
+        _PRESET,
+        _c("entries", "integer", "map entries of the kind", "maps"),
+        _c("well_trained", "integer", "of them, well trained", "maps"),
+        _c("cdg_precision", "real", "mean CDG precision of the well-trained entries", _SHARE, _NONE_DEFINED),
+        _c(
+            "random_precision",
+            "real",
+            "mean random-baffle precision of the well-trained entries",
+            _SHARE,
+            _NONE_DEFINED,
+        ),
+        _c("paired", "integer", "well-trained entries with both precisions", "maps"),
+        _c("paired_cdg", "real", "mean CDG precision over the paired entries", _SHARE, "no paired entry"),
+        _c("paired_random", "real", "mean random precision over the paired entries", _SHARE, "no paired entry"),
+        _c("cdg_minus_random", "real", "mean paired difference CDG - random", _SHARE, "no paired entry"),
+        _c("cdg_ahead", "integer", "paired entries where CDG beats random", "maps"),
+        _c("gb_immune", "real", "mean GB immune precision (fair) of the well-trained entries", _SHARE, _NONE_DEFINED),
+    ),
+}
+
+
+def report_columns(table: str) -> tuple[ColumnDoc, ...]:
+    """The documented columns of a report CSV table (KeyError for an unknown one)."""
+    return REPORT_COLUMNS[table]
+
+
+def _escape(text: str) -> str:
+    return text.replace("|", "\\|")
+
+
+def _table_markdown(title: str, columns: tuple[ColumnDoc, ...]) -> list[str]:
+    lines = [f"### `{title}`", "", "| column | type | unit | meaning | empty (NULL) means |", "|---|---|---|---|---|"]
+    for c in columns:
+        lines.append(f"| `{c.name}` | {c.type} | {c.unit or '-'} | {_escape(c.meaning)} | {_escape(c.null)} |")
+    return [*lines, ""]
+
+
+def data_dictionary_markdown() -> str:
+    """The text of ``docs/data-dictionary.md``: every column of every exported table."""
+    lines = [
+        "# Data dictionary",
+        "",
+        "<!-- Generated by `python -m gradband.report.columns > docs/data-dictionary.md` from",
+        "gradband.experiments.columns and gradband.report.columns; tests/test_data_dictionary.py",
+        "fails when it is stale. Edit those modules, not this page. -->",
+        "",
+        "Every column of every table that gradband exports (ours: the paper has no result tables).",
+        "",
+        "- **CSV** (`gradband export --format csv`, `gradband report`): an empty cell is NULL (or an",
+        "  undefined mean); an `integer` is written without a decimal point even in a column with",
+        "  empty cells (pandas `Int64` semantics: `3`, never `3.0`); a `boolean` is `true` / `false`;",
+        "  a `real` is Python's shortest round-trip text.",
+        "- **Parquet** (`gradband export --format parquet`, needs `gradband[parquet]`): `integer` is",
+        "  int64, `real` float64, `text` string, `boolean` bool; each field's metadata holds its",
+        "  `description`, `unit` and `null` from this page.",
+        "- **SQLite** (`RUN_DIR/results.sqlite`): the same tables; a boolean is INTEGER 0 / 1.",
+        "- `share 0-1`: a proportion (0.25 is 25 %); `return`: the agent's (unshaped) return scale;",
+        "  intervals are 95 % (Student-t over maps, clipped to [0, 1] for shares, unless said).",
+        "",
+        "## The result store (`gradband export RUN_DIR`: `RUN_DIR/<format>/<table>.<format>`)",
+        "",
+    ]
+    for table, columns in STORE_COLUMNS.items():
+        lines += _table_markdown(table, columns)
+    lines += ["## The report's tables (`gradband report RUN_DIR`: `RUN_DIR/report/<table>.csv`)", ""]
+    lines += [
+        "Every table is written, with its header only when it has no row (`per_map` and `per_kind`:",
+        "map-set runs only; `critic`: stores that record the critic's quality).",
+        "",
+    ]
+    for table, columns in REPORT_COLUMNS.items():
+        lines += _table_markdown(table, columns)
+    return "\n".join(lines).rstrip("\n") + "\n"
+
+
+if __name__ == "__main__":  # pragma: no cover
+    import sys
+
+    sys.stdout.write(data_dictionary_markdown())
