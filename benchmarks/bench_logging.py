@@ -1,6 +1,7 @@
 """Cost of the trainer's per-update progress records (ours): the same training without a
 progress callback, and with one that receives a record every update (``TrainConfig.log_every``
-1, episode statistics on), side by side, alternating, best of several rounds.
+1) with the episode statistics on (``BatchedTrainer.track_episodes``, as ``gradband train
+--tensorboard`` runs it), side by side, alternating, best of several rounds.
 
 ``python benchmarks/bench_logging.py [--size 20] [--maps 8] [--updates 300] [--rounds 5]``
 
@@ -22,13 +23,15 @@ from gradband.world.env import EnvConfig
 from gradband.world.maps import generate_maps
 
 
-def one_run(size: int, n_maps: int, updates: int, with_progress: bool) -> tuple[float, int]:
-    """Seconds of one training run, and the records its callback received."""
+def one_run(size: int, n_maps: int, updates: int, with_progress: bool, episodes: bool = True) -> tuple[float, int]:
+    """Seconds of one training run, and the records its callback received (``episodes``: with
+    the episode statistics, when there is a callback)."""
     maps = generate_maps(size, n_maps, density=0.1, seed=0)
     env = EnvConfig(observation="blind")
     config = TrainConfig(seed=0, max_updates=updates, eval_every=updates + 1)  # no evaluation: none leaves
     model = ModelConfig(height=size, width=size, n_actions=env.n_actions, perceptive=False)
     trainer = BatchedTrainer(maps, env, config, model)
+    trainer.track_episodes = with_progress and episodes  # as gradband train --tensorboard
     records: list[dict[str, float]] = []
     t0 = time.perf_counter()
     trainer.train(records.append if with_progress else None)
@@ -44,17 +47,21 @@ def main() -> None:
     args = p.parse_args()
     torch.set_num_threads(1)
     one_run(args.size, args.maps, 20, True)  # warm up (kernels compiled)
-    best = {False: float("inf"), True: float("inf")}
+    variants = {"none": (False, False), "records": (True, False), "records+episodes": (True, True)}
+    best = dict.fromkeys(variants, float("inf"))
     n_records = 0
     for _ in range(args.rounds):
-        for with_progress in (False, True):
-            seconds, n = one_run(args.size, args.maps, args.updates, with_progress)
-            best[with_progress] = min(best[with_progress], seconds)
+        for name, (with_progress, episodes) in variants.items():
+            seconds, n = one_run(args.size, args.maps, args.updates, with_progress, episodes)
+            best[name] = min(best[name], seconds)
             n_records = max(n_records, n)
     print(f"{args.maps} maps {args.size} x {args.size}, {args.updates} updates, best of {args.rounds} rounds:")
-    print(f"  no progress callback:       {best[False]:.3f} s")
-    print(f"  record every update ({n_records}): {best[True]:.3f} s")
-    print(f"  ratio with / without:       {best[True] / best[False]:.3f}")
+    print(f"  no progress callback:                   {best['none']:.3f} s")
+    print(f"  a record every update ({n_records}):           {best['records']:.3f} s")
+    print(f"  ... with episodic return / length:       {best['records+episodes']:.3f} s")
+    print(
+        f"  ratios to no callback: {best['records'] / best['none']:.3f}, {best['records+episodes'] / best['none']:.3f}"
+    )
 
 
 if __name__ == "__main__":

@@ -401,3 +401,46 @@ def test_agents_left_in_the_batch_get_more_environments_up_to_the_start_total(ca
     assert tr.samples - before == 2 * e * tr.config.n_steps
     with pytest.raises(ConfigError, match="tail_max_envs"):
         TrainConfig(tail_max_envs=0)
+
+
+def test_episode_statistics_match_a_step_by_step_count() -> None:
+    """The vectorised episode tracking of the progress records against a plain loop, over
+    rollouts whose episodes span rollout boundaries (several ends per environment, none in some)."""
+    tr = BatchedTrainer([ROOM], train_config=TrainConfig(n_envs=4, seed=0))
+    rng = np.random.default_rng(0)
+    b = 6
+    ret, length = np.zeros(b), np.zeros(b, dtype=np.int64)
+    returns, lengths = [], []
+    for t_len in (5, 1, 7, 3):
+        rew = rng.normal(size=(t_len, b)).astype(np.float32)
+        term = rng.random((t_len, b)) < 0.2
+        trunc = rng.random((t_len, b)) < 0.1
+        term[:, 0] = trunc[:, 0] = False  # one environment never ends
+        tr._track_episodes(rew, term, trunc)
+        for t in range(t_len):
+            ret += rew[t]
+            length += 1
+            for i in np.flatnonzero(term[t] | trunc[t]):
+                returns.append(ret[i])
+                lengths.append(length[i])
+                ret[i], length[i] = 0.0, 0
+    rec = tr._episode_record()
+    assert rec["charts/episodic_return"] == pytest.approx(np.mean(returns), rel=1e-9, abs=1e-9)
+    assert rec["charts/episodic_length"] == pytest.approx(np.mean(lengths))
+    np.testing.assert_allclose(tr._ep_return, ret, rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(tr._ep_length, length)
+    assert tr._episode_record() == {}  # the sums restart after each record
+
+
+def test_progress_records_every_log_every_updates() -> None:
+    records: list[dict[str, float]] = []
+    tr = BatchedTrainer([ROOM], train_config=TrainConfig(n_envs=4, seed=0, max_updates=12, eval_every=100, log_every=3))
+    tr.track_episodes = True
+    tr.train(records.append)
+    assert [int(r["update"]) for r in records] == [3, 6, 9, 12]
+    assert all("charts/episodic_length" in r for r in records[1:])  # 32-step episodes end by then
+    assert tr.history == []  # the history keeps the evaluations' records only
+    tr2 = BatchedTrainer([ROOM], train_config=TrainConfig(n_envs=4, seed=0, max_updates=4, eval_every=100))
+    plain: list[dict[str, float]] = []
+    tr2.train(plain.append)
+    assert len(plain) == 4 and not any("charts/episodic_return" in r for r in plain)  # off by default

@@ -338,10 +338,12 @@ class BatchedTrainer:
         self.samples = 0
         self.seconds = 0.0
         self.history: list[dict[str, float]] = []
-        # Episode statistics for the progress records (ours; kept only while train() has a
-        # progress callback): the running return and length per environment, and the sums over
-        # the episodes ended since the last record.
+        # Episode statistics for the progress records (ours): the running return and length per
+        # environment, and the sums over the episodes ended since the last record.
         self.track_episodes = False
+        """Add ``charts/episodic_return`` / ``charts/episodic_length`` to the progress records
+        (off by default: it costs time every update, BENCHMARKS.md; ``gradband train
+        --tensorboard`` turns it on)."""
         self._ep_return: NDArray[np.float64] | None = None
         self._ep_length: NDArray[np.int64] | None = None
         self._ended = [0.0, 0.0, 0]  # return sum, length sum, episodes
@@ -517,17 +519,29 @@ class BatchedTrainer:
         b = rew.shape[1]
         if self._ep_return is None or self._ep_length is None or self._ep_return.shape[0] != b:
             self._ep_return, self._ep_length = np.zeros(b), np.zeros(b, dtype=np.int64)
-        ret, length = self._ep_return, self._ep_length
-        for t in range(rew.shape[0]):
-            ret += rew[t]
-            length += 1
-            ended = term[t] | trunc[t]
-            if ended.any():
-                self._ended[0] += float(ret[ended].sum())
-                self._ended[1] += float(length[ended].sum())
-                self._ended[2] += int(ended.sum())
-                ret[ended] = 0.0
-                length[ended] = 0
+        t_len = rew.shape[0]
+        cum = np.cumsum(rew, axis=0, dtype=np.float64)  # (T, B) return since the rollout began
+        ended = term | trunc
+        if ended.any():
+            # For each step, the last step at or before it where an episode ended (-1: none).
+            last_end = np.maximum.accumulate(np.where(ended, np.arange(t_len)[:, None], -1), axis=0)
+            ts, bs = np.nonzero(ended)
+            prev = np.where(ts > 0, last_end[np.maximum(ts - 1, 0), bs], -1)  # the end before this one
+            first = prev < 0  # the environment's first end in this rollout: its running episode carries
+            ep_return = cum[ts, bs] - np.where(first, 0.0, cum[np.maximum(prev, 0), bs])
+            ep_return += np.where(first, self._ep_return[bs], 0.0)
+            ep_length = ts - prev + np.where(first, self._ep_length[bs], 0)
+            self._ended[0] += float(ep_return.sum())
+            self._ended[1] += float(ep_length.sum())
+            self._ended[2] += int(ts.size)
+            tail = last_end[-1]  # the last end per environment; the episode after it runs on
+            cols = np.arange(rew.shape[1])
+            has = tail >= 0
+            self._ep_return = np.where(has, cum[-1] - cum[np.maximum(tail, 0), cols], self._ep_return + cum[-1])
+            self._ep_length = np.where(has, t_len - 1 - tail, self._ep_length + t_len)
+        else:
+            self._ep_return = self._ep_return + cum[-1]
+            self._ep_length = self._ep_length + t_len
 
     def _episode_record(self) -> dict[str, float]:
         """``charts/episodic_return`` and ``charts/episodic_length`` (CleanRL's names): means over
@@ -715,7 +729,6 @@ class BatchedTrainer:
         self._restored.clear()
         self.evaluate()
         last: dict[str, float] = {}
-        self.track_episodes = progress is not None
         self._episode_record()  # counts from an earlier train() call do not carry over
         while not self.finished.all() and self.updates < cfg.max_updates:
             if time.perf_counter() - t0 >= cfg.max_seconds:

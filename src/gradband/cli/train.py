@@ -373,6 +373,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         hidden=args.hidden,
     )
     trainer = BatchedTrainer(maps, env_config, train_config, model_config)
+    trainer.track_episodes = args.tensorboard is not None  # episodic return / length: for TensorBoard only
     progress = _TrainProgress(len(maps), train_config, args.quiet, args.tensorboard)
     try:
         trainer.train(progress)
