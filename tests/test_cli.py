@@ -334,7 +334,8 @@ def test_every_option_has_its_own_help() -> None:
             if isinstance(action, (argparse._HelpAction, argparse._VersionAction, argparse._SubParsersAction)):
                 continue
             assert action.help, f"{parser.prog} {action.dest} has no help"
-            helps.append(action.help)
+            if action.help != argparse.SUPPRESS:  # a hidden alias (--no-progress) shows no help
+                helps.append(action.help)
     assert len(helps) == len(set(helps)), "copy-pasted help text"
     assert len(helps) >= 10
 

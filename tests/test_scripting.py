@@ -81,7 +81,7 @@ def test_force_never_follows_a_symbolic_link(tmp_path: Path) -> None:
 
 def _json_args(*argv: str) -> argparse.Namespace:
     parser = argparse.ArgumentParser()
-    add_json_option(parser)
+    add_json_option(parser, "a test summary")
     return parser.parse_args(list(argv))
 
 

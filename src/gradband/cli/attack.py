@@ -410,6 +410,6 @@ def register(subparsers: Subparsers) -> None:
         help="skip the exhaustive baseline above this many examples",
     )
     p.add_argument("--no-figures", action="store_true", help="do not draw the PNG figures")
-    add_force_option(p)
-    add_json_option(p)
+    add_force_option(p, "an attack's output (examples, CSV, summary, figures, baselines/)")
+    add_json_option(p, "summary.json")
     p.set_defaults(func=cmd_attack)

@@ -548,6 +548,6 @@ def register(subparsers: Subparsers) -> None:
     add_option(p, "--threads", type=int, default=1, metavar="T", help="torch intra-op threads")
     add_tensorboard_option(p, "the retraining's records and the immune precisions (defence/<method>/...)")
     add_quiet_option(p, help="do not show the retraining progress bar")
-    add_force_option(p)
-    add_json_option(p)
+    add_force_option(p, "a defence's output (agent/, immune.csv, maps.csv, summary.json)")
+    add_json_option(p, "the defence's summary.json")
     p.set_defaults(func=cmd_defend)

@@ -200,14 +200,15 @@ def add_quiet_option(
 # ---------------------------------------------------------------------------------------------
 # --json
 # ---------------------------------------------------------------------------------------------
-def add_json_option(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+def add_json_option(parser: argparse.ArgumentParser | argparse._ArgumentGroup, summary: str) -> None:
     """Add ``--json`` (dest ``json``; ours, not the paper's): the command prints exactly one
-    JSON object on stdout, its summary, and its human text on stderr. A command applies it with
-    ``with human_output(args): ...`` around its work, then ``emit_json(args, summary)``."""
+    JSON object on stdout, its ``summary`` (words for the help), and its human text on stderr.
+    A command applies it with ``with human_output(args): ...`` around what it prints, then
+    ``emit_json(args, summary_dict)``."""
     parser.add_argument(
         "--json",
         action="store_true",
-        help="print one JSON object (the summary) on stdout; the human text goes to stderr (ours)",
+        help=f"print {summary} as one JSON object on stdout, the human text on stderr (ours)",
     )
 
 
@@ -237,13 +238,14 @@ def emit_json(args: argparse.Namespace, summary: Mapping[str, Any]) -> None:
 # ---------------------------------------------------------------------------------------------
 # --out and --force
 # ---------------------------------------------------------------------------------------------
-def add_force_option(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
-    """Add ``--force`` (dest ``force``): clear a non-empty ``--out`` first (:func:`prepare_out_dir`)."""
+def add_force_option(parser: argparse.ArgumentParser | argparse._ArgumentGroup, outputs: str) -> None:
+    """Add ``--force`` (dest ``force``): clear a non-empty ``--out`` first (:func:`prepare_out_dir`);
+    ``outputs``: what the command writes there, for the help."""
     parser.add_argument(
         "--force",
         action="store_true",
-        help="clear a non-empty --out first (only what this command writes there; symbolic links "
-        "are removed, never followed); without it a non-empty --out is refused",
+        help=f"clear a non-empty --out first, when it holds only {outputs} (symbolic links are "
+        "removed, never followed); without it a non-empty --out is refused",
     )
 
 

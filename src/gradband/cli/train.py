@@ -585,8 +585,8 @@ def register(subparsers: Subparsers) -> None:
         help="updates between two progress records (bar, TensorBoard; ours)",
     )
     add_quiet_option(budget, help="no progress bar")
-    add_force_option(budget)
-    add_json_option(budget)
+    add_force_option(budget, "a checkpoint and its maps/")
+    add_json_option(budget, "the training report")
     _map_options(train, "trained on")
     train.set_defaults(func=cmd_train)
 
@@ -615,7 +615,7 @@ def register(subparsers: Subparsers) -> None:
         metavar="T",
         help=with_default("step limit", "the environment's T_max"),
     )
-    add_json_option(ev)
+    add_json_option(ev, "the rollouts per map")
     _map_options(ev, "evaluated on")
     ev.set_defaults(func=cmd_eval)
 
