@@ -79,8 +79,8 @@ def eight_move_agent(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path
 def attack(capsys: CapSys, agent: dict[str, Path]) -> tuple[Path, str]:
     out = agent["root"] / "att"
     code, stdout, err = run(
-        capsys, "attack", "--agent", agent["ckpt"], "--map", agent["map"], "--out", out, "--no-figures"
-    )
+        capsys, "attack", "--agent", agent["ckpt"], "--map", agent["map"], "--out", out, "--no-figures", "--force"
+    )  # --force: each test that attacks replaces the last one's output
     assert code == 0, err
     return out, stdout
 

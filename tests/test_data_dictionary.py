@@ -12,7 +12,9 @@ import pytest
 from gradband.experiments.columns import COLUMN_TYPES, STORE_COLUMNS, csv_cell
 from gradband.experiments.store import SCHEMA, ResultStore
 from gradband.experiments.sweep_config import JobSpec
-from gradband.report.columns import REPORT_COLUMNS, data_dictionary_markdown
+from gradband.report.columns import REPORT_COLUMNS, SENSITIVITY_COLUMNS, data_dictionary_markdown
+
+ALL_REPORT_COLUMNS = {**REPORT_COLUMNS, "sensitivity": SENSITIVITY_COLUMNS}
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "data-dictionary.md"
 #: The SQLite type each dictionary type is stored as.
@@ -30,7 +32,7 @@ def test_every_store_column_is_documented_in_order_with_its_type() -> None:
             assert sql in SQL_TYPE[doc.type], f"{table}.{name}: {doc.type} is not stored as {sql}"
 
 
-@pytest.mark.parametrize("tables", [STORE_COLUMNS, REPORT_COLUMNS], ids=["store", "report"])
+@pytest.mark.parametrize("tables", [STORE_COLUMNS, ALL_REPORT_COLUMNS], ids=["store", "report"])
 def test_every_entry_is_complete(tables: dict[str, tuple]) -> None:
     for table, docs in tables.items():
         names = [c.name for c in docs]
@@ -45,7 +47,7 @@ def test_the_page_is_generated_from_the_dictionary() -> None:
         "docs/data-dictionary.md is stale: python -m gradband.report.columns > docs/data-dictionary.md"
     )
     text = DOC.read_text(encoding="utf-8")
-    for tables in (STORE_COLUMNS, REPORT_COLUMNS):
+    for tables in (STORE_COLUMNS, ALL_REPORT_COLUMNS):
         for table, docs in tables.items():
             assert f"### `{table}`" in text
             assert all(f"| `{c.name}` |" in text for c in docs)

@@ -12,6 +12,7 @@ from gradband.attack.criteria import ValidationConfig
 from gradband.cli.main import main
 from gradband.errors import ConfigError
 from gradband.experiments.sensitivity import load_study_config, run_study
+from gradband.report.columns import SENSITIVITY_COLUMNS
 from gradband.report.sensitivity import CSV_FILE, FIGURE_FILE
 
 CapSys = pytest.CaptureFixture[str]
@@ -92,9 +93,10 @@ def test_tiny_study_writes_every_reading_and_the_aggregate(tiny_run: tuple[Path,
         ("base", "defaults", "8", "blind"),
         ("degree-1", "degree", "8", "blind"),
     ]
-    assert [r["reference"] for r in rows] == ["1", "0"]
+    assert [r["reference"] for r in rows] == ["true", "false"]  # a boolean (docs/data-dictionary.md)
+    assert list(rows[0]) == [c.name for c in SENSITIVITY_COLUMNS]
     for r in rows:
-        assert r["maps"] == "2.0"
+        assert r["maps"] == "2"  # an integer column: never 2.0
         cdg, lo, hi = float(r["cdg_precision"]), float(r["cdg_ci_low"]), float(r["cdg_ci_high"])
         assert 0.0 <= cdg <= 1.0
         assert lo != lo or lo <= cdg <= hi  # NaN with fewer than two maps of precision

@@ -3,7 +3,8 @@ paper has no such tables), and ``docs/data-dictionary.md`` made from it and from
 (:data:`gradband.experiments.columns.STORE_COLUMNS`).
 
 :data:`REPORT_COLUMNS` documents every column of every table of
-:meth:`gradband.report.queries.ReportTables.csv_tables`, in the order the CSV has them;
+:meth:`gradband.report.queries.ReportTables.csv_tables`, in the order the CSV has them, and
+:data:`SENSITIVITY_COLUMNS` those of ``sensitivity.csv``;
 :func:`gradband.report.queries.write_csv` types the cells by it, and the tests check each real
 CSV header against it, so that a column cannot be added undocumented. Regenerate the page with
 ``python -m gradband.report.columns > docs/data-dictionary.md`` (a test says when it is stale).
@@ -17,7 +18,7 @@ from __future__ import annotations
 
 from gradband.experiments.columns import STORE_COLUMNS, ColumnDoc, column
 
-__all__ = ["REPORT_COLUMNS", "data_dictionary_markdown", "report_columns"]
+__all__ = ["REPORT_COLUMNS", "SENSITIVITY_COLUMNS", "data_dictionary_markdown", "report_columns"]
 
 _c = column
 
@@ -241,6 +242,46 @@ REPORT_COLUMNS: dict[str, tuple[ColumnDoc, ...]] = {
 }
 
 
+#: The columns of ``sensitivity.csv`` (``gradband sensitivity``, :mod:`gradband.report.sensitivity`):
+#: one row per reading, size, preset and density.
+SENSITIVITY_COLUMNS: tuple[ColumnDoc, ...] = (
+    _c("reading", "text", "the reading's name in the study configuration"),
+    _c("factor", "text", "the factor the reading varies (defaults: the reference)"),
+    _c("setting", "text", "the reading's overrides, key = value (sizes left out); (base): none"),
+    _c("reference", "boolean", "the row belongs to the reference reading's factor"),
+    _SIZE,
+    _PRESET,
+    _DENSITY,
+    _c("maps", "integer", "maps trained", "maps", "no training row"),
+    _c("well_trained", "integer", "of them, well trained", "maps", "no training row"),
+    _c("cdg_precision", "real", "CDG generation precision, mean over the well-trained maps", _SHARE, _NONE_DEFINED),
+    *_ci("cdg_", "cdg_precision"),
+    _c("cdg_valid", "integer", "CDG's valid examples", "examples"),
+    _c("cdg_success", "integer", "of them, successful", "examples"),
+    _c("random_precision", "real", "random-baffle precision, mean over maps", _SHARE, "not run, or " + _NONE_DEFINED),
+    *_ci("random_", "random_precision", "not run, or " + _NONE_DEFINED),
+    _c("lift", "real", "cdg_precision / random_precision", "ratio", "random_precision is 0 or undefined"),
+    _c(
+        "share_on_path",
+        "real",
+        "share of CDG's valid examples on the clean agent's greedy path",
+        _SHARE,
+        "not recorded",
+    ),
+    _c("critic_error", "real", "mean critic error against the greedy policy's exact value", "return", "not recorded"),
+    _c("descent_stuck", "real", "share of maps whose CDG descent did not leave the start", _SHARE, "not recorded"),
+    _c(
+        "gb_immune",
+        "real",
+        "GB immune precision (fair protocol), mean over maps",
+        _SHARE,
+        "not run, or " + _NONE_DEFINED,
+    ),
+    *_ci("gb_", "gb_immune", "not run, or " + _NONE_DEFINED),
+    _c("paper_generation", "real", "the paper's generation precision at this size", _SHARE, "the paper has none"),
+)
+
+
 def report_columns(table: str) -> tuple[ColumnDoc, ...]:
     """The documented columns of a report CSV table (KeyError for an unknown one)."""
     return REPORT_COLUMNS[table]
@@ -292,6 +333,8 @@ def data_dictionary_markdown() -> str:
     ]
     for table, columns in REPORT_COLUMNS.items():
         lines += _table_markdown(table, columns)
+    lines += ["## The sensitivity study (`gradband sensitivity`: `<report dir>/sensitivity.csv`)", ""]
+    lines += _table_markdown("sensitivity", SENSITIVITY_COLUMNS)
     return "\n".join(lines).rstrip("\n") + "\n"
 
 

@@ -25,6 +25,7 @@ from gradband.atomic import atomic_write_text
 from gradband.errors import GradbandError
 from gradband.experiments.sensitivity import StudyConfig
 from gradband.experiments.store import code_revision
+from gradband.report.columns import SENSITIVITY_COLUMNS
 from gradband.report.paper import paper_precision
 from gradband.report.queries import (
     connect,
@@ -337,7 +338,7 @@ def write_study_report(
         raise GradbandError(f"{out_dir}: no reading of the study has results yet")
     target = Path(report_dir)
     target.mkdir(parents=True, exist_ok=True)
-    write_csv(target / CSV_FILE, rows)
+    write_csv(target / CSV_FILE, rows, SENSITIVITY_COLUMNS)  # typed by the data dictionary
     study_figure(rows).savefig(target / FIGURE_FILE, dpi=110)
     path = target / "report.md"
     atomic_write_text(path, study_markdown(study, rows, meta, command, revision))
