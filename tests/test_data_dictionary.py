@@ -131,3 +131,17 @@ def test_parquet_export_has_the_dictionary_in_its_field_metadata(tmp_path: Path)
     agents = pq.read_table(tmp_path / "pq" / "agents.parquet").to_pylist()
     assert [a["well_trained"] for a in agents] == [True, False]
     assert [a["first_success_update"] for a in agents] == [None, None]
+
+
+def test_a_report_table_with_an_undocumented_column_is_refused(tmp_path: Path) -> None:
+    from gradband.report.queries import write_csv
+
+    docs = REPORT_COLUMNS["failure_band"]
+    row = {"preset": "blind", "band_obstacle_share_low": 0.0, "band_obstacle_share_high": 0.02, "maps": 3.0}
+    write_csv(tmp_path / "ok.csv", [{**row, "immune_failure": float("nan")}], docs)
+    assert (tmp_path / "ok.csv").read_text().splitlines()[1] == "blind,0.0,0.02,3,"  # 3.0 -> 3, NaN -> empty
+    with pytest.raises(ValueError, match="'surprise'"):
+        write_csv(tmp_path / "bad.csv", [{**row, "immune_failure": 0.5, "surprise": 1}], docs)
+    assert not (tmp_path / "bad.csv").exists()
+    write_csv(tmp_path / "empty.csv", [], docs)
+    assert (tmp_path / "empty.csv").read_text() == ",".join(c.name for c in docs) + "\n"  # the header, no stale file
