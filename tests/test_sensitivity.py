@@ -12,6 +12,7 @@ from gradband.attack.criteria import ValidationConfig
 from gradband.cli.main import main
 from gradband.errors import ConfigError
 from gradband.experiments.sensitivity import load_study_config, run_study
+from gradband.report.columns import SENSITIVITY_COLUMNS
 from gradband.report.sensitivity import CSV_FILE, FIGURE_FILE
 
 CapSys = pytest.CaptureFixture[str]
@@ -76,7 +77,7 @@ def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, int,
     tmp = tmp_path_factory.mktemp("sensitivity")
     config = _write(tmp, TINY_STUDY)
     out = tmp / "runs"
-    code = main(["sensitivity", "--config", str(config), "--out", str(out), "--no-progress"])
+    code = main(["sensitivity", "--config", str(config), "--out", str(out), "--quiet"])
     return config, out, code, (out / "report" / "report.md").read_text(encoding="utf-8")
 
 
@@ -92,9 +93,10 @@ def test_tiny_study_writes_every_reading_and_the_aggregate(tiny_run: tuple[Path,
         ("base", "defaults", "8", "blind"),
         ("degree-1", "degree", "8", "blind"),
     ]
-    assert [r["reference"] for r in rows] == ["1", "0"]
+    assert [r["reference"] for r in rows] == ["true", "false"]  # a boolean (docs/data-dictionary.md)
+    assert list(rows[0]) == [c.name for c in SENSITIVITY_COLUMNS]
     for r in rows:
-        assert r["maps"] == "2.0"
+        assert r["maps"] == "2"  # an integer column: never 2.0
         cdg, lo, hi = float(r["cdg_precision"]), float(r["cdg_ci_low"]), float(r["cdg_ci_high"])
         assert 0.0 <= cdg <= 1.0
         assert lo != lo or lo <= cdg <= hi  # NaN with fewer than two maps of precision
@@ -110,11 +112,11 @@ def test_tiny_study_writes_every_reading_and_the_aggregate(tiny_run: tuple[Path,
 def test_resume_skips_finished_readings(tiny_run: tuple[Path, Path, int, str], capsys: CapSys) -> None:
     config, out, _, _ = tiny_run
     before = (out / "base" / "results.sqlite").stat().st_mtime_ns
-    assert main(["sensitivity", "--config", str(config), "--out", str(out), "--resume", "--no-progress"]) == 0
+    assert main(["sensitivity", "--config", str(config), "--out", str(out), "--resume", "--quiet"]) == 0
     assert "report:" in capsys.readouterr().out
     assert (out / "base" / "results.sqlite").stat().st_mtime_ns >= before
     # without --resume a finished reading's directory is refused, as a sweep's is
-    assert main(["sensitivity", "--config", str(config), "--out", str(out), "--no-progress"]) == 2
+    assert main(["sensitivity", "--config", str(config), "--out", str(out), "--quiet"]) == 2
     assert "run directory is not empty" in capsys.readouterr().err
 
 

@@ -338,6 +338,15 @@ class BatchedTrainer:
         self.samples = 0
         self.seconds = 0.0
         self.history: list[dict[str, float]] = []
+        # Episode statistics for the progress records (ours): the running return and length per
+        # environment, and the sums over the episodes ended since the last record.
+        self.track_episodes = False
+        """Add ``charts/episodic_return`` / ``charts/episodic_length`` to the progress records
+        (off by default: it costs time every update, BENCHMARKS.md; ``gradband train
+        --tensorboard`` turns it on)."""
+        self._ep_return: NDArray[np.float64] | None = None
+        self._ep_length: NDArray[np.int64] | None = None
+        self._ended = [0.0, 0.0, 0]  # return sum, length sum, episodes
         self.last_rows: torch.Tensor | None = None
         # fused.compact_rows' scratch, one entry per table row, all -1 between calls.
         self._pos_scratch = np.full(self.model.emb.shape[0] if self.model.rows_per_model else 0, -1, dtype=np.int64)
@@ -493,11 +502,55 @@ class BatchedTrainer:
                     boot,
                     cfg.gamma,
                 )
+        if self.track_episodes:
+            self._track_episodes(rew, term, trunc)
         per_agent = lambda x: x.reshape(t_len, m, e, -1).permute(1, 0, 2, 3).reshape(m, t_len * e, -1)  # noqa: E731
         obs_all = per_agent(torch.from_numpy(obs_buf))
         self.last_rows = None if rows_buf is None else per_agent(torch.from_numpy(rows_buf))
         flat = lambda x: x.permute(1, 0, 2).reshape(m, t_len * e)  # noqa: E731
         return obs_all, flat(act_buf), flat(returns), torch.from_numpy(rew).view(shape)
+
+    def _track_episodes(self, rew: NDArray[np.float32], term: NDArray[np.bool_], trunc: NDArray[np.bool_]) -> None:
+        """Add the rollout's ``(T, B)`` rewards to each environment's running episode and count
+        the episodes that ended (terminated, or truncated at the episode horizon or T_max). The
+        return is the training reward's undiscounted sum (shaped: paper deviation, see
+        :class:`gradband.world.env.EnvConfig`). A change of the batch's environments (agents
+        leaving it, growing ones) restarts the running episodes: those are not counted."""
+        b = rew.shape[1]
+        if self._ep_return is None or self._ep_length is None or self._ep_return.shape[0] != b:
+            self._ep_return, self._ep_length = np.zeros(b), np.zeros(b, dtype=np.int64)
+        t_len = rew.shape[0]
+        cum = np.cumsum(rew, axis=0, dtype=np.float64)  # (T, B) return since the rollout began
+        ended = term | trunc
+        if ended.any():
+            # For each step, the last step at or before it where an episode ended (-1: none).
+            last_end = np.maximum.accumulate(np.where(ended, np.arange(t_len)[:, None], -1), axis=0)
+            ts, bs = np.nonzero(ended)
+            prev = np.where(ts > 0, last_end[np.maximum(ts - 1, 0), bs], -1)  # the end before this one
+            first = prev < 0  # the environment's first end in this rollout: its running episode carries
+            ep_return = cum[ts, bs] - np.where(first, 0.0, cum[np.maximum(prev, 0), bs])
+            ep_return += np.where(first, self._ep_return[bs], 0.0)
+            ep_length = ts - prev + np.where(first, self._ep_length[bs], 0)
+            self._ended[0] += float(ep_return.sum())
+            self._ended[1] += float(ep_length.sum())
+            self._ended[2] += int(ts.size)
+            tail = last_end[-1]  # the last end per environment; the episode after it runs on
+            cols = np.arange(rew.shape[1])
+            has = tail >= 0
+            self._ep_return = np.where(has, cum[-1] - cum[np.maximum(tail, 0), cols], self._ep_return + cum[-1])
+            self._ep_length = np.where(has, t_len - 1 - tail, self._ep_length + t_len)
+        else:
+            self._ep_return = self._ep_return + cum[-1]
+            self._ep_length = self._ep_length + t_len
+
+    def _episode_record(self) -> dict[str, float]:
+        """``charts/episodic_return`` and ``charts/episodic_length`` (CleanRL's names): means over
+        the episodes ended since the last call (nothing when none ended); the sums restart."""
+        total, length, n = self._ended
+        self._ended = [0.0, 0.0, 0]
+        if not n:
+            return {}
+        return {"charts/episodic_return": total / n, "charts/episodic_length": length / n}
 
     def _fused_gradients(
         self, actions: torch.Tensor, returns: torch.Tensor
@@ -676,15 +729,19 @@ class BatchedTrainer:
         self._restored.clear()
         self.evaluate()
         last: dict[str, float] = {}
+        self._episode_record()  # counts from an earlier train() call do not carry over
         while not self.finished.all() and self.updates < cfg.max_updates:
             if time.perf_counter() - t0 >= cfg.max_seconds:
                 break
             last = self.update()
-            if self.updates % cfg.eval_every == 0:
+            evaluated = self.updates % cfg.eval_every == 0
+            if evaluated:
                 self.evaluate()
                 todo = self.batch[~self.finished[self.batch]]
                 if cfg.drop_solved and 0 < 2 * todo.size <= self.batch.size:
                     self._set_batch(todo)
+            logged = progress is not None and self.updates % cfg.log_every == 0
+            if evaluated or logged:
                 self.seconds = time.perf_counter() - t0
                 rec = {
                     "update": float(self.updates),
@@ -694,9 +751,10 @@ class BatchedTrainer:
                     "charts/done_share": float(self.done.mean()),
                     **last,
                 }
-                self.history.append(rec)
+                if evaluated:
+                    self.history.append(rec)  # the history keeps the evaluations' records only
                 if progress is not None:
-                    progress(rec)
+                    progress({**rec, **self._episode_record()})
         self.seconds = time.perf_counter() - t0
         for i, state in self._frozen.items():
             self.model.load_network_state(i, state)
