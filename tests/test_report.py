@@ -189,7 +189,7 @@ def test_report_attacks_of_ours_and_budget_curves(run_dir: Path, report_path: Pa
     with (run_dir / "report" / "budget.csv").open(newline="") as fh:
         rows = [r for r in csv.DictReader(fh) if r["size"] == "all"]
     assert {f"{r['source']}:{r['n_cells']}": int(r["valid"]) for r in rows} == expect
-    assert all(r["ours"] == ("True" if r["source"] == "cdg-path" else "False") for r in rows)
+    assert all(r["ours"] == ("true" if r["source"] == "cdg-path" else "false") for r in rows)
 
 
 def test_headline_one_row_per_group(run_dir: Path, report_path: Path) -> None:

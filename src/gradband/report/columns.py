@@ -30,7 +30,7 @@ _PRESET = _c("preset", "text", "observation preset: perceptive or blind")
 _DENSITY = _c("density", "real", "obstacle probability of the random maps", _SHARE, "a map-set run")
 _MAPS = _c("maps", "integer", "maps (agents) in the group", "maps")
 _WELL = _c("well_trained", "integer", "clean agents of the group that are well trained", "maps")
-_SOURCE = _c("source", "text", "the attack: cdg, random or exhaustive (baselines, ours)")
+_SOURCE = _c("source", "text", "the attack: cdg (the paper's), cdg-path (ours), random or exhaustive (baselines, ours)")
 
 
 def _ci(prefix: str, what: str, null: str = _NONE_DEFINED) -> tuple[ColumnDoc, ColumnDoc]:
@@ -42,6 +42,50 @@ def _ci(prefix: str, what: str, null: str = _NONE_DEFINED) -> tuple[ColumnDoc, C
 
 #: Every column of every report CSV table, by table, in the CSV's order.
 REPORT_COLUMNS: dict[str, tuple[ColumnDoc, ...]] = {
+    "budget": (
+        _c("size", "text", "map size N, or all: every size pooled"),
+        _PRESET,
+        _DENSITY,
+        _SOURCE,
+        _c("ours", "boolean", "the attack is one of ours (cdg-path), not the paper's or a baseline"),
+        _c("n_cells", "integer", "cells the example adds (its baffle's length k; nothing truncated)", "cells"),
+        _c("valid", "integer", "valid examples of this attack with exactly k cells", "examples"),
+        _c("success", "integer", "of them, the ones that succeed (F_attack > 0)", "examples"),
+        _c("maps", "integer", "maps those examples come from", "maps"),
+        _c("success_rate", "real", "success / valid (attack budget curve, ours)", _SHARE),
+        *_ci("", "the success rate (Wilson, examples pooled over maps)"),
+    ),
+    "rounds": (
+        _SIZE,
+        _PRESET,
+        _DENSITY,
+        _c("round", "integer", "round of iterated gradient-band training (ours); 1 is the paper's 1:N", "round"),
+        _MAPS,
+        _c("retrained", "integer", "maps whose agent was retrained in this round", "maps"),
+        _c("train_still_succeeding", "integer", "training-split examples still succeeding after the round", "examples"),
+        _c("train_examples", "integer", "training-split examples of V", "examples"),
+        _c("maps_train_immune", "integer", "maps whose training split is immune after the round", "maps"),
+        _c("immune_fair", "real", "mean over maps of held-out immune precision after the round", _SHARE, _NONE_DEFINED),
+        *_ci("fair_", "it (Student-t over maps)"),
+        _c("maps_judged", "integer", "maps with a held-out example (the mean's maps)", "maps"),
+        _c(
+            "retention",
+            "real",
+            "share of maps whose agent is still well trained on the clean map",
+            _SHARE,
+            _NONE_DEFINED,
+        ),
+        _c(
+            "gb_immune_fair",
+            "real",
+            "the same group's one-round gradient band (gb), for comparison",
+            _SHARE,
+            "gb not run",
+        ),
+        *_ci("gb_", "gb's immune precision", "gb not run"),
+        _c("gb_retention", "real", "gb's retention", _SHARE, "gb not run"),
+        _c("paper_gb", "real", "the paper's immune precision of gradient-band training (95.50 %)", _SHARE),
+    ),
     "paths": (
         _SIZE,
         _PRESET,
