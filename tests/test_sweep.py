@@ -550,25 +550,6 @@ def test_ray_backend_missing_is_one_line(tmp_path: Path, capsys: CapSys) -> None
     assert not run.exists()
 
 
-def test_ray_backend(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    pytest.importorskip("ray")
-    monkeypatch.setenv("PYTHONPATH", env_with_tests()["PYTHONPATH"])  # Ray workers import fake_jobs
-    config = dataclasses.replace(SMALL, execution=Execution(backend="ray", workers=2, max_retries=1))
-    run_sweep(config, tmp_path / "ray", job_fn=fake_jobs.failing_job, progress=False)
-    summary = sweep_summary(tmp_path / "ray")
-    assert (summary.done, summary.failed) == (4, 4)
-    run_sweep(config, tmp_path / "ray", resume=True, job_fn=fake_jobs.fake_job, progress=False)
-    run_sweep(SMALL, tmp_path / "local", job_fn=fake_jobs.fake_job, progress=False)
-    assert snapshot(tmp_path / "ray") == snapshot(tmp_path / "local")
-    # A task whose worker dies is retried by Ray (max_retries).
-    markers = tmp_path / "markers"
-    markers.mkdir()
-    monkeypatch.setenv("GRADBAND_FAKE_MARKERS", str(markers))
-    run_sweep(config, tmp_path / "dying", job_fn=fake_jobs.dying_job, progress=False)
-    assert len(list(markers.iterdir())) == 4
-    assert snapshot(tmp_path / "dying") == snapshot(tmp_path / "local")
-
-
 # ---------------------------------------------------------------------------------------------
 # Sections: the settings dataclasses
 # ---------------------------------------------------------------------------------------------

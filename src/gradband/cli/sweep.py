@@ -152,7 +152,8 @@ def _add_execution_options(parser: argparse.ArgumentParser) -> None:
         dest="address",
         unset=configured,
         metavar="ADDR",
-        help="Ray cluster address (auto, host:port, ray://...)",
+        help="Ray cluster to join (auto: the one running here, host:port, ray://...); "
+        "empty: RAY_ADDRESS, else a new local Ray instance of --workers CPUs",
     )
     add_field_option(
         run,

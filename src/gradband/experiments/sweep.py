@@ -13,9 +13,14 @@ and runs the jobs (:func:`~gradband.experiments.sweep_config.expand_jobs`) with 
 - ``local``: ``workers`` worker processes (``spawn``), each running one job at a time with one
   torch thread. A worker that dies (killed, out of memory) has its job rerun on a fresh process,
   up to ``max_retries`` times; the other workers carry on.
-- ``ray``: one Ray task per job (``ray.init(address=ray_address)``; ``pip install
-  'gradband[ray]'``), with ``max_retries`` so that a task whose worker died is retried. Every
-  node needs gradband (and the map files, at the same paths) installed.
+- ``ray``: one Ray task per job (``pip install 'gradband[ray]'``). ``ray_address`` (else
+  ``RAY_ADDRESS``) names the cluster to join (``auto``: the one running here; ``host:port``;
+  ``ray://...``); without one the sweep starts its own local Ray instance of ``workers`` CPUs,
+  even where a cluster (or the stale address file of one) is on this machine -- ours: a bare
+  ``ray.init()`` would join it. Ray is connected before the run directory is touched, so a
+  cluster that does not answer is one line and leaves the directory absent or as it was. A
+  task whose worker died is resubmitted up to ``max_retries`` times, each retry logged in
+  sweep.log. Every node needs gradband (and the map files, at the same paths) installed.
 
 Either way each job returns its rows to this process (the driver), which writes them to the
 store in ONE transaction as the job finishes; a SIGKILL loses at most the jobs that were running.
@@ -452,51 +457,146 @@ def _import_ray() -> Any:
     return ray
 
 
+#: Ray's word for "start a new local instance, even if a cluster runs on this machine".
+RAY_LOCAL = "local"
+
+
+def _ray_target(ex: Any) -> str:
+    """The address to give ``ray.init``: ``ray_address``, else ``RAY_ADDRESS``, else
+    :data:`RAY_LOCAL`.
+
+    Ours, not Ray's default: a bare ``ray.init()`` connects to the cluster named by Ray's file
+    of the last ``ray start`` on this machine (``$RAY_TMPDIR/ray/ray_current_cluster``), even a
+    stale one, and refuses ``num_cpus`` there ("When connecting to an existing cluster, num_cpus
+    ... must not be provided"). Without an address a sweep starts its own local instance of
+    ``workers`` CPUs instead; ``auto`` joins the running cluster (Ray's meaning)."""
+    return ex.ray_address or os.environ.get("RAY_ADDRESS") or RAY_LOCAL
+
+
+def _probe_ray(ray: Any, address: str) -> None:
+    """Raise SweepError unless something listens at the GCS address ``address`` resolves to
+    (``auto``, ``host:port``): ``ray.init`` waits minutes on a dead address (a stale address
+    file, a cluster that was stopped) before it fails. ``ray://`` (Ray Client) has its own
+    timeout and is not probed."""
+    import socket
+
+    if address.startswith("ray://"):
+        return
+    try:
+        from ray._private.services import canonicalize_bootstrap_address  # Ray's own resolution
+    except ImportError:  # another Ray layout: ray.init resolves it (and waits on a dead one)
+        return
+    try:
+        resolved = canonicalize_bootstrap_address(address)
+    except (ConnectionError, ValueError) as exc:
+        raise SweepError(f"Ray address {address!r}: {_first_line(exc)}") from None
+    if resolved is None:
+        return
+    host, _, port = resolved.rpartition(":")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=5.0):
+            pass
+    except (OSError, ValueError) as exc:
+        origin = "" if resolved == address else f" (resolved to {resolved})"
+        reason = getattr(exc, "strerror", None) or _first_line(exc)
+        raise SweepError(
+            f"Ray address {address!r}{origin}: no Ray cluster answers there ({reason}); "
+            "start one (ray start --head), or leave --address out to run a local Ray instance"
+        ) from None
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+@contextmanager
+def _ray_session(ex: Any) -> Iterator[None]:
+    """Connect to Ray for the sweep (before its run directory is touched, so that a failure
+    leaves it as it was), and disconnect at the end. An existing connection of this process
+    (``ray.is_initialized()``) is used as is and left open."""
+    ray = _import_ray()
+    if ray.is_initialized():
+        yield
+        return
+    address = _ray_target(ex)
+    local = address == RAY_LOCAL
+    if not local:
+        _probe_ray(ray, address)
+    # num_cpus only for a local instance: a running cluster has its own size (Ray refuses it there).
+    sizing = {"num_cpus": ex.workers} if local else {}
+    try:
+        ray.init(address=address, include_dashboard=False, logging_level=logging.WARNING, **sizing)
+    except Exception as exc:  # Ray raises ConnectionError, RuntimeError, ValueError, ... here
+        with contextlib.suppress(Exception):
+            ray.shutdown()
+        raise SweepError(f"Ray address {address!r}: cannot connect: {_first_line(exc)}") from None
+    try:
+        yield
+    finally:
+        ray.shutdown()
+
+
+def _ray_lost(ray: Any, exc: BaseException) -> bool:
+    """Whether a Ray error means the task's worker or node went away (not that the job raised)."""
+    return not isinstance(exc, (ray.exceptions.RayTaskError, ray.exceptions.TaskCancelledError))
+
+
 def _run_ray(
     pending: Sequence[JobSpec], config: SweepConfig, fn_ref: str | JobFn, sink: Sink, stop: _Stop, progress: _Progress
 ) -> None:
+    """One Ray task per job, on the connection :func:`_ray_session` opened. A task whose worker
+    (or node) died is resubmitted by this driver up to ``max_retries`` times, each retry logged
+    in sweep.log like the local backend's (Ray's own ``max_retries`` would retry it silently)."""
     ray = _import_ray()
     ex = config.execution
-    started = False
-    if not ray.is_initialized():
-        address = ex.ray_address or os.environ.get("RAY_ADDRESS") or None
-        if address:
-            ray.init(address=address, include_dashboard=False, logging_level=logging.WARNING)
-        else:
-            ray.init(num_cpus=ex.workers, include_dashboard=False, logging_level=logging.WARNING)
-        started = True
-    try:
-        task = ray.remote(num_cpus=1, max_retries=ex.max_retries, retry_exceptions=False)(_ray_task)
-        window = max(ex.workers, int(ray.cluster_resources().get("CPU", 0)))
-        log.info("ray: %s, %d task(s) in flight at most", ray.get_runtime_context().gcs_address, window)
-        queue = collections.deque(pending)
-        in_flight: dict[Any, JobSpec] = {}
-        while True:
-            stop.announce(len(in_flight), progress)
-            if stop.abandon:
-                for ref in in_flight:
-                    ray.cancel(ref, force=True)
-                break
-            while queue and not stop.requested and len(in_flight) < window:
-                job = queue.popleft()
-                in_flight[task.remote(job, config, fn_ref)] = job
-            if not in_flight:
-                break
-            ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=0.25)
-            for ref in ready:
-                job = in_flight.pop(ref)
-                try:
-                    outcome: Outcome = ray.get(ref)
-                except ray.exceptions.RayError as exc:  # worker died more than max_retries times
-                    outcome = ("error", f"Ray task failed: {type(exc).__name__}: {exc}", math.nan)
-                if outcome[0] == "fatal":
-                    for other in in_flight:
-                        ray.cancel(other, force=True)
-                    raise _Fatal(outcome[1])
-                sink(job, outcome)
-    finally:
-        if started:
-            ray.shutdown()
+    task = ray.remote(num_cpus=1, max_retries=0, retry_exceptions=False)(_ray_task)
+    cpus = int(ray.cluster_resources().get("CPU", 0))
+    window = max(ex.workers, cpus)
+    log.info(
+        "ray: cluster at %s, %d CPU(s), %d task(s) in flight at most",
+        ray.get_runtime_context().gcs_address,
+        cpus,
+        window,
+    )
+    queue = collections.deque(pending)
+    in_flight: dict[Any, JobSpec] = {}
+    lost: collections.Counter[str] = collections.Counter()
+    while True:
+        stop.announce(len(in_flight), progress)
+        if stop.abandon:
+            for ref in in_flight:
+                ray.cancel(ref, force=True)
+            break
+        while queue and not stop.requested and len(in_flight) < window:
+            job = queue.popleft()
+            in_flight[task.remote(job, config, fn_ref)] = job
+        if not in_flight:
+            break
+        ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=0.25)
+        for ref in ready:
+            job = in_flight.pop(ref)
+            try:
+                outcome: Outcome = ray.get(ref)
+            except ray.exceptions.RayError as exc:
+                reason = f"{type(exc).__name__}: {_first_line(exc)}"
+                if _ray_lost(ray, exc) and lost[job.job_id] < ex.max_retries:
+                    lost[job.job_id] += 1
+                    log.warning(
+                        "job %s: Ray task lost its worker (%s); rerunning it (%d of %d)",
+                        job.job_id,
+                        reason,
+                        lost[job.job_id],
+                        ex.max_retries,
+                    )
+                    queue.appendleft(job)
+                    continue
+                outcome = ("error", f"Ray task failed after {lost[job.job_id]} retry(ies): {reason}\n{exc}", math.nan)
+            if outcome[0] == "fatal":
+                for other in in_flight:
+                    ray.cancel(other, force=True)
+                raise _Fatal(outcome[1])
+            sink(job, outcome)
 
 
 _BACKENDS = {"local": _run_local, "ray": _run_ray}
@@ -788,15 +888,33 @@ def run_sweep(
     jobs = expand_jobs(config)
     if not jobs:
         raise ConfigError("the configuration gives no jobs")
-    made = _make_run_dir(out)
-    lock = _RunLock(out)
-    try:
-        lock.acquire()
-        store = _open_run(out, config, jobs, resume)
-    except BaseException:
-        lock.release()
-        _remove_made_dirs(out, made)
-        raise
+    with contextlib.ExitStack() as session:
+        if config.execution.backend == "ray":
+            session.enter_context(_ray_session(config.execution))  # before the run directory is touched
+        made = _make_run_dir(out)
+        lock = _RunLock(out)
+        try:
+            lock.acquire()
+            store = _open_run(out, config, jobs, resume)
+        except BaseException:
+            lock.release()
+            _remove_made_dirs(out, made)
+            raise
+        _run_locked(out, store, lock, config, jobs, fn_ref, backend, progress)
+    return out
+
+
+def _run_locked(
+    out: Path,
+    store: ResultStore,
+    lock: _RunLock,
+    config: SweepConfig,
+    jobs: Sequence[JobSpec],
+    fn_ref: str | JobFn,
+    backend: Callable[..., None],
+    progress: bool,
+) -> None:
+    """Run the jobs into the opened store, then close it and release the lock."""
     try:
         with contextlib.ExitStack() as stack:
             try:
@@ -807,7 +925,6 @@ def run_sweep(
     finally:
         store.close()
         lock.release()
-    return out
 
 
 def _drive(

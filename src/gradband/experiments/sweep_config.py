@@ -350,7 +350,7 @@ class Execution(_Validated):
     workers: int = _opt(factory=_cpu_count, expect="an integer >= 1", check=lambda v: v >= 1, most=MAX_WORKERS)
     """Jobs run at once (local: processes; ray: at least this many tasks in flight); default: the CPU count."""
     ray_address: str = _opt("", expect="a string")
-    """Ray cluster to join (``auto``, ``host:port``, ``ray://...``); empty: start a local Ray instance."""
+    """Ray cluster to join (``auto``, ``host:port``, ``ray://...``); empty: ``RAY_ADDRESS``, else a new local Ray instance."""
     max_retries: int = _opt(2, expect="an integer >= 0", check=lambda v: v >= 0, most=MAX_RETRIES)
     """Reruns of a job whose worker process died (not of a job that raised: that one is 'failed')."""
 
