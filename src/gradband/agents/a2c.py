@@ -54,7 +54,7 @@ from numpy.typing import NDArray
 
 from gradband.agents.config import ModelConfig, TrainConfig
 from gradband.agents.evaluate import rollout
-from gradband.agents.models import ActorCritic
+from gradband.agents.models import ActorCritic, agent_env_config
 from gradband.agents.row_adam import RowAdam
 from gradband.errors import ConfigError
 from gradband.world.env import EnvConfig
@@ -249,7 +249,10 @@ class BatchedTrainer:
         if any(not lst for lst in self.agent_maps):
             raise ConfigError("every agent needs at least one map")
         self.maps = [lst[0] for lst in self.agent_maps]
-        self.env_config = env_config if env_config is not None else EnvConfig()
+        if model is not None:  # continuing: the model's own settings (a different env_config is refused)
+            self.env_config = agent_env_config(model, env_config)
+        else:
+            self.env_config = env_config if env_config is not None else EnvConfig()
         self.config = train_config if train_config is not None else TrainConfig()
         if self.env_config.shaping and abs(self.env_config.shaping_gamma - self.config.gamma) > 1e-12:
             raise ConfigError(
@@ -269,6 +272,7 @@ class BatchedTrainer:
             raise ConfigError("model config does not match the maps / environment")
         if mc.perceptive != (self.env_config.observation == "perceptive"):
             raise ConfigError("model config's perceptive flag does not match the observation preset")
+        self.model.env_config = self.env_config  # the agent carries its settings (not the training horizon's)
         # Map slots: all maps of all agents (the evaluation walks them); environment j of agent
         # m walks slot first[m] + (j mod K_m) of agent m's K_m maps.
         self.n_envs = self.config.envs_for(h, w)

@@ -102,7 +102,7 @@ from numpy.typing import NDArray
 from gradband.agents.a2c import TrainReport, actor_critic_loss, n_step_returns
 from gradband.agents.config import ModelConfig, TrainConfig
 from gradband.agents.evaluate import rollout
-from gradband.agents.models import ActorCritic
+from gradband.agents.models import ActorCritic, agent_env_config
 from gradband.errors import ConfigError
 from gradband.world.env import EnvConfig, GridPathEnv
 from gradband.world.maps import GridMap
@@ -462,7 +462,7 @@ def worker_update(
 
 
 def _local_copy(global_model: ActorCritic) -> ActorCritic:
-    local = ActorCritic(global_model.config, n_models=1)
+    local = ActorCritic(global_model.config, n_models=1, env_config=global_model.env_config)
     sync_local(local, global_model)
     return local
 
@@ -541,7 +541,7 @@ class _Monitor:
         self.n_workers = n_workers
         self.shortest = int(gm.shortest_path_length(env_config.connectivity))
         self.limit = max(int(math.floor(config.path_ratio * self.shortest)), 1)
-        self.snapshot = ActorCritic(global_model.config, n_models=1)
+        self.snapshot = ActorCritic(global_model.config, n_models=1, env_config=global_model.env_config)
         self.best: ActorCritic | None = None
         self.solved = False
         self.solved_at = -1
@@ -686,6 +686,8 @@ def train_a3c(
         well-trained bar, else the final parameters; and a :class:`~gradband.agents.a2c.TrainReport`
         with arrays of length 1 (``updates`` and ``samples`` count all workers).
     """
+    if model is not None:  # continuing: the model's own settings (a different env_config is refused)
+        env_config = agent_env_config(model, env_config)
     env_config = env_config if env_config is not None else EnvConfig()
     cfg = train_config if train_config is not None else TrainConfig()
     if n_workers < 1:
@@ -725,6 +727,7 @@ def train_a3c(
         raise ConfigError("model config does not match the map / environment")
     if mc.perceptive != (env_config.observation == "perceptive"):
         raise ConfigError("model config's perceptive flag does not match the observation preset")
+    global_model.env_config = env_config  # the agent (and its copies) carry the settings
     global_model.share_memory()
     shared_opt = make_shared_optimizer(global_model, cfg, optimizer)
 

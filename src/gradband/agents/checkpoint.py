@@ -12,6 +12,13 @@ trained on (network ``i`` belongs to map ``i``)::
                             goal, rows), the SHA-256 of weights.safetensors, an optional report
                             and an optional ``extra`` dict
 
+The loaded model carries its settings: ``model.config`` (ModelConfig) and ``model.env_config``
+(EnvConfig), so that the calls it is given to use them by default
+(:func:`gradband.agents.models.agent_env_config`); :func:`save_checkpoint` writes the model's own
+``env_config`` unless given one (which must then agree). Both configs are required keys of
+``checkpoint.json`` since the format's first version, so every checkpoint holds them and none
+has settings to infer.
+
 Nothing is ever unpickled: the weights are read with ``safetensors.torch.load`` and the
 metadata with :func:`json.loads`, so loading a checkpoint from an untrusted source cannot run
 code. Every problem found while loading raises :class:`~gradband.errors.CheckpointError` with a
@@ -78,7 +85,7 @@ from gradband.agents.config import (
     MAX_UPDATES,
     ModelConfig,
 )
-from gradband.agents.models import ActorCritic
+from gradband.agents.models import ActorCritic, agent_env_config
 from gradband.errors import CheckpointError, ConfigError, MapError
 from gradband.files import MiB, parse_json, read_file_bytes, read_json
 from gradband.limits import MAX_MAGNITUDE, MAX_STEPS
@@ -171,6 +178,7 @@ class Checkpoint:
     maps: list[GridMap]
     """Map ``i`` is the map network ``i`` was trained on."""
     env_config: EnvConfig
+    """The environment settings the networks were trained in (``model.env_config`` too)."""
     train_config: TrainConfig | None
     report: dict | None
     """What training reported (JSON data), if saved."""
@@ -338,7 +346,7 @@ def save_checkpoint(
     directory: str | os.PathLike[str],
     model: ActorCritic,
     maps: Sequence[GridMap],
-    env_config: EnvConfig,
+    env_config: EnvConfig | None = None,
     train_config: TrainConfig | None = None,
     report: Mapping[str, Any] | None = None,
     extra: Mapping[str, Any] | None = None,
@@ -351,7 +359,10 @@ def save_checkpoint(
             without ``checkpoint.json``) is refused with CheckpointError.
         model: the networks; network ``i`` was trained on ``maps[i]``.
         maps: the maps, one per network, all of the model's size.
-        env_config, train_config: the settings used (train_config may be None).
+        env_config: the environment settings the networks were trained in; default (None) the
+            ones the model carries (:attr:`ActorCritic.env_config`), required for a bare network;
+            one that differs from the model's is refused (ConfigError naming the field).
+        train_config: the training settings used (may be None).
         report: optional JSON data, e.g. per-map solved / path length; NumPy values are
             converted, a dataclass (such as a TrainReport) is stored as its fields.
         extra: optional free-form JSON data.
@@ -371,6 +382,9 @@ def save_checkpoint(
         raise ConfigError("maps must be GridMap objects")
     if len(maps) != model.n_models:
         raise ConfigError(f"{len(maps)} map(s) for a stack of {model.n_models} network(s)")
+    if env_config is None and model.env_config is None:
+        raise ConfigError("the model carries no environment settings (a bare network): pass env_config")
+    env_config = agent_env_config(model, env_config)
     problem = _check_consistent(model.config, model.n_models, maps, env_config)
     if problem:
         raise ConfigError(problem)
@@ -903,6 +917,7 @@ def load_checkpoint(
     expected = _expected_shapes(mc, contents.n_models, meta_path)
     tensors = _load_weights(weights_path, contents.weights_sha256, contents.n_models, expected)
     model = _build_model(mc, contents.n_models, tensors, meta_path, weights_path)
+    model.env_config = env  # checked against the model_config above (_check_contents)
     return Checkpoint(
         model=model,
         maps=contents.maps,

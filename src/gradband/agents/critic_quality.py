@@ -82,6 +82,14 @@ class PolicyValue:
     -2 for a collision that ends the episode (``collision="terminate"``), and on obstacles."""
 
 
+def _agent_env(model: ActorCritic, env_config: EnvConfig | None) -> EnvConfig:
+    """The agent's own environment settings, or ``env_config`` if it agrees with them
+    (:func:`gradband.agents.models.agent_env_config`; imported here: this module loads PyTorch lazily)."""
+    from gradband.agents.models import agent_env_config
+
+    return agent_env_config(model, env_config)
+
+
 def _as_batch(maps: GridMap | Sequence[GridMap]) -> list[GridMap]:
     out = [maps] if isinstance(maps, GridMap) else list(maps)
     if not out:
@@ -184,10 +192,12 @@ def critic_outputs(
     import torch
 
     from gradband.agents.evaluate import network_index
+    from gradband.agents.models import check_maps_fit
     from gradband.world.vec_env import VecGridEnv
 
-    cfg = env_config if env_config is not None else EnvConfig()
+    cfg = _agent_env(model, env_config)
     batch = _as_batch(maps)
+    check_maps_fit(model, batch)
     h, w = batch[0].shape
     hw = h * w
     netidx = network_index(net, len(batch), model)
@@ -311,7 +321,7 @@ def critic_quality(
     """:class:`CriticQuality` of every map's agent (``net`` as in
     :func:`gradband.agents.evaluate.value_map`), ``gamma`` the training's discount
     (``TrainConfig.gamma``), ``value`` the value map CDG reads (``CDGConfig.value``)."""
-    cfg = env_config if env_config is not None else EnvConfig()
+    cfg = _agent_env(model, env_config)
     batch = _as_batch(maps)
     actions, raw = critic_outputs(model, batch, cfg, net=net)
     return [quality_of(gm, raw[i], actions[i], cfg, gamma, value) for i, gm in enumerate(batch)]
@@ -328,7 +338,7 @@ def critic_error(
     """(B,) :attr:`CriticQuality.mean_error` of every map's agent (NaN where no cell's greedy
     chain reaches the destination), in one batched pass (the stop
     rule ``TrainConfig.stop = "converged_critic"`` of :mod:`gradband.agents.a2c` calls this)."""
-    cfg = env_config if env_config is not None else EnvConfig()
+    cfg = _agent_env(model, env_config)
     batch = _as_batch(maps)
     actions, raw = critic_outputs(model, batch, cfg, net=net)
     pv = policy_value(batch, actions, cfg, gamma, shaped=True)  # the critic's own (raw) units

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from gradband.agents.models import ActorCritic
+from gradband.agents.models import ActorCritic, agent_env_config, check_maps_fit
 from gradband.errors import ConfigError
 from gradband.world.env import EnvConfig, potential
 from gradband.world.maps import GridMap
@@ -93,7 +93,8 @@ def rollout(
         model: a stack of networks; ``net[b]`` is the one that walks map ``b`` (default: network
             ``b`` if the stack has one per map, network 0 if it has one).
         maps: the maps; start, destination and obstacles come from each.
-        env_config: the environment settings used in training.
+        env_config: the environment settings used in training; default (None) the agent's own
+            (:func:`gradband.agents.models.agent_env_config`), and a different one is refused.
         greedy: argmax of the policy (default); else actions are sampled with ``seed``.
         max_steps: stop after this many steps (default the environment's T_max).
         record_trajectories: keep the visited cells.
@@ -101,9 +102,10 @@ def rollout(
             (:meth:`ActorCritic.fused_heads`, lookup encodings; same numbers to float32
             rounding); 'torch': :meth:`ActorCritic.forward_indexed`.
     """
-    cfg = env_config if env_config is not None else EnvConfig()
+    cfg = agent_env_config(model, env_config)
     if not maps:
         raise ConfigError("rollout needs at least one map")
+    check_maps_fit(model, maps)
     venv = VecGridEnv(maps, 1, cfg, rewards=False)
     b = venv.num_envs
     netidx = torch.from_numpy(network_index(net, b, model))
@@ -173,13 +175,17 @@ def value_map(
     the paper's reward: lowest far from the destination and near obstacles, highest at the
     destination, as in the paper's value surfaces. On obstacle cells ``Phi`` is that of a cell
     one step beyond the farthest reachable one (:func:`gradband.world.env.potential`).
+
+    ``env_config`` None (default) uses the agent's own settings (its shaping among them); a
+    different one is refused (:func:`gradband.agents.models.agent_env_config`).
     """
-    cfg = env_config if env_config is not None else EnvConfig()
+    cfg = agent_env_config(model, env_config)
     if not maps:
         raise ConfigError("value_map needs at least one map")
     h, w = maps[0].shape
     if any(gm.shape != (h, w) for gm in maps):
         raise ConfigError("value_map maps must share one size")
+    check_maps_fit(model, maps)
     b, hw = len(maps), h * w
     netidx = torch.from_numpy(network_index(net, b, model))
     # One environment per (map, cell), each placed on its cell, observed in one call.

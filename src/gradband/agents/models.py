@@ -38,12 +38,22 @@ updates against 2,240 for ``cell``, perceptive ones in 520 against 460 for ``one
 
 The perceptive observation's blocked flags (A bits) index a learned table of ``2**A`` rows (the
 first layer on their one-hot code), added to the position code.
+
+An agent carries its settings (ours; the paper has one fixed environment): ``model.config`` is
+its :class:`~gradband.agents.config.ModelConfig`, ``model.env_config`` the
+:class:`~gradband.world.env.EnvConfig` it was trained in (set by the trainers and by
+:func:`gradband.agents.checkpoint.load_checkpoint`; None for a bare network). Every call that
+takes an agent resolves its environment with :func:`agent_env_config`: the agent's own by
+default, and a given config that differs from it (observation preset, connectivity, shaping,
+rewards, T_max) is refused with a :class:`~gradband.errors.ConfigError` naming the field,
+instead of a raw PyTorch error or a silently different value map.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
@@ -55,6 +65,8 @@ from torch import nn
 
 from gradband.agents.config import ModelConfig
 from gradband.errors import ConfigError
+from gradband.world.env import EnvConfig
+from gradband.world.maps import GridMap
 
 _F32 = NDArray[np.float32]
 _Params = tuple[_F32, _F32, _F32, _F32, float]
@@ -117,10 +129,14 @@ class ActorCritic(nn.Module):
     ``(n_models, S, n_actions)`` and values ``(n_models, S)``. Network ``m`` sees only row ``m``.
     """
 
-    def __init__(self, config: ModelConfig, n_models: int = 1, seed: int = 0) -> None:
+    def __init__(
+        self, config: ModelConfig, n_models: int = 1, seed: int = 0, *, env_config: EnvConfig | None = None
+    ) -> None:
         super().__init__()
         self.config = config
         self.n_models = n_models
+        self._env_config: EnvConfig | None = None
+        self.env_config = env_config
         c, m, h = config, n_models, config.hidden
         gen = torch.Generator().manual_seed(seed)
         self._compact: _Compact | None = None
@@ -161,6 +177,22 @@ class ActorCritic(nn.Module):
         w_head[:, :, : c.n_actions] *= 0.01
         self.w_head = nn.Parameter(w_head)
         self.b_head = nn.Parameter(torch.zeros(m, 1, c.n_actions + 1))
+
+    @property
+    def env_config(self) -> EnvConfig | None:
+        """The environment settings the networks were trained in (None: not known, a bare
+        network); set only to a config that fits :attr:`config` (observation, moves)."""
+        return self._env_config
+
+    @env_config.setter
+    def env_config(self, value: EnvConfig | None) -> None:
+        if value is not None:
+            if not isinstance(value, EnvConfig):
+                raise ConfigError(f"env_config must be an EnvConfig or None, got {type(value).__name__}")
+            problem = model_env_mismatch(self.config, value)
+            if problem:
+                raise ConfigError(problem)
+        self._env_config = value
 
     def table_slice(self, part: str) -> slice:
         """Rows of one network's block of ``emb`` holding a lookup part: 'x', 'y', 'cell' or
@@ -429,10 +461,12 @@ class ActorCritic(nn.Module):
         """One stack holding copies of single networks (all of one config)."""
         if not networks:
             raise ConfigError("nothing to stack")
-        out = cls(networks[0].config, n_models=len(networks))
+        out = cls(networks[0].config, n_models=len(networks), env_config=networks[0].env_config)
         for i, net in enumerate(networks):
             if net.config != out.config or net.n_models != 1:
                 raise ConfigError("only single networks of one config can be stacked")
+            if net.env_config != out.env_config:
+                raise ConfigError(f"network {i} was trained in other environment settings than network 0")
             out.load_network_state(i, net.network_state(0))
         return out
 
@@ -440,7 +474,73 @@ class ActorCritic(nn.Module):
         """Single-network copies of every network of the stack."""
         nets = []
         for i in range(self.n_models):
-            net = ActorCritic(self.config, n_models=1)
+            net = ActorCritic(self.config, n_models=1, env_config=self.env_config)
             net.load_network_state(0, self.network_state(i))
             nets.append(net)
         return nets
+
+
+# -- the settings an agent carries -------------------------------------------------------------
+def model_env_mismatch(config: ModelConfig, env: EnvConfig) -> str | None:
+    """Why the environment ``env`` cannot feed networks of ``config`` (None if it can): the
+    observation preset must give the observations the network reads, the moves its actions."""
+    wants = "perceptive" if config.perceptive else "blind"
+    if env.observation != wants:
+        return (
+            f"env_config.observation = {env.observation!r} does not fit the agent: its network reads "
+            f"{wants} observations (ModelConfig.perceptive = {config.perceptive})"
+        )
+    if env.n_actions != config.n_actions:
+        return (
+            f"env_config.connectivity = {env.connectivity} does not fit the agent: its network has "
+            f"{config.n_actions} actions (ModelConfig.n_actions)"
+        )
+    return None
+
+
+def inferred_env_config(config: ModelConfig) -> EnvConfig:
+    """The environment settings a bare network's :class:`ModelConfig` implies: its observation
+    preset and moves; every other field (rewards, shaping, T_max) is EnvConfig's default, which is
+    what a trainer given no env_config used."""
+    return EnvConfig(observation="perceptive" if config.perceptive else "blind", connectivity=config.n_actions)
+
+
+def agent_env_config(model: ActorCritic, env_config: EnvConfig | None = None) -> EnvConfig:
+    """The environment settings to use with ``model`` (module docstring).
+
+    ``env_config`` None: the agent's own (:attr:`ActorCritic.env_config`), else (a bare network)
+    :func:`inferred_env_config`. Given: it must equal the agent's own, field by field, or, for a
+    bare network, fit its :class:`ModelConfig`; else :class:`~gradband.errors.ConfigError` names
+    the first conflicting field."""
+    if not isinstance(model, ActorCritic):
+        raise ConfigError(f"model must be an ActorCritic, got {type(model).__name__}")
+    carried = model.env_config
+    if env_config is None:
+        return carried if carried is not None else inferred_env_config(model.config)
+    if not isinstance(env_config, EnvConfig):
+        raise ConfigError(f"env_config must be an EnvConfig or None, got {type(env_config).__name__}")
+    if carried is not None:
+        for f in dataclasses.fields(EnvConfig):
+            given, own = getattr(env_config, f.name), getattr(carried, f.name)
+            if given != own:
+                raise ConfigError(
+                    f"env_config.{f.name} = {given!r} conflicts with the agent's {own!r} (the setting it "
+                    "was trained in); leave env_config out to use the agent's own settings"
+                )
+        return carried
+    problem = model_env_mismatch(model.config, env_config)
+    if problem:
+        raise ConfigError(problem)
+    return env_config
+
+
+def check_maps_fit(model: ActorCritic, maps: Sequence[GridMap]) -> None:
+    """Refuse maps of another size than the agent's networks (:class:`ModelConfig` height and
+    width): their cells would index other rows of the lookup table, or past its end."""
+    want = (model.config.height, model.config.width)
+    for i, gm in enumerate(maps):
+        if gm.shape != want:
+            raise ConfigError(
+                f"map {i} ({gm.name or gm.digest()[:12]}) is {gm.width} x {gm.height}, the agent's network "
+                f"{want[1]} x {want[0]} (ModelConfig.width x height)"
+            )

@@ -60,7 +60,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gradband.agents.evaluate import Rollouts, network_index, rollout
-from gradband.agents.models import ActorCritic
+from gradband.agents.models import ActorCritic, agent_env_config
 from gradband.atomic import atomic_write_text
 from gradband.attack.cdg import CDGResult
 from gradband.attack.criteria import ValidationConfig, f_attack_batch
@@ -411,7 +411,8 @@ def validate(
         maps: the clean maps, all of one size.
         results: per map, its :class:`~gradband.attack.cdg.CDGResult` or any sequence of
             :class:`~gradband.attack.obstacle_set.AdversarialExample` built on that map (baselines).
-        env_config: the environment the agents were trained in.
+        env_config: the environment the agents were trained in; default (None) the agent's own
+            (:func:`gradband.agents.models.agent_env_config`), and a different one is refused.
         net: the network of each map (as in :func:`gradband.agents.evaluate.rollout`, one entry per
             map; default: network 0 for a single network, network ``i`` for map ``i`` when the
             stack has one per map).
@@ -427,6 +428,7 @@ def validate(
             :class:`~gradband.attack.criteria.ValidationConfig` itself).
     """
     cfg = config if config is not None else ValidationConfig()
+    env = agent_env_config(model, env_config)
     maps = list(maps)
     results = list(results)
     if not maps:
@@ -460,7 +462,7 @@ def validate(
     ro = rollout(
         model,
         batch,
-        env_config,
+        env,
         net=batch_net,
         greedy=greedy,
         seed=seed,

@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from gradband.agents.a2c import ProgressFn
 from gradband.agents.config import TrainConfig
 from gradband.agents.evaluate import network_index
-from gradband.agents.models import ActorCritic
+from gradband.agents.models import ActorCritic, agent_env_config
 from gradband.attack.cdg import CDGResult
 from gradband.attack.obstacle_set import AdversarialExample
 from gradband.attack.validation import validate
@@ -56,7 +56,7 @@ def compare_defences(
     base = config if config is not None else DefenceConfig()
     if not methods or any(m not in METHODS for m in methods):
         raise ConfigError(f"methods must be a non-empty selection of {', '.join(METHODS)}")
-    env = env_config if env_config is not None else EnvConfig()
+    env = agent_env_config(model, env_config)  # the agent's own; a different env_config is refused
     map_net = network_index(net, len(maps), model)
     val = validate(
         model,

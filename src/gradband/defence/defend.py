@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 from gradband.agents.a2c import BatchedTrainer, ProgressFn, TrainReport
 from gradband.agents.config import TrainConfig
 from gradband.agents.evaluate import network_index
-from gradband.agents.models import ActorCritic
+from gradband.agents.models import ActorCritic, agent_env_config
 from gradband.attack.cdg import CDGResult
 from gradband.attack.obstacle_set import AdversarialExample
 from gradband.attack.validation import ValidationResult, validate
@@ -283,7 +283,8 @@ def defend(
         examples: per map its :class:`~gradband.attack.cdg.CDGResult` or a sequence of
             :class:`~gradband.attack.obstacle_set.AdversarialExample` built on it; ``V`` is the part
             with ``F_attack > 0`` against the clean agent.
-        env_config: the environment the agents were trained in.
+        env_config: the environment the agents were trained in; default (None) the agent's own
+            (:func:`gradband.agents.models.agent_env_config`), and a different one is refused.
         config: the defence; default ``DefenceConfig()`` (gradient band).
         net: the clean network of each map (as in :func:`gradband.attack.validation.validate`).
         clean_train_config: the clean agent's TrainConfig (used when ``config.train`` is None).
@@ -295,7 +296,7 @@ def defend(
             of maps in the batched job, besides the trainer's keys.
     """
     cfg = config if config is not None else DefenceConfig()
-    env = env_config if env_config is not None else EnvConfig()
+    env = agent_env_config(model, env_config)
     maps = list(maps)
     _check_inputs(maps, examples)
     n = len(maps)

@@ -27,7 +27,7 @@ __all__ = ["RetrainTrainer", "substack"]
 
 def substack(model: ActorCritic, nets: Sequence[int]) -> ActorCritic:
     """A new stack holding copies of networks ``nets`` of ``model`` (in that order), in eval mode."""
-    out = ActorCritic(model.config, n_models=len(nets))
+    out = ActorCritic(model.config, n_models=len(nets), env_config=model.env_config)
     out.to(next(model.parameters()).dtype)
     for i, n in enumerate(nets):
         out.load_network_state(i, model.network_state(int(n)))
