@@ -488,7 +488,7 @@ def _probe_ray(ray: Any, address: str) -> None:
         return
     try:
         resolved = canonicalize_bootstrap_address(address)
-    except (ConnectionError, ValueError) as exc:
+    except (OSError, ValueError) as exc:  # ConnectionError (no cluster found) is an OSError
         raise SweepError(f"Ray address {address!r}: {_first_line(exc)}") from None
     if resolved is None:
         return
