@@ -177,8 +177,9 @@ def test_settings_that_do_not_fit_are_refused_where_they_are_set() -> None:
     with pytest.raises(ConfigError, match="env_config.connectivity = 8 does not fit"):
         model.env_config = EnvConfig(connectivity=8)
     assert model.env_config == EnvConfig()
-    with pytest.raises(ConfigError, match="other environment settings than network 0"):
-        ActorCritic.stack([model, ActorCritic(mc, env_config=EnvConfig(shaping=False))])
+    with pytest.raises(ConfigError, match="network 2 was trained in other environment settings than network 1"):
+        ActorCritic.stack([ActorCritic(mc), model, ActorCritic(mc, env_config=EnvConfig(shaping=False))])
+    assert ActorCritic.stack([ActorCritic(mc), model]).env_config == EnvConfig()  # a bare network fits any
 
 
 def test_maps_of_another_size_than_the_network_are_refused(agent: ActorCritic) -> None:

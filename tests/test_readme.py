@@ -47,3 +47,15 @@ def test_readme_order_is_the_layer_order() -> None:
 
     order = [p for p in listed_layout() if p]
     assert order == [layer for layer in LAYERS if layer in order]
+
+
+def test_readme_test_command_is_what_ci_runs() -> None:
+    """The README's "Set up and run the tests" command is, verbatim, the line of ``.ci/run``
+    under its "the README's test command, verbatim" marker."""
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    section = text.split("Set up and run the tests", 1)[1]
+    block = re.search(r"```bash\n(.*?)\n```", section, re.S)
+    assert block, "README: no ```bash block after 'Set up and run the tests'"
+    ci = (ROOT / ".ci" / "run").read_text(encoding="utf-8").splitlines()
+    marker = next(i for i, line in enumerate(ci) if "the README's test command, verbatim" in line)
+    assert ci[marker + 1] == block.group(1).strip()

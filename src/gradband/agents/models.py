@@ -458,15 +458,19 @@ class ActorCritic(nn.Module):
 
     @classmethod
     def stack(cls, networks: list[ActorCritic]) -> ActorCritic:
-        """One stack holding copies of single networks (all of one config)."""
+        """One stack holding copies of single networks (all of one config), carrying the
+        environment settings they carry (those that carry some must agree)."""
         if not networks:
             raise ConfigError("nothing to stack")
-        out = cls(networks[0].config, n_models=len(networks), env_config=networks[0].env_config)
+        # The stack carries the settings its networks carry (bare networks, None, fit any).
+        carried = [(i, n.env_config) for i, n in enumerate(networks) if n.env_config is not None]
+        for i, env in carried[1:]:
+            if env != carried[0][1]:
+                raise ConfigError(f"network {i} was trained in other environment settings than network {carried[0][0]}")
+        out = cls(networks[0].config, n_models=len(networks), env_config=carried[0][1] if carried else None)
         for i, net in enumerate(networks):
             if net.config != out.config or net.n_models != 1:
                 raise ConfigError("only single networks of one config can be stacked")
-            if net.env_config != out.env_config:
-                raise ConfigError(f"network {i} was trained in other environment settings than network 0")
             out.load_network_state(i, net.network_state(0))
         return out
 
