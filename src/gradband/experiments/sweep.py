@@ -76,6 +76,7 @@ from gradband.atomic import atomic_write_text
 from gradband.errors import ConfigError, GradbandError
 from gradband.experiments.store import ResultStore, StoreError, code_revision
 from gradband.experiments.sweep_config import (
+    Execution,
     JobSpec,
     SweepConfig,
     config_diff,
@@ -461,7 +462,7 @@ def _import_ray() -> Any:
 RAY_LOCAL = "local"
 
 
-def _ray_target(ex: Any) -> str:
+def _ray_target(ex: Execution) -> str:
     """The address to give ``ray.init``: ``ray_address``, else ``RAY_ADDRESS``, else
     :data:`RAY_LOCAL`.
 
@@ -511,7 +512,7 @@ def _first_line(exc: BaseException) -> str:
 
 
 @contextmanager
-def _ray_session(ex: Any) -> Iterator[None]:
+def _ray_session(ex: Execution) -> Iterator[None]:
     """Connect to Ray for the sweep (before its run directory is touched, so that a failure
     leaves it as it was), and disconnect at the end. An existing connection of this process
     (``ray.is_initialized()``) is used as is and left open."""
