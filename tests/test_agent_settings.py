@@ -6,6 +6,7 @@ naming the field."""
 from __future__ import annotations
 
 import dataclasses
+import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -21,11 +22,12 @@ from gradband.agents.evaluate import rollout, value_map
 from gradband.agents.models import ActorCritic, agent_env_config, inferred_env_config
 from gradband.attack.cdg import generate_examples
 from gradband.attack.validation import validate
+from gradband.cli.main import main
 from gradband.defence.compare import compare_defences
 from gradband.defence.config import DefenceConfig
 from gradband.defence.defend import defend
 from gradband.defence.retrain import substack
-from gradband.errors import ConfigError
+from gradband.errors import CheckpointError, ConfigError
 from gradband.world.env import EnvConfig
 from gradband.world.maps import GridMap, parse_rows
 
@@ -187,3 +189,30 @@ def test_maps_of_another_size_than_the_network_are_refused(agent: ActorCritic) -
     for call in (value_map, rollout, critic_outputs):
         with pytest.raises(ConfigError, match=r"map 0 .* is 7 x 7, the agent's network 6 x 6"):
             call(agent, [big])
+
+
+def test_a_checkpoint_without_env_config_needs_it_explicitly(
+    tmp_path: Path, agent: ActorCritic, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A checkpoint.json without env_config (written by other code; gradband's always hold it):
+    its model_config fixes only the preset and the moves, so the settings must be given."""
+    save_checkpoint(tmp_path / "ck", agent, MAPS)
+    # Given where the file holds them: they must agree.
+    assert load_checkpoint(tmp_path / "ck", env_config=ENV).model.env_config == ENV
+    with pytest.raises(ConfigError, match=r"checkpoint\.json: env_config\.shaping = True conflicts"):
+        load_checkpoint(tmp_path / "ck", env_config=dataclasses.replace(ENV, shaping=True))
+    meta = tmp_path / "ck" / "checkpoint.json"
+    doc = json.loads(meta.read_text())
+    del doc["env_config"]
+    meta.write_text(json.dumps(doc))
+    with pytest.raises(CheckpointError, match=r"checkpoint\.json: holds no env_config .*pass them"):
+        load_checkpoint(tmp_path / "ck")
+    loaded = load_checkpoint(tmp_path / "ck", env_config=ENV)
+    assert loaded.model.env_config == ENV == loaded.env_config
+    np.testing.assert_array_equal(value_map(loaded.model, MAPS), value_map(agent, MAPS))
+    with pytest.raises(ConfigError, match=r"env_config\.observation = 'perceptive' does not fit the agent"):
+        load_checkpoint(tmp_path / "ck", env_config=EnvConfig(shaping=False))
+    # The command line: one line, exit 2.
+    assert main(["eval", "--agent", str(tmp_path / "ck")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("gradband: error: ") and err.count("\n") == 1 and "holds no env_config" in err

@@ -16,8 +16,10 @@ The loaded model carries its settings: ``model.config`` (ModelConfig) and ``mode
 (EnvConfig), so that the calls it is given to use them by default
 (:func:`gradband.agents.models.agent_env_config`); :func:`save_checkpoint` writes the model's own
 ``env_config`` unless given one (which must then agree). Both configs are required keys of
-``checkpoint.json`` since the format's first version, so every checkpoint holds them and none
-has settings to infer.
+``checkpoint.json`` since the format's first version; a ``checkpoint.json`` without
+``env_config`` (written by other code) loads only with the settings given explicitly
+(``load_checkpoint(..., env_config=...)``): the model_config fixes the observation preset and
+the moves, not the rewards, shaping or T_max.
 
 Nothing is ever unpickled: the weights are read with ``safetensors.torch.load`` and the
 metadata with :func:`json.loads`, so loading a checkpoint from an untrusted source cannot run
@@ -85,7 +87,7 @@ from gradband.agents.config import (
     MAX_UPDATES,
     ModelConfig,
 )
-from gradband.agents.models import ActorCritic, agent_env_config
+from gradband.agents.models import ActorCritic, agent_env_config, env_conflict, model_env_mismatch
 from gradband.errors import CheckpointError, ConfigError, MapError
 from gradband.files import MiB, parse_json, read_file_bytes, read_json
 from gradband.limits import MAX_MAGNITUDE, MAX_STEPS
@@ -736,19 +738,37 @@ def _read_metadata(meta_path: Path) -> dict[str, Any]:
     unknown = sorted(set(doc) - set(_TOP_KEYS))
     if unknown:
         raise _fail(meta_path, f"unknown key(s): {', '.join(map(repr, unknown))}")
-    required = ("n_models", "model_config", "env_config", "maps", "weights_sha256")
+    # env_config may be missing (a checkpoint.json written by hand or by other code): the caller
+    # then passes it (load_checkpoint's env_config).
+    required = ("n_models", "model_config", "maps", "weights_sha256")
     missing = [k for k in required if k not in doc]
     if missing:
         raise _fail(meta_path, f"missing key(s): {', '.join(missing)}")
     return doc
 
 
-def _build_configs(doc: Mapping[str, Any], meta_path: Path) -> tuple[ModelConfig, EnvConfig, TrainConfig | None]:
-    """The model, environment and (if saved) training configs of the metadata ``doc``."""
+def _build_configs(
+    doc: Mapping[str, Any], meta_path: Path, given_env: EnvConfig | None = None
+) -> tuple[ModelConfig, EnvConfig, TrainConfig | None]:
+    """The model, environment and (if saved) training configs of the metadata ``doc``; the
+    environment's is ``given_env`` where the file holds none (else it must agree with it)."""
     from gradband.agents.config import TrainConfig
 
     mc: ModelConfig = _build_config(ModelConfig, doc["model_config"], "model_config", meta_path)
-    env: EnvConfig = _build_config(EnvConfig, doc["env_config"], "env_config", meta_path)
+    if "env_config" in doc:
+        env: EnvConfig = _build_config(EnvConfig, doc["env_config"], "env_config", meta_path)
+        problem = None if given_env is None else env_conflict(env, given_env)
+    elif given_env is None:
+        raise _fail(
+            meta_path,
+            "holds no env_config (the environment settings the networks were trained in); "
+            "pass them (load_checkpoint(..., env_config=...))",
+        )
+    else:
+        env = given_env
+        problem = model_env_mismatch(mc, env)
+    if problem:
+        raise ConfigError(f"{meta_path}: {problem}")
     tc_data = doc.get("train_config")
     tc = None
     if tc_data is not None:
@@ -888,6 +908,7 @@ def load_checkpoint(
     directory: str | os.PathLike[str],
     *,
     expect_maps: Sequence[GridMap | str] | GridMap | None = None,
+    env_config: EnvConfig | None = None,
 ) -> Checkpoint:
     """Load a checkpoint written by :func:`save_checkpoint`, checking everything (module doc).
 
@@ -895,6 +916,9 @@ def load_checkpoint(
         directory: the checkpoint directory.
         expect_maps: if given, the maps (or their digests) the networks must have been trained
             on, in network order; a mismatch raises "checkpoint was trained on map X, not Y".
+        env_config: the environment settings, needed only where ``checkpoint.json`` holds none
+            (it must then fit the model_config); otherwise it must equal the saved ones
+            (ConfigError naming the first field that differs).
 
     Returns a :class:`Checkpoint` whose model is on the CPU in eval mode. Raises
     CheckpointError (one line, naming the file) for anything wrong. The metadata is checked in
@@ -907,7 +931,7 @@ def load_checkpoint(
         raise _fail(root, "not a checkpoint directory (a checkpoint is a directory)")
     meta_path, weights_path = root / META_FILE, root / WEIGHTS_FILE
     doc = _read_metadata(meta_path)
-    mc, env, tc = _build_configs(doc, meta_path)
+    mc, env, tc = _build_configs(doc, meta_path, env_config)
     contents = _check_contents(doc, mc, env, meta_path, expect_maps)
     if tc is not None and tc.envs_for(mc.height, mc.width) > MAX_ENVS_PER_MAP:
         raise _fail(

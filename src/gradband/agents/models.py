@@ -502,6 +502,18 @@ def model_env_mismatch(config: ModelConfig, env: EnvConfig) -> str | None:
     return None
 
 
+def env_conflict(own: EnvConfig, given: EnvConfig) -> str | None:
+    """Why ``given`` is not the agent's own settings ``own``: the first field that differs."""
+    for f in dataclasses.fields(EnvConfig):
+        mine, theirs = getattr(own, f.name), getattr(given, f.name)
+        if mine != theirs:
+            return (
+                f"env_config.{f.name} = {theirs!r} conflicts with the agent's {mine!r} (the setting it "
+                "was trained in); leave env_config out to use the agent's own settings"
+            )
+    return None
+
+
 def inferred_env_config(config: ModelConfig) -> EnvConfig:
     """The environment settings a bare network's :class:`ModelConfig` implies: its observation
     preset and moves; every other field (rewards, shaping, T_max) is EnvConfig's default, which is
@@ -524,13 +536,9 @@ def agent_env_config(model: ActorCritic, env_config: EnvConfig | None = None) ->
     if not isinstance(env_config, EnvConfig):
         raise ConfigError(f"env_config must be an EnvConfig or None, got {type(env_config).__name__}")
     if carried is not None:
-        for f in dataclasses.fields(EnvConfig):
-            given, own = getattr(env_config, f.name), getattr(carried, f.name)
-            if given != own:
-                raise ConfigError(
-                    f"env_config.{f.name} = {given!r} conflicts with the agent's {own!r} (the setting it "
-                    "was trained in); leave env_config out to use the agent's own settings"
-                )
+        problem = env_conflict(carried, env_config)
+        if problem:
+            raise ConfigError(problem)
         return carried
     problem = model_env_mismatch(model.config, env_config)
     if problem:
