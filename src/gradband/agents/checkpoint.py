@@ -12,6 +12,15 @@ trained on (network ``i`` belongs to map ``i``)::
                             goal, rows), the SHA-256 of weights.safetensors, an optional report
                             and an optional ``extra`` dict
 
+The loaded model carries its settings: ``model.config`` (ModelConfig) and ``model.env_config``
+(EnvConfig), so that the calls it is given to use them by default
+(:func:`gradband.agents.models.agent_env_config`); :func:`save_checkpoint` writes the model's own
+``env_config`` unless given one (which must then agree). Both configs are required keys of
+``checkpoint.json`` since the format's first version; a ``checkpoint.json`` without
+``env_config`` (written by other code) loads only with the settings given explicitly
+(``load_checkpoint(..., env_config=...)``): the model_config fixes the observation preset and
+the moves, not the rewards, shaping or T_max.
+
 Nothing is ever unpickled: the weights are read with ``safetensors.torch.load`` and the
 metadata with :func:`json.loads`, so loading a checkpoint from an untrusted source cannot run
 code. Every problem found while loading raises :class:`~gradband.errors.CheckpointError` with a
@@ -78,7 +87,7 @@ from gradband.agents.config import (
     MAX_UPDATES,
     ModelConfig,
 )
-from gradband.agents.models import ActorCritic
+from gradband.agents.models import ActorCritic, agent_env_config, env_conflict, model_env_mismatch
 from gradband.errors import CheckpointError, ConfigError, MapError
 from gradband.files import MiB, parse_json, read_file_bytes, read_json
 from gradband.limits import MAX_MAGNITUDE, MAX_STEPS
@@ -171,6 +180,7 @@ class Checkpoint:
     maps: list[GridMap]
     """Map ``i`` is the map network ``i`` was trained on."""
     env_config: EnvConfig
+    """The environment settings the networks were trained in (``model.env_config`` too)."""
     train_config: TrainConfig | None
     report: dict | None
     """What training reported (JSON data), if saved."""
@@ -338,7 +348,7 @@ def save_checkpoint(
     directory: str | os.PathLike[str],
     model: ActorCritic,
     maps: Sequence[GridMap],
-    env_config: EnvConfig,
+    env_config: EnvConfig | None = None,
     train_config: TrainConfig | None = None,
     report: Mapping[str, Any] | None = None,
     extra: Mapping[str, Any] | None = None,
@@ -351,7 +361,10 @@ def save_checkpoint(
             without ``checkpoint.json``) is refused with CheckpointError.
         model: the networks; network ``i`` was trained on ``maps[i]``.
         maps: the maps, one per network, all of the model's size.
-        env_config, train_config: the settings used (train_config may be None).
+        env_config: the environment settings the networks were trained in; default (None) the
+            ones the model carries (:attr:`ActorCritic.env_config`), required for a bare network;
+            one that differs from the model's is refused (ConfigError naming the field).
+        train_config: the training settings used (may be None).
         report: optional JSON data, e.g. per-map solved / path length; NumPy values are
             converted, a dataclass (such as a TrainReport) is stored as its fields.
         extra: optional free-form JSON data.
@@ -371,6 +384,9 @@ def save_checkpoint(
         raise ConfigError("maps must be GridMap objects")
     if len(maps) != model.n_models:
         raise ConfigError(f"{len(maps)} map(s) for a stack of {model.n_models} network(s)")
+    if env_config is None and model.env_config is None:
+        raise ConfigError("the model carries no environment settings (a bare network): pass env_config")
+    env_config = agent_env_config(model, env_config)
     problem = _check_consistent(model.config, model.n_models, maps, env_config)
     if problem:
         raise ConfigError(problem)
@@ -722,19 +738,37 @@ def _read_metadata(meta_path: Path) -> dict[str, Any]:
     unknown = sorted(set(doc) - set(_TOP_KEYS))
     if unknown:
         raise _fail(meta_path, f"unknown key(s): {', '.join(map(repr, unknown))}")
-    required = ("n_models", "model_config", "env_config", "maps", "weights_sha256")
+    # env_config may be missing (a checkpoint.json written by hand or by other code): the caller
+    # then passes it (load_checkpoint's env_config).
+    required = ("n_models", "model_config", "maps", "weights_sha256")
     missing = [k for k in required if k not in doc]
     if missing:
         raise _fail(meta_path, f"missing key(s): {', '.join(missing)}")
     return doc
 
 
-def _build_configs(doc: Mapping[str, Any], meta_path: Path) -> tuple[ModelConfig, EnvConfig, TrainConfig | None]:
-    """The model, environment and (if saved) training configs of the metadata ``doc``."""
+def _build_configs(
+    doc: Mapping[str, Any], meta_path: Path, given_env: EnvConfig | None = None
+) -> tuple[ModelConfig, EnvConfig, TrainConfig | None]:
+    """The model, environment and (if saved) training configs of the metadata ``doc``; the
+    environment's is ``given_env`` where the file holds none (else it must agree with it)."""
     from gradband.agents.config import TrainConfig
 
     mc: ModelConfig = _build_config(ModelConfig, doc["model_config"], "model_config", meta_path)
-    env: EnvConfig = _build_config(EnvConfig, doc["env_config"], "env_config", meta_path)
+    if "env_config" in doc:
+        env: EnvConfig = _build_config(EnvConfig, doc["env_config"], "env_config", meta_path)
+        problem = None if given_env is None else env_conflict(env, given_env)
+    elif given_env is None:
+        raise _fail(
+            meta_path,
+            "holds no env_config (the environment settings the networks were trained in); "
+            "pass them (load_checkpoint(..., env_config=...))",
+        )
+    else:
+        env = given_env
+        problem = model_env_mismatch(mc, env)
+    if problem:
+        raise ConfigError(f"{meta_path}: {problem}")
     tc_data = doc.get("train_config")
     tc = None
     if tc_data is not None:
@@ -874,6 +908,7 @@ def load_checkpoint(
     directory: str | os.PathLike[str],
     *,
     expect_maps: Sequence[GridMap | str] | GridMap | None = None,
+    env_config: EnvConfig | None = None,
 ) -> Checkpoint:
     """Load a checkpoint written by :func:`save_checkpoint`, checking everything (module doc).
 
@@ -881,6 +916,9 @@ def load_checkpoint(
         directory: the checkpoint directory.
         expect_maps: if given, the maps (or their digests) the networks must have been trained
             on, in network order; a mismatch raises "checkpoint was trained on map X, not Y".
+        env_config: the environment settings, needed only where ``checkpoint.json`` holds none
+            (it must then fit the model_config); otherwise it must equal the saved ones
+            (ConfigError naming the first field that differs).
 
     Returns a :class:`Checkpoint` whose model is on the CPU in eval mode. Raises
     CheckpointError (one line, naming the file) for anything wrong. The metadata is checked in
@@ -893,7 +931,7 @@ def load_checkpoint(
         raise _fail(root, "not a checkpoint directory (a checkpoint is a directory)")
     meta_path, weights_path = root / META_FILE, root / WEIGHTS_FILE
     doc = _read_metadata(meta_path)
-    mc, env, tc = _build_configs(doc, meta_path)
+    mc, env, tc = _build_configs(doc, meta_path, env_config)
     contents = _check_contents(doc, mc, env, meta_path, expect_maps)
     if tc is not None and tc.envs_for(mc.height, mc.width) > MAX_ENVS_PER_MAP:
         raise _fail(
@@ -903,6 +941,7 @@ def load_checkpoint(
     expected = _expected_shapes(mc, contents.n_models, meta_path)
     tensors = _load_weights(weights_path, contents.weights_sha256, contents.n_models, expected)
     model = _build_model(mc, contents.n_models, tensors, meta_path, weights_path)
+    model.env_config = env  # checked against the model_config above (_check_contents)
     return Checkpoint(
         model=model,
         maps=contents.maps,

@@ -40,7 +40,7 @@ from numpy.typing import NDArray
 from gradband.agents.a2c import ProgressFn
 from gradband.agents.config import MAX_SEED, TrainConfig
 from gradband.agents.evaluate import network_index
-from gradband.agents.models import ActorCritic
+from gradband.agents.models import ActorCritic, agent_env_config
 from gradband.attack.cdg import CDGResult
 from gradband.attack.obstacle_set import AdversarialExample
 from gradband.attack.validation import ValidationResult
@@ -137,7 +137,7 @@ def iterated_gradient_band(
     """
     cfg = replace(config if config is not None else DefenceConfig(), method="gb-iterated")
     gb_cfg = replace(cfg, method="gb")
-    env = env_config if env_config is not None else EnvConfig()
+    env = agent_env_config(model, env_config)
     maps = list(maps)
     map_net = network_index(net, len(maps), model)
 
