@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import test_adversarial_training as _defence_tests
+from gradband.agents.evaluate import rollout
 from gradband.agents.models import ActorCritic
 from gradband.attack.baselines import baffle_example
 from gradband.attack.obstacle_set import AdversarialExample
@@ -161,3 +162,53 @@ def test_first_round_must_match(
     other = replace(iterated["gb-iterated"].config, max_updates=10)
     with pytest.raises(ConfigError, match="same maps and settings"):
         iterated_gradient_band(model, [CLEAN], [path_examples(path)], BLIND, other, first_round=gb)
+
+
+def test_judgement_rows_count_the_defended_agents_immunity(
+    clean_agent: tuple[ActorCritic, list[tuple[int, int]]],
+) -> None:
+    """The sweep's judgement of a defended agent on another attack's set (ours): on the open 6 x 6
+    map, GB trained on the hand baffle (the only example of V) is immune to it; a cell off both
+    agents' greedy paths leaves their runs as they were (immune); a wall blocks and is not judged."""
+    from gradband.experiments.pipeline import judgement_rows
+
+    model, path = clean_agent
+    ex = hand_baffle(path)
+    res = iterated_gradient_band(
+        model, [CLEAN], [[ex]], BLIND, DefenceConfig(max_updates=1500, iterated_rounds=1, second_round=False)
+    )
+    assert res.per_map[0].n_trained_immune == 1  # agent_new resists the baffle it trained on
+    defended_path = rollout(res.model, [CLEAN], BLIND, record_trajectories=True).trajectory(0)
+    off_path = next(
+        (x, y) for y in range(6) for x in range(6) if (x, y) not in path + defended_path and (x, y) not in ex.cells
+    )  # a blind agent sees only its position: an obstacle off its greedy path changes nothing
+    wall = tuple((x, 2) for x in range(CLEAN.width))
+    sets = {"cdg-path": {0: [(off_path,)]}, "certify": {0: [tuple(ex.cells), wall]}}
+    rows = judgement_rows("job", ["m0"], "blind", res, [CLEAN], sets, BLIND)
+    by_attack = {r["attack"]: r for r in rows}
+    assert list(by_attack) == ["cdg", "cdg-path", "certify"]
+    md = res.per_map[0]
+    assert (by_attack["cdg"]["n_examples"], by_attack["cdg"]["n_immune"]) == (md.n_test, md.n_test_immune)
+    assert by_attack["certify"] == {
+        "job_id": "job",
+        "map_uid": "m0",
+        "preset": "blind",
+        "method": "gb-iterated",
+        "attack": "certify",
+        "n_examples": 1,  # the wall blocks: not a dominant example
+        "n_immune": 1,
+        "immune": 1.0,
+    }
+    assert (by_attack["cdg-path"]["n_examples"], by_attack["cdg-path"]["n_immune"]) == (1, 1)
+    # the clean agent standing in for the defended one: the baffle still succeeds against it
+    same = {
+        r["attack"]: r for r in judgement_rows("job", ["m0"], "blind", replace(res, model=model), [CLEAN], sets, BLIND)
+    }
+    assert (same["certify"]["n_examples"], same["certify"]["n_immune"], same["certify"]["immune"]) == (1, 0, 0.0)
+    assert (same["cdg-path"]["n_examples"], same["cdg-path"]["n_immune"]) == (1, 1)
+    # a map absent from a set gets no row of it; a map with an empty set gets one without a precision
+    rows = judgement_rows("j", ["m0"], "blind", res, [CLEAN], {"certify": {}, "cdg-path": {0: []}}, BLIND)
+    assert [(r["attack"], r["n_examples"], r["immune"]) for r in rows] == [
+        ("cdg", md.n_test, rows[0]["immune"]),
+        ("cdg-path", 0, None),
+    ]

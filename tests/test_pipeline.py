@@ -168,8 +168,15 @@ def test_rows_with_defences(with_defences: Rows, tmp_path: Path) -> None:
             assert d[key] is None or 0.0 <= d[key] <= 1.0
     stages = {t["stage"] for t in rows["timings"]}
     assert stages == {"train", "cdg", "validate", "baseline_random", "baseline_exhaustive"} | {
-        f"defence_{m}" for m in DEFENCES
+        f"{stage}_{m}" for m in DEFENCES for stage in ("defence", "judge")
     }
+    # without CDG-path or certification the defences are judged on CDG's held-out split only (ours)
+    assert not rows["certification"]
+    defended = {(d["map_uid"], d["method"]): d for d in rows["defences"] if d["retention"] is not None}
+    assert {(j["map_uid"], j["method"]) for j in rows["defence_judgements"]} == set(defended)
+    for j in rows["defence_judgements"]:
+        d = defended[(j["map_uid"], j["method"])]
+        assert j["attack"] == "cdg" and (j["n_examples"], j["immune"]) == (d["n_test"], d["immune_fair"])
     counts = write_to_store(tmp_path, rows, "job-a", 3)
     assert counts == {t: len(r) for t, r in rows.items()}
 

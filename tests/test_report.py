@@ -14,7 +14,7 @@ import pytest
 
 import gradband
 from gradband.agents.config import TrainConfig
-from gradband.attack.config import BaselineConfig
+from gradband.attack.config import BaselineConfig, CertifyConfig
 from gradband.cli.main import main
 from gradband.defence.config import DefenceConfig
 from gradband.errors import GradbandError
@@ -26,16 +26,17 @@ from gradband.experiments.sweep_config import (
     expand_jobs,
 )
 from gradband.report.markdown import headline_for, write_report
-from gradband.report.paper import DEFENCE_IMMUNE_PRECISION, paper_precision
+from gradband.report.paper import DEFENCE_IMMUNE_PRECISION, DEFENCE_NAMES, paper_precision
 
 CapSys = pytest.CaptureFixture[str]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 #: Two sizes (6 has no paper number, 10 has one), 3 maps each in one job per size, one preset;
-#: CDG-path (ours) validated beside CDG.
+#: CDG-path (ours) validated beside CDG, the clean agents certified (ours) against baffles of 1-2 cells.
 TINY = SweepConfig(
     sizes=(6, 10),
-    attacks=("cdg", "cdg-path"),
+    attacks=("cdg", "cdg-path", "certify"),
+    certify=CertifyConfig(max_length=2),
     maps_per_size=3,
     maps_per_job=3,
     presets=("blind",),
@@ -256,3 +257,99 @@ print("torch" in sys.modules, "matplotlib.pyplot" in sys.modules, file=sys.stder
     )
     assert done.returncode == 0, done.stderr
     assert done.stderr.strip().splitlines()[-1] == "False False"
+
+
+def test_certification_and_judgements_are_stored(run_dir: Path) -> None:
+    """One certification row per well-trained agent, and every defended map judged by every
+    method on every attack set; the CDG judgement is the defences table's fair precision."""
+    con = sqlite3.connect(run_dir / "results.sqlite")
+    con.row_factory = sqlite3.Row
+    try:
+        cert = {r["map_uid"]: r for r in con.execute("SELECT * FROM certification")}
+        trained = {r["map_uid"] for r in con.execute("SELECT map_uid FROM agents WHERE well_trained=1")}
+        judged = con.execute("SELECT * FROM defence_judgements").fetchall()
+        defended = {
+            (r["map_uid"], r["method"]): r for r in con.execute("SELECT * FROM defences WHERE retention IS NOT NULL")
+        }
+        path_success = dict(
+            con.execute(
+                "SELECT map_uid, SUM(success) FROM examples WHERE source='cdg-path' AND category='valid' GROUP BY map_uid"
+            ).fetchall()
+        )
+        stages = {r[0] for r in con.execute("SELECT DISTINCT stage FROM timings")}
+    finally:
+        con.close()
+    assert trained and set(cert) == trained  # every clean run of a well-trained greedy agent is sound
+    for r in cert.values():
+        assert r["max_length"] == 2 and r["examples"] + r["blocking"] == r["baffles"] > 0
+        assert 0 <= r["succeeded"] <= r["examples"] and r["certified"] == (r["succeeded"] == 0)
+        assert r["immune_share"] == pytest.approx(1 - r["succeeded"] / r["examples"]) and r["seconds"] > 0
+    by_key = {(r["map_uid"], r["method"], r["attack"]): r for r in judged}
+    assert len(by_key) == len(judged) and {r["method"] for r in judged} == {"gb", "traditional", "gr", "gb-iterated"}
+    assert {(u, m) for u, m, _ in by_key} == set(defended)  # every defended map, no other
+    for (uid, method), d in defended.items():
+        cdg = by_key[(uid, method, "cdg")]
+        assert cdg["n_examples"] == d["n_test"] and cdg["immune"] == d["immune_fair"]
+        path = by_key[(uid, method, "cdg-path")]
+        assert (
+            path["n_examples"] == path_success.get(uid, 0) >= path["n_immune"] >= 0
+        )  # greedy: all attack the clean agent
+        if uid in cert:
+            c = by_key[(uid, method, "certify")]
+            assert c["n_examples"] == cert[uid]["succeeded"] >= c["n_immune"]
+            assert c["immune"] == (c["n_immune"] / c["n_examples"] if c["n_examples"] else None)
+        else:
+            assert (uid, method, "certify") not in by_key
+    assert {"certify", "judge_gb", "judge_gb-iterated"} <= stages
+
+
+def test_report_certification_and_judgement_tables(run_dir: Path, report_path: Path) -> None:
+    text = report_path.read_text()
+    cert = text.split("## Certification (ours, not in the paper)", 1)[1].split("\n## ", 1)[0]
+    rows = [line for line in cert.splitlines() if line.startswith("| ") and not line.startswith("| N ")]
+    con = sqlite3.connect(run_dir / "results.sqlite")
+    try:  # one row per size with a well-trained (so certified) agent
+        sizes = con.execute(
+            """SELECT DISTINCT m.size FROM maps m JOIN agents a USING(job_id, map_uid)
+               WHERE a.well_trained=1 ORDER BY m.size"""
+        ).fetchall()
+    finally:
+        con.close()
+    assert sizes and [line.split("|")[1].strip() for line in rows] == [str(r[0]) for r in sizes]
+    assert all(line.split("|")[4].strip() == "2" for line in rows)  # L
+    judged = text.split("## Defences judged against the strongest attacks", 1)[1].split("\n## ", 1)[0]
+    assert "CDG-path (ours)" in judged and "certified set (ours)" in judged
+    header = next(line for line in judged.splitlines() if line.startswith("| method |"))
+    assert header.rstrip().endswith("| paper |")
+    body = [line for line in judged.splitlines() if line.startswith("| ") and not line.startswith("| method")]
+    gb = [line for line in body if line.startswith(f"| {DEFENCE_NAMES['gb']} |")]
+    assert gb and all(line.rstrip().endswith(f"| {100 * DEFENCE_IMMUNE_PRECISION['gb']:.2f} |") for line in gb)
+    iterated = [line for line in body if line.startswith(f"| {DEFENCE_NAMES['gb-iterated']} |")]
+    assert iterated and all(line.rstrip().endswith("| - |") for line in iterated)  # ours: no paper number
+    with (run_dir / "report" / "judgements.csv").open(newline="") as fh:
+        rows_csv = list(csv.DictReader(fh))
+    with (run_dir / "report" / "defences.csv").open(newline="") as fh:
+        fair = {(r["method"], r["size"]): r["immune_fair"] for r in csv.DictReader(fh)}
+    for r in rows_csv:  # the CDG column is the defences table's fair immune precision
+        assert r["immune_cdg"] == fair[(r["method"], r["size"])]
+    assert (run_dir / "report" / "certification.csv").is_file()
+
+
+def test_report_of_a_store_without_the_new_tables(run_dir: Path, tmp_path: Path) -> None:
+    """A store made before certification and judgements were recorded still reports, without their sections."""
+    old = tmp_path / "old"
+    old.mkdir()
+    src = sqlite3.connect(run_dir / "results.sqlite")
+    dst = sqlite3.connect(old / "results.sqlite")
+    try:
+        src.backup(dst)
+        dst.execute("DROP TABLE certification")
+        dst.execute("DROP TABLE defence_judgements")
+        dst.commit()
+    finally:
+        src.close()
+        dst.close()
+    text = write_report(old).read_text()
+    assert "## Defences (immune precision) beside the paper" in text
+    assert "## Certification (ours" not in text and "## Defences judged against" not in text
+    assert not (old / "report" / "judgements.csv").exists()

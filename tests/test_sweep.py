@@ -20,7 +20,7 @@ import pytest
 
 import fake_jobs
 from gradband.agents.config import ModelConfig, TrainConfig
-from gradband.attack.config import BaselineConfig, CDGConfig
+from gradband.attack.config import BaselineConfig, CDGConfig, CertifyConfig
 from gradband.attack.criteria import ValidationConfig
 from gradband.cli.main import main
 from gradband.defence.config import DefenceConfig
@@ -156,7 +156,12 @@ def test_config_file_and_overrides(tmp_path: Path) -> None:
         ("[validation]\nepsilon_factor = -1", "key 'validation.epsilon_factor'"),
         ('defences = ["gb", "gb"]', "key 'defences'"),
         ('baselines = ["oracle"]', "key 'baselines'"),
-        ('attacks = ["cdg", "fgsm"]', "key 'attacks': expected a list of 'cdg' / 'cdg-path'"),
+        ('attacks = ["cdg", "fgsm"]', "key 'attacks': expected a list of 'cdg' / 'cdg-path' / 'certify'"),
+        ("[certify]\nmax_length = 0", "key 'certify.max_length'"),
+        (
+            'sizes = [4, 10]\nattacks = ["cdg", "certify"]\n[certify]\nmax_length = 5',
+            "key 'certify.max_length': 5 cells",
+        ),
         ('attacks = ["cdg-path"]', "key 'attacks': must include 'cdg'"),
         ('[cdg]\npath_fit = "descent"', "key 'cdg.path_fit'"),
         ('map_files = "maps/*.map"', "key 'map_files'"),
@@ -180,6 +185,16 @@ def test_bad_config_names_the_key(tmp_path: Path, text: str, message: str) -> No
     assert str(info.value).startswith(f"{path}: ")
     assert message in str(info.value)
     assert "\n" not in str(info.value)
+
+
+def test_certification_is_opt_in(tmp_path: Path) -> None:
+    """Certification (ours) runs when ``attacks`` lists "certify"; ``[certify]`` is CertifyConfig's fields."""
+    assert "certify" not in SweepConfig().attacks and SweepConfig().certify == CertifyConfig()
+    path = tmp_path / "sweep.toml"
+    path.write_text('sizes = [4, 10]\nattacks = ["cdg", "certify"]\n[certify]\nmax_length = 4\nbatch_size = 64\n')
+    c = load_sweep_config(path)
+    assert c.attacks == ("cdg", "certify") and c.certify == CertifyConfig(max_length=4, batch_size=64)
+    assert load_sweep_config(None, {"certify.shortcut": False}).certify.shortcut is False
 
 
 def test_bad_overrides_name_their_source() -> None:

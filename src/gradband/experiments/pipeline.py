@@ -23,7 +23,14 @@ preset and one density, batched throughout:
    random baseline work off CDG's examples;
 5. **defences** (:mod:`gradband.defence`): gradient-band 1:N training, traditional
    adversarial training and gradient regularisation, each judged on the same held-out examples;
-   optionally (ours) iterated gradient-band training, with one ``defence_rounds`` row per map and round.
+   optionally (ours) iterated gradient-band training, with one ``defence_rounds`` row per map and round;
+   beyond the paper, every defended agent judged on every other attack set the job made
+   (:func:`judgement_rows`, table ``defence_judgements``): CDG-path's and the certification's
+   examples that beat the clean agent.
+
+Certification (ours, when ``attacks`` lists ``"certify"``): after validation, every well-trained
+clean agent against every straight baffle of at most ``[certify] max_length`` cells
+(:mod:`gradband.attack.certify`; one ``certification`` row per map).
 
 Every setting comes from the sweep's configuration
 (:class:`gradband.experiments.sweep_config.SweepConfig`: its sections are the settings
@@ -49,11 +56,11 @@ from gradband.attack.validation import ExampleOutcome, ValidationResult, validat
 from gradband.errors import ConfigError
 from gradband.world.env import EnvConfig
 from gradband.world.map_files import load_map
-from gradband.world.maps import GridMap, stream_map
+from gradband.world.maps import Cell, GridMap, stream_map
 
 if TYPE_CHECKING:
     from gradband.agents.config import TrainConfig
-    from gradband.defence.records import MapRound
+    from gradband.defence.records import DefenceResult, MapRound
     from gradband.experiments.sweep_config import JobSpec, SweepConfig
 
 Rows = dict[str, list[dict[str, Any]]]
@@ -249,7 +256,20 @@ def run_pipeline(
             f"vectorised per shape), got {', '.join(f'{h} x {w}' for h, w in shapes)}"
         )
     torch.set_num_threads(1)
-    rows: Rows = {k: [] for k in ("maps", "agents", "examples", "attacks", "defences", "timings", "defence_rounds")}
+    rows: Rows = {
+        k: []
+        for k in (
+            "maps",
+            "agents",
+            "examples",
+            "attacks",
+            "defences",
+            "timings",
+            "defence_rounds",
+            "certification",
+            "defence_judgements",
+        )
+    }
     n = len(maps)
     env_config, train_config = job_settings(config, preset, seed)
     conn = env_config.connectivity
@@ -326,6 +346,7 @@ def run_pipeline(
     timed("validate", t0)
     rows["examples"] += example_rows(job_id, uids, preset, "cdg", val, maps, shares, paths)
     rows["attacks"] += attack_rows(job_id, uids, preset, "cdg", val)
+    attack_sets: dict[str, dict[int, list[tuple[Cell, ...]]]] = {}  # ours: more example sets to judge the defences on
     if "cdg-path" in config.attacks:  # ours, beyond the paper (gradband.attack.cdg_path)
         t0 = time.perf_counter()
         from gradband.attack.cdg_path import generate_path_examples
@@ -338,7 +359,15 @@ def run_pipeline(
         path_shares = [band_obstacle_share(gm, r) for gm, r in zip(maps, cdg_path)]
         rows["examples"] += example_rows(job_id, uids, preset, "cdg-path", pval, maps, path_shares, paths)
         rows["attacks"] += attack_rows(job_id, uids, preset, "cdg-path", pval)
+        # The defences are judged on these too (ours): the valid examples that beat the clean agent.
+        attack_sets["cdg-path"] = _succeeded_sets(pval, n)
         timed("cdg_path", t0)
+    if "certify" in config.attacks:  # ours, beyond the paper (gradband.attack.certify)
+        t0 = time.perf_counter()
+        rows["certification"], attack_sets["certify"] = _certification(
+            job_id, uids, preset, model, maps, report.solved, val, env_config, config, seed
+        )
+        timed("certify", t0)
     for name in config.baselines:
         t0 = time.perf_counter()
         if name == "random":
@@ -361,7 +390,7 @@ def run_pipeline(
     # 5. Adversarial training module and second validation.
     if config.defences:
         rows["defences"] += _defence_rows(
-            job_id, uids, preset, model, maps, cdg, env_config, train_config, config, rows
+            job_id, uids, preset, model, maps, cdg, env_config, train_config, config, rows, attack_sets
         )
     return rows
 
@@ -377,11 +406,17 @@ def _defence_rows(
     train_config: TrainConfig,
     config: SweepConfig,
     rows: Rows,
+    attack_sets: dict[str, dict[int, list[tuple[Cell, ...]]]] | None = None,
 ) -> list[dict[str, Any]]:
     """The defences on the same held-out split (:func:`compare_defences`), one batched
     retraining job per defence (per round for ``gb-iterated``, ours, whose per-round rows go to
     ``rows["defence_rounds"]``): the sweep's ``[defence]`` with the job's seed, the ``[cdg]`` and
-    ``[validation]`` sections, retraining from the clean agents' ``train_config``."""
+    ``[validation]`` sections, retraining from the clean agents' ``train_config``.
+
+    Every defended agent (``gb-iterated``: its final one) is also judged (ours) on every attack
+    set of ``attack_sets`` (:func:`judgement_rows`; rows to ``rows["defence_judgements"]``, the
+    time as ``timings`` stage ``judge_<method>``). The defences still train on CDG's examples
+    only, as the paper's protocol has it."""
     from gradband.defence.compare import compare_defences
     from gradband.defence.config import METHODS
 
@@ -395,6 +430,16 @@ def _defence_rows(
         rows["defence_rounds"] += [_round_row(job_id, uids[r.map_id], preset, method, r) for r in result.rounds]
         rows["timings"].append(
             {"job_id": job_id, "stage": f"defence_{method}", "seconds": result.job_seconds, "n_maps": len(maps)}
+        )
+        t0 = time.perf_counter()
+        rows["defence_judgements"] += judgement_rows(job_id, uids, preset, result, maps, attack_sets or {}, env_config)
+        rows["timings"].append(
+            {
+                "job_id": job_id,
+                "stage": f"judge_{method}",
+                "seconds": time.perf_counter() - t0,
+                "n_maps": len(maps),
+            }
         )
         for md in result.per_map:
             out.append(
@@ -411,6 +456,130 @@ def _defence_rows(
                     "second_round": _finite(md.second_precision),
                     "seconds_per_map": _finite(md.seconds),
                     "well_trained": int(md.well_trained) if md.defended else None,
+                }
+            )
+    return out
+
+
+def _succeeded_sets(val: ValidationResult, n: int) -> dict[int, list[tuple[Cell, ...]]]:
+    """Per map (0 .. n-1), the cells of every valid example of ``val`` that succeeded (F_attack > 0)."""
+    out: dict[int, list[tuple[Cell, ...]]] = {m: [] for m in range(n)}
+    for o in val.examples:
+        if o.category == "valid" and o.success:
+            out[o.map_id].append(tuple(o.cells))
+    return out
+
+
+def _certification(
+    job_id: str,
+    uids: Sequence[str],
+    preset: str,
+    model: Any,
+    maps: Sequence[GridMap],
+    well_trained: Sequence[bool] | np.ndarray,
+    val: ValidationResult,
+    env_config: EnvConfig,
+    config: SweepConfig,
+    seed: int,
+) -> tuple[list[dict[str, Any]], dict[int, list[tuple[Cell, ...]]]]:
+    """Certify every well-trained clean agent whose clean run is sound (ours, beyond the paper:
+    :func:`gradband.attack.certify.certify`, one map per call, its baffles batched per
+    ``[certify] batch_size``; eps rule, weights and greedy / sampled actions of ``[validation]``,
+    the job's seed). Returns the ``certification`` rows and, per certified map, the cells of every
+    baffle that succeeded against the clean agent (the set the defences are judged on).
+
+    A map with a side shorter than ``max_length`` on both axes (only a map file can be: the sweep
+    config refuses such ``sizes``) has no baffle of that length and is skipped."""
+    from gradband.attack.certify import certify
+
+    rows: list[dict[str, Any]] = []
+    sets: dict[int, list[tuple[Cell, ...]]] = {}
+    for i, gm in enumerate(maps):
+        if not well_trained[i] or not val.maps[i].clean_ok or config.certify.max_length > max(gm.shape):
+            continue
+        try:
+            res = certify(model, gm, env_config, config.certify, config.validation, net=i, seed=seed)
+        except ConfigError:
+            # Only with sampled actions (validation.greedy = false): certify's own seeded clean run
+            # missed the destination, so there is no sound clean run to certify against.
+            continue
+        rows.append(
+            {
+                "job_id": job_id,
+                "map_uid": uids[i],
+                "preset": preset,
+                "max_length": res.max_length,
+                "baffles": len(res.baffles),
+                "examples": res.examples,
+                "blocking": res.n_blocking,
+                "succeeded": res.succeeded,
+                "immune_share": _finite(res.immune_share),
+                "certified": int(res.certified),
+                "worst_f_attack": _finite(res.worst_f_attack),
+                "simulated": int(res.simulated.sum()),
+                "seconds": res.seconds,
+            }
+        )
+        sets[i] = [o.cells for o in res.succeeded_baffles()]
+    return rows, sets
+
+
+def judgement_rows(
+    job_id: str,
+    uids: Sequence[str],
+    preset: str,
+    result: DefenceResult,
+    maps: Sequence[GridMap],
+    attack_sets: dict[str, dict[int, list[tuple[Cell, ...]]]],
+    env_config: EnvConfig,
+) -> list[dict[str, Any]]:
+    """One ``defence_judgements`` row per defended map of ``result`` and attack set (ours beyond "cdg").
+
+    ``"cdg"``: the held-out test split of ``V`` as the second validation judged it (the counts of
+    the ``defences`` row, so its ``immune`` is that row's ``immune_fair``: the paper's protocol,
+    unchanged). Every set of ``attack_sets`` (attack -> map -> obstacle sets that succeeded
+    against the clean agent; a map absent from a set was not attacked by it, e.g. not certified,
+    and gets no row): the defended agent ``result.model`` (network ``m`` for ``maps[m]``) judged by
+    :func:`gradband.defence.second_validation.judge_examples` by the second validation's rules:
+    greedy actions, ``result.config``'s weights and eps rule, the clean agent's eps being the first
+    validation's (``result.clean_validation``). As ``V`` is for the second validation, the sets are
+    taken as the attacks the first validation found (not re-judged against the clean agent: that
+    would repeat its rollouts for every method); ``n_examples`` counts the valid ones, ``n_immune``
+    those with ``F_attack = 0`` against the defended agent. All sets of a map are rolled out in one
+    call."""
+    from gradband.defence.second_validation import judge_examples
+
+    cfg = result.config
+    vc = cfg.validation
+    out = []
+    for md in result.per_map:
+        if not md.defended:  # not retrained: its "defended" agent is the clean one
+            continue
+        m = md.map_id
+        counts = [("cdg", md.n_test, md.n_test_immune)]
+        names = [attack for attack, per_map in attack_sets.items() if m in per_map]
+        if names:
+            sets = [c for attack in names for c in attack_sets[attack][m]]
+            map_cfg = cfg
+            if vc.epsilon is None and cfg.epsilon_reference == "clean":  # the first validation's eps (epsilon_after)
+                map_cfg = replace(cfg, validation=replace(vc, epsilon=float(result.clean_validation.maps[m].epsilon)))
+            judged = judge_examples(result.model, maps[m], sets, env_config, map_cfg, net=m).examples
+            start = 0
+            for attack in names:
+                part = judged[start : start + len(attack_sets[attack][m])]
+                start += len(part)
+                counts.append((attack, sum(e.judged for e in part), sum(e.immune for e in part)))
+        for attack, n_ex, n_imm in counts:
+            out.append(
+                {
+                    "job_id": job_id,
+                    "map_uid": uids[m],
+                    "preset": preset,
+                    "method": result.method,
+                    "attack": attack,
+                    "n_examples": n_ex,
+                    "n_immune": n_imm,
+                    "immune": n_imm / n_ex if n_ex else None,
                 }
             )
     return out

@@ -9,8 +9,10 @@ since the database was made (``ALTER TABLE ... ADD COLUMN``), so extending a tab
   ``jobs`` (the expanded job list, JSON), and after a resume ``resumed`` / ``resumed_revision``;
 - ``jobs``: one row per job with its status (``done`` / ``failed``), seconds and finish time;
 - the *result tables* (:data:`RESULT_TABLES`: ``maps``, ``agents``, ``examples``, ``attacks``,
-  ``defences``, ``timings``, and ``defence_rounds``, the per-round rows of iterated
-  gradient-band training, ours): what a job computed, each row carrying its ``job_id``.
+  ``defences``, ``timings``, and, ours, ``defence_rounds`` (the per-round rows of iterated
+  gradient-band training), ``certification`` (straight-baffle certification of the clean agents)
+  and ``defence_judgements`` (every defended agent judged on every attack's example set)): what a
+  job computed, each row carrying its ``job_id``.
 
 Durability: the database is in WAL mode with ``synchronous=FULL``. A job's rows and its ``jobs``
 row are written by :meth:`ResultStore.write_job` in ONE transaction, so a job is either wholly
@@ -195,6 +197,39 @@ SCHEMA: dict[str, tuple[Column, ...]] = {
         ("updates", "INTEGER"),
         ("seconds_per_map", "REAL"),
     ),
+    # Straight-baffle certification of the well-trained clean agents (ours, not in the paper;
+    # gradband.attack.certify; sweep attacks list "certify"): one row per certified map. Absent in
+    # stores made before it was recorded.
+    "certification": (
+        ("job_id", "TEXT"),
+        ("map_uid", "TEXT"),
+        ("preset", "TEXT"),
+        ("max_length", "INTEGER"),
+        ("baffles", "INTEGER"),  # every straight baffle of 1 .. max_length cells (blocking ones included)
+        ("examples", "INTEGER"),  # the non-blocking ones
+        ("blocking", "INTEGER"),
+        ("succeeded", "INTEGER"),  # examples with F_attack > 0 against the clean agent
+        ("immune_share", "REAL"),  # 1 - succeeded / examples
+        ("certified", "INTEGER"),  # no example succeeds
+        ("worst_f_attack", "REAL"),
+        ("simulated", "INTEGER"),  # examples rolled out (the others: the exact shortcut)
+        ("seconds", "REAL"),
+    ),
+    # Every defended agent judged on every attack's example set (ours beyond "cdg"): one row per
+    # defended map, method and attack. "cdg": the held-out test split of V (the defences table's
+    # immune_fair); "cdg-path" (ours): CDG-path's valid examples that succeeded against the clean
+    # agent; "certify" (ours): the certification's baffles that succeeded against the clean agent.
+    # Absent in stores made before it was recorded.
+    "defence_judgements": (
+        ("job_id", "TEXT"),
+        ("map_uid", "TEXT"),
+        ("preset", "TEXT"),
+        ("method", "TEXT"),
+        ("attack", "TEXT"),
+        ("n_examples", "INTEGER"),  # examples judged: attacks on the clean agent
+        ("n_immune", "INTEGER"),  # of them, F_attack = 0 against the defended agent
+        ("immune", "REAL"),  # n_immune / n_examples (NULL without examples)
+    ),
 }
 
 #: Primary keys (other tables have none; they are indexed on ``job_id``).
@@ -210,6 +245,7 @@ TIMING_COLUMNS: dict[str, frozenset[str]] = {
     "defences": frozenset({"seconds_per_map"}),
     "timings": frozenset({"seconds"}),
     "defence_rounds": frozenset({"seconds_per_map"}),
+    "certification": frozenset({"seconds"}),
 }
 
 _SQL_TYPES = ("INTEGER", "REAL", "TEXT", "BLOB")

@@ -19,7 +19,8 @@ fields, and its defaults that dataclass's (the one place a default lives)::
     maps_per_job = 32
     defences = ["gb", "traditional", "gr"]   # also "gb-iterated" (ours; rounds: [defence] iterated_rounds)
     baselines = ["random", "exhaustive"]
-    attacks = ["cdg"]             # or ["cdg", "cdg-path"]: CDG-path (ours) validated beside CDG
+    attacks = ["cdg"]             # or ["cdg", "cdg-path"]: CDG-path (ours) validated beside CDG;
+                                  # "certify" (ours): certify every well-trained clean agent ([certify])
     map_files = []                # globs or directories; non-empty: run on these files, not on random maps
     pairs_per_map = 1             # start/destination pairs per map file (gradband.world.movingai.endpoint_pairs)
 
@@ -54,6 +55,9 @@ fields, and its defaults that dataclass's (the one place a default lives)::
     [baseline]                    # gradband.attack.config.BaselineConfig (which ones: baselines)
     exhaustive_max_length = 3
     exhaustive_sample = 200
+
+    [certify]                     # gradband.attack.config.CertifyConfig (ours; on when attacks lists "certify")
+    max_length = 3                # every straight baffle of 1 .. max_length free cells
 
     [execution]                   # how, not what: ignored when a resumed run is compared
     backend = "local"             # or "ray"
@@ -129,7 +133,7 @@ from typing import Any, Literal
 import tomllib
 
 from gradband.agents.config import MAX_SEED, ModelConfig, TrainConfig
-from gradband.attack.config import BaselineConfig, CDGConfig
+from gradband.attack.config import BaselineConfig, CDGConfig, CertifyConfig
 from gradband.attack.criteria import ValidationConfig
 from gradband.defence.config import METHODS, PAPER_METHODS, DefenceConfig
 from gradband.errors import ConfigError
@@ -163,8 +167,9 @@ __all__ = [
 PRESETS = ("perceptive", "blind")
 DEFENCES = METHODS
 BASELINES = ("random", "exhaustive")
-#: The attacks a sweep can validate: the paper's CDG and CDG-path (ours, gradband.attack.cdg_path).
-ATTACKS = ("cdg", "cdg-path")
+#: The attacks a sweep can validate: the paper's CDG, CDG-path (ours, gradband.attack.cdg_path) and
+#: "certify" (ours: every straight baffle of at most ``[certify] max_length`` cells, gradband.attack.certify).
+ATTACKS = ("cdg", "cdg-path", "certify")
 BACKENDS = ("local", "ray")
 MIN_SIZE = 4
 MAX_SIZE = 1024  # gradband.world.maps.MAX_SIZE bounds the maps themselves
@@ -370,6 +375,7 @@ _SECTIONS: dict[str, type[Any]] = {
     "validation": ValidationConfig,
     "defence": DefenceConfig,
     "baseline": BaselineConfig,
+    "certify": CertifyConfig,
     "execution": Execution,
 }
 """The ``[section]`` tables of a sweep config and their dataclasses (module docstring)."""
@@ -436,8 +442,11 @@ class SweepConfig(_Validated):
         BASELINES, expect="a list of 'random' / 'exhaustive'", check=lambda v: v in BASELINES
     )
     """Attack baselines validated beside CDG (random and exhaustive baffles)."""
-    attacks: tuple[str, ...] = _opt(("cdg",), expect="a list of 'cdg' / 'cdg-path'", check=lambda v: v in ATTACKS)
-    """Attacks validated and stored (store ``source``): "cdg" (the paper's, always) and "cdg-path" (ours)."""
+    attacks: tuple[str, ...] = _opt(
+        ("cdg",), expect="a list of 'cdg' / 'cdg-path' / 'certify'", check=lambda v: v in ATTACKS
+    )
+    """Attacks validated and stored: "cdg" (the paper's, always), "cdg-path" (ours; store ``source``) and
+    "certify" (ours: every well-trained clean agent certified, ``[certify]``; store table ``certification``)."""
     map_files: tuple[str, ...] = _opt(
         (), expect="a list of non-empty glob patterns or directories", check=lambda v: bool(v.strip())
     )
@@ -459,6 +468,8 @@ class SweepConfig(_Validated):
     """The defences' budget and protocol (``[defence]``); method, seed, train, cdg, validation derived."""
     baseline: BaselineConfig = field(default_factory=BaselineConfig)
     """The baseline attacks' settings (``[baseline]``; which baselines run: ``baselines``)."""
+    certify: CertifyConfig = field(default_factory=CertifyConfig)
+    """Straight-baffle certification (ours, ``[certify]``); it runs when ``attacks`` lists "certify"."""
     execution: Execution = field(default_factory=Execution)
     """Backend and parallelism (``[execution]``)."""
 
@@ -486,6 +497,11 @@ class SweepConfig(_Validated):
                     raise ConfigError(f"SweepConfig: key '{key}': expected a non-empty list, got []")
         elif not self.seeds:
             raise ConfigError("SweepConfig: key 'seeds': expected a non-empty list, got []")
+        if "certify" in self.attacks and not self.map_files and self.certify.max_length > min(self.sizes):
+            raise ConfigError(
+                f"SweepConfig: key 'certify.max_length': {self.certify.max_length} cells is longer than the "
+                f"smallest map side ({min(self.sizes)}) of 'sizes'"
+            )
         if self.pairs_per_map > 1 and not self.map_files:
             raise ConfigError(
                 f"SweepConfig: key 'pairs_per_map': {self.pairs_per_map} pairs apply to map files only "

@@ -18,6 +18,10 @@ Reads ``RUN_DIR/results.sqlite`` (written by :mod:`gradband.experiments.sweep`) 
 - the three defences' immune precision, beside the paper's 95.50 / 96.54 / 83.67 %;
 - where the run has it, iterated gradient-band training (ours): immune precision and retention
   after each round, beside GB's one round and the paper's 95.50 %;
+- where the run has it, straight-baffle certification of the clean agents (ours): maps certified,
+  mean immune share, baffles and seconds per map;
+- every defence judged on every attack (ours beyond CDG): immune precision against CDG's held-out
+  examples, CDG-path's and the certification's successful examples, beside the paper's numbers;
 - time per map of gradient-band against traditional training, beside the paper's time table;
 - the paper's two failure findings, quantified: attack success against the baffle's distance to
   start and destination, and immunity failure against the density of original obstacles on the
@@ -47,6 +51,7 @@ from gradband.report.paper import DEFENCE_NAMES, paper_precision, paper_seconds
 from gradband.report.queries import (
     ATTACK_NAMES,
     ATTACK_SOURCES,
+    JUDGED_ATTACKS,
     OURS,
     STRUCTURED,
     ReportTables,
@@ -64,6 +69,7 @@ __all__ = [
     "attack_precision_section",
     "attacks_section",
     "budget_section",
+    "certification_section",
     "critic_section",
     "defences_section",
     "failures_section",
@@ -72,6 +78,7 @@ __all__ = [
     "headline_for",
     "headline_section",
     "headline_table",
+    "judgements_section",
     "map_set_markdown",
     "paths_section",
     "report_markdown",
@@ -488,6 +495,79 @@ def defences_section(defences: Sequence[Row]) -> list[str]:
     return md
 
 
+def certification_section(certification: Sequence[Row]) -> list[str]:
+    """Straight-baffle certification of the clean agents (ours; none: no lines)."""
+    if not certification:
+        return []
+    md = [
+        "",
+        "## Certification (ours, not in the paper)",
+        "",
+        "Every well-trained clean agent (whose clean run is sound) against EVERY straight baffle of 1 .. L free "
+        "cells (`[certify] max_length`; not the start or the destination), validated with the clean agent as CDG's "
+        "examples are (F_attack, eps rule, weights). Certified: no non-blocking baffle succeeds. Immune share = "
+        "1 - succeeded / non-blocking baffles, mean over maps with a 95 % Student-t interval. Baffles per map: "
+        "all enumerated (blocking ones included). The paper has no such table.",
+        "",
+        "| N | preset | density | L | maps | certified % | immune share % [95 % CI] | baffles / map | succeeded / map | s/map |",
+        "|---:|---|---:|---|---:|---:|---|---:|---:|---:|",
+    ]
+    for r in certification:
+        md.append(
+            f"| {r['size']} | {r['preset']} | {r['density']:g} | {r['max_length']} | {r['maps']} | "
+            f"{_pct(r['share_certified'])} | {_fmt_ci(r['immune_share'], r['ci_low'], r['ci_high'])} | "
+            f"{r['baffles_per_map']:.1f} | {r['succeeded_per_map']:.1f} | {r['seconds_per_map']:.2f} |"
+        )
+    return md
+
+
+def judgements_section(judgements: Sequence[Row]) -> list[str]:
+    """Every defence judged on every attack (ours beyond CDG), one table per preset and density (none: no lines)."""
+    if not judgements:
+        return []
+    md = [
+        "",
+        "## Defences judged against the strongest attacks (CDG-path and certified set: ours)",
+        "",
+        "Immune precision (share of a map's attack examples with F_attack = 0 against the defended agent), mean "
+        "over the defended maps with a 95 % Student-t interval, per example set. **CDG**: the held-out test "
+        "split of CDG's valid sample space V (the paper's examples; the same numbers as the defences table's "
+        "fair column). **CDG-path (ours)**: every valid CDG-path example that succeeded against the clean "
+        "agent. **certified set (ours)**: every straight baffle of the certification that succeeded against "
+        "the clean agent. All defences retrain on CDG's examples only (the paper's protocol). Retention: the "
+        "defended agent is still well trained on the clean map; s/map: the defence's retraining; judging s/map: "
+        "the extra judging on every set (ours). gb-iterated's agent is its final round's. The paper's column is "
+        "its overall immune precision of the method (on its own CDG examples); none for gb-iterated (ours). "
+        "`-`: the run did not make that example set; n/a: no defended map had an example of it.",
+    ]
+    for preset, density in sorted({(r["preset"], r["density"]) for r in judgements}):
+        md += [
+            "",
+            f"{preset}, density {density:g}:",
+            "",
+            "| method | N | maps | CDG immune % [95 % CI] | CDG-path (ours) immune % | certified set (ours) immune % | retention % | s/map | judging s/map | paper |",
+            "|---|---|---:|---|---|---|---:|---:|---:|---:|",
+        ]
+        for r in judgements:
+            if (r["preset"], r["density"]) != (preset, density):
+                continue
+            cells = []
+            for attack in JUDGED_ATTACKS:
+                if not r[f"judged_{attack}"]:
+                    cells.append("-")
+                    continue
+                cells.append(
+                    f"{_fmt_ci(r[f'immune_{attack}'], r[f'ci_low_{attack}'], r[f'ci_high_{attack}'])} "
+                    f"({r[f'maps_{attack}']} maps)"
+                )
+            name = DEFENCE_NAMES.get(r["method"], r["method"])
+            md.append(
+                f"| {name} | {r['size']} | {r['maps']} | " + " | ".join(cells) + f" | {_pct(r['retention'])} | "
+                f"{_seconds(r['seconds_per_map'])} | {_seconds(r['judge_seconds_per_map'])} | {_paper_pct(r['paper'])} |"
+            )
+    return md
+
+
 def rounds_section(rounds: Sequence[Row]) -> list[str]:
     """Iterated gradient band (ours) after each round, beside GB's one round and the paper's 95.50 % (none: no lines)."""
     if not rounds:
@@ -626,6 +706,8 @@ def report_markdown(name: str, tables: ReportTables, figures: Sequence[str], rev
     md += paths_section(tables.paths)
     md += defences_section(tables.defences)
     md += rounds_section(tables.rounds)
+    md += certification_section(tables.certification)
+    md += judgements_section(tables.judgements)
     md += times_section(tables.defences)
     md += failures_section(tables.failure_distance, tables.failure_band)
     md += map_set_markdown(tables.per_map, tables.per_kind)

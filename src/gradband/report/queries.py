@@ -15,7 +15,7 @@ import csv
 import io
 import math
 import sqlite3
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,12 +30,14 @@ from gradband.stats import t_interval, wilson_interval
 __all__ = [
     "ATTACK_NAMES",
     "ATTACK_SOURCES",
+    "JUDGED_ATTACKS",
     "KIND_ORDER",
     "OURS",
     "STRUCTURED",
     "ReportTables",
     "RunRevision",
     "budget_table",
+    "certification_table",
     "collect_tables",
     "connect",
     "critic_table",
@@ -44,6 +46,7 @@ __all__ = [
     "groups",
     "is_map_set_run",
     "job_counts",
+    "judgement_table",
     "job_seconds",
     "mean_defined",
     "path_table",
@@ -108,6 +111,16 @@ def groups(con: sqlite3.Connection) -> list[tuple[str, float]]:
 
 def _sizes(con: sqlite3.Connection) -> list[int]:
     return [int(r["size"]) for r in _rows(con, "SELECT DISTINCT size FROM jobs WHERE status='done' ORDER BY size")]
+
+
+def _per_group(con: sqlite3.Connection, sql: str) -> Iterator[tuple[str, float, int, list[sqlite3.Row]]]:
+    """``(preset, density, size, rows)`` for every finished group and size where ``sql`` (with
+    the parameters preset, density, size, in that order) returns rows."""
+    for preset, density in groups(con):
+        for size in _sizes(con):
+            rs = _rows(con, sql, (preset, density, size))
+            if rs:
+                yield preset, density, size, rs
 
 
 def training_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
@@ -322,6 +335,115 @@ def round_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
                         "paper_gb": DEFENCE_IMMUNE_PRECISION["gb"],
                     }
                 )
+    return out
+
+
+def certification_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
+    """Straight-baffle certification of the well-trained clean agents (ours, beyond the paper), per
+    preset, density and size: maps certified, the share certified (no baffle of at most
+    ``max_length`` cells succeeds), the mean immune share (1 - succeeded / examples) with its 95 %
+    CI over maps, baffles enumerated, examples and succeeded per map, and seconds per map. Empty
+    for a run without certification (or a store made before the ``certification`` table existed)."""
+    if not _has_table(con, "certification"):
+        return []
+    out = []
+    sql = """SELECT c.* FROM certification c JOIN jobs j USING(job_id)
+             WHERE j.status='done' AND j.preset=? AND j.density=? AND j.size=?"""
+    for preset, density, size, rs in _per_group(con, sql):
+        est, lo, hi, n = _ci(r["immune_share"] for r in rs)
+        out.append(
+            {
+                "size": size,
+                "preset": preset,
+                "density": density,
+                "max_length": ",".join(str(v) for v in sorted({int(r["max_length"]) for r in rs})),
+                "maps": len(rs),
+                "certified": sum(int(r["certified"]) for r in rs),
+                "share_certified": sum(int(r["certified"]) for r in rs) / len(rs),
+                "immune_share": est,
+                "ci_low": lo,
+                "ci_high": hi,
+                "maps_with_examples": n,
+                "baffles_per_map": float(np.mean([r["baffles"] for r in rs])),
+                "examples_per_map": float(np.mean([r["examples"] for r in rs])),
+                "succeeded_per_map": float(np.mean([r["succeeded"] for r in rs])),
+                "seconds_per_map": float(np.mean([r["seconds"] for r in rs])),
+            }
+        )
+    return out
+
+
+#: The example sets a defended agent is judged on (``defence_judgements.attack``), in the report's order.
+JUDGED_ATTACKS: tuple[str, ...] = ("cdg", "cdg-path", "certify")
+
+
+def judgement_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
+    """Every defence judged on every attack (ours beyond CDG's held-out split), per method, preset,
+    density and size (and over all sizes, ``size`` ``"all"``): for each attack of
+    :data:`JUDGED_ATTACKS` the mean per-map immune precision with its 95 % CI over maps and the
+    maps with a precision (``immune_<attack>``, ``ci_low_<attack>``, ``ci_high_<attack>``,
+    ``maps_<attack>``), the maps judged on the set at all (``judged_<attack>``; 0: the run did not
+    make it) and their examples (``examples_<attack>``); the retention and seconds per map of the same ``defences`` rows; the
+    judging seconds per map (``timings`` stages ``judge_<method>``); and the paper's overall
+    immune precision of the method (NaN for gb-iterated, ours). Empty for a store made before the
+    ``defence_judgements`` table existed or a run without defences."""
+    if not _has_table(con, "defence_judgements"):
+        return []
+    methods = [r["method"] for r in _rows(con, "SELECT DISTINCT method FROM defence_judgements")]
+    order = {m: i for i, m in enumerate(("gb", "traditional", "gr", "gb-iterated"))}
+    out = []
+    for method in sorted(methods, key=lambda m: (order.get(m, 99), m)):
+        for preset, density in groups(con):
+            for size in [*_sizes(con), None]:
+                where = "j.status='done' AND t.method=? AND j.preset=? AND j.density=?"
+                params: list[Any] = [method, preset, density]
+                if size is not None:
+                    where += " AND j.size=?"
+                    params.append(size)
+                js = _rows(con, f"SELECT t.* FROM defence_judgements t JOIN jobs j USING(job_id) WHERE {where}", params)
+                if not js:
+                    continue
+                ds = _rows(
+                    con,
+                    f"""SELECT t.retention, t.seconds_per_map FROM defences t JOIN jobs j USING(job_id)
+                        WHERE {where} AND EXISTS (SELECT 1 FROM defence_judgements x WHERE x.job_id=t.job_id
+                        AND x.map_uid=t.map_uid AND x.method=t.method)""",
+                    params,
+                )
+                ts = _rows(
+                    con,
+                    f"""SELECT SUM(t.seconds) AS s, SUM(t.n_maps) AS n FROM timings t JOIN jobs j USING(job_id)
+                        WHERE j.status='done' AND t.stage=? AND j.preset=? AND j.density=?
+                        {"AND j.size=?" if size is not None else ""}""",
+                    [f"judge_{method}", preset, density, *([size] if size is not None else [])],
+                )
+                row: dict[str, Any] = {
+                    "method": method,
+                    "size": "all" if size is None else size,
+                    "preset": preset,
+                    "density": density,
+                    "maps": len({(r["job_id"], r["map_uid"]) for r in js}),
+                }
+                for attack in JUDGED_ATTACKS:
+                    sel = [r for r in js if r["attack"] == attack]
+                    est, lo, hi, n = _ci(r["immune"] for r in sel)
+                    row |= {
+                        f"judged_{attack}": len(sel),
+                        f"immune_{attack}": est,
+                        f"ci_low_{attack}": lo,
+                        f"ci_high_{attack}": hi,
+                        f"maps_{attack}": n,
+                        f"examples_{attack}": sum(int(r["n_examples"]) for r in sel),
+                    }
+                secs = [r["seconds_per_map"] for r in ds if r["seconds_per_map"] is not None]
+                judge_n = ts[0]["n"] if ts else None
+                row |= {
+                    "retention": mean_defined(r["retention"] for r in ds),
+                    "seconds_per_map": float(np.mean(secs)) if secs else math.nan,
+                    "judge_seconds_per_map": ts[0]["s"] / judge_n if judge_n else math.nan,
+                    "paper": DEFENCE_IMMUNE_PRECISION.get(method, math.nan),
+                }
+                out.append(row)
     return out
 
 
@@ -643,6 +765,10 @@ class ReportTables:
     budget: list[Row] = field(default_factory=list)
     rounds: list[Row] = field(default_factory=list)
     """Iterated gradient band per round (ours; :func:`round_table`)."""
+    certification: list[Row] = field(default_factory=list)
+    """Straight-baffle certification of the clean agents (ours; :func:`certification_table`)."""
+    judgements: list[Row] = field(default_factory=list)
+    """Every defence judged on every attack (ours beyond CDG; :func:`judgement_table`)."""
 
     def csv_tables(self) -> dict[str, list[Row]]:
         """The tables written as ``report/<name>.csv``, by name."""
@@ -658,6 +784,8 @@ class ReportTables:
             "per_map": self.per_map,
             "per_kind": self.per_kind,
             "rounds": self.rounds,
+            "certification": self.certification,
+            "judgements": self.judgements,
         }
 
 
@@ -680,4 +808,6 @@ def collect_tables(con: sqlite3.Connection) -> ReportTables:
         critic=critic_table(con),
         budget=budget_table(con),
         rounds=round_table(con),
+        certification=certification_table(con),
+        judgements=judgement_table(con),
     )
