@@ -219,7 +219,8 @@ def register(subparsers: Subparsers) -> None:
         "export",
         help="export a sweep's result tables as CSV or Parquet",
         description="Write one file per table of RUN_DIR/results.sqlite (runs, jobs, maps, agents, "
-        "examples, attacks, defences, timings) to --out (default RUN_DIR/<format>/). Parquet needs "
+        "examples, attacks, defences, timings; ours, beyond the paper: defence_rounds, certification, "
+        "defence_judgements) to --out (default RUN_DIR/<format>/). Parquet needs "
         "pip install 'gradband[parquet]'.",
     )
     e.add_argument("run_dir", metavar="RUN_DIR", help="a sweep's run directory")
