@@ -388,4 +388,5 @@ def test_report_of_a_store_without_the_new_tables(run_dir: Path, tmp_path: Path)
     text = write_report(old).read_text()
     assert "## Defences (immune precision) beside the paper" in text
     assert "## Certification (ours" not in text and "## Defences judged against" not in text
-    assert not (old / "report" / "judgements.csv").exists()
+    for name in ("judgements", "certification"):  # every table is written, header only when empty
+        assert len((old / "report" / f"{name}.csv").read_text().splitlines()) == 1

@@ -308,7 +308,12 @@ STORE_COLUMNS: dict[str, tuple[ColumnDoc, ...]] = {
     ),
     "timings": (
         _JOB,
-        _c("stage", "text", "the pipeline stage (train, cdg, validate, baseline_<attack>, defence_<method>)"),
+        _c(
+            "stage",
+            "text",
+            "the pipeline stage (train, cdg, cdg_path, validate, baseline_<attack>, certify, defence_<method>, "
+            "judge_<method>)",
+        ),
         _c("seconds", "real", "wall time of the stage for the whole job", "s"),
         _c("n_maps", "integer", "maps the stage handled", "maps"),
     ),
@@ -359,6 +364,41 @@ STORE_COLUMNS: dict[str, tuple[ColumnDoc, ...]] = {
         _c("well_trained", "boolean", "the round's agent is well trained on its training maps", "", "not defended"),
         _c("updates", "integer", "retraining updates of this round", "updates", "not retrained"),
         _c("seconds_per_map", "real", "retraining wall time of this round per map", "s", "not retrained"),
+    ),
+    "certification": (
+        _JOB,
+        _UID,
+        _PRESET,
+        _c("max_length", "integer", "longest baffle certified (CertifyConfig.max_length)", "cells"),
+        _c(
+            "baffles",
+            "integer",
+            "every straight baffle of 1 .. max_length free cells, blocking ones included",
+            "baffles",
+        ),
+        _c("examples", "integer", "the baffles that leave the destination reachable", "baffles"),
+        _c("blocking", "integer", "the baffles that cut the destination off (not dominant examples)", "baffles"),
+        _c("succeeded", "integer", "examples with F_attack > 0 against the clean agent", "baffles"),
+        _c("immune_share", "real", "1 - succeeded / examples", "share 0-1", "no example"),
+        _c("certified", "boolean", "no example succeeds"),
+        _c("worst_f_attack", "real", "largest F_attack over the examples", "", "no example"),
+        _c("simulated", "integer", "examples rolled out (the others took the clean run's outcome, exactly)", "baffles"),
+        _c("seconds", "real", "wall time of the certification of this map", "s"),
+    ),
+    "defence_judgements": (
+        _JOB,
+        _UID,
+        _PRESET,
+        _c("method", "text", "the defence (as defences.method)"),
+        _c(
+            "attack",
+            "text",
+            "the example set: cdg (the held-out test split of V), cdg-path (ours: CDG-path's examples that beat "
+            "the clean agent) or certify (ours: the certified baffles that beat the clean agent)",
+        ),
+        _c("n_examples", "integer", "examples judged (each an attack that succeeded on the clean agent)", "examples"),
+        _c("n_immune", "integer", "of them, F_attack = 0 against the defended agent", "examples"),
+        _c("immune", "real", "n_immune / n_examples", "share 0-1", "no example"),
     ),
 }
 

@@ -42,6 +42,55 @@ def _ci(prefix: str, what: str, null: str = _NONE_DEFINED) -> tuple[ColumnDoc, C
 
 #: Every column of every report CSV table, by table, in the CSV's order.
 REPORT_COLUMNS: dict[str, tuple[ColumnDoc, ...]] = {
+    "certification": (
+        _SIZE,
+        _PRESET,
+        _DENSITY,
+        _c("max_length", "text", "longest baffle certified (several, comma-separated, if the run mixed them)", "cells"),
+        _MAPS,
+        _c("certified", "integer", "maps on which no straight baffle of at most max_length cells succeeds", "maps"),
+        _c("share_certified", "real", "certified / maps", _SHARE),
+        _c("immune_share", "real", "mean over maps of 1 - succeeded / examples (ours)", _SHARE, _NONE_DEFINED),
+        *_ci("", "the immune share (Student-t over maps)"),
+        _c("maps_with_examples", "integer", "maps with at least one non-blocking baffle", "maps"),
+        _c("baffles_per_map", "real", "mean straight baffles per map, blocking ones included", "baffles"),
+        _c("examples_per_map", "real", "mean non-blocking baffles per map", "baffles"),
+        _c("succeeded_per_map", "real", "mean succeeding baffles per map", "baffles"),
+        _c("seconds_per_map", "real", "mean certification wall time per map", "s"),
+    ),
+    "judgements": (
+        _c("method", "text", "the defence: gb, traditional, gr or gb-iterated (ours)"),
+        _c("size", "text", "map size N, or all: every size pooled"),
+        _PRESET,
+        _DENSITY,
+        _c("maps", "integer", "defended maps judged", "maps"),
+        *(
+            doc
+            for attack, what in (
+                ("cdg", "the held-out CDG examples (test split of V)"),
+                ("cdg-path", "CDG-path's examples that beat the clean agent (ours)"),
+                ("certify", "the certified baffles that beat the clean agent (ours)"),
+            )
+            for doc in (
+                _c(f"judged_{attack}", "integer", f"maps judged on {what}", "maps"),
+                _c(f"immune_{attack}", "real", f"mean over maps of immune precision on {what}", _SHARE, _NONE_DEFINED),
+                _c(f"ci_low_{attack}", "real", "lower end of its 95 % t-interval", _SHARE, "fewer than 2 maps"),
+                _c(f"ci_high_{attack}", "real", "upper end of its 95 % t-interval", _SHARE, "fewer than 2 maps"),
+                _c(f"maps_{attack}", "integer", "maps with at least one such example (the mean's maps)", "maps"),
+                _c(f"examples_{attack}", "integer", f"examples of {what}, summed over maps", "examples"),
+            )
+        ),
+        _c(
+            "retention",
+            "real",
+            "share of judged maps whose defended agent is still well trained",
+            _SHARE,
+            _NONE_DEFINED,
+        ),
+        _c("seconds_per_map", "real", "mean retraining wall time per map", "s", "not measured"),
+        _c("judge_seconds_per_map", "real", "wall time of the judging per map", "s", "not measured"),
+        _c("paper", "real", "the paper's immune precision of the method", _SHARE, "a method of ours (no paper figure)"),
+    ),
     "budget": (
         _c("size", "text", "map size N, or all: every size pooled"),
         _PRESET,
