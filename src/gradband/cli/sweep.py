@@ -7,7 +7,7 @@
                    [--sizes 10,20] [--maps-per-size N] [--presets perceptive,blind]
                    [--densities 0.1,0.2] [--maps DIR_OR_GLOB ...] [--pairs-per-map K]
                    [--quiet] [--tensorboard DIR]
-    gradband export RUN_DIR --format csv|parquet [--out DIR]
+    gradband export RUN_DIR --format csv|csv.gz|parquet [--compact] [--out DIR]
 
 ``--maps DIR_OR_GLOB`` (repeatable; ``--maps-glob`` is the same option) runs the whole study on a
 map set instead of random maps: a directory stands for every ``.txt`` / ``.json`` / ``.npz`` /
@@ -182,7 +182,12 @@ def cmd_export(args: argparse.Namespace) -> int:
         raise SweepError(f"{run}: not a sweep run directory (no {DB_FILE})")
     target = Path(args.out) if args.out is not None else run / args.format
     with ResultStore(db) as store:
-        paths = store.export_csv(target) if args.format == "csv" else store.export_parquet(target)
+        if args.format == "parquet":
+            if args.compact:
+                raise SweepError("--compact: only with --format csv or csv.gz")
+            paths = store.export_parquet(target)
+        else:
+            paths = store.export_csv(target, compress=args.format == "csv.gz", compact=args.compact)
     print(f"wrote {len(paths)} {args.format} file(s) to {target}: {', '.join(p.name for p in paths)}")
     return 0
 
@@ -273,10 +278,23 @@ def register(subparsers: Subparsers) -> None:
         help="export a sweep's result tables as CSV or Parquet",
         description="Write one file per table of RUN_DIR/results.sqlite (runs, jobs, maps, agents, "
         "examples, attacks, defences, timings; ours, beyond the paper: defence_rounds, certification, "
-        "defence_judgements) to --out (default RUN_DIR/<format>/). Parquet needs "
+        "defence_judgements) to --out (default RUN_DIR/<format>/); 'gradband report' reads csv and csv.gz exports back. Parquet needs "
         "pip install 'gradband[parquet]'.",
     )
     e.add_argument("run_dir", metavar="RUN_DIR", help="a sweep's run directory")
-    add_option(e, "--format", choices=("csv", "parquet"), default="csv", help="file format")
+    add_option(
+        e,
+        "--format",
+        choices=("csv", "csv.gz", "parquet"),
+        default="csv",
+        help="file format (csv.gz: gzip'd CSV, ours)",
+    )
+    e.add_argument(
+        "--compact",
+        action="store_true",
+        help="ours: leave out the columns the report does not read (examples' ids, steps, end cells, "
+        "F_attack; distances and band density except on CDG's rows), so a paper-scale run's export "
+        "stays small; 'gradband report' on it writes the same report",
+    )
     e.add_argument("--out", default=None, metavar="DIR", help=with_default("output directory", "RUN_DIR/<format>"))
     e.set_defaults(func=cmd_export)

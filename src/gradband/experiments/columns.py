@@ -20,7 +20,16 @@ import math
 from dataclasses import dataclass
 from typing import Any, Literal
 
-__all__ = ["COLUMN_TYPES", "STORE_COLUMNS", "ColumnDoc", "column", "csv_cell", "store_columns"]
+__all__ = [
+    "COLUMN_TYPES",
+    "COMPACT_DROP",
+    "COMPACT_ONLY_SOURCE",
+    "STORE_COLUMNS",
+    "ColumnDoc",
+    "column",
+    "csv_cell",
+    "store_columns",
+]
 
 ColumnType = Literal["integer", "real", "text", "boolean"]
 #: The column types of the dictionary.
@@ -432,3 +441,19 @@ def csv_cell(value: Any, type: str) -> str:
     if type == "real" and isinstance(value, (int, float)) and not isinstance(value, bool):
         return repr(float(value))
     return str(value)
+
+
+#: The columns ``gradband export --compact`` leaves out (ours): those :mod:`gradband.report.queries`
+#: never reads, per table. The examples table is the bulk of an export (one row per baffle of every
+#: attack and baseline). ``tests/test_merge.py`` checks that the report from a compact export
+#: equals the report from the store.
+COMPACT_DROP: dict[str, tuple[str, ...]] = {
+    "examples": ("example_id", "kind", "idx", "t_total", "final_x", "final_y", "f_attack"),
+}
+
+#: The columns ``gradband export --compact`` keeps only on the rows of one attack (ours): the
+#: report reads the baffle's distances and band density of CDG's examples only (the paper's two
+#: failure findings), and these reals are most of a gzip'd export's bytes.
+COMPACT_ONLY_SOURCE: dict[str, tuple[str, tuple[str, ...]]] = {
+    "examples": ("cdg", ("dist_start", "dist_goal", "band_obstacle_density")),
+}

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import csv
 import datetime as _dt
+import gzip
 import io
 import math
 import os
@@ -49,9 +50,9 @@ from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Any
 
-from gradband.atomic import atomic_write_text
+from gradband.atomic import atomic_write_bytes, atomic_write_text
 from gradband.errors import GradbandError
-from gradband.experiments.columns import STORE_COLUMNS, csv_cell
+from gradband.experiments.columns import COMPACT_DROP, COMPACT_ONLY_SOURCE, STORE_COLUMNS, csv_cell
 
 if TYPE_CHECKING:
     from gradband.experiments.sweep_config import JobSpec
@@ -551,23 +552,49 @@ class ResultStore:
             return [{n: r[n] for n in names} for r in rows]
 
     # -- export -------------------------------------------------------------------------------
-    def export_csv(self, directory: str | os.PathLike[str]) -> list[Path]:
+    def export_csv(
+        self, directory: str | os.PathLike[str], *, compress: bool = False, compact: bool = False
+    ) -> list[Path]:
         """One CSV per table (``<table>.csv``, header row), each written atomically; returns the
         paths. Cells are typed by the data dictionary (:func:`gradband.experiments.columns.csv_cell`):
-        NULL as the empty cell, integers without a decimal point, booleans as ``true`` / ``false``."""
+        NULL as the empty cell, integers without a decimal point, booleans as ``true`` / ``false``.
+
+        ``compress`` (ours): gzip'd files ``<table>.csv.gz`` (no timestamp in the gzip header, so
+        one store gives the same bytes every time). ``compact`` (ours): leave out the columns the
+        report does not read (:data:`gradband.experiments.columns.COMPACT_DROP`; the cells of
+        :data:`~gradband.experiments.columns.COMPACT_ONLY_SOURCE` on other attacks' rows) and record that
+        in ``runs`` (key ``export_compact``: the columns left out); ``gradband report`` on such an
+        export writes the same report as on the store."""
         out = Path(directory)
         out.mkdir(parents=True, exist_ok=True)
         paths = []
         for table, columns in SCHEMA.items():
-            names = [n for n, _ in columns]
+            dropped = COMPACT_DROP.get(table, ()) if compact else ()
+            names = [n for n, _ in columns if n not in dropped]
             types = {c.name: c.type for c in STORE_COLUMNS[table]}
-            path = out / f"{table}.csv"
+            path = out / (f"{table}.csv.gz" if compress else f"{table}.csv")
             buf = io.StringIO()
             writer = csv.writer(buf, lineterminator="\n")
             writer.writerow(names)
+            source, blanked = COMPACT_ONLY_SOURCE.get(table, ("", ())) if compact else ("", ())
             for row in self.table_rows(table):
+                if blanked and row["source"] != source:
+                    row.update(dict.fromkeys(blanked))
                 writer.writerow([csv_cell(row[n], types[n]) for n in names])
-            atomic_write_text(path, buf.getvalue())
+            if table == "runs" and compact:
+                left_out = (
+                    "; ".join(f"{t}: {', '.join(cs)}" for t, cs in COMPACT_DROP.items())
+                    + "; "
+                    + "; ".join(
+                        f"{t}: {', '.join(cs)} except on {s} rows" for t, (s, cs) in COMPACT_ONLY_SOURCE.items()
+                    )
+                )
+                writer.writerow(["export_compact", left_out])
+            text = buf.getvalue()
+            if compress:
+                atomic_write_bytes(path, gzip.compress(text.encode("utf-8"), compresslevel=9, mtime=0))
+            else:
+                atomic_write_text(path, text)
             paths.append(path)
         return paths
 

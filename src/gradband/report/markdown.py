@@ -81,6 +81,7 @@ __all__ = [
     "headline_table",
     "judgements_section",
     "map_set_markdown",
+    "merge_section",
     "paths_section",
     "report_markdown",
     "revision_line",
@@ -265,8 +266,32 @@ def headline_table(precision: Sequence[Row], defences: Sequence[Row], training: 
     return "\n".join(lines)
 
 
+def _made_by(revision: str | None, version: str | None, resumed: str | None) -> str:
+    if revision is None:
+        return "records no revision" + (f" (its gradband version: {version})" if version else "")
+    made = f"made by `{revision}`"
+    if resumed is not None and resumed != revision:
+        made += f", last resumed by `{resumed}`"
+    return made
+
+
 def revision_line(report_revision: str, run: RunRevision) -> str:
-    """The line naming the code revision that wrote the report and the one the run recorded."""
+    """The line naming the code revision that wrote the report and the one the run recorded (for
+    a merged store, ours: every source, its kind, revision(s) and the jobs it gave)."""
+    if run.sources:
+        kinds = {"run": "run directory", "export": "exported tables"}
+        parts = [
+            f"`{s.get('source')}` ({kinds.get(str(s.get('kind')), str(s.get('kind')))}"
+            + (", compact" if s.get("compact") else "")
+            + f", {s.get('jobs')} jobs; "
+            + _made_by(s.get("revision"), s.get("version"), s.get("resumed_revision"))
+            + ")"
+            for s in run.sources
+        ]
+        return (
+            f"Code: this report was written by `{report_revision}` from {len(parts)} merged source(s) "
+            f"(ours: `gradband report SOURCE ... --out DIR`): {'; '.join(parts)}."
+        )
     if run.revision is not None:
         recorded = f"the run was made by `{run.revision}`"
         if run.resumed_revision is not None and run.resumed_revision != run.revision:
@@ -286,6 +311,12 @@ def title_section(name: str, jobs: dict[str, int], revision: str) -> list[str]:
         "",
         revision,
     ]
+
+
+def merge_section(run: RunRevision) -> list[str]:
+    """A merged store's notes (ours): duplicates copied once, jobs taken from where they are
+    done, settings only some sources record. Nothing for a sweep's own store."""
+    return ["", *(f"- Merge: {note}" for note in run.merge_notes)] if run.merge_notes else []
 
 
 def headline_section(headline_text: str) -> list[str]:
@@ -698,6 +729,7 @@ def _write_figures(tables: ReportTables, out: Path) -> list[str]:
 def report_markdown(name: str, tables: ReportTables, figures: Sequence[str], revision: str) -> str:
     """The text of ``report.md`` for the run called ``name``, written by code at ``revision``."""
     md = title_section(name, tables.jobs, revision_line(revision, tables.revision))
+    md += merge_section(tables.revision)
     md += headline_section(headline_table(tables.precision, tables.defences, tables.training))
     md += training_section(tables.training)
     md += critic_section(tables.critic)
@@ -716,9 +748,11 @@ def report_markdown(name: str, tables: ReportTables, figures: Sequence[str], rev
     return "\n".join(md) + "\n"
 
 
-def write_report(run_dir: str | os.PathLike[str]) -> Path:
-    """Write ``report.md``, figures and CSV tables for a run; returns the report's path."""
+def write_report(run_dir: str | os.PathLike[str], name: str | None = None) -> Path:
+    """Write ``report.md``, figures and CSV tables for a run; returns the report's path. ``name``:
+    the run's name in the title (default: the directory's name)."""
     run_dir = Path(run_dir)
+    title = name or run_dir.name
     con = connect(run_dir)
     try:
         tables = collect_tables(con)
@@ -730,7 +764,7 @@ def write_report(run_dir: str | os.PathLike[str]) -> Path:
         write_csv(out / f"{name}.csv", rows, REPORT_COLUMNS[name])  # every table, typed by the data dictionary
     figures = _write_figures(tables, out)
     path = run_dir / "report.md"
-    atomic_write_text(path, report_markdown(run_dir.name, tables, figures, code_revision()))
+    atomic_write_text(path, report_markdown(title, tables, figures, code_revision()))
     return path
 
 

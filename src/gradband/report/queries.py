@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import math
 import sqlite3
 from collections.abc import Iterable, Iterator, Sequence
@@ -773,16 +774,36 @@ class RunRevision:
     revision: str | None
     version: str | None
     resumed_revision: str | None
+    sources: tuple[dict[str, Any], ...] = ()
+    """A merged store's sources (ours; :class:`gradband.experiments.merge.SourceInfo` as dicts);
+    empty for a sweep's own store."""
+    merge_notes: tuple[str, ...] = ()
+    """A merged store's notes on what the merge did (skipped duplicates, partial settings)."""
+
+
+def _json_list(text: str | None) -> list[Any]:
+    try:
+        value = json.loads(text) if text else []
+    except json.JSONDecodeError:
+        raise GradbandError(f"the results database's runs table holds malformed JSON: {text[:40]!r}") from None
+    return value if isinstance(value, list) else []
 
 
 def run_revision(con: sqlite3.Connection) -> RunRevision:
     """The code revision (and package version) recorded in the run's ``runs`` table, and the
-    revision of its latest resume (see :func:`gradband.experiments.store.code_revision`)."""
+    revision of its latest resume (see :func:`gradband.experiments.store.code_revision`); for a
+    merged store (``gradband report SOURCE SOURCE ... --out DIR``), its sources and notes."""
     try:
         info = {r["key"]: r["value"] for r in _rows(con, "SELECT key, value FROM runs")}
     except sqlite3.OperationalError:  # a store without a runs table
         info = {}
-    return RunRevision(info.get("revision"), info.get("version"), info.get("resumed_revision"))
+    return RunRevision(
+        info.get("revision"),
+        info.get("version"),
+        info.get("resumed_revision"),
+        tuple(s for s in _json_list(info.get("merged_sources")) if isinstance(s, dict)),
+        tuple(str(n) for n in _json_list(info.get("merge_notes"))),
+    )
 
 
 @dataclass(frozen=True)

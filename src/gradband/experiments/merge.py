@@ -1,0 +1,473 @@
+"""One result store from several run directories or their exported tables (ours: the paper ran
+its experiment in one piece; this lets the full 10 sizes x 1,000 maps x 2 presets run in pieces,
+on different machines, and be reported once).
+
+A *source* is either a sweep's run directory (``RUN_DIR/results.sqlite``) or a directory of
+tables written by ``gradband export --format csv`` or ``--format csv.gz`` (``<table>.csv`` or
+``<table>.csv.gz``, header row, cells typed by :data:`gradband.experiments.columns.STORE_COLUMNS`).
+:func:`merge_sources` copies every source's rows into a fresh store with the current
+:data:`~gradband.experiments.store.SCHEMA`: a table or column absent in an older source stays
+empty (NULL) for its rows. It records every source and its code revision(s) in the ``runs``
+table (key ``merged_sources``, JSON) with notes on what the merge did (``merge_notes``), which
+the report prints (:mod:`gradband.report.markdown`).
+
+What must agree, and what is refused (each a one-line :class:`MergeError` naming the source, its
+file and line where there is one):
+
+- the *settings* of the sources' run configurations: every key of the sections ``[env]``,
+  ``[train]``, ``[model]``, ``[cdg]``, ``[validation]``, ``[defence]``, ``[baseline]``,
+  ``[certify]`` that two sources both record must have one value, since the report pools every
+  job of a size, preset and density into one number, and a number pooled over two settings would
+  mean neither. The sweep's own keys (``sizes``, ``seeds``, ``maps_per_size``, ...) and
+  ``[execution]`` may differ: that is what splitting a run into pieces changes. A key that only
+  some sources record (a setting added to the code between two pieces) is not refused; the report
+  names it;
+- a job id in two sources with different rows (timing columns,
+  :data:`~gradband.experiments.store.TIMING_COLUMNS`, aside). Identical duplicates are copied once
+  (from the first source) and the report says so; a job *failed* in one source and *done* in
+  another is taken from the one where it is done (also said);
+- a table file that cannot be read or parsed: not a regular file, bad gzip, not UTF-8, an unknown
+  column, a row of the wrong length, a cell that does not fit its column's type (named by file
+  and line), a result row whose job is not in the source's ``jobs`` table.
+"""
+
+from __future__ import annotations
+
+import csv
+import gzip
+import json
+import os
+import sqlite3
+import stat
+import zlib
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import tomllib
+
+from gradband.errors import GradbandError
+from gradband.experiments.columns import STORE_COLUMNS
+from gradband.experiments.store import RESULT_TABLES, SCHEMA, TIMING_COLUMNS, ResultStore
+
+__all__ = [
+    "SETTINGS_SECTIONS",
+    "TABLE_FILE_LIMIT",
+    "MergeError",
+    "MergeResult",
+    "SourceInfo",
+    "merge_sources",
+    "source_kind",
+]
+
+#: The run-configuration sections that must agree between merged sources (module docstring).
+SETTINGS_SECTIONS: tuple[str, ...] = ("env", "train", "model", "cdg", "validation", "defence", "baseline", "certify")
+
+#: Cap on one exported table file, decompressed (bytes): it bounds what one file can make the
+#: reader read (rows are streamed into the store, never held all at once).
+TABLE_FILE_LIMIT = 16 << 30
+
+#: The largest CSV cell accepted (the ``runs`` table holds the run's job list as one JSON cell).
+_FIELD_LIMIT = 256 << 20
+
+_DB_FILE = "results.sqlite"
+
+
+class MergeError(GradbandError):
+    """Sources cannot be merged into one report (one line naming the source and the problem)."""
+
+
+@dataclass(frozen=True)
+class SourceInfo:
+    """One merged source, as recorded in the merged store's ``runs`` table."""
+
+    source: str
+    """The source's path, as given."""
+    kind: str
+    """``run`` (a run directory) or ``export`` (a directory of exported tables)."""
+    revision: str | None
+    """The code revision that made the run (None: not recorded)."""
+    version: str | None
+    """The gradband version that made the run (None: not recorded)."""
+    resumed_revision: str | None
+    """The revision of the run's latest resume (None: never resumed, or not recorded)."""
+    jobs: int
+    """Jobs this source contributed to the merged store."""
+    compact: bool = False
+    """The export left out columns the report does not read (``gradband export --compact``)."""
+
+
+@dataclass(frozen=True)
+class MergeResult:
+    """What :func:`merge_sources` did."""
+
+    sources: tuple[SourceInfo, ...]
+    """Every source, in the order given."""
+    notes: tuple[str, ...] = field(default=())
+    """Sentences on what the merge did beyond copying (skipped duplicates, partial settings)."""
+
+
+def source_kind(path: Path) -> str:
+    """``run`` when ``path`` holds ``results.sqlite``, ``export`` when it holds an exported
+    ``jobs.csv`` / ``jobs.csv.gz``; otherwise :class:`MergeError`."""
+    if not path.is_dir():
+        raise MergeError(f"{path}: not a directory (a run directory or a directory of exported tables)")
+    if (path / _DB_FILE).is_file():
+        return "run"
+    if any((path / f"jobs{ext}").exists() for ext in (".csv", ".csv.gz")):
+        return "export"
+    raise MergeError(f"{path}: neither a run directory ({_DB_FILE}) nor exported tables (jobs.csv or jobs.csv.gz)")
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading one source: table -> rows as tuples in SCHEMA's column order
+# ---------------------------------------------------------------------------------------------
+Row = tuple[Any, ...]
+
+
+def _sqlite_value(sql_type: str, value: Any) -> Any:
+    return float(value) if sql_type == "REAL" and isinstance(value, int) else value
+
+
+class _RunSource:
+    """A run directory's store, opened query-only (as the report opens it: no -wal / -shm left)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.db = path / _DB_FILE
+        try:
+            self.con = sqlite3.connect(f"file:{self.db}?mode=rw", uri=True)
+            self.con.execute("PRAGMA query_only = ON")
+            self.have = {
+                r[0]: {c[1] for c in self.con.execute(f'PRAGMA table_info("{r[0]}")')}
+                for r in self.con.execute("SELECT name FROM sqlite_master WHERE type='table'")
+            }
+        except sqlite3.Error as exc:
+            raise MergeError(f"{self.db}: not a readable results database ({exc})") from None
+        if "jobs" not in self.have:
+            self.con.close()
+            raise MergeError(f"{self.db}: not a gradband results database (no jobs table)")
+
+    def rows(self, table: str) -> Iterator[tuple[Row, str]]:
+        """Every row of ``table`` (by job, then as written) and where it comes from."""
+        if table not in self.have:
+            return
+        columns = SCHEMA[table]
+        select = ", ".join(f'"{n}"' if n in self.have[table] else "NULL" for n, _ in columns)
+        order = "key" if table == "runs" else "job_id, rowid"
+        where = f"{self.db} table {table}"
+        try:
+            for r in self.con.execute(f'SELECT {select} FROM "{table}" ORDER BY {order}'):
+                yield tuple(_sqlite_value(t, v) for (_, t), v in zip(columns, r)), where
+        except sqlite3.Error as exc:
+            raise MergeError(f"{self.db}: cannot read table {table} ({exc})") from None
+
+    def close(self) -> None:
+        self.con.close()
+
+
+def _parse_cell(text: str, doc_type: str, sql_type: str) -> Any:
+    """One CSV cell as written by :func:`gradband.experiments.columns.csv_cell`; ValueError if it
+    does not fit."""
+    if text == "":
+        return None
+    if doc_type == "boolean":
+        if text not in ("true", "false"):
+            raise ValueError(f"not a boolean (true / false): {text!r}")
+        flag = int(text == "true")
+        return float(flag) if sql_type == "REAL" else flag
+    if doc_type == "integer":
+        return int(text)
+    if doc_type == "real":
+        return float(text)
+    return text
+
+
+def _counted(lines: Iterator[str], path: Path) -> Iterator[str]:
+    """``lines``, refusing more than :data:`TABLE_FILE_LIMIT` characters in all."""
+    total = 0
+    for line in lines:
+        total += len(line)
+        if total > TABLE_FILE_LIMIT:
+            raise MergeError(f"{path}: larger than {TABLE_FILE_LIMIT >> 30} GiB decompressed")
+        yield line
+
+
+class _ExportSource:
+    """A directory of exported tables (``<table>.csv`` or ``<table>.csv.gz``)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+
+    def _file(self, table: str) -> Path | None:
+        found = [p for p in (self.path / f"{table}.csv", self.path / f"{table}.csv.gz") if os.path.lexists(p)]
+        if len(found) > 1:
+            raise MergeError(f"{self.path}: both {found[0].name} and {found[1].name}: keep one")
+        return found[0] if found else None
+
+    def rows(self, table: str) -> Iterator[tuple[Row, str]]:
+        path = self._file(table)
+        if path is None:  # an older export: the table did not exist yet
+            return
+        try:
+            st = os.stat(path)
+        except OSError as exc:
+            raise MergeError(f"{path}: cannot read ({exc.strerror})") from None
+        if not stat.S_ISREG(st.st_mode):
+            raise MergeError(f"{path}: not a regular file")
+        yield from self._parse(table, path)
+
+    def _parse(self, table: str, path: Path) -> Iterator[tuple[Row, str]]:
+        columns = SCHEMA[table]
+        docs = {c.name: c.type for c in STORE_COLUMNS[table]}
+        sql_types = dict(columns)
+        line = 0
+        try:
+            with (
+                gzip.open(path, "rt", encoding="utf-8", newline="")
+                if path.name.endswith(".gz")
+                else open(path, encoding="utf-8", newline="")
+            ) as raw:
+                csv.field_size_limit(max(csv.field_size_limit(), _FIELD_LIMIT))
+                reader = csv.reader(_counted(iter(raw), path), strict=True)
+                header = next(reader, None)
+                line = 1
+                if header is None:
+                    raise MergeError(f"{path}: line 1: no header row")
+                unknown = [n for n in header if n not in sql_types]
+                if unknown:
+                    raise MergeError(
+                        f"{path}: line 1: unknown column '{unknown[0]}' for table {table} "
+                        f"(columns: {', '.join(n for n, _ in columns)})"
+                    )
+                if len(set(header)) != len(header):
+                    raise MergeError(f"{path}: line 1: a column is named twice")
+                if "job_id" not in header and table != "runs":
+                    raise MergeError(f"{path}: line 1: no job_id column")
+                where = {n: i for i, n in enumerate(header)}
+                for cells in reader:
+                    line = reader.line_num
+                    if len(cells) != len(header):
+                        raise MergeError(f"{path}: line {line}: {len(cells)} cells, the header has {len(header)}")
+                    values = []
+                    for name, sql_type in columns:
+                        i = where.get(name)
+                        if i is None:
+                            values.append(None)
+                            continue
+                        try:
+                            values.append(_parse_cell(cells[i], docs[name], sql_type))
+                        except ValueError as exc:
+                            raise MergeError(f"{path}: line {line}: column {name}: {exc}") from None
+                    yield tuple(values), f"{path}: line {line}"
+        except (OSError, EOFError, zlib.error) as exc:  # gzip.BadGzipFile is an OSError
+            raise MergeError(f"{path}: cannot read ({' '.join(str(exc).split()) or type(exc).__name__})") from None
+        except UnicodeDecodeError as exc:
+            raise MergeError(f"{path}: after line {line}: not UTF-8 text ({exc.reason})") from None
+        except csv.Error as exc:
+            raise MergeError(f"{path}: line {line + 1}: malformed CSV ({exc})") from None
+
+    def close(self) -> None:
+        pass
+
+
+# ---------------------------------------------------------------------------------------------
+# Settings
+# ---------------------------------------------------------------------------------------------
+def _settings(source: str, config_text: str | None) -> dict[str, Any] | None:
+    if config_text is None:
+        return None
+    try:
+        config = tomllib.loads(config_text)
+    except tomllib.TOMLDecodeError as exc:
+        raise MergeError(f"{source}: the run's recorded configuration is not TOML ({exc})") from None
+    return {
+        f"[{section}] {key}": value
+        for section in SETTINGS_SECTIONS
+        if isinstance(config.get(section), dict)
+        for key, value in config[section].items()
+    }
+
+
+def _check_settings(names: Sequence[str], configs: Sequence[str | None]) -> list[str]:
+    """Refuse settings two sources record differently; notes on keys only some record."""
+    settings = [_settings(n, c) for n, c in zip(names, configs)]
+    notes = [f"`{n}` records no run configuration." for n, s in zip(names, settings) if s is None]
+    seen: dict[str, tuple[str, Any]] = {}
+    for name, s in zip(names, settings):
+        for key, value in (s or {}).items():
+            if key in seen and seen[key][1] != value:
+                first, was = seen[key]
+                raise MergeError(
+                    f"{name}: {key} = {value!r} differs from {first}'s {was!r}: one report pools the jobs "
+                    "of a size, preset and density, so its sources must share their settings"
+                )
+            seen.setdefault(key, (name, value))
+    recorded = [s for s in settings if s is not None]
+    partial = sorted(k for k in seen if any(k not in s for s in recorded))
+    if partial:
+        notes.append(
+            "Settings recorded by only some sources (a setting added to the code between pieces): "
+            + ", ".join(f"`{k} = {seen[k][1]!r}` (in `{seen[k][0]}`)" for k in partial)
+            + "."
+        )
+    return notes
+
+
+# ---------------------------------------------------------------------------------------------
+# The merge
+# ---------------------------------------------------------------------------------------------
+_JOBS_NAMES = [n for n, _ in SCHEMA["jobs"]]
+assert all(SCHEMA[t][0][0] == "job_id" for t in RESULT_TABLES)  # _merge_one reads a row's job as row[0]
+_JOB_ID = _JOBS_NAMES.index("job_id")
+_STATUS = _JOBS_NAMES.index("status")
+
+
+def _comparable(table: str, row: Row) -> Row:
+    """``row`` without its timing columns, with an empty text as NULL (CSV cannot tell them apart)."""
+    timing = TIMING_COLUMNS.get(table, frozenset())
+    return tuple(None if v == "" else v for (n, _), v in zip(SCHEMA[table], row) if n not in timing)
+
+
+def _insert_sql(table: str) -> str:
+    names = [n for n, _ in SCHEMA[table]]
+    return f'INSERT INTO "{table}" ({", ".join(chr(34) + n + chr(34) for n in names)}) VALUES ({", ".join("?" * len(names))})'
+
+
+def _job_rows(con: sqlite3.Connection, table: str, job_id: str) -> list[Row]:
+    names = ", ".join(f'"{n}"' for n, _ in SCHEMA[table])
+    return [
+        tuple(_sqlite_value(t, v) for (_, t), v in zip(SCHEMA[table], r))
+        for r in con.execute(f'SELECT {names} FROM "{table}" WHERE job_id = ? ORDER BY rowid', (job_id,))
+    ]
+
+
+def merge_sources(paths: Sequence[str | os.PathLike[str]], db: str | os.PathLike[str]) -> MergeResult:
+    """Copy the rows of every source (run directories or exported-table directories) into the
+    fresh store ``db`` (module docstring: what is refused, what is noted).
+
+    ``db`` must not exist yet; on an error it may be left partly written, so the caller builds it
+    in a temporary directory (``gradband report`` does).
+    """
+    db = Path(db)
+    if db.exists():
+        raise MergeError(f"{db}: exists already (the merged store is made afresh)")
+    names = [str(p) for p in paths]
+    if len(set(names)) != len(names):
+        raise MergeError(f"{next(n for n in names if names.count(n) > 1)}: given twice")
+    readers: list[_RunSource | _ExportSource] = []
+    try:
+        for p in map(Path, paths):
+            readers.append(_RunSource(p) if source_kind(p) == "run" else _ExportSource(p))
+        infos = [{row[0]: row[1] for row, _ in r.rows("runs")} for r in readers]
+        notes = _check_settings(names, [i.get("config") for i in infos])
+        with ResultStore(db) as store:
+            # One transaction for the whole merge, on the store's own connection: the store is new and
+            # ours, and ResultStore.write_job's per-job API would re-check and re-coerce every row.
+            con = store._con
+            con.execute("BEGIN IMMEDIATE")
+            origin: dict[str, str] = {}
+            contributed = []
+            for name, reader in zip(names, readers):
+                n, more = _merge_one(con, name, reader, origin)
+                contributed.append(n)
+                notes += more
+            first = infos[0]
+            sources = tuple(
+                SourceInfo(
+                    source=name,
+                    kind="run" if isinstance(reader, _RunSource) else "export",
+                    revision=info.get("revision"),
+                    version=info.get("version"),
+                    resumed_revision=info.get("resumed_revision"),
+                    jobs=n,
+                    compact="export_compact" in info,
+                )
+                for name, reader, info, n in zip(names, readers, infos, contributed)
+            )
+            run_rows = {
+                "merged_sources": json.dumps([s.__dict__ for s in sources]),
+                "merge_notes": json.dumps(notes),
+            }
+            if "config" in first:
+                run_rows["config"] = first["config"]  # the settings agree; the sweep keys are the first source's
+            con.executemany("INSERT OR REPLACE INTO runs (key, value) VALUES (?, ?)", list(run_rows.items()))
+            con.execute("COMMIT")
+    finally:
+        for r in readers:
+            r.close()
+    return MergeResult(sources, tuple(notes))
+
+
+def _merge_one(
+    con: sqlite3.Connection, name: str, reader: _RunSource | _ExportSource, origin: dict[str, str]
+) -> tuple[int, list[str]]:
+    """Copy one source's jobs and rows; ``origin`` maps every job id merged so far to its source.
+    Returns the jobs this source contributed and the notes."""
+    notes: list[str] = []
+    take: set[str] = set()
+    check: dict[str, Row] = {}
+    jobs_sql = _insert_sql("jobs")
+    for row, where in reader.rows("jobs"):
+        job_id = row[_JOB_ID]
+        if job_id is None:
+            raise MergeError(f"{where}: a job without a job_id")
+        if job_id in take or job_id in check:
+            raise MergeError(f"{where}: job {job_id} is listed twice")
+        if job_id not in origin:
+            take.add(job_id)
+            con.execute(jobs_sql, row)
+            continue
+        (old,) = _job_rows(con, "jobs", job_id)
+        if old[_STATUS] == "failed" and row[_STATUS] == "done":
+            notes.append(f"Job `{job_id}` failed in `{origin[job_id]}` and is taken from `{name}`, where it is done.")
+            for table in (*RESULT_TABLES, "jobs"):
+                con.execute(f'DELETE FROM "{table}" WHERE job_id = ?', (job_id,))
+            take.add(job_id)
+            con.execute(jobs_sql, row)
+        elif old[_STATUS] == "done" and row[_STATUS] == "failed":
+            notes.append(f"Job `{job_id}` failed in `{name}` and is taken from `{origin[job_id]}`, where it is done.")
+            check[job_id] = ()  # its rows (none: a failed job keeps none) are not compared
+        elif old[_STATUS] == row[_STATUS] == "failed":
+            notes.append(f"Job `{job_id}` failed in `{origin[job_id]}` and in `{name}`.")
+            check[job_id] = ()  # no rows; the error texts may differ
+        else:
+            check[job_id] = row
+    seen: dict[tuple[str, str], list[Row]] = {}
+    for table in RESULT_TABLES:
+        sql = _insert_sql(table)
+        batch: list[Row] = []
+        for row, where in reader.rows(table):
+            job_id = row[0]
+            if job_id in take:
+                batch.append(row)
+                if len(batch) >= 10_000:
+                    con.executemany(sql, batch)
+                    batch.clear()
+            elif job_id in check:
+                seen.setdefault((job_id, table), []).append(row)
+            else:
+                raise MergeError(f"{where}: a row of job {job_id!r}, which the source's jobs table does not list")
+        con.executemany(sql, batch)
+    identical = []
+    for job_id, jobs_row in check.items():
+        if jobs_row == ():
+            continue
+        for table in ("jobs", *RESULT_TABLES):
+            theirs = [jobs_row] if table == "jobs" else seen.get((job_id, table), [])
+            ours = _job_rows(con, table, job_id)
+            if [_comparable(table, r) for r in theirs] != [_comparable(table, r) for r in ours]:
+                raise MergeError(
+                    f"{name}: job {job_id} is also in {origin[job_id]}, with different rows in table {table}: "
+                    "the sources are not pieces of one run"
+                )
+        identical.append(job_id)
+    if identical:
+        notes.append(
+            f"{len(identical)} job(s) of `{name}` are also in an earlier source with identical rows (timings aside) "
+            f"and were copied once, from the earlier one: {', '.join(f'`{j}`' for j in sorted(identical))}."
+        )
+    for job_id in take:
+        origin[job_id] = name
+    return len(take), notes

@@ -1,0 +1,305 @@
+"""Tests of gradband.experiments.merge and ``gradband report SOURCE ... --out DIR`` (ours): two real
+(tiny) sweeps of different sizes merged into one report, reports from exported tables (CSV, gzip'd,
+compact) equal to the report from the store, and every refusal as one line with exit status 2."""
+
+from __future__ import annotations
+
+import dataclasses
+import gzip
+import json
+import shutil
+import sqlite3
+from pathlib import Path
+
+import pytest
+
+from gradband.agents.config import TrainConfig
+from gradband.attack.config import BaselineConfig, CertifyConfig
+from gradband.cli.main import main
+from gradband.defence.config import DefenceConfig
+from gradband.experiments.columns import COMPACT_DROP, COMPACT_ONLY_SOURCE
+from gradband.experiments.merge import MergeError, merge_sources
+from gradband.experiments.store import SCHEMA
+from gradband.experiments.sweep import run_sweep
+from gradband.experiments.sweep_config import Execution, SweepConfig
+
+CapSys = pytest.CaptureFixture[str]
+
+#: One size, 2 maps in one job, one preset; every table of the store gets rows (CDG-path,
+#: certification, iterated GB and the judgements are ours).
+PIECE = SweepConfig(
+    sizes=(6,),
+    attacks=("cdg", "cdg-path", "certify"),
+    certify=CertifyConfig(max_length=2),
+    maps_per_size=2,
+    maps_per_job=2,
+    presets=("blind",),
+    defences=("gb", "gb-iterated"),
+    train=TrainConfig(max_seconds=4.0, max_updates=600),
+    defence=DefenceConfig(max_seconds=1.0, max_updates=40, iterated_rounds=2),
+    baseline=BaselineConfig(exhaustive_sample=10),
+    execution=Execution(workers=1, max_retries=0),
+)
+
+
+@pytest.fixture(scope="module")
+def pieces(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """Two pieces of one run: size 6 and size 8, the same settings."""
+    root = tmp_path_factory.mktemp("merge")
+    run_sweep(PIECE, root / "a", progress=False)
+    run_sweep(dataclasses.replace(PIECE, sizes=(8,)), root / "b", progress=False)
+    return root / "a", root / "b"
+
+
+def _export(run: Path, out: Path, *options: str, capsys: CapSys | None = None) -> Path:
+    assert main(["export", str(run), "--out", str(out), *options]) == 0
+    if capsys is not None:
+        capsys.readouterr()
+    return out
+
+
+def _scalar(db: Path, sql: str) -> object:
+    con = sqlite3.connect(db)
+    try:
+        return con.execute(sql).fetchone()[0]
+    finally:
+        con.close()
+
+
+def _one_line_error(capsys: CapSys) -> str:
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert captured.out == "" and len(lines) == 1, captured.err
+    assert lines[0].startswith("gradband: error: ")
+    return lines[0]
+
+
+def _body(report: Path) -> list[str]:
+    """report.md without its title and its code-revision line (they name the run and its sources)."""
+    lines = report.read_text().splitlines()
+    assert lines[0].startswith("# gradband report: ") and lines[4].startswith("Code: ")
+    return lines[1:4] + lines[5:]
+
+
+def test_merge_two_runs_reports_both_sizes(pieces: tuple[Path, Path], tmp_path: Path, capsys: CapSys) -> None:
+    a, b = pieces
+    out = tmp_path / "merged"
+    assert main(["report", str(a), str(b), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "| 6 | blind |" in printed and "| 8 | blind |" in printed  # the headline of both sizes
+    text = (out / "report.md").read_text()
+    assert text.startswith("# gradband report: `merged`\n")
+    assert "Jobs: 2 done, 0 failed." in text
+    # the sources are read, not written: no report, no -wal / -shm files appear in them
+    assert sorted(p.name for p in a.iterdir()) == ["config.toml", "results.sqlite", "sweep.log"]
+    revision = text.splitlines()[4]
+    for src in (a, b):
+        made_by = _scalar(src / "results.sqlite", "SELECT value FROM runs WHERE key='revision'")
+        assert f"`{src}` (run directory, 1 jobs; made by `{made_by}`)" in revision
+    assert "2 merged source(s)" in revision
+    for table in ("maps", "agents", "examples", "defence_rounds", "certification", "defence_judgements"):
+        merged = _scalar(out / "results.sqlite", f"SELECT COUNT(*) FROM {table}")
+        parts = [_scalar(src / "results.sqlite", f"SELECT COUNT(*) FROM {table}") for src in (a, b)]
+        assert merged == sum(parts) and min(parts) > 0, table  # type: ignore[operator,type-var]
+    # a second merge into the same --out replaces the first; nothing is left beside it
+    assert main(["report", str(b), str(a), "--out", str(out)]) == 0
+    capsys.readouterr()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["merged"]
+    assert sorted(p.name for p in out.iterdir()) == ["report", "report.md", "results.sqlite"]
+
+
+@pytest.mark.parametrize("options", [("--format", "csv"), ("--format", "csv.gz", "--compact")])
+def test_report_from_export_equals_report_from_store(
+    pieces: tuple[Path, Path], tmp_path: Path, capsys: CapSys, options: tuple[str, ...]
+) -> None:
+    a, _ = pieces
+    store_run = tmp_path / "store"
+    shutil.copytree(a, store_run)
+    assert main(["report", str(store_run)]) == 0
+    exported = _export(a, tmp_path / "tables", *options, capsys=capsys)
+    suffix = ".csv.gz" if "csv.gz" in options else ".csv"
+    assert sorted(p.name for p in exported.iterdir()) == sorted(t + suffix for t in SCHEMA)
+    assert main(["report", str(exported), "--out", str(tmp_path / "from-export")]) == 0
+    capsys.readouterr()
+    assert _body(tmp_path / "from-export" / "report.md") == _body(store_run / "report.md")
+    ours = sorted(p.name for p in (store_run / "report").iterdir())
+    assert ours == sorted(p.name for p in (tmp_path / "from-export" / "report").iterdir())
+    for name in ours:
+        if name.endswith(".csv"):
+            assert (tmp_path / "from-export" / "report" / name).read_bytes() == (
+                store_run / "report" / name
+            ).read_bytes()
+    revision = (tmp_path / "from-export" / "report.md").read_text().splitlines()[4]
+    assert f"`{exported}` (exported tables" in revision
+    assert ("compact" in revision) == ("--compact" in options)
+
+
+def test_compact_export_leaves_out_what_it_says(pieces: tuple[Path, Path], tmp_path: Path) -> None:
+    a, _ = pieces
+    exported = _export(a, tmp_path / "tables", "--format", "csv.gz", "--compact")
+    lines = gzip.decompress((exported / "examples.csv.gz").read_bytes()).decode().splitlines()
+    header = lines[0].split(",")
+    assert not set(COMPACT_DROP["examples"]) & set(header)
+    source, kept = COMPACT_ONLY_SOURCE["examples"]
+    rows = [dict(zip(header, line.split(","))) for line in lines[1:]]
+    assert {r["source"] for r in rows} > {source}
+    assert all(r[c] == "" for r in rows if r["source"] != source for c in kept)
+    assert any(r[kept[0]] != "" for r in rows if r["source"] == source)
+    # the gzip'd bytes do not depend on when they were written
+    again = _export(a, tmp_path / "again", "--format", "csv.gz", "--compact")
+    assert (again / "examples.csv.gz").read_bytes() == (exported / "examples.csv.gz").read_bytes()
+
+
+def test_identical_duplicate_jobs_are_copied_once(pieces: tuple[Path, Path], tmp_path: Path, capsys: CapSys) -> None:
+    a, b = pieces
+    exported = _export(a, tmp_path / "tables", capsys=capsys)
+    out = tmp_path / "merged"
+    assert main(["report", str(a), str(b), str(exported), "--out", str(out)]) == 0
+    capsys.readouterr()
+    text = (out / "report.md").read_text()
+    assert "Jobs: 2 done, 0 failed." in text
+    assert f"- Merge: 1 job(s) of `{exported}` are also in an earlier source with identical rows" in text
+    assert f"`{exported}` (exported tables, 0 jobs;" in text
+
+
+def _edit(path: Path, old: str, new: str, count: int = 1) -> None:
+    text = path.read_text()
+    assert old in text
+    path.write_text(text.replace(old, new, count))
+
+
+def test_conflicting_job_is_refused(pieces: tuple[Path, Path], tmp_path: Path, capsys: CapSys) -> None:
+    a, _ = pieces
+    exported = _export(a, tmp_path / "tables", capsys=capsys)
+    lines = (exported / "agents.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    cells = lines[1].split(",")
+    cells[header.index("updates")] = str(int(cells[header.index("updates")]) + 1)
+    (exported / "agents.csv").write_text("\n".join([lines[0], ",".join(cells), *lines[2:]]) + "\n")
+    out = tmp_path / "merged"
+    assert main(["report", str(a), str(exported), "--out", str(out)]) == 2
+    error = _one_line_error(capsys)
+    assert f"{exported}: job " in error and "different rows in table agents" in error
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["tables"]  # nothing half-written
+
+
+def test_different_settings_are_refused(pieces: tuple[Path, Path], tmp_path: Path, capsys: CapSys) -> None:
+    a, b = pieces
+    exported = _export(b, tmp_path / "tables", capsys=capsys)
+    _edit(exported / "runs.csv", "[cdg]\ndegree = 3\n", "[cdg]\ndegree = 5\n")
+    with pytest.raises(MergeError, match=r"\[cdg\] degree"):
+        merge_sources([a, exported], tmp_path / "m.sqlite")
+    assert main(["report", str(a), str(exported), "--out", str(tmp_path / "merged")]) == 2
+    error = _one_line_error(capsys)
+    assert error.startswith(f"gradband: error: {exported}: [cdg] degree = ")
+    assert "must share their settings" in error
+    assert not (tmp_path / "merged").exists()
+
+
+@pytest.mark.parametrize(
+    ("table", "line", "bad", "problem"),
+    [
+        ("examples", 3, lambda cells, h: cells.__setitem__(h.index("n_cells"), "three"), "line 3: column n_cells"),
+        (
+            "agents",
+            2,
+            lambda cells, h: cells.__setitem__(h.index("well_trained"), "yes"),
+            "line 2: column well_trained",
+        ),
+        ("maps", 2, lambda cells, h: cells.append("extra"), "line 2: "),
+    ],
+)
+def test_malformed_table_is_refused_naming_file_and_line(
+    pieces: tuple[Path, Path], tmp_path: Path, capsys: CapSys, table: str, line: int, bad: object, problem: str
+) -> None:
+    a, _ = pieces
+    exported = _export(a, tmp_path / "tables", capsys=capsys)
+    path = exported / f"{table}.csv"
+    lines = path.read_text().splitlines()
+    header = lines[0].split(",")
+    cells = lines[line - 1].split(",")
+    bad(cells, header)  # type: ignore[operator]
+    lines[line - 1] = ",".join(cells)
+    path.write_text("\n".join(lines) + "\n")
+    assert main(["report", str(exported), "--out", str(tmp_path / "merged")]) == 2
+    assert f"{path}: {problem}" in _one_line_error(capsys)
+    assert not (tmp_path / "merged").exists()
+
+
+def test_bad_gzip_and_unknown_column_are_refused(pieces: tuple[Path, Path], tmp_path: Path, capsys: CapSys) -> None:
+    a, _ = pieces
+    exported = _export(a, tmp_path / "tables", "--format", "csv.gz", capsys=capsys)
+    (exported / "timings.csv.gz").write_bytes(b"\x1f\x8b not really gzip")
+    assert main(["report", str(exported), "--out", str(tmp_path / "merged")]) == 2
+    assert f"{exported / 'timings.csv.gz'}: cannot read" in _one_line_error(capsys)
+    plain = _export(a, tmp_path / "plain", capsys=capsys)
+    _edit(plain / "defences.csv", "immune_fair", "immune_unfair")
+    assert main(["report", str(plain), "--out", str(tmp_path / "merged")]) == 2
+    assert f"{plain / 'defences.csv'}: line 1: unknown column 'immune_unfair'" in _one_line_error(capsys)
+    assert not (tmp_path / "merged").exists()
+
+
+def test_old_export_without_newer_tables_and_columns(pieces: tuple[Path, Path], tmp_path: Path, capsys: CapSys) -> None:
+    a, b = pieces
+    old = _export(a, tmp_path / "old", capsys=capsys)
+    for table in ("defence_judgements", "certification", "defence_rounds"):
+        (old / f"{table}.csv").unlink()
+    lines = (old / "agents.csv").read_text().splitlines()  # an export made before the critic columns
+    keep = [i for i, n in enumerate(lines[0].split(",")) if n not in ("critic_error", "critic_converged")]
+    (old / "agents.csv").write_text("\n".join(",".join(line.split(",")[i] for i in keep) for line in lines) + "\n")
+    out = tmp_path / "merged"
+    assert main(["report", str(old), str(b), "--out", str(out)]) == 0
+    capsys.readouterr()
+    con = sqlite3.connect(out / "results.sqlite")
+    try:
+        by_size = dict(
+            con.execute(
+                "SELECT j.size, COUNT(c.job_id) FROM jobs j LEFT JOIN certification c USING(job_id) GROUP BY j.size"
+            ).fetchall()
+        )
+        assert by_size[6] == 0 and by_size[8] > 0  # the old piece's table stays empty for it
+        assert con.execute("SELECT COUNT(*) FROM agents WHERE critic_error IS NOT NULL").fetchone()[0] == 2
+        sources = json.loads(con.execute("SELECT value FROM runs WHERE key='merged_sources'").fetchone()[0])
+        assert [s["kind"] for s in sources] == ["export", "run"]
+    finally:
+        con.close()
+
+
+def test_report_cli_refusals(pieces: tuple[Path, Path], tmp_path: Path, capsys: CapSys) -> None:
+    a, b = pieces
+    exported = _export(a, tmp_path / "tables", capsys=capsys)
+    assert main(["report", str(a), str(b)]) == 2
+    assert "--out DIR is required" in _one_line_error(capsys)
+    assert main(["report", str(exported)]) == 2
+    assert "--out DIR is required" in _one_line_error(capsys)
+    assert main(["report", str(tmp_path / "nothing"), "--out", str(tmp_path / "m")]) == 2
+    assert "not a directory" in _one_line_error(capsys)
+    assert main(["report", str(a), str(a), "--out", str(tmp_path / "m")]) == 2
+    assert "given twice" in _one_line_error(capsys)
+    busy = tmp_path / "busy"
+    busy.mkdir()
+    (busy / "notes.txt").write_text("mine")
+    assert main(["report", str(a), "--out", str(busy)]) == 2
+    assert "holds notes.txt" in _one_line_error(capsys)
+    assert (busy / "notes.txt").read_text() == "mine"
+    assert main(["export", str(a), "--format", "parquet", "--compact", "--out", str(tmp_path / "pq")]) == 2
+    assert "--compact" in _one_line_error(capsys)
+
+
+def test_job_failed_in_one_piece_is_taken_where_it_is_done(
+    pieces: tuple[Path, Path], tmp_path: Path, capsys: CapSys
+) -> None:
+    a, _ = pieces
+    failed = _export(a, tmp_path / "failed", capsys=capsys)  # the same job, failed in that piece
+    _edit(failed / "jobs.csv", ",done,", ",failed,")
+    for table in SCHEMA:
+        if table not in ("runs", "jobs"):
+            path = failed / f"{table}.csv"
+            path.write_text(path.read_text().splitlines()[0] + "\n")
+    out = tmp_path / "merged"
+    assert main(["report", str(failed), str(a), "--out", str(out)]) == 0
+    capsys.readouterr()
+    text = (out / "report.md").read_text()
+    assert "Jobs: 1 done, 0 failed." in text
+    assert f"failed in `{failed}` and is taken from `{a}`, where it is done." in text
+    assert _scalar(out / "results.sqlite", "SELECT COUNT(*) FROM agents") == 2
