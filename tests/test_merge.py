@@ -153,13 +153,18 @@ def test_compact_export_leaves_out_what_it_says(pieces: tuple[Path, Path], tmp_p
 def test_identical_duplicate_jobs_are_copied_once(pieces: tuple[Path, Path], tmp_path: Path, capsys: CapSys) -> None:
     a, b = pieces
     exported = _export(a, tmp_path / "tables", capsys=capsys)
+    compact = _export(b, tmp_path / "compact", "--format", "csv.gz", "--compact", capsys=capsys)
     out = tmp_path / "merged"
-    assert main(["report", str(a), str(b), str(exported), "--out", str(out)]) == 0
+    # a compact export's job equals the store's on what the export keeps
+    assert main(["report", str(compact), str(a), str(b), str(exported), "--out", str(out)]) == 0
     capsys.readouterr()
     text = (out / "report.md").read_text()
     assert "Jobs: 2 done, 0 failed." in text
-    assert f"- Merge: 1 job(s) of `{exported}` are also in an earlier source with identical rows" in text
-    assert f"`{exported}` (exported tables, 0 jobs;" in text
+    for dup in (b, exported):
+        assert f"- Merge: 1 job(s) of `{dup}` are also in an earlier source with identical rows" in text
+    assert (
+        f"`{exported}` (exported tables, 0 jobs;" in text and f"`{compact}` (exported tables, compact, 1 jobs;" in text
+    )
 
 
 def _edit(path: Path, old: str, new: str, count: int = 1) -> None:

@@ -48,7 +48,7 @@ from typing import Any
 import tomllib
 
 from gradband.errors import GradbandError
-from gradband.experiments.columns import STORE_COLUMNS
+from gradband.experiments.columns import COMPACT_ONLY_SOURCE, STORE_COLUMNS
 from gradband.experiments.store import RESULT_TABLES, SCHEMA, TIMING_COLUMNS, ResultStore
 
 __all__ = [
@@ -135,6 +135,7 @@ class _RunSource:
 
     def __init__(self, path: Path) -> None:
         self.path = path
+        self.compact = False  # a run's store has every column
         self.db = path / _DB_FILE
         try:
             self.con = sqlite3.connect(f"file:{self.db}?mode=rw", uri=True)
@@ -148,6 +149,10 @@ class _RunSource:
         if "jobs" not in self.have:
             self.con.close()
             raise MergeError(f"{self.db}: not a gradband results database (no jobs table)")
+
+    def columns(self, table: str) -> set[str]:
+        """The columns of ``table`` this source records (empty: it has no such table)."""
+        return self.have.get(table, set())
 
     def rows(self, table: str) -> Iterator[tuple[Row, str]]:
         """Every row of ``table`` (by job, then as written) and where it comes from."""
@@ -199,6 +204,12 @@ class _ExportSource:
 
     def __init__(self, path: Path) -> None:
         self.path = path
+        self.compact = False  # set from its runs table: an export of gradband export --compact
+        self.headers: dict[str, set[str]] = {}
+
+    def columns(self, table: str) -> set[str]:
+        """The columns of ``table`` this source records (empty: no such file, or not read yet)."""
+        return self.headers.get(table, set())
 
     def _file(self, table: str) -> Path | None:
         found = [p for p in (self.path / f"{table}.csv", self.path / f"{table}.csv.gz") if os.path.lexists(p)]
@@ -245,6 +256,7 @@ class _ExportSource:
                     raise MergeError(f"{path}: line 1: a column is named twice")
                 if "job_id" not in header and table != "runs":
                     raise MergeError(f"{path}: line 1: no job_id column")
+                self.headers[table] = set(header)
                 where = {n: i for i, n in enumerate(header)}
                 for cells in reader:
                     line = reader.line_num
@@ -324,10 +336,17 @@ _JOB_ID = _JOBS_NAMES.index("job_id")
 _STATUS = _JOBS_NAMES.index("status")
 
 
-def _comparable(table: str, row: Row) -> Row:
-    """``row`` without its timing columns, with an empty text as NULL (CSV cannot tell them apart)."""
+def _comparable(table: str, row: Row, keep: set[str], compact: bool) -> Row:
+    """``row`` on the columns ``keep`` (those both sources record) without its timing columns,
+    with an empty text as NULL (CSV cannot tell them apart), and, when either source is a compact
+    export, with the cells a compact export blanks (COMPACT_ONLY_SOURCE) blanked."""
     timing = TIMING_COLUMNS.get(table, frozenset())
-    return tuple(None if v == "" else v for (n, _), v in zip(SCHEMA[table], row) if n not in timing)
+    values = dict(zip((n for n, _ in SCHEMA[table]), row))
+    if compact and table in COMPACT_ONLY_SOURCE:
+        source, blanked = COMPACT_ONLY_SOURCE[table]
+        if values["source"] != source:
+            values.update(dict.fromkeys(blanked))
+    return tuple(None if values[n] == "" else values[n] for n, _ in SCHEMA[table] if n in keep and n not in timing)
 
 
 def _insert_sql(table: str) -> str:
@@ -361,13 +380,15 @@ def merge_sources(paths: Sequence[str | os.PathLike[str]], db: str | os.PathLike
         for p in map(Path, paths):
             readers.append(_RunSource(p) if source_kind(p) == "run" else _ExportSource(p))
         infos = [{row[0]: row[1] for row, _ in r.rows("runs")} for r in readers]
+        for reader, info in zip(readers, infos):
+            reader.compact = isinstance(reader, _ExportSource) and "export_compact" in info
         notes = _check_settings(names, [i.get("config") for i in infos])
         with ResultStore(db) as store:
             # One transaction for the whole merge, on the store's own connection: the store is new and
             # ours, and ResultStore.write_job's per-job API would re-check and re-coerce every row.
             con = store._con
             con.execute("BEGIN IMMEDIATE")
-            origin: dict[str, str] = {}
+            origin: dict[str, tuple[str, _RunSource | _ExportSource]] = {}
             contributed = []
             for name, reader in zip(names, readers):
                 n, more = _merge_one(con, name, reader, origin)
@@ -382,7 +403,7 @@ def merge_sources(paths: Sequence[str | os.PathLike[str]], db: str | os.PathLike
                     version=info.get("version"),
                     resumed_revision=info.get("resumed_revision"),
                     jobs=n,
-                    compact="export_compact" in info,
+                    compact=reader.compact,
                 )
                 for name, reader, info, n in zip(names, readers, infos, contributed)
             )
@@ -401,10 +422,17 @@ def merge_sources(paths: Sequence[str | os.PathLike[str]], db: str | os.PathLike
 
 
 def _merge_one(
-    con: sqlite3.Connection, name: str, reader: _RunSource | _ExportSource, origin: dict[str, str]
+    con: sqlite3.Connection,
+    name: str,
+    reader: _RunSource | _ExportSource,
+    origin: dict[str, tuple[str, _RunSource | _ExportSource]],
 ) -> tuple[int, list[str]]:
-    """Copy one source's jobs and rows; ``origin`` maps every job id merged so far to its source.
-    Returns the jobs this source contributed and the notes."""
+    """Copy one source's jobs and rows; ``origin`` maps every job id merged so far to its source
+    (name and reader). Returns the jobs this source contributed and the notes.
+
+    A job already merged is compared on the columns both sources record (an older export lacks
+    newer ones, a compact one those of :data:`gradband.experiments.columns.COMPACT_DROP`); a table only one of them records
+    is not compared."""
     notes: list[str] = []
     take: set[str] = set()
     check: dict[str, Row] = {}
@@ -420,17 +448,18 @@ def _merge_one(
             con.execute(jobs_sql, row)
             continue
         (old,) = _job_rows(con, "jobs", job_id)
+        first = origin[job_id][0]
         if old[_STATUS] == "failed" and row[_STATUS] == "done":
-            notes.append(f"Job `{job_id}` failed in `{origin[job_id]}` and is taken from `{name}`, where it is done.")
+            notes.append(f"Job `{job_id}` failed in `{first}` and is taken from `{name}`, where it is done.")
             for table in (*RESULT_TABLES, "jobs"):
                 con.execute(f'DELETE FROM "{table}" WHERE job_id = ?', (job_id,))
             take.add(job_id)
             con.execute(jobs_sql, row)
         elif old[_STATUS] == "done" and row[_STATUS] == "failed":
-            notes.append(f"Job `{job_id}` failed in `{name}` and is taken from `{origin[job_id]}`, where it is done.")
+            notes.append(f"Job `{job_id}` failed in `{name}` and is taken from `{first}`, where it is done.")
             check[job_id] = ()  # its rows (none: a failed job keeps none) are not compared
         elif old[_STATUS] == row[_STATUS] == "failed":
-            notes.append(f"Job `{job_id}` failed in `{origin[job_id]}` and in `{name}`.")
+            notes.append(f"Job `{job_id}` failed in `{first}` and in `{name}`.")
             check[job_id] = ()  # no rows; the error texts may differ
         else:
             check[job_id] = row
@@ -454,12 +483,19 @@ def _merge_one(
     for job_id, jobs_row in check.items():
         if jobs_row == ():
             continue
+        first, earlier = origin[job_id]
+        either_compact = reader.compact or earlier.compact
         for table in ("jobs", *RESULT_TABLES):
+            keep = reader.columns(table) & earlier.columns(table)
+            if not keep:
+                continue  # a table one of the two does not record
             theirs = [jobs_row] if table == "jobs" else seen.get((job_id, table), [])
             ours = _job_rows(con, table, job_id)
-            if [_comparable(table, r) for r in theirs] != [_comparable(table, r) for r in ours]:
+            if [_comparable(table, r, keep, either_compact) for r in theirs] != [
+                _comparable(table, r, keep, either_compact) for r in ours
+            ]:
                 raise MergeError(
-                    f"{name}: job {job_id} is also in {origin[job_id]}, with different rows in table {table}: "
+                    f"{name}: job {job_id} is also in {first}, with different rows in table {table}: "
                     "the sources are not pieces of one run"
                 )
         identical.append(job_id)
@@ -469,5 +505,5 @@ def _merge_one(
             f"and were copied once, from the earlier one: {', '.join(f'`{j}`' for j in sorted(identical))}."
         )
     for job_id in take:
-        origin[job_id] = name
+        origin[job_id] = (name, reader)
     return len(take), notes
