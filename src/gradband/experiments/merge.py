@@ -25,7 +25,9 @@ file and line where there is one):
 - a job id in two sources with different rows (timing columns,
   :data:`~gradband.experiments.store.TIMING_COLUMNS`, aside). Identical duplicates are copied once
   (from the first source) and the report says so; a job *failed* in one source and *done* in
-  another is taken from the one where it is done (also said);
+  another is taken from the one where it is done, one failed in both is kept once (also said).
+  Duplicates are compared on the columns both sources record, so a compact or older export of a
+  job matches the job's store;
 - a table file that cannot be read or parsed: not a regular file, bad gzip, not UTF-8, an unknown
   column, a row of the wrong length, a cell that does not fit its column's type (named by file
   and line), a result row whose job is not in the source's ``jobs`` table.
