@@ -196,3 +196,26 @@ def test_maps_without_precision_are_named_with_the_reason() -> None:
     line = _unjudged_line([row("defaults", 32, 32), row("eps30", 0, 32), row("sparse", 30, 31)])
     assert "eps30 (20 x 20, blind: 0 of 32)" in line and "sparse (20 x 20, blind: 30 of 31)" in line
     assert "defaults" not in line and "F_attack > 0" in line
+
+
+def test_a_stopped_reading_ends_the_study(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A sweep stopped by a signal (jobs left pending) stops the study instead of starting the next reading."""
+    from gradband.experiments import sweep
+    from gradband.experiments.sensitivity import load_study_config, run_study
+
+    path = tmp_path / "study.toml"
+    path.write_text(
+        'reference = "a"\n[base]\nsizes = [6]\nmaps_per_size = 2\n'
+        '[[readings]]\nname = "a"\nfactor = "defaults"\noverrides = {}\n'
+        '[[readings]]\nname = "b"\nfactor = "f"\noverrides = { "env.connectivity" = 8 }\n'
+    )
+    ran: list[str] = []
+    monkeypatch.setattr(sweep, "run_sweep", lambda config, target, **kw: ran.append(Path(target).name))
+    monkeypatch.setattr(sweep, "sweep_summary", lambda target: sweep.SweepSummary(total=2, done=1, failed=0))
+    lines: list[str] = []
+    assert set(run_study(load_study_config(path), tmp_path / "out", log=lines.append)) == {"a"}
+    assert ran == ["a"] and "stopped during reading a" in lines[-1]
+    monkeypatch.setattr(sweep, "sweep_summary", lambda target: sweep.SweepSummary(total=2, done=2, failed=0))
+    ran.clear()
+    run_study(load_study_config(path), tmp_path / "out2")
+    assert ran == ["a", "b"]

@@ -173,9 +173,10 @@ def run_study(
 
     With ``resume`` a reading whose directory holds a results store is resumed (its finished
     jobs are skipped); without it a reading's directory must be new or empty (as for a sweep).
-    ``log`` receives one line per reading.
+    ``log`` receives one line per reading. A reading whose sweep returns with jobs not run (it
+    was stopped by a signal) ends the study: the readings after it are not started.
     """
-    from gradband.experiments.sweep import DB_FILE, run_sweep
+    from gradband.experiments import sweep
 
     out = Path(out_dir)
     names = {r.name for r in study.readings}
@@ -188,10 +189,16 @@ def run_study(
         if reading.name not in wanted:
             continue
         target = out / reading.name
-        again = resume and (target / DB_FILE).is_file()
+        again = resume and (target / sweep.DB_FILE).is_file()
         t0 = time.perf_counter()
-        run_sweep(reading.config, target, resume=again, job_fn=job_fn, progress=progress)
+        sweep.run_sweep(reading.config, target, resume=again, job_fn=job_fn, progress=progress)
         seconds[reading.name] = time.perf_counter() - t0
         if log is not None:
             log(f"reading {reading.name} ({reading.factor}): {seconds[reading.name]:.1f} s -> {target}")
+        if sweep.sweep_summary(target).pending:
+            # the sweep returned with jobs not run: a stop signal (SIGINT / SIGTERM) ends the study
+            # here too, instead of going on with the next reading; --resume continues
+            if log is not None:
+                log(f"stopped during reading {reading.name}; rerun with --resume to continue")
+            break
     return seconds
