@@ -390,3 +390,22 @@ def test_report_of_a_store_without_the_new_tables(run_dir: Path, tmp_path: Path)
     assert "## Certification (ours" not in text and "## Defences judged against" not in text
     for name in ("judgements", "certification"):  # every table is written, header only when empty
         assert len((old / "report" / f"{name}.csv").read_text().splitlines()) == 1
+
+
+def test_report_of_agents_without_training_seconds(run_dir: Path, tmp_path: Path) -> None:
+    """Agents that recorded no training time (NULL train_seconds) give '-' in the training table, no TypeError."""
+    old = tmp_path / "old"
+    old.mkdir()
+    src = sqlite3.connect(run_dir / "results.sqlite")
+    dst = sqlite3.connect(old / "results.sqlite")
+    try:
+        src.backup(dst)
+        dst.execute("UPDATE agents SET train_seconds = NULL")
+        dst.commit()
+    finally:
+        src.close()
+        dst.close()
+    text = write_report(old).read_text()
+    section = text.split("## Clean training quality", 1)[1].split("\n## ", 1)[0]
+    rows = [ln for ln in section.splitlines() if ln.startswith("| ") and ln[2].isdigit()]
+    assert rows and all(ln.endswith("| - |") for ln in rows)

@@ -344,9 +344,10 @@ def training_section(training: Sequence[Row]) -> list[str]:
         "|---:|---|---:|---:|---:|---:|---:|",
     ]
     for r in training:
+        sec = r["train_seconds_per_map"]  # NULL where no agent of the group recorded its time
         md.append(
             f"| {r['size']} | {r['preset']} | {r['density']:g} | {r['maps']} | {r['well_trained']} | "
-            f"{(r['mean_path_ratio'] or math.nan):.3f} | {r['train_seconds_per_map']:.2f} |"
+            f"{(r['mean_path_ratio'] or math.nan):.3f} | {'-' if sec is None else f'{sec:.2f}'} |"
         )
     return md
 
