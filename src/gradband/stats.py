@@ -12,7 +12,7 @@ from scipy import stats
 
 from gradband.errors import ConfigError
 
-__all__ = ["Interval", "t_interval", "wilson_interval"]
+__all__ = ["Interval", "mean_defined", "t_interval", "wilson_interval"]
 
 
 @dataclass(frozen=True)
@@ -82,3 +82,9 @@ def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> Interva
     low = 0.0 if successes == 0 else max(0.0, centre - half)
     high = 1.0 if successes == n else min(1.0, centre + half)
     return Interval(p, low, high, n, "wilson", confidence)
+
+
+def mean_defined(values: Iterable[float | None]) -> float:
+    """Mean of the values that are defined (not None, not NaN); NaN if none is."""
+    vs = [float(v) for v in values if v is not None and not math.isnan(float(v))]
+    return float(np.mean(vs)) if vs else math.nan

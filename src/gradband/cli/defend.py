@@ -77,6 +77,7 @@ from gradband.defence.config import DefenceConfig
 from gradband.errors import ConfigError
 from gradband.progress import ScalarLog, TrainerProgress
 from gradband.progress import write as progress_write
+from gradband.stats import mean_defined
 
 if TYPE_CHECKING:
     from gradband.agents.checkpoint import Checkpoint
@@ -290,12 +291,6 @@ def _config_from_args(args: argparse.Namespace, sources: list[AttackExamples]) -
     return DefenceConfig(**kwargs)
 
 
-def _mean_defined(values: Sequence[float]) -> float:
-    """Mean of the values that are not NaN (NaN if none)."""
-    ok = [v for v in values if not math.isnan(v)]
-    return sum(ok) / len(ok) if ok else math.nan
-
-
 class _Progress(TrainerProgress):
     """The retraining's bar; iterated GB's records carry ``round``, shown first."""
 
@@ -315,7 +310,7 @@ def _round_summary(rounds: Sequence[MapRound]) -> list[dict[str, Any]]:
                 "round": rnd,
                 "maps": len(recs),
                 "retrained": sum(r.retrained for r in recs),
-                "immune_fair_mean": _mean_defined([r.immune_fair for r in recs]),
+                "immune_fair_mean": mean_defined(r.immune_fair for r in recs),
                 "test_immune": sum(r.n_test_immune for r in recs),
                 "test": n_test,
                 "retention": sum(r.retention for r in recs),

@@ -27,7 +27,7 @@ from gradband.atomic import atomic_write_text
 from gradband.errors import GradbandError
 from gradband.experiments.columns import ColumnDoc, csv_cell
 from gradband.report.paper import DEFENCE_IMMUNE_PRECISION, paper_precision
-from gradband.stats import t_interval, wilson_interval
+from gradband.stats import mean_defined, t_interval, wilson_interval
 
 __all__ = [
     "ATTACK_NAMES",
@@ -708,12 +708,6 @@ def per_map_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
             }
         )
     return out
-
-
-def mean_defined(values: Iterable[float | None]) -> float:
-    """Mean of the values that are defined (not None, not NaN); NaN if none is."""
-    vs = [float(v) for v in values if v is not None and not math.isnan(float(v))]
-    return float(np.mean(vs)) if vs else math.nan
 
 
 def _kind_key(kind: str) -> tuple[int, str]:

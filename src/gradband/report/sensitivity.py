@@ -242,7 +242,8 @@ def study_markdown(
         if not short
         else "Not every agent well trained (precision counts the well-trained maps only): " + "; ".join(short) + ".",
     ]
-    lines += ["", _unjudged_line(rows)] if _unjudged_line(rows) else []
+    unjudged = _unjudged_line(rows)
+    lines += ["", unjudged] if unjudged else []
     lines += [
         "",
         "Columns: CDG generation precision % (mean over well-trained maps of successful / valid "
