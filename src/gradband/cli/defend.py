@@ -77,7 +77,6 @@ from gradband.defence.config import DefenceConfig
 from gradband.errors import ConfigError
 from gradband.progress import ScalarLog, TrainerProgress
 from gradband.progress import write as progress_write
-from gradband.stats import mean_defined
 
 if TYPE_CHECKING:
     from gradband.agents.checkpoint import Checkpoint
@@ -301,6 +300,8 @@ class _Progress(TrainerProgress):
 
 def _round_summary(rounds: Sequence[MapRound]) -> list[dict[str, Any]]:
     """Per round of iterated GB: maps, retrained, pooled test immunity, retention, train examples still succeeding."""
+    from gradband.stats import mean_defined  # scipy: not at import time (the CLI stays light)
+
     out = []
     for rnd in sorted({r.round for r in rounds}):
         recs = [r for r in rounds if r.round == rnd]
