@@ -253,6 +253,73 @@ def test_expand_jobs_is_deterministic_and_covers_every_map() -> None:
     assert map_uid(jobs[4], 0) == map_uid(jobs[5], 0)  # both presets' jobs name the same map
 
 
+def test_first_map_pieces_are_the_whole_sweeps_jobs() -> None:
+    whole = SweepConfig(sizes=(10,), maps_per_size=10, maps_per_job=4, presets=("blind",))
+    first = dataclasses.replace(whole, maps_per_size=8)
+    rest = dataclasses.replace(whole, first_map=8, maps_per_size=2)
+    assert expand_jobs(first) + expand_jobs(rest) == expand_jobs(whole)
+    assert [j.job_id for j in expand_jobs(rest)] == ["n10-blind-d0.1-s0-c002"]
+    assert expand_jobs(rest)[0].map_indices == (8, 9) and map_uid(expand_jobs(rest)[0], 1) == "n10-d0.1-s0-m0009"
+    middle = dataclasses.replace(whole, first_map=4, maps_per_size=3)  # a piece may end anywhere
+    assert [j.map_indices for j in expand_jobs(middle)] == [(4, 5, 6)]
+    with pytest.raises(ConfigError, match=r"key 'first_map': 6 is not a multiple of maps_per_job \(4\)"):
+        dataclasses.replace(whole, first_map=6)
+    with pytest.raises(ConfigError, match=r"key 'first_map': 2 applies to random maps only"):
+        SweepConfig(map_files=("maps/*.map",), first_map=2, maps_per_job=1)
+    with pytest.raises(ConfigError, match=r"key 'first_map': expected an integer >= 0"):
+        load_sweep_config(None, {"first_map": -4})
+
+
+def test_first_map_option_refuses_a_misaligned_piece(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    run = tmp_path / "run"
+    args = ["sweep", "--out", str(run), "--sizes", "10", "--maps-per-job", "4", "--first-map", "6", "--quiet"]
+    assert main([*args, "--job-fn", "fake_jobs:fake_job"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "key 'first_map': 6 is not a multiple of maps_per_job (4)" in err[0]
+    assert not run.exists()
+
+
+def test_pieces_by_first_map_merge_into_the_whole_runs_report(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from gradband.experiments.merge import merge_sources
+
+    whole = dataclasses.replace(SMALL, sizes=(10,), execution=Execution(workers=1, max_retries=0))
+    run_sweep(whole, tmp_path / "whole", job_fn=fake_jobs.fake_job, progress=False)
+    for name, first in (("a", 0), ("b", 2)):
+        piece = dataclasses.replace(whole, first_map=first, maps_per_size=2)
+        run_sweep(piece, tmp_path / name, job_fn=fake_jobs.fake_job, progress=False)
+    merge_sources([tmp_path / "b", tmp_path / "a"], tmp_path / "merged.sqlite")
+
+    def rows(db: Path, table: str) -> list[tuple[Any, ...]]:
+        con = sqlite3.connect(db)
+        try:
+            cols = [
+                c for (_, c, *_) in con.execute(f"PRAGMA table_info({table})") if c not in TIMING_COLUMNS.get(table, ())
+            ]
+            return sorted(con.execute(f"SELECT {', '.join(cols)} FROM {table}").fetchall(), key=repr)
+        finally:
+            con.close()
+
+    for table in ("jobs", "maps", "agents", "examples", "defences"):
+        expected = rows(tmp_path / "whole" / "results.sqlite", table)
+        assert expected and rows(tmp_path / "merged.sqlite", table) == expected, table
+    # the report's tables (numbers) are the whole run's
+    assert main(["report", str(tmp_path / "whole")]) == 0
+    assert main(["report", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(tmp_path / "m")]) == 0
+    capsys.readouterr()
+    csvs = sorted(p.name for p in (tmp_path / "whole" / "report").glob("*.csv"))
+    assert csvs and csvs == sorted(p.name for p in (tmp_path / "m" / "report").glob("*.csv"))
+
+    def numbers(path: Path) -> list[list[str]]:  # the table without its timing columns (seconds)
+        lines = [line.split(",") for line in path.read_text().splitlines()]
+        keep = [i for i, column in enumerate(lines[0]) if "seconds" not in column]
+        return [[line[i] for i in keep] for line in lines]
+
+    for name in csvs:
+        assert numbers(tmp_path / "m" / "report" / name) == numbers(tmp_path / "whole" / "report" / name), name
+
+
 def test_expand_jobs_over_map_files(tmp_path: Path) -> None:
     for name in ("b.map", "a.map", "d.map"):
         (tmp_path / name).write_text("type octile\nheight 2\nwidth 2\nmap\n..\n..\n")

@@ -4,7 +4,7 @@
 
     gradband sweep --out RUN_DIR [--config sweep.toml] [--quick | --demo] [--resume]
                    [--backend local|ray] [--address ADDR] [--workers K]
-                   [--sizes 10,20] [--maps-per-size N] [--presets perceptive,blind]
+                   [--sizes 10,20] [--maps-per-size N] [--first-map I] [--presets perceptive,blind]
                    [--densities 0.1,0.2] [--maps DIR_OR_GLOB ...] [--pairs-per-map K]
                    [--quiet] [--tensorboard DIR]
     gradband export RUN_DIR --format csv|csv.gz|parquet [--compact] [--out DIR]
@@ -14,7 +14,9 @@ map set instead of random maps: a directory stands for every ``.txt`` / ``.json`
 ``.map`` file in it, a quoted glob for the map files it matches (the ``map_files`` key). Jobs
 group the files by (height, width). ``--pairs-per-map K`` gives every file K start/destination
 pairs, each its own map entry (``pairs_per_map``). The number of random maps per size is
-``--maps-per-size N`` (``maps_per_size``).
+``--maps-per-size N`` (``maps_per_size``); ``--first-map I`` (``first_map``, ours) starts them at
+map I, so one size of a long sweep can run in pieces (``--first-map 0 --maps-per-size 352``, then
+``--first-map 352 ...``) whose jobs are the whole sweep's jobs and merge into one report.
 
 The configuration is built in layers: the paper's defaults (or the ``--quick`` / ``--demo``
 preset), then the ``--config`` file, then the options given here. ``--resume`` without
@@ -73,6 +75,8 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
         out["sizes"] = _split(args.sizes, "--sizes", int, "integers")
     if args.maps_per_size is not None:
         out["maps_per_size"] = args.maps_per_size
+    if args.first_map is not None:
+        out["first_map"] = args.first_map
     if args.presets is not None:
         out["presets"] = _split(args.presets, "--presets", str, "preset names")
     if args.densities is not None:
@@ -252,6 +256,14 @@ def register(subparsers: Subparsers) -> None:
     what.add_argument("--sizes", default=None, metavar="N,N", help="map sizes, e.g. 10,20")
     what.add_argument("--maps-per-size", type=int, default=None, metavar="N", help="random maps per size")
     what.add_argument("--maps-per-job", type=int, default=None, metavar="K", help="maps per job (chunk size)")
+    what.add_argument(
+        "--first-map",
+        type=int,
+        default=None,
+        metavar="I",
+        help="ours: index of the first random map, a multiple of the maps per job; with --maps-per-size N "
+        "it runs maps I .. I+N-1 of a larger sweep, as that sweep's own jobs (default 0)",
+    )
     what.add_argument("--presets", default=None, metavar="P,P", help="observation presets: perceptive,blind")
     what.add_argument("--densities", default=None, metavar="D,D", help="obstacle densities, e.g. 0.1,0.2")
     what.add_argument(

@@ -13,6 +13,7 @@ fields, and its defaults that dataclass's (the one place a default lives)::
 
     sizes = [10, 20, 30]          # N of the N x N maps
     maps_per_size = 1000
+    first_map = 0                 # ours: maps first_map .. first_map + maps_per_size - 1 (a piece of a sweep)
     seeds = [0]                   # seeds of the maps, the training and the defences
     presets = ["perceptive", "blind"]
     densities = [0.1]
@@ -426,6 +427,10 @@ class SweepConfig(_Validated):
     """Side lengths N of the random N x N maps (the paper: 10, 20, ..., 100)."""
     maps_per_size: int = _opt(1000, expect="an integer >= 1", check=lambda v: v >= 1, most=MAX_MAPS_PER_SIZE)
     """Random maps per (size, density, seed); the paper uses 1,000."""
+    first_map: int = _opt(0, expect="an integer >= 0", check=lambda v: v >= 0, most=MAX_MAPS_PER_SIZE)
+    """Index of the first random map (ours): maps ``first_map`` .. ``first_map + maps_per_size - 1``
+    of each stream, so a piece of a larger sweep runs that sweep's own maps and jobs; a multiple of
+    ``maps_per_job``."""
     seeds: tuple[int, ...] = _opt((0,), expect="a list of integers >= 0", check=lambda v: v >= 0, most=MAX_SEED)
     """Seeds of the random maps, of training and of the defences; each seed is a full replicate."""
     presets: tuple[str, ...] = _opt(PRESETS, expect="a list of 'perceptive' / 'blind'", check=lambda v: v in PRESETS)
@@ -507,6 +512,23 @@ class SweepConfig(_Validated):
                 f"SweepConfig: key 'pairs_per_map': {self.pairs_per_map} pairs apply to map files only "
                 "(map_files is empty; random maps have their own start and destination)"
             )
+        if self.first_map:
+            if self.map_files:
+                raise ConfigError(
+                    f"SweepConfig: key 'first_map': {self.first_map} applies to random maps only (map_files is set)"
+                )
+            if self.first_map % self.maps_per_job:
+                # Aligned, a piece's jobs are the whole sweep's jobs (same ids, same maps trained
+                # together), so pieces merge into one report as if the sweep had run at once.
+                raise ConfigError(
+                    f"SweepConfig: key 'first_map': {self.first_map} is not a multiple of maps_per_job "
+                    f"({self.maps_per_job}), so its jobs would not be the whole sweep's jobs"
+                )
+            if self.first_map + self.maps_per_size > MAX_MAPS_PER_SIZE:
+                raise ConfigError(
+                    f"SweepConfig: key 'first_map': maps {self.first_map:,} .. "
+                    f"{self.first_map + self.maps_per_size - 1:,} go past the limit of {MAX_MAPS_PER_SIZE:,}"
+                )
         if not self.map_files:
             _check_counts(self, None)
 
@@ -990,7 +1012,8 @@ def expand_jobs(config: SweepConfig) -> list[JobSpec]:
     are read), so no configuration makes this list exhaust memory.
 
     Random maps: for each seed, density, size, chunk of ``maps_per_job`` consecutive map indices
-    (the last one may be shorter), one job per preset (``n20-perceptive-d0.1-s0-c003``). Map
+    from ``first_map`` (the last one may be shorter), one job per preset
+    (``n20-perceptive-d0.1-s0-c003``; chunk ``c`` holds maps ``c x maps_per_job`` onwards). Map
     files: the sorted, absolute paths (:func:`resolve_map_files`), each with its
     ``pairs_per_map`` pairs (file by file, pair 0 first), grouped by ``(height, width)`` (groups
     in increasing order), each group chunked the same way, for each seed and preset
@@ -1038,7 +1061,10 @@ def expand_jobs(config: SweepConfig) -> list[JobSpec]:
     for seed in config.seeds:
         for density in config.densities:
             for size in config.sizes:
-                for chunk, idx in enumerate(_chunks(config.maps_per_size, config.maps_per_job)):
+                first_chunk = config.first_map // config.maps_per_job
+                for offset, local in enumerate(_chunks(config.maps_per_size, config.maps_per_job)):
+                    chunk = first_chunk + offset
+                    idx = tuple(config.first_map + i for i in local)
                     for preset in config.presets:
                         jobs.append(
                             JobSpec(
