@@ -177,6 +177,7 @@ def test_report_groups_a_map_set_run_per_map_and_per_kind(swept: tuple[Path, Pat
     assert "Structured (maze, room) against random maps" in kinds
     assert "- perceptive: " in kinds
     assert "| map set | perceptive |" in text  # the headline names the run's maps, not "N = 0"
+    assert not [line for line in text.splitlines() if line.startswith("| 0 |")]  # nor does any other table
     with open(run / "report" / "per_map.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
     assert len(rows) == 6 and {r["kind"] for r in rows} == {"random", "maze", "room"}

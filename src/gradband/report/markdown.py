@@ -96,6 +96,11 @@ __all__ = [
 Row = dict[str, Any]
 
 
+def _size(size: int) -> str:
+    """The N column: a map set's jobs have size 0 (their maps differ in shape), shown as "map set"."""
+    return str(size) if size else "map set"
+
+
 def _pct(x: float | None) -> str:
     return "n/a" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{100 * x:.1f}"
 
@@ -259,7 +264,7 @@ def headline_table(precision: Sequence[Row], defences: Sequence[Row], training: 
         t = train[key]
         paper_gen, paper_imm = paper_precision(size)
         lines.append(
-            f"| {size if size else 'map set'} | {preset} | {density:g} | {t['well_trained']}/{t['maps']} | "
+            f"| {_size(size)} | {preset} | {density:g} | {t['well_trained']}/{t['maps']} | "
             f"{_fmt_ci(p['precision'], p['ci_low'], p['ci_high']) if p else 'n/a'} | {_paper_pct(paper_gen)} | "
             f"{_fmt_ci(g['immune_fair'], g['fair_ci_low'], g['fair_ci_high']) if g else 'n/a'} | {_paper_pct(paper_imm)} |"
         )
@@ -346,7 +351,7 @@ def training_section(training: Sequence[Row]) -> list[str]:
     for r in training:
         sec = r["train_seconds_per_map"]  # NULL where no agent of the group recorded its time
         md.append(
-            f"| {r['size']} | {r['preset']} | {r['density']:g} | {r['maps']} | {r['well_trained']} | "
+            f"| {_size(r['size'])} | {r['preset']} | {r['density']:g} | {r['maps']} | {r['well_trained']} | "
             f"{(r['mean_path_ratio'] or math.nan):.3f} | {'-' if sec is None else f'{sec:.2f}'} |"
         )
     return md
@@ -377,7 +382,7 @@ def critic_section(critic: Sequence[Row]) -> list[str]:
         if not math.isnan(r["error_ci_low"]):
             err += f" [{r['error_ci_low']:.3f}, {r['error_ci_high']:.3f}]"
         md.append(
-            f"| {r['size']} | {r['preset']} | {r['density']:g} | {r['maps']} | {err} | {r['start_error']:.3f} | "
+            f"| {_size(r['size'])} | {r['preset']} | {r['density']:g} | {r['maps']} | {err} | {r['start_error']:.3f} | "
             f"{r['value_step']:.4f} | {_pct(r['spurious_maxima'])} | {_pct(r['descent_left_start'])} | {_pct(r['critic_converged'])} |"
         )
     return md
@@ -399,7 +404,7 @@ def attacks_section(precision: Sequence[Row]) -> list[str]:
             else "-"
         )
         md.append(
-            f"| {r['size']} | {r['preset']} | {r['density']:g} | {r['source']} | {r['maps']} | {r['valid']} | "
+            f"| {_size(r['size'])} | {r['preset']} | {r['density']:g} | {r['source']} | {r['maps']} | {r['valid']} | "
             f"{_fmt_ci(r['precision'], r['ci_low'], r['ci_high'])} | {paper_style} | {_pct(r['pooled'])} | {r['blocking']} | {r['empty']} |"
         )
     lift = []
@@ -409,7 +414,7 @@ def attacks_section(precision: Sequence[Row]) -> list[str]:
             rnd = by[(size, preset, density, "random")]
             if rnd["pooled"] and not math.isnan(rnd["pooled"]) and rnd["pooled"] > 0:
                 lift.append(
-                    f"N={size} {preset} d={density:g}: CDG pooled {_pct(r['pooled'])} % vs random {_pct(rnd['pooled'])} % (lift x{r['pooled'] / rnd['pooled']:.2f})"
+                    f"N={_size(size)} {preset} d={density:g}: CDG pooled {_pct(r['pooled'])} % vs random {_pct(rnd['pooled'])} % (lift x{r['pooled'] / rnd['pooled']:.2f})"
                 )
     if lift:
         md += ["", "Lift of CDG over random baffles of the same lengths:", ""] + [f"- {x}" for x in lift]
@@ -441,7 +446,7 @@ def attack_precision_section(precision: Sequence[Row]) -> list[str]:
             r = by.get((size, preset, density, s))
             cells.append(_fmt_ci(r["precision"], r["ci_low"], r["ci_high"]) if r else "n/a")
         md.append(
-            f"| {size if size else 'map set'} | {preset} | {density:g} | "
+            f"| {_size(size)} | {preset} | {density:g} | "
             + " | ".join(cells)
             + f" | {_paper_pct(paper_precision(size)[0])} |"
         )
@@ -486,7 +491,7 @@ def budget_section(budget: Sequence[Row]) -> list[str]:
         for s in sources:
             r = by.get((preset, density, size, k, s))
             cells.append(f"{_fmt_ci(r['success_rate'], r['ci_low'], r['ci_high'])} ({r['valid']})" if r else "-")
-        md.append(f"| {size} | {preset} | {density:g} | {k} | " + " | ".join(cells) + " |")
+        md.append(f"| {_size(size)} | {preset} | {density:g} | {k} | " + " | ".join(cells) + " |")
     return md
 
 
@@ -504,7 +509,7 @@ def paths_section(paths: Sequence[Row]) -> list[str]:
     ]
     for r in paths:
         md.append(
-            f"| {r['size']} | {r['preset']} | {r['density']:g} | {r['source']} | {r['valid']} | {_pct(r['share_on_path'])} | "
+            f"| {_size(r['size'])} | {r['preset']} | {r['density']:g} | {r['source']} | {r['valid']} | {_pct(r['share_on_path'])} | "
             f"{_pct(r['success_on_path'])} | {_pct(r['success_off_path'])} |"
         )
     return md
@@ -521,7 +526,7 @@ def defences_section(defences: Sequence[Row]) -> list[str]:
     ]
     for r in defences:
         md.append(
-            f"| {DEFENCE_NAMES.get(r['method'], r['method'])} | {r['size']} | {r['preset']} | {r['density']:g} | {r['maps']} | "
+            f"| {DEFENCE_NAMES.get(r['method'], r['method'])} | {_size(r['size'])} | {r['preset']} | {r['density']:g} | {r['maps']} | "
             f"{_fmt_ci(r['immune_fair'], r['fair_ci_low'], r['fair_ci_high'])} | {_fmt_ci(r['immune_paper_protocol'], r['paper_ci_low'], r['paper_ci_high'])} | "
             f"{_paper_pct(r['paper'])} | {_pct(r['retention'])} | {_fmt_ci(r['second_round'], r['second_ci_low'], r['second_ci_high'])} | {r['seconds_per_map']:.2f} |"
         )
@@ -547,7 +552,7 @@ def certification_section(certification: Sequence[Row]) -> list[str]:
     ]
     for r in certification:
         md.append(
-            f"| {r['size']} | {r['preset']} | {r['density']:g} | {r['max_length']} | {r['maps']} | "
+            f"| {_size(r['size'])} | {r['preset']} | {r['density']:g} | {r['max_length']} | {r['maps']} | "
             f"{_pct(r['share_certified'])} | {_fmt_ci(r['immune_share'], r['ci_low'], r['ci_high'])} | "
             f"{r['baffles_per_map']:.1f} | {r['succeeded_per_map']:.1f} | {r['seconds_per_map']:.2f} |"
         )
@@ -595,7 +600,7 @@ def judgements_section(judgements: Sequence[Row]) -> list[str]:
                 )
             name = DEFENCE_NAMES.get(r["method"], r["method"])
             md.append(
-                f"| {name} | {r['size']} | {r['maps']} | " + " | ".join(cells) + f" | {_pct(r['retention'])} | "
+                f"| {name} | {_size(r['size'])} | {r['maps']} | " + " | ".join(cells) + f" | {_pct(r['retention'])} | "
                 f"{_seconds(r['seconds_per_map'])} | {_seconds(r['judge_seconds_per_map'])} | {_paper_pct(r['paper'])} |"
             )
     return md
@@ -620,7 +625,7 @@ def rounds_section(rounds: Sequence[Row]) -> list[str]:
     ]
     for r in rounds:
         md.append(
-            f"| {r['size']} | {r['preset']} | {r['density']:g} | {r['round']} | {r['maps']} | {r['retrained']} | "
+            f"| {_size(r['size'])} | {r['preset']} | {r['density']:g} | {r['round']} | {r['maps']} | {r['retrained']} | "
             f"{r['train_still_succeeding']} / {r['train_examples']} | {_fmt_ci(r['immune_fair'], r['fair_ci_low'], r['fair_ci_high'])} | "
             f"{_pct(r['retention'])} | {_fmt_ci(r['gb_immune_fair'], r['gb_ci_low'], r['gb_ci_high'])} | "
             f"{_pct(r['gb_retention'])} | {_paper_pct(r['paper_gb'])} |"
@@ -663,7 +668,7 @@ def times_section(defences: Sequence[Row]) -> list[str]:
         paper_traditional, paper_gb = paper_seconds(int(size))
         paper_ratio = "-" if math.isnan(paper_gb) else f"{paper_traditional / paper_gb:.1f}"
         md.append(
-            f"| {size} | {preset} | {density:g} | {ours[0]} | {ours[1]} | {ratio} | "
+            f"| {_size(size)} | {preset} | {density:g} | {ours[0]} | {ours[1]} | {ratio} | "
             f"{_seconds(paper_gb)} | {_seconds(paper_traditional)} | {paper_ratio} |"
         )
     return md
