@@ -414,7 +414,7 @@ def attacks_section(precision: Sequence[Row]) -> list[str]:
             rnd = by[(size, preset, density, "random")]
             if rnd["pooled"] and not math.isnan(rnd["pooled"]) and rnd["pooled"] > 0:
                 lift.append(
-                    f"N={_size(size)} {preset} d={density:g}: CDG pooled {_pct(r['pooled'])} % vs random {_pct(rnd['pooled'])} % (lift x{r['pooled'] / rnd['pooled']:.2f})"
+                    f"{f'N={size}' if size else 'map set'} {preset} d={density:g}: CDG pooled {_pct(r['pooled'])} % vs random {_pct(rnd['pooled'])} % (lift x{r['pooled'] / rnd['pooled']:.2f})"
                 )
     if lift:
         md += ["", "Lift of CDG over random baffles of the same lengths:", ""] + [f"- {x}" for x in lift]
