@@ -108,6 +108,19 @@ def test_merge_two_runs_reports_both_sizes(pieces: tuple[Path, Path], tmp_path: 
     assert sorted(p.name for p in out.iterdir()) == ["report", "report.md", "results.sqlite"]
 
 
+def test_a_merged_store_merged_again_names_its_sources_revisions(
+    pieces: tuple[Path, Path], tmp_path: Path, capsys: CapSys
+) -> None:
+    a, b = pieces
+    assert main(["report", str(a), str(b), "--out", str(tmp_path / "first")]) == 0
+    assert main(["report", str(tmp_path / "first"), "--out", str(tmp_path / "again")]) == 0
+    capsys.readouterr()
+    made_by = {str(_scalar(src / "results.sqlite", "SELECT value FROM runs WHERE key='revision'")) for src in (a, b)}
+    assert len(made_by) == 1  # both pieces were made by this code
+    revision = (tmp_path / "again" / "report.md").read_text().splitlines()[4]
+    assert f"`{tmp_path / 'first'}` (run directory, 2 jobs; made by `{made_by.pop()}`)" in revision
+
+
 @pytest.mark.parametrize("options", [("--format", "csv"), ("--format", "csv.gz", "--compact")])
 def test_report_from_export_equals_report_from_store(
     pieces: tuple[Path, Path], tmp_path: Path, capsys: CapSys, options: tuple[str, ...]

@@ -89,7 +89,8 @@ class SourceInfo:
     kind: str
     """``run`` (a run directory) or ``export`` (a directory of exported tables)."""
     revision: str | None
-    """The code revision that made the run (None: not recorded)."""
+    """The code revision that made the run (None: not recorded); for a source that is itself a
+    merge, its sources' revisions, comma-separated."""
     version: str | None
     """The gradband version that made the run (None: not recorded)."""
     resumed_revision: str | None
@@ -364,6 +365,18 @@ def _job_rows(con: sqlite3.Connection, table: str, job_id: str) -> list[Row]:
     ]
 
 
+def _merged_revisions(info: dict[str, Any]) -> str | None:
+    """The revisions of a source that is itself a merge (its ``merged_sources``), in order, once
+    each and comma-separated; None when it is not a merge or its sources recorded none."""
+    try:
+        inner = json.loads(info.get("merged_sources") or "[]")
+    except json.JSONDecodeError:
+        return None
+    revisions = [s.get("revision") for s in inner if isinstance(s, dict)]
+    seen = list(dict.fromkeys(r for r in revisions if isinstance(r, str) and r))
+    return ", ".join(seen) or None
+
+
 def merge_sources(paths: Sequence[str | os.PathLike[str]], db: str | os.PathLike[str]) -> MergeResult:
     """Copy the rows of every source (run directories or exported-table directories) into the
     fresh store ``db`` (module docstring: what is refused, what is noted).
@@ -401,7 +414,7 @@ def merge_sources(paths: Sequence[str | os.PathLike[str]], db: str | os.PathLike
                 SourceInfo(
                     source=name,
                     kind="run" if isinstance(reader, _RunSource) else "export",
-                    revision=info.get("revision"),
+                    revision=info.get("revision") or _merged_revisions(info),
                     version=info.get("version"),
                     resumed_revision=info.get("resumed_revision"),
                     jobs=n,
