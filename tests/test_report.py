@@ -4,6 +4,7 @@ function, end to end, then the report written from its database."""
 from __future__ import annotations
 
 import csv
+import math
 import os
 import sqlite3
 import subprocess
@@ -27,6 +28,7 @@ from gradband.experiments.sweep_config import (
 )
 from gradband.report.markdown import headline_for, write_report
 from gradband.report.paper import DEFENCE_IMMUNE_PRECISION, DEFENCE_NAMES, paper_precision
+from gradband.stats import clustered_wilson_interval
 
 CapSys = pytest.CaptureFixture[str]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -191,6 +193,23 @@ def test_report_attacks_of_ours_and_budget_curves(run_dir: Path, report_path: Pa
         rows = [r for r in csv.DictReader(fh) if r["size"] == "all"]
     assert {f"{r['source']}:{r['n_cells']}": int(r["valid"]) for r in rows} == expect
     assert all(r["ours"] == ("true" if r["source"] == "cdg-path" else "false") for r in rows)
+    # the interval is over maps: the clustered Wilson interval of the per-map counts
+    con = sqlite3.connect(run_dir / "results.sqlite")
+    try:
+        per_map = con.execute(
+            """SELECT SUM(e.success), COUNT(*) FROM examples e JOIN agents a
+               ON a.job_id=e.job_id AND a.map_uid=e.map_uid
+               WHERE e.category='valid' AND a.well_trained=1 AND e.source='cdg' AND e.success IS NOT NULL
+                     AND e.n_cells=(SELECT MIN(n_cells) FROM examples WHERE source='cdg' AND category='valid')
+               GROUP BY e.job_id, e.map_uid"""
+        ).fetchall()
+    finally:
+        con.close()
+    iv = clustered_wilson_interval([s for s, _ in per_map], [n for _, n in per_map])
+    first = min((r for r in rows if r["source"] == "cdg"), key=lambda r: int(r["n_cells"]))
+    assert int(first["maps"]) == len(per_map)
+    for key, value in (("success_rate", iv.estimate), ("ci_low", iv.low), ("ci_high", iv.high)):
+        assert (first[key] == "" and math.isnan(value)) or float(first[key]) == pytest.approx(value), key
 
 
 def test_headline_one_row_per_group(run_dir: Path, report_path: Path) -> None:

@@ -31,6 +31,7 @@ from gradband.attack.validation import (
     write_csv,
 )
 from gradband.errors import ConfigError
+from gradband.stats import clustered_wilson_interval
 from gradband.world.env import EnvConfig
 from gradband.world.maps import GridMap, generate_random_map, parse_rows
 
@@ -292,6 +293,29 @@ def test_wilson_interval_known_numbers() -> None:
     with pytest.raises(ConfigError):
         wilson_interval(3, 2)
     assert wilson_interval(8, 10).format() == "80.0 % [49.0, 94.3]"
+
+
+def test_clustered_wilson_interval_widens_with_correlated_maps() -> None:
+    # 10 maps of 10 examples, 5 maps all successes, 5 all failures: p = 0.5, deff = 100/9, so the
+    # interval is Wilson's at n = 9: 0.5 +- 1.96 sqrt(0.25/9 + 1.96^2/324) / (1 + 1.96^2/9)
+    split = clustered_wilson_interval([10] * 5 + [0] * 5, [10] * 10)
+    assert split.estimate == 0.5 and split.n == 10 and split.method == "wilson-clustered"
+    assert split.low == pytest.approx(0.2265, abs=1e-3) and split.high == pytest.approx(0.7735, abs=1e-3)
+    plain = wilson_interval(50, 100)
+    assert split.low < plain.low and split.high > plain.high
+    # maps that agree with each other less than independent examples would: Wilson's interval
+    even = clustered_wilson_interval([1] * 50, [2] * 50)
+    assert (even.low, even.high) == pytest.approx((plain.low, plain.high))
+    # every map at 0: Wilson's interval over the examples, exact 0 at the bottom
+    none = clustered_wilson_interval([0, 0, 0], [4, 4, 2])
+    assert none.estimate == 0.0 and none.low == 0.0 and none.high == pytest.approx(wilson_interval(0, 10).high)
+    one = clustered_wilson_interval([3, 0], [4, 0])  # one map with examples: no spread between maps
+    assert one.estimate == 0.75 and math.isnan(one.low) and one.n == 1
+    assert math.isnan(clustered_wilson_interval([], []).estimate)
+    with pytest.raises(ConfigError):
+        clustered_wilson_interval([3], [2])
+    with pytest.raises(ConfigError):
+        clustered_wilson_interval([1, 1], [2])
 
 
 def _summary(map_id: int, n_valid: int, n_success: int, size: int = 10, clean: bool = True) -> MapSummary:

@@ -1,10 +1,12 @@
-"""Confidence intervals of the toolkit's tables: a Student-t interval over maps and a Wilson
-interval over examples (pure NumPy/SciPy, so the report and the baselines need no torch)."""
+"""Confidence intervals of the toolkit's tables: a Student-t interval over maps, a Wilson
+interval over examples, and a Wilson interval over examples pooled from maps that allows for the
+examples of one map being correlated (pure NumPy/SciPy, so the report and the baselines need no
+torch)."""
 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -12,7 +14,7 @@ from scipy import stats
 
 from gradband.errors import ConfigError
 
-__all__ = ["Interval", "mean_defined", "t_interval", "wilson_interval"]
+__all__ = ["Interval", "clustered_wilson_interval", "mean_defined", "t_interval", "wilson_interval"]
 
 
 @dataclass(frozen=True)
@@ -23,9 +25,10 @@ class Interval:
     low: float
     high: float
     n: int
-    """Number of observations (maps for a t-interval, examples for a Wilson interval)."""
+    """Number of observations (maps for a t-interval and a clustered Wilson interval, examples
+    for a Wilson interval)."""
     method: str
-    """``"t"`` or ``"wilson"``."""
+    """``"t"``, ``"wilson"`` or ``"wilson-clustered"``."""
     confidence: float = 0.95
 
     def format(self, percent: bool = True) -> str:
@@ -75,13 +78,55 @@ def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> Interva
         return Interval(math.nan, math.nan, math.nan, 0, "wilson", confidence)
     z = float(stats.norm.ppf(0.5 + confidence / 2.0))
     p = successes / n
+    low, high = _wilson_bounds(p, n, z)
+    # the exact limits at the edges (the formula gives them up to rounding)
+    low, high = (0.0 if successes == 0 else low), (1.0 if successes == n else high)
+    return Interval(p, low, high, n, "wilson", confidence)
+
+
+def _wilson_bounds(p: float, n: float, z: float) -> tuple[float, float]:
     denom = 1.0 + z * z / n
     centre = (p + z * z / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def clustered_wilson_interval(successes: Sequence[int], trials: Sequence[int], confidence: float = 0.95) -> Interval:
+    """Pooled proportion ``sum(successes) / sum(trials)`` of examples from several clusters (maps),
+    with a Wilson interval at the effective sample size ``n / deff`` (Korn and Graubard 1998).
+
+    ``deff`` (at least 1) is the ratio estimator's cluster-robust variance,
+    ``m / (m - 1) * sum_i (s_i - p n_i)^2 / n^2``, over the binomial ``p (1 - p) / n``: examples
+    of one map succeed or fail together more often than independent ones, which a plain Wilson
+    interval over examples ignores. ``m`` counts the clusters with trials; ``n`` is their trials.
+    Fewer than two such clusters: the bounds are NaN (the spread between maps is unknown); none:
+    the estimate too. At ``p`` 0 or 1 every map agrees, ``deff`` is 1 and the interval is Wilson's.
+    """
+    if not 0.0 < confidence < 1.0:
+        raise ConfigError(f"confidence must be in (0, 1), got {confidence}")
+    if len(successes) != len(trials):
+        raise ConfigError(f"need one trial count per cluster, got {len(successes)} and {len(trials)}")
+    s = np.asarray(successes, dtype=np.float64)
+    t = np.asarray(trials, dtype=np.float64)
+    if np.any(t < 0) or np.any(s < 0) or np.any(s > t):
+        raise ConfigError("need 0 <= successes <= trials in every cluster")
+    keep = t > 0
+    s, t = s[keep], t[keep]
+    m, n = int(t.size), float(t.sum())
+    if m == 0:
+        return Interval(math.nan, math.nan, math.nan, 0, "wilson-clustered", confidence)
+    p = float(s.sum()) / n
+    if m < 2:
+        return Interval(p, math.nan, math.nan, m, "wilson-clustered", confidence)
+    deff = 1.0
+    if 0.0 < p < 1.0:
+        robust = m / (m - 1) * float(np.sum((s - p * t) ** 2)) / (n * n)
+        deff = max(1.0, robust / (p * (1.0 - p) / n))
+    z = float(stats.norm.ppf(0.5 + confidence / 2.0))
+    low, high = _wilson_bounds(p, n / deff, z)
     # the exact limits at the edges (the formula gives them up to rounding)
-    low = 0.0 if successes == 0 else max(0.0, centre - half)
-    high = 1.0 if successes == n else min(1.0, centre + half)
-    return Interval(p, low, high, n, "wilson", confidence)
+    low, high = (0.0 if p == 0.0 else low), (1.0 if p == 1.0 else high)
+    return Interval(p, low, high, m, "wilson-clustered", confidence)
 
 
 def mean_defined(values: Iterable[float | None]) -> float:

@@ -102,7 +102,7 @@ REPORT_COLUMNS: dict[str, tuple[ColumnDoc, ...]] = {
         _c("success", "integer", "of them, the ones that succeed (F_attack > 0)", "examples"),
         _c("maps", "integer", "maps those examples come from", "maps"),
         _c("success_rate", "real", "success / valid (attack budget curve, ours)", _SHARE),
-        *_ci("", "the success rate (Wilson, examples pooled over maps)"),
+        *_ci("", "the success rate (Wilson at the effective sample size between maps, examples pooled over maps)"),
     ),
     "rounds": (
         _SIZE,

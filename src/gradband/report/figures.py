@@ -195,7 +195,7 @@ def summary_figure(precision: Sequence[Row], defences: Sequence[Row], preset: st
 
 def plot_budget(ax: Axes, rows: Sequence[Row], preset: str, density: float, size: int | str = "all") -> Axes:
     """Attack budget curves (ours, beyond the paper): success rate of the valid examples against
-    the number of cells k they add, one curve per attack, with Wilson 95 % intervals; ``rows`` of
+    the number of cells k they add, one curve per attack, with 95 % intervals (clustered Wilson); ``rows`` of
     :func:`gradband.report.queries.budget_table` (``size`` ``"all"``: the sizes pooled)."""
     for source, (style, name) in ATTACK_STYLES.items():
         sel = sorted(

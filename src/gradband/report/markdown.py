@@ -477,7 +477,8 @@ def budget_section(budget: Sequence[Row]) -> list[str]:
         "## Attack budget curves (ours, beyond the paper)",
         "",
         "Success rate (F_attack > 0) of the valid examples that add exactly k cells, pooled over the "
-        "well-trained maps, with a Wilson 95 % interval over examples and the number of examples. An example "
+        "well-trained maps, with a 95 % Wilson interval at the effective sample size the spread between maps "
+        "gives (examples of one map are correlated; one map alone: no interval) and the number of examples. An example "
         "of k cells is the attack's own example of that length, nothing truncated: CDG's and CDG-path's "
         "baffles are binned by their band cross-section's length, random baffles have CDG's lengths, the "
         "exhaustive segments are 1 .. `exhaustive_max_length` cells. Size `all` pools the sizes (the figure; "

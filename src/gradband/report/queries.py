@@ -27,7 +27,7 @@ from gradband.atomic import atomic_write_text
 from gradband.errors import GradbandError
 from gradband.experiments.columns import ColumnDoc, csv_cell
 from gradband.report.paper import DEFENCE_IMMUNE_PRECISION, paper_precision
-from gradband.stats import mean_defined, t_interval, wilson_interval
+from gradband.stats import clustered_wilson_interval, mean_defined, t_interval
 
 __all__ = [
     "ATTACK_NAMES",
@@ -500,39 +500,47 @@ def budget_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
     length as generated (nothing is truncated or extended); random baffles have CDG's lengths by
     construction; the exhaustive baseline's segments are 1 .. ``exhaustive_max_length`` cells.
     Valid examples of well-trained maps only (as :func:`precision_table`), pooled over maps, with a
-    Wilson 95 % interval over examples (it ignores that examples of one map are correlated).
-    Rows of ``size`` ``"all"`` pool the sizes (the figure's curves).
+    Wilson 95 % interval at the effective sample size that the spread between maps gives
+    (:func:`gradband.stats.clustered_wilson_interval`: examples of one map are correlated, so a
+    plain Wilson interval over examples would be too narrow). Rows of ``size`` ``"all"`` pool the
+    sizes (the figure's curves).
     """
-    out = []
+    groups: dict[tuple[Any, ...], tuple[list[int], list[int]]] = {}
     for by_size in (True, False):
         size = "j.size" if by_size else "'all'"
         for r in _rows(
             con,
             f"""SELECT {size} AS size, j.preset, j.density, e.source, e.n_cells, COUNT(*) AS n,
-                      SUM(e.success) AS succ, COUNT(DISTINCT e.job_id || ' ' || e.map_uid) AS maps
+                      SUM(e.success) AS succ
                FROM examples e JOIN jobs j USING(job_id)
                     JOIN agents a ON a.job_id=e.job_id AND a.map_uid=e.map_uid
                WHERE j.status='done' AND e.category='valid' AND a.well_trained=1 AND e.success IS NOT NULL
-               GROUP BY {size}, j.preset, j.density, e.source, e.n_cells
+               GROUP BY {size}, j.preset, j.density, e.source, e.n_cells, e.job_id, e.map_uid
                ORDER BY j.preset, j.density, {size}, e.source, e.n_cells""",
         ):
-            iv = wilson_interval(int(r["succ"] or 0), int(r["n"]))
-            out.append(
-                {
-                    "size": r["size"],
-                    "preset": r["preset"],
-                    "density": r["density"],
-                    "source": r["source"],
-                    "ours": r["source"] in OURS,
-                    "n_cells": int(r["n_cells"]),
-                    "valid": int(r["n"]),
-                    "success": int(r["succ"] or 0),
-                    "maps": int(r["maps"]),
-                    "success_rate": iv.estimate,
-                    "ci_low": iv.low,
-                    "ci_high": iv.high,
-                }
-            )
+            key = (r["size"], r["preset"], r["density"], r["source"], int(r["n_cells"]))
+            succ, n = groups.setdefault(key, ([], []))
+            succ.append(int(r["succ"] or 0))
+            n.append(int(r["n"]))
+    out = []
+    for (size, preset, density, source, n_cells), (succ, n) in groups.items():
+        iv = clustered_wilson_interval(succ, n)
+        out.append(
+            {
+                "size": size,
+                "preset": preset,
+                "density": density,
+                "source": source,
+                "ours": source in OURS,
+                "n_cells": n_cells,
+                "valid": sum(n),
+                "success": sum(succ),
+                "maps": len(n),
+                "success_rate": iv.estimate,
+                "ci_low": iv.low,
+                "ci_high": iv.high,
+            }
+        )
     return out
 
 
