@@ -390,20 +390,25 @@ def test_report_certification_and_judgement_tables(run_dir: Path, report_path: P
     assert (run_dir / "report" / "certification.csv").is_file()
 
 
-def test_report_of_a_store_without_the_new_tables(run_dir: Path, tmp_path: Path) -> None:
-    """A store made before certification and judgements were recorded still reports, without their sections."""
-    old = tmp_path / "old"
-    old.mkdir()
+def _altered_copy(run_dir: Path, dest: Path, *statements: str) -> Path:
+    """A copy of ``run_dir``'s store in ``dest``, with ``statements`` run on it (an older or odder store)."""
+    dest.mkdir()
     src = sqlite3.connect(run_dir / "results.sqlite")
-    dst = sqlite3.connect(old / "results.sqlite")
+    dst = sqlite3.connect(dest / "results.sqlite")
     try:
         src.backup(dst)
-        dst.execute("DROP TABLE certification")
-        dst.execute("DROP TABLE defence_judgements")
+        for sql in statements:
+            dst.execute(sql)
         dst.commit()
     finally:
         src.close()
         dst.close()
+    return dest
+
+
+def test_report_of_a_store_without_the_new_tables(run_dir: Path, tmp_path: Path) -> None:
+    """A store made before certification and judgements were recorded still reports, without their sections."""
+    old = _altered_copy(run_dir, tmp_path / "old", "DROP TABLE certification", "DROP TABLE defence_judgements")
     text = write_report(old).read_text()
     assert "## Defences (immune precision) beside the paper" in text
     assert "## Certification (ours" not in text and "## Defences judged against" not in text
@@ -413,17 +418,7 @@ def test_report_of_a_store_without_the_new_tables(run_dir: Path, tmp_path: Path)
 
 def test_report_of_agents_without_training_seconds(run_dir: Path, tmp_path: Path) -> None:
     """Agents that recorded no training time (NULL train_seconds) give '-' in the training table, no TypeError."""
-    old = tmp_path / "old"
-    old.mkdir()
-    src = sqlite3.connect(run_dir / "results.sqlite")
-    dst = sqlite3.connect(old / "results.sqlite")
-    try:
-        src.backup(dst)
-        dst.execute("UPDATE agents SET train_seconds = NULL")
-        dst.commit()
-    finally:
-        src.close()
-        dst.close()
+    old = _altered_copy(run_dir, tmp_path / "old", "UPDATE agents SET train_seconds = NULL")
     text = write_report(old).read_text()
     section = text.split("## Clean training quality", 1)[1].split("\n## ", 1)[0]
     rows = [ln for ln in section.splitlines() if ln.startswith("| ") and ln[2].isdigit()]

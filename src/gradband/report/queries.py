@@ -505,23 +505,24 @@ def budget_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
     plain Wilson interval over examples would be too narrow). Rows of ``size`` ``"all"`` pool the
     sizes (the figure's curves).
     """
-    groups: dict[tuple[Any, ...], tuple[list[int], list[int]]] = {}
-    for by_size in (True, False):
-        size = "j.size" if by_size else "'all'"
-        for r in _rows(
-            con,
-            f"""SELECT {size} AS size, j.preset, j.density, e.source, e.n_cells, COUNT(*) AS n,
-                      SUM(e.success) AS succ
-               FROM examples e JOIN jobs j USING(job_id)
-                    JOIN agents a ON a.job_id=e.job_id AND a.map_uid=e.map_uid
-               WHERE j.status='done' AND e.category='valid' AND a.well_trained=1 AND e.success IS NOT NULL
-               GROUP BY {size}, j.preset, j.density, e.source, e.n_cells, e.job_id, e.map_uid
-               ORDER BY j.preset, j.density, {size}, e.source, e.n_cells""",
-        ):
-            key = (r["size"], r["preset"], r["density"], r["source"], int(r["n_cells"]))
+    # One pass over the examples, per map; every map counts in its size's row and in the "all" row.
+    by_size: dict[tuple[Any, ...], tuple[list[int], list[int]]] = {}
+    pooled: dict[tuple[Any, ...], tuple[list[int], list[int]]] = {}
+    for r in _rows(
+        con,
+        """SELECT j.size, j.preset, j.density, e.source, e.n_cells, COUNT(*) AS n, SUM(e.success) AS succ
+           FROM examples e JOIN jobs j USING(job_id)
+                JOIN agents a ON a.job_id=e.job_id AND a.map_uid=e.map_uid
+           WHERE j.status='done' AND e.category='valid' AND a.well_trained=1 AND e.success IS NOT NULL
+           GROUP BY j.preset, j.density, j.size, e.source, e.n_cells, e.job_id, e.map_uid
+           ORDER BY j.preset, j.density, j.size, e.source, e.n_cells""",
+    ):
+        rest = (r["preset"], r["density"], r["source"], int(r["n_cells"]))
+        for key, groups in (((r["size"], *rest), by_size), (("all", *rest), pooled)):
             succ, n = groups.setdefault(key, ([], []))
             succ.append(int(r["succ"] or 0))
             n.append(int(r["n"]))
+    groups = {**by_size, **{k: pooled[k] for k in sorted(pooled, key=lambda k: k[1:])}}
     out = []
     for (size, preset, density, source, n_cells), (succ, n) in groups.items():
         iv = clustered_wilson_interval(succ, n)
