@@ -3,6 +3,8 @@
     python benchmarks/bench_train.py throughput            # samples/s at N=20 + dense matmul GFLOP/s
     python benchmarks/bench_train.py well-trained --sizes 10,20,50,100 --maps 16
     python benchmarks/bench_train.py well-trained --out     # also benchmarks/results/<date>-<commit>-well-trained-density0.1.txt
+    python benchmarks/bench_train.py update-cost --size 100 --preset blind \
+        --check results/paper-scale/checks/n100-blind-32 results/paper-scale/checks/n100-blind-16
 
 Throughput: one process, one torch thread (the trainer's unit of work in a sweep: the local
 backend runs one such process per core), and two such processes at once (this 2-core machine's
@@ -15,6 +17,16 @@ busy, as in a sweep) trains ``--maps`` random maps of ``--density`` (0.1) until 
 trained (greedy path <= 1.25 x BFS) or the budget ends; prints share trained, amortised wall
 seconds per map (job wall time / maps), the seconds until half and 90 % of the maps were well
 trained, and the maps that missed the bar.
+
+Update cost: the wall time of one update and of one evaluation of a batched trainer holding M
+agents (one torch thread, the sweep's ``[env]`` and ``[train]`` from ``--config``), for several
+M, and the straight line ``a + b M`` fitted to the updates. With ``--check`` (exported sweep
+directories, ``gradband export``), it replays each job's training from its agents' update
+counts: the trainer's batch starts with every agent and shrinks to the unfinished ones when at
+most half are left (``drop_solved``), each update costs ``a + b x batch`` and each evaluation
+(every ``eval_every`` updates) the mean evaluation time; the sum is printed beside the job's
+measured training seconds. It shows what sets a job's training time: the slowest agent's
+updates at the cost of a small batch, as much as the number of maps.
 """
 
 from __future__ import annotations
@@ -155,6 +167,91 @@ def well_trained(args: argparse.Namespace, out: Output) -> list[dict[str, object
     return rows
 
 
+def _timed_updates(size: int, preset: str, maps: int, config_path: str, updates: int) -> tuple[float, float]:
+    """Seconds per update and per evaluation of a trainer of ``maps`` agents (after 3 warm-up updates)."""
+    import torch
+
+    torch.set_num_threads(1)
+    from gradband.agents.a2c import BatchedTrainer
+    from gradband.experiments.pipeline import job_maps, job_settings
+    from gradband.experiments.sweep_config import load_sweep_config
+
+    cfg = load_sweep_config(config_path)
+    env, train = job_settings(cfg, preset, 0)
+    trainer = BatchedTrainer(job_maps(size, cfg.densities[0], 0, list(range(maps))), env, train)
+    for _ in range(3):
+        trainer.update()
+    t = time.perf_counter()
+    for _ in range(updates):
+        trainer.update()
+    per_update = (time.perf_counter() - t) / updates
+    t = time.perf_counter()
+    for _ in range(3):
+        trainer.evaluate()
+    return per_update, (time.perf_counter() - t) / 3
+
+
+def _replay(updates: list[int], a: float, b: float, evaluation: float, eval_every: int) -> float:
+    """Modelled training seconds of one job whose agents needed ``updates`` (module docstring)."""
+    batch, seconds, u = len(updates), 0.0, 0
+    while u < max(updates):
+        u += 1
+        seconds += a + b * batch
+        if u % eval_every == 0:
+            seconds += evaluation
+            todo = sum(x > u for x in updates)
+            if 0 < 2 * todo <= batch:
+                batch = todo
+    return seconds
+
+
+def update_cost(args: argparse.Namespace, out: Output) -> dict[str, object]:
+    import csv
+    import gzip
+
+    import numpy as np
+
+    from gradband.experiments.sweep_config import load_sweep_config
+
+    ms = [int(x) for x in args.maps.split(",")]
+    rows = []
+    for m in ms:
+        per_update, per_eval = _timed_updates(args.size, args.preset, m, args.config, args.updates)
+        rows.append({"maps": m, "update_ms": 1e3 * per_update, "evaluate_ms": 1e3 * per_eval})
+        out.print(
+            f"N={args.size} {args.preset} M={m}: update {1e3 * per_update:.1f} ms ({1e3 * per_update / m:.2f} ms per map), "
+            f"evaluation {1e3 * per_eval:.0f} ms"
+        )
+    b, a = np.polyfit(ms, [r["update_ms"] / 1e3 for r in rows], 1)
+    evaluation = float(np.mean([r["evaluate_ms"] for r in rows])) / 1e3
+    out.print(f"fit: update = {1e3 * a:.2f} ms + {1e3 * b:.2f} ms x M; evaluation {1e3 * evaluation:.0f} ms (mean)")
+    eval_every = load_sweep_config(args.config).train.eval_every
+    replayed = []
+    for export in args.check:
+        jobs: dict[str, list[int]] = {}
+        with gzip.open(f"{export}/agents.csv.gz", "rt", newline="") as fh:
+            for r in csv.DictReader(fh):
+                jobs.setdefault(r["job_id"], []).append(int(r["updates"]))
+        with gzip.open(f"{export}/timings.csv.gz", "rt", newline="") as fh:
+            measured = {r["job_id"]: float(r["seconds"]) for r in csv.DictReader(fh) if r["stage"] == "train"}
+        for job, ups in sorted(jobs.items()):
+            model = _replay(ups, a, b, evaluation, eval_every)
+            replayed.append(
+                {
+                    "job": f"{export}:{job}",
+                    "maps": len(ups),
+                    "max_updates": max(ups),
+                    "model_s": model,
+                    "measured_s": measured.get(job),
+                }
+            )
+            out.print(
+                f"{export} {job}: {len(ups)} maps, slowest agent {max(ups)} updates, median {int(np.median(ups))}: "
+                f"modelled {model:.0f} s, measured {measured.get(job, float('nan')):.0f} s"
+            )
+    return {"rows": rows, "fit_ms": [1e3 * a, 1e3 * b], "evaluation_ms": 1e3 * evaluation, "replayed": replayed}
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="what", required=True)
@@ -173,10 +270,28 @@ def main() -> None:
     )
     w.add_argument("--density", type=float, default=0.1)
     add_out_argument(w, "well-trained-density<density>")
+    c = sub.add_parser("update-cost")
+    c.add_argument("--size", type=int, default=100)
+    c.add_argument("--preset", choices=("perceptive", "blind"), default="blind")
+    c.add_argument("--maps", default="1,2,4,8,16,32", help="batch sizes M, comma-separated")
+    c.add_argument("--updates", type=int, default=30, help="timed updates per M")
+    c.add_argument("--config", default="results/paper-scale/config.toml", help="sweep configuration ([env], [train])")
+    c.add_argument("--check", nargs="*", default=[], metavar="EXPORT", help="exported runs whose jobs to replay")
+    add_out_argument(c, "update-cost-N<size>-<preset>")
     args = p.parse_args()
-    name = "throughput" if args.what == "throughput" else f"well-trained-density{args.density:g}"
+    if args.what == "throughput":
+        name = "throughput"
+    elif args.what == "well-trained":
+        name = f"well-trained-density{args.density:g}"
+    else:
+        name = f"update-cost-N{args.size}-{args.preset}"
     with Output(out_path(args.out, name)) as out:
-        res = throughput(args) if args.what == "throughput" else well_trained(args, out)
+        if args.what == "throughput":
+            res: object = throughput(args)
+        elif args.what == "well-trained":
+            res = well_trained(args, out)
+        else:
+            res = update_cost(args, out)
         out.print(json.dumps(res, indent=1))
 
 

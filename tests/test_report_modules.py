@@ -5,6 +5,7 @@ paper overlays. The end-to-end report is tested in ``test_report.py``."""
 from __future__ import annotations
 
 import subprocess
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -14,9 +15,11 @@ from matplotlib.figure import Figure
 
 import gradband
 import gradband.experiments.store as store_module
+from gradband.agents.config import TrainConfig
 from gradband.attack.criteria import f_attack_batch
+from gradband.defence.config import DefenceConfig
 from gradband.experiments.store import ResultStore, code_revision
-from gradband.experiments.sweep_config import JobSpec
+from gradband.experiments.sweep_config import JobSpec, SweepConfig, to_toml
 from gradband.report import paper
 from gradband.report.figures import (
     budget_figure,
@@ -26,8 +29,8 @@ from gradband.report.figures import (
     plot_precision,
     plot_times,
 )
-from gradband.report.markdown import budget_section, revision_line, write_report
-from gradband.report.queries import RunRevision, connect, run_revision
+from gradband.report.markdown import budget_section, clock_section, revision_line, write_report
+from gradband.report.queries import RunRevision, clock_table, connect, run_revision
 
 
 def test_the_paper_tables_cover_the_same_sizes_as_fractions() -> None:
@@ -223,3 +226,95 @@ def test_budget_section_lists_pooled_rows_only_for_several_sizes() -> None:
     two = [*one, _budget_row("cdg", 1, 0.3, size=10)]
     assert sum(ln.startswith("| all |") for ln in budget_section(two)) == 2
     assert budget_section([]) == []
+
+
+def _store_with_clock(run_dir: Path, config: SweepConfig | None) -> None:
+    """A store of two 8 x 8 jobs with hand-set stage times against budgets of 10 s (train) and
+    5 s (defence): job c000's training and traditional retraining reach their budgets."""
+    with ResultStore(run_dir / "results.sqlite") as store:
+        if config is not None:
+            store.set_run_info({"config": to_toml(config)})
+        for c, (train_s, gb_s, trad_s) in enumerate(((10.4, 1.0, 5.0), (6.0, 2.0, 4.9))):
+            spec = JobSpec(f"n8-blind-d0.1-s0-c00{c}", 8, "blind", 0.1, 0, c, (c,))
+            uids = [f"m{c}a", f"m{c}b"]
+            store.write_job(
+                spec,
+                20.0,
+                {
+                    "maps": [{"map_uid": u, "size": 8, "height": 8, "width": 8} for u in uids],
+                    "agents": [
+                        {"map_uid": u, "preset": "blind", "well_trained": int(not (c == 0 and i == 0))}
+                        for i, u in enumerate(uids)
+                    ],
+                    "defences": [
+                        {"map_uid": u, "method": m, "preset": "blind", "well_trained": ok}
+                        for u in uids
+                        for m, ok in (("gb", 1), ("traditional", 0 if c == 0 else None), ("gb-iterated", 1))
+                    ],
+                    "timings": [
+                        {"stage": s, "seconds": t, "n_maps": 2}
+                        for s, t in (
+                            ("train", train_s),
+                            ("defence_gb", gb_s),
+                            ("defence_traditional", trad_s),
+                            ("defence_gb-iterated", 99.0),
+                        )
+                    ],
+                },
+            )
+
+
+_CLOCKED = SweepConfig(
+    sizes=(8,),
+    presets=("blind",),
+    train=TrainConfig(max_seconds=10.0),
+    defence=DefenceConfig(max_seconds=5.0),
+)
+
+
+def test_clock_table_counts_the_jobs_at_their_budget(tmp_path: Path) -> None:
+    _store_with_clock(tmp_path, _CLOCKED)
+    con = connect(tmp_path)
+    try:
+        rows = {r["stage"]: r for r in clock_table(con)}
+    finally:
+        con.close()
+    assert list(rows) == ["train", "defence_gb", "defence_traditional"]  # no gr ran; iterated GB not listed
+    train, gb, trad = rows["train"], rows["defence_gb"], rows["defence_traditional"]
+    assert (train["budget_seconds"], train["jobs"], train["jobs_at_budget"]) == (10.0, 2, 1)
+    assert (train["median_seconds"], train["max_seconds"]) == (pytest.approx(8.2), 10.4)
+    assert (train["maps"], train["not_well_trained"]) == (4, 1)
+    assert (gb["budget_seconds"], gb["jobs_at_budget"], gb["maps"], gb["not_well_trained"]) == (5.0, 0, 4, 0)
+    # 5.0 s is at a 5 s budget; maps the defence did not defend (well_trained NULL) are not counted
+    assert (trad["jobs_at_budget"], trad["maps"], trad["not_well_trained"]) == (1, 2, 2)
+    lines = clock_section(list(rows.values()))
+    assert "## Wall-clock budgets (ours): where the clock ended a stage" in lines
+    assert "| 8 | blind | 0.1 | train | 2 | 10 | 8 | 10 | 1 | 4 | 1 |" in lines
+    assert any("train 10 s, defence 5 s" in ln for ln in lines)
+
+
+def test_clock_section_says_when_no_job_reached_a_budget(tmp_path: Path) -> None:
+    roomy = replace(_CLOCKED, train=TrainConfig(max_seconds=100.0), defence=DefenceConfig(max_seconds=50.0))
+    _store_with_clock(tmp_path, roomy)
+    con = connect(tmp_path)
+    try:
+        rows = clock_table(con)
+    finally:
+        con.close()
+    assert rows and not any(r["jobs_at_budget"] for r in rows)
+    text = " ".join(clock_section(rows))
+    assert "No job reached its wall-clock budget per job (train 100 s, defence 50 s)" in text
+    assert "| N |" not in text
+
+
+@pytest.mark.parametrize("config", [None, replace(_CLOCKED, train=TrainConfig(), defence=DefenceConfig())])
+def test_clock_table_is_empty_without_budgets(tmp_path: Path, config: SweepConfig | None) -> None:
+    """No saved configuration, or infinite budgets (the defaults): no rows, no section."""
+    _store_with_clock(tmp_path, config)
+    con = connect(tmp_path)
+    try:
+        assert clock_table(con) == []
+    finally:
+        con.close()
+    assert clock_section([]) == []
+    assert "Wall-clock budgets" not in write_report(tmp_path).read_text()

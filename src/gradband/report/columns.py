@@ -91,6 +91,23 @@ REPORT_COLUMNS: dict[str, tuple[ColumnDoc, ...]] = {
         _c("judge_seconds_per_map", "real", "wall time of the judging per map", "s", "not measured"),
         _c("paper", "real", "the paper's immune precision of the method", _SHARE, "a method of ours (no paper figure)"),
     ),
+    "clock": (
+        _SIZE,
+        _PRESET,
+        _DENSITY,
+        _c(
+            "stage",
+            "text",
+            "train (the clean training) or defence_gb, defence_traditional, defence_gr (a defence's retraining)",
+        ),
+        _c("budget_seconds", "real", "the stage's wall-clock budget per job ([train] or [defence] max_seconds)", "s"),
+        _c("jobs", "integer", "finished jobs of the group", "jobs"),
+        _c("median_seconds", "real", "median over jobs of the stage's wall time", "s"),
+        _c("max_seconds", "real", "the longest job's stage wall time", "s"),
+        _c("jobs_at_budget", "integer", "jobs whose stage lasted at least the budget (the clock ended it)", "jobs"),
+        _c("maps", "integer", "train: agents trained; a defence: maps it defended", "maps"),
+        _c("not_well_trained", "integer", "of them, agents not well trained at the stage's end", "maps"),
+    ),
     "budget": (
         _c("size", "text", "map size N, or all: every size pooled"),
         _PRESET,

@@ -23,6 +23,8 @@ Reads ``RUN_DIR/results.sqlite`` (written by :mod:`gradband.experiments.sweep`) 
 - every defence judged on every attack (ours beyond CDG): immune precision against CDG's held-out
   examples, CDG-path's and the certification's successful examples, beside the paper's numbers;
 - time per map of gradient-band against traditional training, beside the paper's time table;
+- where the run set wall-clock budgets (ours): the stages the clock ended, per job, and the
+  agents not well trained at their end, so that the reader sees which figures the budget bounds;
 - the paper's two failure findings, quantified: attack success against the baffle's distance to
   start and destination, and immunity failure against the density of original obstacles on the
   band;
@@ -71,6 +73,7 @@ __all__ = [
     "attacks_section",
     "budget_section",
     "certification_section",
+    "clock_section",
     "critic_section",
     "defences_section",
     "failures_section",
@@ -675,6 +678,44 @@ def times_section(defences: Sequence[Row]) -> list[str]:
     return md
 
 
+def clock_section(clock: Sequence[Row]) -> list[str]:
+    """Where the per-job wall-clock budgets ended a stage (ours; :func:`gradband.report.queries.clock_table`).
+
+    Lists every group and stage when any job reached its budget, so that the reader sees which
+    figures the clock bounds and how far; one sentence when none did; nothing without budgets.
+    """
+    if not clock:
+        return []
+    md = ["", "## Wall-clock budgets (ours): where the clock ended a stage", ""]
+    budgets = ", ".join(
+        sorted({f"{r['stage'].split('_')[0]} {r['budget_seconds']:g} s" for r in clock}, key=lambda t: t[0] != "t")
+    )
+    reached = [r for r in clock if r["jobs_at_budget"]]
+    if not reached:
+        return md + [
+            f"No job reached its wall-clock budget per job ({budgets}): every clean training and one-round "
+            "defence ended by its stop rule or its update cap."
+        ]
+    md += [
+        f"The budgets are per job, all its maps together ({budgets}; `[train]` / `[defence] max_seconds`), so "
+        "they bind by job size and machine speed. A job at the budget was stopped by the clock (its stage "
+        "lasted at least the budget; the stage's seconds include its set-up), and the figures of its maps "
+        "measure the budget as well as the method. Not well trained: agents that miss the criterion at the "
+        "stage's end (train: of the agents trained; a defence: of the maps it defended, on the clean map). "
+        "Iterated GB is not listed (every round has its own budget).",
+        "",
+        "| N | preset | density | stage | jobs | budget s | median s | max s | jobs at budget | maps | not well trained |",
+        "|---:|---|---:|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in clock:
+        md.append(
+            f"| {_size(r['size'])} | {r['preset']} | {r['density']:g} | {r['stage']} | {r['jobs']} | "
+            f"{r['budget_seconds']:g} | {r['median_seconds']:.0f} | {r['max_seconds']:.0f} | "
+            f"{r['jobs_at_budget']} | {r['maps']} | {r['not_well_trained']} |"
+        )
+    return md
+
+
 def failures_section(distance: Sequence[Row], band: Sequence[Row]) -> list[str]:
     """The paper's two failure findings, quantified (see :func:`gradband.report.queries.failure_tables`)."""
     md = [
@@ -749,6 +790,7 @@ def report_markdown(name: str, tables: ReportTables, figures: Sequence[str], rev
     md += certification_section(tables.certification)
     md += judgements_section(tables.judgements)
     md += times_section(tables.defences)
+    md += clock_section(tables.clock)
     md += failures_section(tables.failure_distance, tables.failure_band)
     md += map_set_markdown(tables.per_map, tables.per_kind)
     md += figures_section(figures)

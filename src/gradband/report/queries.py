@@ -40,6 +40,7 @@ __all__ = [
     "RunRevision",
     "budget_table",
     "certification_table",
+    "clock_table",
     "collect_tables",
     "connect",
     "critic_table",
@@ -755,6 +756,110 @@ def per_kind_table(per_map: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+#: The stages a per-job wall-clock budget can end (ours), with the section of the budget and
+#: the defence method: the clean training (``[train] max_seconds``) and each one-round
+#: defence's retraining (``[defence] max_seconds``). Iterated GB is not listed: every round has
+#: its own budget and its stage time sums the rounds.
+CLOCK_STAGES: dict[str, tuple[str, str | None]] = {
+    "train": ("train", None),
+    "defence_gb": ("defence", "gb"),
+    "defence_traditional": ("defence", "traditional"),
+    "defence_gr": ("defence", "gr"),
+}
+
+
+def _clock_budgets(con: sqlite3.Connection) -> dict[str, float] | None:
+    """``{"train": s, "defence": s}``, the wall-clock budgets of the run's saved configuration
+    (merged sources agree on both sections); None when the store holds no configuration or one
+    this version cannot read."""
+    from gradband.experiments.sweep_config import config_from_dict, parse_sweep_toml
+
+    try:
+        text = {r["key"]: r["value"] for r in _rows(con, "SELECT key, value FROM runs")}.get("config")
+    except sqlite3.OperationalError:  # a store without a runs table
+        return None
+    if not text:
+        return None
+    try:
+        config = config_from_dict(parse_sweep_toml(text, "saved configuration"), origin="saved configuration")
+    except GradbandError:
+        return None
+    return {"train": config.train.max_seconds, "defence": config.defence.max_seconds}
+
+
+def clock_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
+    """Where the wall clock, not the stop rule, ended a stage (ours): per size, preset, density and
+    stage (:data:`CLOCK_STAGES`) with a finite budget, the jobs, their stage seconds (median,
+    largest), the jobs whose stage lasted at least the budget, and the maps of the stage with
+    the agents that are not well trained at its end (clean training: every agent; a defence: the
+    maps it defended, whose retrained agent no longer meets the criterion on the clean map).
+
+    The budgets are per job, all its maps together (``[train]`` / ``[defence] max_seconds``), so
+    they bind by job size and machine speed: a group with jobs at the budget has figures that
+    measure the clock as well as the method. The stage's seconds include its set-up, so a job
+    whose trainer ended by its update cap just before the budget may count as at the budget.
+    """
+    budgets = _clock_budgets(con)
+    if budgets is None:
+        return []
+    stages = [s for s, (section, _) in CLOCK_STAGES.items() if math.isfinite(budgets[section])]
+    if not stages:
+        return []
+    marks = ",".join("?" * len(stages))
+    seconds: dict[tuple[Any, ...], list[float]] = {}
+    job_group: dict[str, tuple[Any, ...]] = {}
+    for r in _rows(
+        con,
+        f"""SELECT j.size, j.preset, j.density, t.job_id, t.stage, t.seconds FROM timings t JOIN jobs j USING(job_id)
+            WHERE j.status='done' AND t.stage IN ({marks}) ORDER BY j.preset, j.density, j.size""",
+        stages,
+    ):
+        job_group[r["job_id"]] = (r["size"], r["preset"], r["density"])
+        seconds.setdefault((r["size"], r["preset"], r["density"], r["stage"]), []).append(float(r["seconds"]))
+    # Agents per group and stage: (maps, not well trained).
+    agents: dict[tuple[Any, ...], list[int]] = {}
+
+    def count(job_id: str, stage: str, maps: int, missed: int) -> None:
+        if job_id in job_group:
+            tally = agents.setdefault((*job_group[job_id], stage), [0, 0])
+            tally[0] += maps
+            tally[1] += missed
+
+    if "train" in stages:
+        for r in _rows(con, "SELECT job_id, COUNT(*) AS n, SUM(well_trained=0) AS missed FROM agents GROUP BY job_id"):
+            count(r["job_id"], "train", int(r["n"]), int(r["missed"] or 0))
+    if _has_table(con, "defences"):
+        for r in _rows(
+            con,
+            """SELECT job_id, method, COUNT(well_trained) AS n, SUM(well_trained=0) AS missed
+               FROM defences GROUP BY job_id, method""",
+        ):
+            count(r["job_id"], f"defence_{r['method']}", int(r["n"]), int(r["missed"] or 0))
+    order = {s: i for i, s in enumerate(CLOCK_STAGES)}
+    out = []
+    for (size, preset, density, stage), secs in sorted(
+        seconds.items(), key=lambda kv: (kv[0][1], kv[0][2], kv[0][0], order[kv[0][3]])
+    ):
+        budget = budgets[CLOCK_STAGES[stage][0]]
+        maps, missed = agents.get((size, preset, density, stage), [0, 0])
+        out.append(
+            {
+                "size": size,
+                "preset": preset,
+                "density": density,
+                "stage": stage,
+                "budget_seconds": budget,
+                "jobs": len(secs),
+                "median_seconds": float(np.median(secs)),
+                "max_seconds": max(secs),
+                "jobs_at_budget": sum(s >= budget for s in secs),
+                "maps": maps,
+                "not_well_trained": missed,
+            }
+        )
+    return out
+
+
 # ---------------------------------------------------------------------------------------------
 # The run itself
 # ---------------------------------------------------------------------------------------------
@@ -832,6 +937,8 @@ class ReportTables:
     """Straight-baffle certification of the clean agents (ours; :func:`certification_table`)."""
     judgements: list[Row] = field(default_factory=list)
     """Every defence judged on every attack (ours beyond CDG; :func:`judgement_table`)."""
+    clock: list[Row] = field(default_factory=list)
+    """Stages the per-job wall-clock budgets ended (ours; :func:`clock_table`)."""
 
     def csv_tables(self) -> dict[str, list[Row]]:
         """The tables written as ``report/<name>.csv``, by name."""
@@ -849,6 +956,7 @@ class ReportTables:
             "rounds": self.rounds,
             "certification": self.certification,
             "judgements": self.judgements,
+            "clock": self.clock,
         }
 
 
@@ -873,4 +981,5 @@ def collect_tables(con: sqlite3.Connection) -> ReportTables:
         rounds=round_table(con),
         certification=certification_table(con),
         judgements=judgement_table(con),
+        clock=clock_table(con),
     )
