@@ -22,6 +22,7 @@ from gradband.experiments.merge import MergeError, merge_sources
 from gradband.experiments.store import SCHEMA
 from gradband.experiments.sweep import run_sweep
 from gradband.experiments.sweep_config import Execution, SweepConfig
+from gradband.report.queries import clock_table, connect
 
 CapSys = pytest.CaptureFixture[str]
 
@@ -321,3 +322,44 @@ def test_job_failed_in_one_piece_is_taken_where_it_is_done(
     assert "Jobs: 1 done, 0 failed." in text
     assert f"failed in `{failed}` and is taken from `{a}`, where it is done." in text
     assert _scalar(out / "results.sqlite", "SELECT COUNT(*) FROM agents") == 2
+
+
+def test_differing_clock_budgets_merge_and_are_kept_per_job(
+    pieces: tuple[Path, Path], tmp_path: Path, capsys: CapSys
+) -> None:
+    """The wall-clock budgets may differ between sources (CLOCK_KEYS): the merge notes them and
+    records each job's, and the report's clock table reads them per job."""
+    a, b = pieces
+    exported = _export(b, tmp_path / "tables", capsys=capsys)
+    _edit(exported / "runs.csv", "max_seconds = 4.0", "max_seconds = inf")  # [train]: no budget
+    _edit(exported / "runs.csv", "max_seconds = 1.0", "max_seconds = 30.0")  # [defence]
+    out = tmp_path / "merged"
+    out.mkdir()
+    result = merge_sources([a, exported], out / "results.sqlite")
+    note = " ".join(result.notes)
+    assert "Wall-clock budgets per job differ between sources" in note
+    assert f"`[train] max_seconds`: 4 s in `{a}`; none in `{exported}`" in note
+    assert f"`[defence] max_seconds`: 1 s in `{a}`; 30 s in `{exported}`" in note
+    job_a = _scalar(a / "results.sqlite", "SELECT job_id FROM jobs")
+    job_b = _scalar(b / "results.sqlite", "SELECT job_id FROM jobs")
+    recorded = _scalar(out / "results.sqlite", "SELECT value FROM runs WHERE key='clock_budgets'")
+    assert json.loads(str(recorded)) == {job_a: [4.0, 1.0], job_b: [None, 30.0]}
+    con = connect(out)
+    try:
+        rows = clock_table(con)
+    finally:
+        con.close()
+    budgets = {(r["size"], r["stage"]): r["budget_seconds"] for r in rows}
+    assert budgets[(6, "train")] == 4.0 and budgets[(8, "train")] is None
+    assert budgets[(6, "defence_gb")] == 1.0 and budgets[(8, "defence_gb")] == 30.0
+    assert all(r["jobs_at_budget"] == 0 for r in rows if r["budget_seconds"] is None)
+    # merged again, the store keeps every job's budgets
+    again = tmp_path / "again"
+    again.mkdir()
+    merge_sources([out], again / "results.sqlite")
+    assert _scalar(again / "results.sqlite", "SELECT value FROM runs WHERE key='clock_budgets'") == recorded
+
+
+def test_equal_clock_budgets_give_no_note(pieces: tuple[Path, Path], tmp_path: Path) -> None:
+    result = merge_sources(list(pieces), tmp_path / "m.sqlite")
+    assert not any("Wall-clock budgets" in n for n in result.notes)

@@ -21,7 +21,11 @@ file and line where there is one):
   mean neither. The sweep's own keys (``sizes``, ``seeds``, ``maps_per_size``, ...) and
   ``[execution]`` may differ: that is what splitting a run into pieces changes. A key that only
   some sources record (a setting added to the code between two pieces) is not refused; the report
-  names it;
+  names it. The wall-clock budgets (:data:`CLOCK_KEYS`, ours) may differ too: a budget changes
+  a job's rows only where it ended a stage, and the merged store records every job's budgets
+  (``runs`` key ``clock_budgets``), so that the report's table of the stages the clock ended
+  (:func:`gradband.report.queries.clock_table`) shows which pooled numbers a budget bounds; the
+  report notes the differing budgets;
 - a job id in two sources with different rows (timing columns,
   :data:`~gradband.experiments.store.TIMING_COLUMNS`, aside). Identical duplicates are copied once
   (from the first source) and the report says so; a job *failed* in one source and *done* in
@@ -38,6 +42,7 @@ from __future__ import annotations
 import csv
 import gzip
 import json
+import math
 import os
 import sqlite3
 import stat
@@ -54,6 +59,7 @@ from gradband.experiments.columns import COMPACT_ONLY_SOURCE, STORE_COLUMNS
 from gradband.experiments.store import RESULT_TABLES, SCHEMA, TIMING_COLUMNS, ResultStore
 
 __all__ = [
+    "CLOCK_KEYS",
     "SETTINGS_SECTIONS",
     "TABLE_FILE_LIMIT",
     "MergeError",
@@ -65,6 +71,11 @@ __all__ = [
 
 #: The run-configuration sections that must agree between merged sources (module docstring).
 SETTINGS_SECTIONS: tuple[str, ...] = ("env", "train", "model", "cdg", "validation", "defence", "baseline", "certify")
+
+#: The settings that may differ between merged sources (ours): the per-job wall-clock budgets,
+#: as ``(section, key)``. Where no job reached its budget, a run's rows are those it would have
+#: had without one (the stop rules and update caps end every stage).
+CLOCK_KEYS: tuple[tuple[str, str], ...] = (("train", "max_seconds"), ("defence", "max_seconds"))
 
 #: Cap on one exported table file, decompressed (bytes): it bounds what one file can make the
 #: reader read (rows are streamed into the store, never held all at once).
@@ -305,13 +316,64 @@ def _settings(source: str, config_text: str | None) -> dict[str, Any] | None:
     }
 
 
+def _clock_key(section: str, key: str) -> str:
+    return f"[{section}] {key}"
+
+
+def _budget(value: Any) -> float | None:
+    """A recorded wall-clock budget as seconds; None: no budget (``inf``) or not a number."""
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        return None
+    return float(value)
+
+
+def _source_budgets(name: str, info: dict[str, Any]) -> tuple[dict[str, list[float | None]], list[float | None] | None]:
+    """A source's wall-clock budgets: per job where the source is itself a merge (its
+    ``clock_budgets``), and the budgets of its configuration (``[train, defence]`` seconds, None:
+    none); None for a source that records no configuration."""
+    per_job: dict[str, list[float | None]] = {}
+    if info.get("clock_budgets"):
+        try:
+            per_job = {str(k): list(v) for k, v in json.loads(info["clock_budgets"]).items()}
+        except (json.JSONDecodeError, AttributeError, TypeError):
+            raise MergeError(f"{name}: the run's recorded clock_budgets is not a JSON object of lists") from None
+    settings = _settings(name, info.get("config"))
+    if settings is None:
+        return per_job, None
+    return per_job, [_budget(settings.get(_clock_key(section, key), math.inf)) for section, key in CLOCK_KEYS]
+
+
+def _clock_note(names: Sequence[str], budgets: Sequence[list[float | None] | None]) -> list[str]:
+    """The note naming the wall-clock budgets of each source, when they differ."""
+    recorded = [(n, b) for n, b in zip(names, budgets) if b is not None]
+    if len({tuple(b) for _, b in recorded}) < 2:
+        return []
+    parts = []
+    for i, (section, key) in enumerate(CLOCK_KEYS):
+        by_value: dict[float | None, list[str]] = {}
+        for n, b in recorded:
+            by_value.setdefault(b[i], []).append(f"`{n}`")
+        if len(by_value) > 1:
+            values = "; ".join(
+                f"{'none' if v is None else f'{v:g} s'} in {', '.join(ns)}" for v, ns in by_value.items()
+            )
+            parts.append(f"`{_clock_key(section, key)}`: {values}")
+    return [
+        "Wall-clock budgets per job differ between sources (ours; a budget changes a job's results only "
+        "where it ended a stage, listed in the table 'Wall-clock budgets'): " + " / ".join(parts) + "."
+    ]
+
+
 def _check_settings(names: Sequence[str], configs: Sequence[str | None]) -> list[str]:
     """Refuse settings two sources record differently; notes on keys only some record."""
     settings = [_settings(n, c) for n, c in zip(names, configs)]
     notes = [f"`{n}` records no run configuration." for n, s in zip(names, settings) if s is None]
     seen: dict[str, tuple[str, Any]] = {}
+    clock = {_clock_key(section, key) for section, key in CLOCK_KEYS}
     for name, s in zip(names, settings):
         for key, value in (s or {}).items():
+            if key in clock:  # may differ (CLOCK_KEYS); noted by _clock_note
+                continue
             if key in seen and seen[key][1] != value:
                 first, was = seen[key]
                 raise MergeError(
@@ -398,6 +460,8 @@ def merge_sources(paths: Sequence[str | os.PathLike[str]], db: str | os.PathLike
         for reader, info in zip(readers, infos):
             reader.compact = isinstance(reader, _ExportSource) and "export_compact" in info
         notes = _check_settings(names, [i.get("config") for i in infos])
+        budgets = [_source_budgets(n, i) for n, i in zip(names, infos)]
+        notes += _clock_note(names, [b for _, b in budgets])
         with ResultStore(db) as store:
             # One transaction for the whole merge, on the store's own connection: the store is new and
             # ours, and ResultStore.write_job's per-job API would re-check and re-coerce every row.
@@ -428,6 +492,17 @@ def merge_sources(paths: Sequence[str | os.PathLike[str]], db: str | os.PathLike
             }
             if "config" in first:
                 run_rows["config"] = first["config"]  # the settings agree; the sweep keys are the first source's
+            # Every job's wall-clock budgets ([train, defence] seconds, null: none), from the source
+            # it was taken from: they may differ between sources (CLOCK_KEYS).
+            by_name = dict(zip(names, budgets))
+            clock_budgets = {}
+            for job_id, (name, _) in origin.items():
+                per_job, own = by_name[name]
+                if job_id in per_job:
+                    clock_budgets[job_id] = per_job[job_id]
+                elif own is not None:
+                    clock_budgets[job_id] = own
+            run_rows["clock_budgets"] = json.dumps(clock_budgets, sort_keys=True)
             con.executemany("INSERT OR REPLACE INTO runs (key, value) VALUES (?, ?)", list(run_rows.items()))
             con.execute("COMMIT")
     finally:

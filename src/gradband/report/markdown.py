@@ -678,6 +678,10 @@ def times_section(defences: Sequence[Row]) -> list[str]:
     return md
 
 
+def _budget_text(seconds: float | None) -> str:
+    return "none" if seconds is None else f"{seconds:g}"
+
+
 def clock_section(clock: Sequence[Row]) -> list[str]:
     """Where the per-job wall-clock budgets ended a stage (ours; :func:`gradband.report.queries.clock_table`).
 
@@ -687,22 +691,29 @@ def clock_section(clock: Sequence[Row]) -> list[str]:
     if not clock:
         return []
     md = ["", "## Wall-clock budgets (ours): where the clock ended a stage", ""]
+    kinds: dict[str, set[str]] = {}
+    for r in clock:
+        kinds.setdefault(r["stage"].split("_")[0], set()).add(
+            "none" if r["budget_seconds"] is None else f"{r['budget_seconds']:g} s"
+        )
     budgets = ", ".join(
-        sorted({f"{r['stage'].split('_')[0]} {r['budget_seconds']:g} s" for r in clock}, key=lambda t: t[0] != "t")
+        f"{kind} {' or '.join(sorted(v))}" for kind, v in sorted(kinds.items(), key=lambda kv: kv[0] != "train")
     )
     reached = [r for r in clock if r["jobs_at_budget"]]
     if not reached:
         return md + [
             f"No job reached its wall-clock budget per job ({budgets}): every clean training and one-round "
-            "defence ended by its stop rule or its update cap."
+            "defence ended by its stop rule or its update cap, so the figures are those the run would give "
+            "without a budget."
         ]
     md += [
-        f"The budgets are per job, all its maps together ({budgets}; `[train]` / `[defence] max_seconds`), so "
-        "they bind by job size and machine speed. A job at the budget was stopped by the clock (its stage "
-        "lasted at least the budget; the stage's seconds include its set-up), and the figures of its maps "
-        "measure the budget as well as the method. Not well trained: agents that miss the criterion at the "
-        "stage's end (train: of the agents trained; a defence: of the maps it defended, on the clean map). "
-        "Iterated GB is not listed (every round has its own budget).",
+        f"The budgets are per job, all its maps together ({budgets}; `[train]` / `[defence] max_seconds`; none: "
+        "the jobs ran without one), so they bind by job size and machine speed. A job at the budget was "
+        "stopped by the clock (its stage lasted at least the budget; the stage's seconds include its set-up), "
+        "and the figures of its maps measure the budget as well as the method; a group with no job at the "
+        "budget has the figures it would have without one. Not well trained: agents that miss the criterion "
+        "at the stage's end (train: of the agents trained; a defence: of the maps it defended, on the clean "
+        "map). Iterated GB is not listed (every round has its own budget).",
         "",
         "| N | preset | density | stage | jobs | budget s | median s | max s | jobs at budget | maps | not well trained |",
         "|---:|---|---:|---|---:|---:|---:|---:|---:|---:|---:|",
@@ -710,7 +721,7 @@ def clock_section(clock: Sequence[Row]) -> list[str]:
     for r in clock:
         md.append(
             f"| {_size(r['size'])} | {r['preset']} | {r['density']:g} | {r['stage']} | {r['jobs']} | "
-            f"{r['budget_seconds']:g} | {r['median_seconds']:.0f} | {r['max_seconds']:.0f} | "
+            f"{_budget_text(r['budget_seconds'])} | {r['median_seconds']:.0f} | {r['max_seconds']:.0f} | "
             f"{r['jobs_at_budget']} | {r['maps']} | {r['not_well_trained']} |"
         )
     return md

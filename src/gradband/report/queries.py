@@ -768,93 +768,101 @@ CLOCK_STAGES: dict[str, tuple[str, str | None]] = {
 }
 
 
-def _clock_budgets(con: sqlite3.Connection) -> dict[str, float] | None:
-    """``{"train": s, "defence": s}``, the wall-clock budgets of the run's saved configuration
-    (merged sources agree on both sections); None when the store holds no configuration or one
-    this version cannot read."""
+def _clock_budgets(con: sqlite3.Connection) -> tuple[dict[str, dict[str, float]], dict[str, float] | None]:
+    """The wall-clock budgets, ``{"train": s, "defence": s}`` (``inf``: none): per job where the
+    store records them (a merged store: ``runs`` key ``clock_budgets``, as the sources differ in
+    them, :data:`gradband.experiments.merge.CLOCK_KEYS`), and those of the run's saved
+    configuration for every other job (None when it holds none, or one this version cannot read)."""
     from gradband.experiments.sweep_config import config_from_dict, parse_sweep_toml
 
     try:
-        text = {r["key"]: r["value"] for r in _rows(con, "SELECT key, value FROM runs")}.get("config")
+        info = {r["key"]: r["value"] for r in _rows(con, "SELECT key, value FROM runs")}
     except sqlite3.OperationalError:  # a store without a runs table
-        return None
-    if not text:
-        return None
+        return {}, None
     try:
-        config = config_from_dict(parse_sweep_toml(text, "saved configuration"), origin="saved configuration")
+        per_job = {
+            str(job): {"train": math.inf if t is None else float(t), "defence": math.inf if d is None else float(d)}
+            for job, (t, d) in (json.loads(info["clock_budgets"]) if info.get("clock_budgets") else {}).items()
+        }
+    except (json.JSONDecodeError, AttributeError, TypeError, ValueError):
+        raise GradbandError("the results database's runs table holds a malformed clock_budgets entry") from None
+    try:
+        text = info.get("config")
+        config = (
+            config_from_dict(parse_sweep_toml(text, "saved configuration"), origin="saved configuration")
+            if text
+            else None
+        )
     except GradbandError:
-        return None
-    return {"train": config.train.max_seconds, "defence": config.defence.max_seconds}
+        config = None
+    own = None if config is None else {"train": config.train.max_seconds, "defence": config.defence.max_seconds}
+    return per_job, own
 
 
 def clock_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
-    """Where the wall clock, not the stop rule, ended a stage (ours): per size, preset, density and
-    stage (:data:`CLOCK_STAGES`) with a finite budget, the jobs, their stage seconds (median,
-    largest), the jobs whose stage lasted at least the budget, and the maps of the stage with
-    the agents that are not well trained at its end (clean training: every agent; a defence: the
-    maps it defended, whose retrained agent no longer meets the criterion on the clean map).
+    """Where the wall clock, not the stop rule, ended a stage (ours): per size, preset, density,
+    stage (:data:`CLOCK_STAGES`) and budget, the jobs, their stage seconds (median, largest), the
+    jobs whose stage lasted at least the budget, and the maps of the stage with the agents that are
+    not well trained at its end (clean training: every agent; a defence: the maps it defended,
+    whose retrained agent no longer meets the criterion on the clean map).
 
     The budgets are per job, all its maps together (``[train]`` / ``[defence] max_seconds``), so
     they bind by job size and machine speed: a group with jobs at the budget has figures that
-    measure the clock as well as the method. The stage's seconds include its set-up, so a job
-    whose trainer ended by its update cap just before the budget may count as at the budget.
+    measure the clock as well as the method, and a group with none has the figures it would have
+    had without a budget. Jobs without a budget (``inf``) are listed with ``budget_seconds`` None
+    where other jobs of the store have one; a store with no budget at all gives no rows. The
+    stage's seconds include its set-up, so a job whose trainer ended by its update cap just
+    before the budget may count as at the budget.
     """
-    budgets = _clock_budgets(con)
-    if budgets is None:
-        return []
-    stages = [s for s, (section, _) in CLOCK_STAGES.items() if math.isfinite(budgets[section])]
-    if not stages:
-        return []
-    marks = ",".join("?" * len(stages))
-    seconds: dict[tuple[Any, ...], list[float]] = {}
-    job_group: dict[str, tuple[Any, ...]] = {}
-    for r in _rows(
-        con,
-        f"""SELECT j.size, j.preset, j.density, t.job_id, t.stage, t.seconds FROM timings t JOIN jobs j USING(job_id)
-            WHERE j.status='done' AND t.stage IN ({marks}) ORDER BY j.preset, j.density, j.size""",
-        stages,
-    ):
-        job_group[r["job_id"]] = (r["size"], r["preset"], r["density"])
-        seconds.setdefault((r["size"], r["preset"], r["density"], r["stage"]), []).append(float(r["seconds"]))
-    # Agents per group and stage: (maps, not well trained).
-    agents: dict[tuple[Any, ...], list[int]] = {}
+    per_job, own = _clock_budgets(con)
 
-    def count(job_id: str, stage: str, maps: int, missed: int) -> None:
-        if job_id in job_group:
-            tally = agents.setdefault((*job_group[job_id], stage), [0, 0])
-            tally[0] += maps
-            tally[1] += missed
+    def budget(job_id: str, section: str) -> float:
+        b = per_job.get(job_id, own)
+        return math.inf if b is None else b[section]
 
-    if "train" in stages:
-        for r in _rows(con, "SELECT job_id, COUNT(*) AS n, SUM(well_trained=0) AS missed FROM agents GROUP BY job_id"):
-            count(r["job_id"], "train", int(r["n"]), int(r["missed"] or 0))
+    # Agents per job and stage: (maps, not well trained).
+    agents: dict[tuple[str, str], tuple[int, int]] = {}
+    for r in _rows(con, "SELECT job_id, COUNT(*) AS n, SUM(well_trained=0) AS missed FROM agents GROUP BY job_id"):
+        agents[(r["job_id"], "train")] = (int(r["n"]), int(r["missed"] or 0))
     if _has_table(con, "defences"):
         for r in _rows(
             con,
             """SELECT job_id, method, COUNT(well_trained) AS n, SUM(well_trained=0) AS missed
                FROM defences GROUP BY job_id, method""",
         ):
-            count(r["job_id"], f"defence_{r['method']}", int(r["n"]), int(r["missed"] or 0))
+            agents[(r["job_id"], f"defence_{r['method']}")] = (int(r["n"]), int(r["missed"] or 0))
+    marks = ",".join("?" * len(CLOCK_STAGES))
+    groups: dict[tuple[Any, ...], list[tuple[float, int, int]]] = {}
+    for r in _rows(
+        con,
+        f"""SELECT j.size, j.preset, j.density, t.job_id, t.stage, t.seconds FROM timings t JOIN jobs j USING(job_id)
+            WHERE j.status='done' AND t.stage IN ({marks})""",
+        list(CLOCK_STAGES),
+    ):
+        b = budget(r["job_id"], CLOCK_STAGES[r["stage"]][0])
+        key = (r["size"], r["preset"], r["density"], r["stage"], b)
+        groups.setdefault(key, []).append((float(r["seconds"]), *agents.get((r["job_id"], r["stage"]), (0, 0))))
+    if not any(math.isfinite(k[4]) for k in groups):
+        return []
     order = {s: i for i, s in enumerate(CLOCK_STAGES)}
     out = []
-    for (size, preset, density, stage), secs in sorted(
-        seconds.items(), key=lambda kv: (kv[0][1], kv[0][2], kv[0][0], order[kv[0][3]])
+    for (size, preset, density, stage, b), jobs in sorted(
+        groups.items(), key=lambda kv: (kv[0][1], kv[0][2], kv[0][0], order[kv[0][3]], kv[0][4])
     ):
-        budget = budgets[CLOCK_STAGES[stage][0]]
-        maps, missed = agents.get((size, preset, density, stage), [0, 0])
+        secs = [j[0] for j in jobs]
         out.append(
             {
                 "size": size,
                 "preset": preset,
                 "density": density,
                 "stage": stage,
-                "budget_seconds": budget,
-                "jobs": len(secs),
+                "budget_seconds": b if math.isfinite(b) else None,
+                "jobs": len(jobs),
                 "median_seconds": float(np.median(secs)),
                 "max_seconds": max(secs),
-                "jobs_at_budget": sum(s >= budget for s in secs),
-                "maps": maps,
-                "not_well_trained": missed,
+                "jobs_at_budget": sum(x >= b for x in secs),
+                "maps": sum(j[1] for j in jobs),
+                "not_well_trained": sum(j[2] for j in jobs),
             }
         )
     return out
