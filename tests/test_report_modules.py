@@ -302,9 +302,10 @@ def test_clock_section_says_when_no_job_reached_a_budget(tmp_path: Path) -> None
     finally:
         con.close()
     assert rows and not any(r["jobs_at_budget"] for r in rows)
-    text = " ".join(clock_section(rows))
-    assert "No job reached its wall-clock budget per job (train 100 s, defence 50 s)" in text
-    assert "| N |" not in text
+    lines = clock_section(rows)
+    text = " ".join(lines)
+    assert "No job reached its wall-clock budget per job (train 100 s, defence 50 s;" in text
+    assert "| 8 | blind | 0.1 | train | 2 | 100 | 8 | 10 | 0 | 4 | 1 |" in lines  # the margin: 10.4 s of 100
 
 
 @pytest.mark.parametrize("config", [None, replace(_CLOCKED, train=TrainConfig(), defence=DefenceConfig())])

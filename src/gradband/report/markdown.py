@@ -685,8 +685,8 @@ def _budget_text(seconds: float | None) -> str:
 def clock_section(clock: Sequence[Row]) -> list[str]:
     """Where the per-job wall-clock budgets ended a stage (ours; :func:`gradband.report.queries.clock_table`).
 
-    Lists every group and stage when any job reached its budget, so that the reader sees which
-    figures the clock bounds and how far; one sentence when none did; nothing without budgets.
+    Lists every group and stage with its budget, the jobs that reached it and the longest stage (the
+    margin), so that the reader sees which figures the clock bounds; nothing without budgets.
     """
     if not clock:
         return []
@@ -701,19 +701,25 @@ def clock_section(clock: Sequence[Row]) -> list[str]:
     )
     reached = [r for r in clock if r["jobs_at_budget"]]
     if not reached:
-        return md + [
-            f"No job reached its wall-clock budget per job ({budgets}): every clean training and one-round "
-            "defence ended by its stop rule or its update cap, so the figures are those the run would give "
-            "without a budget."
-        ]
+        md.append(
+            f"No job reached its wall-clock budget per job ({budgets}; `[train]` / `[defence] max_seconds`; none: "
+            "the jobs ran without one): every clean training and one-round defence ended by its stop rule or "
+            "its update cap, so the figures are those the run would give without a budget. The table gives "
+            "the margin (the longest stage against its budget)."
+        )
+    else:
+        md.append(
+            f"The budgets are per job, all its maps together ({budgets}; `[train]` / `[defence] max_seconds`; "
+            "none: the jobs ran without one), so they bind by job size and machine speed. A job at the budget "
+            "was stopped by the clock (its stage lasted at least the budget; the stage's seconds include its "
+            "set-up), and the figures of its maps measure the budget as well as the method; a group with no "
+            "job at the budget has the figures it would have without one."
+        )
     md += [
-        f"The budgets are per job, all its maps together ({budgets}; `[train]` / `[defence] max_seconds`; none: "
-        "the jobs ran without one), so they bind by job size and machine speed. A job at the budget was "
-        "stopped by the clock (its stage lasted at least the budget; the stage's seconds include its set-up), "
-        "and the figures of its maps measure the budget as well as the method; a group with no job at the "
-        "budget has the figures it would have without one. Not well trained: agents that miss the criterion "
-        "at the stage's end (train: of the agents trained; a defence: of the maps it defended, on the clean "
-        "map). Iterated GB is not listed (every round has its own budget).",
+        "",
+        "Not well trained: agents that miss the criterion at the stage's end (train: of the agents trained; "
+        "a defence: of the maps it defended, on the clean map). Iterated GB is not listed (every round has "
+        "its own budget).",
         "",
         "| N | preset | density | stage | jobs | budget s | median s | max s | jobs at budget | maps | not well trained |",
         "|---:|---|---:|---|---:|---:|---:|---:|---:|---:|---:|",
