@@ -491,7 +491,7 @@ def merge_sources(paths: Sequence[str | os.PathLike[str]], db: str | os.PathLike
                 "merge_notes": json.dumps(notes),
             }
             if "config" in first:
-                run_rows["config"] = first["config"]  # the settings agree; the sweep keys are the first source's
+                run_rows["config"] = first["config"]  # the settings agree (but for the budgets, kept per job below)
             # Every job's wall-clock budgets ([train, defence] seconds, null: none), from the source
             # it was taken from: they may differ between sources (CLOCK_KEYS).
             by_name = dict(zip(names, budgets))
