@@ -327,17 +327,18 @@ def _budget(value: Any) -> float | None:
     return float(value)
 
 
-def _source_budgets(name: str, info: dict[str, Any]) -> tuple[dict[str, list[float | None]], list[float | None] | None]:
+def _source_budgets(
+    name: str, info: dict[str, Any], settings: dict[str, Any] | None
+) -> tuple[dict[str, list[float | None]], list[float | None] | None]:
     """A source's wall-clock budgets: per job where the source is itself a merge (its
-    ``clock_budgets``), and the budgets of its configuration (``[train, defence]`` seconds, None:
-    none); None for a source that records no configuration."""
+    ``clock_budgets``), and the budgets of its configuration's ``settings`` (``[train, defence]``
+    seconds, None: none); None for a source that records no configuration."""
     per_job: dict[str, list[float | None]] = {}
     if info.get("clock_budgets"):
         try:
             per_job = {str(k): list(v) for k, v in json.loads(info["clock_budgets"]).items()}
         except (json.JSONDecodeError, AttributeError, TypeError):
             raise MergeError(f"{name}: the run's recorded clock_budgets is not a JSON object of lists") from None
-    settings = _settings(name, info.get("config"))
     if settings is None:
         return per_job, None
     return per_job, [_budget(settings.get(_clock_key(section, key), math.inf)) for section, key in CLOCK_KEYS]
@@ -364,9 +365,9 @@ def _clock_note(names: Sequence[str], budgets: Sequence[list[float | None] | Non
     ]
 
 
-def _check_settings(names: Sequence[str], configs: Sequence[str | None]) -> list[str]:
-    """Refuse settings two sources record differently; notes on keys only some record."""
-    settings = [_settings(n, c) for n, c in zip(names, configs)]
+def _check_settings(names: Sequence[str], settings: Sequence[dict[str, Any] | None]) -> list[str]:
+    """Refuse settings two sources record differently (:func:`_settings` of each); notes on keys
+    only some record."""
     notes = [f"`{n}` records no run configuration." for n, s in zip(names, settings) if s is None]
     seen: dict[str, tuple[str, Any]] = {}
     clock = {_clock_key(section, key) for section, key in CLOCK_KEYS}
@@ -459,8 +460,9 @@ def merge_sources(paths: Sequence[str | os.PathLike[str]], db: str | os.PathLike
         infos = [{row[0]: row[1] for row, _ in r.rows("runs")} for r in readers]
         for reader, info in zip(readers, infos):
             reader.compact = isinstance(reader, _ExportSource) and "export_compact" in info
-        notes = _check_settings(names, [i.get("config") for i in infos])
-        budgets = [_source_budgets(n, i) for n, i in zip(names, infos)]
+        settings = [_settings(n, i.get("config")) for n, i in zip(names, infos)]
+        notes = _check_settings(names, settings)
+        budgets = [_source_budgets(n, i, s) for n, i, s in zip(names, infos, settings)]
         notes += _clock_note(names, [b for _, b in budgets])
         with ResultStore(db) as store:
             # One transaction for the whole merge, on the store's own connection: the store is new and

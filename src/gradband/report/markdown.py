@@ -54,6 +54,7 @@ from gradband.report.paper import DEFENCE_NAMES, paper_precision, paper_seconds
 from gradband.report.queries import (
     ATTACK_NAMES,
     ATTACK_SOURCES,
+    CLOCK_STAGES,
     JUDGED_ATTACKS,
     OURS,
     STRUCTURED,
@@ -693,7 +694,7 @@ def clock_section(clock: Sequence[Row]) -> list[str]:
     md = ["", "## Wall-clock budgets (ours): where the clock ended a stage", ""]
     kinds: dict[str, set[str]] = {}
     for r in clock:
-        kinds.setdefault(r["stage"].split("_")[0], set()).add(
+        kinds.setdefault(CLOCK_STAGES[r["stage"]][0], set()).add(
             "none" if r["budget_seconds"] is None else f"{r['budget_seconds']:g} s"
         )
     budgets = ", ".join(

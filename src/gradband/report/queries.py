@@ -32,6 +32,7 @@ from gradband.stats import clustered_wilson_interval, mean_defined, t_interval
 __all__ = [
     "ATTACK_NAMES",
     "ATTACK_SOURCES",
+    "CLOCK_STAGES",
     "JUDGED_ATTACKS",
     "KIND_ORDER",
     "OURS",
