@@ -1,0 +1,73 @@
+"""How often does a 32-map study's 95 % interval hold the 1,000-map mean?
+
+    PYTHONPATH=src python results/paper-scale/coverage.py [--block 32] [--source cdg]
+
+For every size and preset with at least 900 well-trained maps in ``pieces/``, the maps are cut into
+consecutive blocks of ``--block`` map indices (the sweep's own jobs, for 32). Each block's Student-t
+interval of the per-map precision (``gradband.stats.t_interval``, as the report computes it) is
+checked against the mean over all the maps of that size and preset. A block with fewer than two
+thirds of its maps well trained and with a precision is left out. Nominal coverage is 95 %; the
+blocks are part of the mean they are checked against, which if anything raises the coverage found.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import gzip
+import math
+from collections import defaultdict
+from pathlib import Path
+
+from gradband.stats import t_interval
+
+PIECES = Path(__file__).resolve().parent / "pieces"
+
+
+def per_map(source: str) -> dict[tuple[int, str], dict[int, float]]:
+    """(size, preset) -> map index -> precision of ``source``, well-trained maps only."""
+    out: dict[tuple[int, str], dict[int, float]] = defaultdict(dict)
+    for piece in sorted(PIECES.iterdir()):
+        with gzip.open(piece / "agents.csv.gz", "rt", newline="") as f:
+            well = {(r["job_id"], r["map_uid"]) for r in csv.DictReader(f) if r["well_trained"] == "true"}
+        with gzip.open(piece / "attacks.csv.gz", "rt", newline="") as f:
+            for r in csv.DictReader(f):
+                if r["source"] != source or (r["job_id"], r["map_uid"]) not in well or r["precision"] == "":
+                    continue
+                x = float(r["precision"])
+                if math.isnan(x):
+                    continue  # no valid example on this map
+                size, preset = int(r["job_id"].split("-")[0][1:]), r["preset"]
+                out[(size, preset)][int(r["map_uid"].rsplit("m", 1)[1])] = x
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--block", type=int, default=32, help="maps per block (a small study's size)")
+    p.add_argument("--source", default="cdg", help="attack: cdg, cdg-path, random, exhaustive")
+    args = p.parse_args()
+    print("| N | preset | maps | mean % | blocks whose interval holds the mean | mean below / above the interval |")
+    print("|---:|---|---:|---:|---:|---|")
+    held = total = low = high = 0
+    for (size, preset), maps in sorted(per_map(args.source).items()):
+        if len(maps) < 900:
+            continue
+        full = sum(maps.values()) / len(maps)
+        h = n = lo = hi = 0
+        for start in range(0, max(maps) + 1, args.block):
+            block = [x for i, x in maps.items() if start <= i < start + args.block]
+            if len(block) < 2 * args.block / 3:
+                continue
+            iv = t_interval(block)
+            n += 1
+            h += iv.low <= full <= iv.high
+            lo += full < iv.low
+            hi += full > iv.high
+        print(f"| {size} | {preset} | {len(maps)} | {100 * full:.1f} | {h}/{n} | {lo} / {hi} |")
+        held, total, low, high = held + h, total + n, low + lo, high + hi
+    print(f"\nAll: {held}/{total} = {100 * held / total:.1f} % held; the mean below / above: {low} / {high}.")
+
+
+if __name__ == "__main__":
+    main()
