@@ -29,8 +29,8 @@ from gradband.report.figures import (
     plot_precision,
     plot_times,
 )
-from gradband.report.markdown import budget_section, clock_section, revision_line, write_report
-from gradband.report.queries import RunRevision, clock_table, connect, run_revision
+from gradband.report.markdown import budget_section, clock_section, maps_run_section, revision_line, write_report
+from gradband.report.queries import RunRevision, clock_table, connect, index_ranges, maps_run_table, run_revision
 
 
 def test_the_paper_tables_cover_the_same_sizes_as_fractions() -> None:
@@ -319,3 +319,50 @@ def test_clock_table_is_empty_without_budgets(tmp_path: Path, config: SweepConfi
         con.close()
     assert clock_section([]) == []
     assert "Wall-clock budgets" not in write_report(tmp_path).read_text()
+
+
+def test_index_ranges_joins_consecutive_indices() -> None:
+    assert index_ranges([7, 0, 1, 2, 5, 8, 2]) == "0-2, 5, 7-8"
+    assert index_ranges([3]) == "3"
+    assert index_ranges([]) == ""
+
+
+def test_maps_run_table_says_which_maps_and_which_jobs_failed(tmp_path: Path) -> None:
+    """Two pieces' worth of jobs with a gap (maps 0-1 and 4-5 done, 2-3 failed), a second seed,
+    and a map-file job: the table gives the index ranges and the failed job's first error line."""
+    with ResultStore(tmp_path / "results.sqlite") as store:
+        for seed, chunk, indices in ((0, 0, (0, 1)), (0, 2, (4, 5)), (1, 0, (0, 1))):
+            spec = JobSpec(f"n8-blind-d0.1-s{seed}-c00{chunk}", 8, "blind", 0.1, seed, chunk, indices)
+            uids = [f"n8-d0.1-s{seed}-m{i:04d}" for i in indices]
+            store.write_job(
+                spec,
+                1.0,
+                {
+                    "maps": [{"map_uid": u, "size": 8, "height": 8, "width": 8} for u in uids],
+                    "agents": [{"map_uid": u, "preset": "blind", "well_trained": 1} for u in uids],
+                },
+            )
+        failed = JobSpec("n8-blind-d0.1-s0-c001", 8, "blind", 0.1, 0, 1, (2, 3))
+        store.mark_failed(failed, 2.0, "MemoryError: out of memory\nTraceback (most recent call last): ...")
+        perceptive = JobSpec("n8-perceptive-d0.1-s0-c000", 8, "perceptive", 0.1, 0, 0, (0, 1))
+        store.mark_failed(perceptive, 2.0, "")
+    con = connect(tmp_path)
+    try:
+        rows = maps_run_table(con)
+    finally:
+        con.close()
+    blind, perc = rows
+    assert (blind["jobs_done"], blind["jobs_failed"], blind["maps"]) == (3, 1, 6)
+    assert blind["map_indices"] == "s0: 0-1, 4-5; s1: 0-1"
+    assert blind["failed_jobs"] == "n8-blind-d0.1-s0-c001: MemoryError: out of memory"
+    assert (perc["jobs_done"], perc["maps"], perc["map_indices"]) == (0, 0, None)
+    assert perc["failed_jobs"] == "n8-perceptive-d0.1-s0-c000: no error recorded"
+    lines = maps_run_section(rows)
+    assert "2 job(s) failed; each is listed with the first line of its error, and its maps are in no table." in lines[2]
+    assert (
+        "| 8 | blind | 0.1 | 3 | 1 | 6 | s0: 0-1, 4-5; s1: 0-1 | n8-blind-d0.1-s0-c001: MemoryError: out of memory |"
+        in lines
+    )
+    assert "| 8 | perceptive | 0.1 | 0 | 1 | 0 | - | n8-perceptive-d0.1-s0-c000: no error recorded |" in lines
+    assert "No job failed." in maps_run_section([{**blind, "jobs_failed": 0, "failed_jobs": None}])[2]
+    assert maps_run_section([]) == []

@@ -91,6 +91,28 @@ REPORT_COLUMNS: dict[str, tuple[ColumnDoc, ...]] = {
         _c("judge_seconds_per_map", "real", "wall time of the judging per map", "s", "not measured"),
         _c("paper", "real", "the paper's immune precision of the method", _SHARE, "a method of ours (no paper figure)"),
     ),
+    "maps_run": (
+        _SIZE,
+        _PRESET,
+        _DENSITY,
+        _c("jobs_done", "integer", "jobs of the group that finished", "jobs"),
+        _c("jobs_failed", "integer", "jobs of the group that failed (listed in failed_jobs)", "jobs"),
+        _c("maps", "integer", "maps of the done jobs (each map once, whatever its presets)", "maps"),
+        _c(
+            "map_indices",
+            "text",
+            "the maps' indices in their stream (map i of size N, density and seed is the same map in every run), "
+            "as ranges such as 0-767; 's<seed>: ' before each seed's where the group has several; '-' for maps "
+            "without an index",
+            null="no job of the group finished",
+        ),
+        _c(
+            "failed_jobs",
+            "text",
+            "each failed job as '<job_id>: <first line of its error>', separated by '; '",
+            null="no job failed",
+        ),
+    ),
     "clock": (
         _SIZE,
         _PRESET,

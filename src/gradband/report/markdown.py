@@ -5,6 +5,8 @@ Reads ``RUN_DIR/results.sqlite`` (written by :mod:`gradband.experiments.sweep`) 
 (:mod:`gradband.report.figures`) and CSV tables under ``RUN_DIR/report/``:
 
 - the code revision that wrote the report, and the one the run recorded;
+- which maps each size and preset holds, by their indices in the map stream, and every failed
+  job with its error (ours: a report merged from pieces says here what it covers);
 - clean-training quality per size (share well trained, greedy path / shortest path);
 - critic quality per size (beyond the paper): the critic's error against the exact value of the
   agent's own greedy policy, spurious local maxima of the value map CDG reads, and how often
@@ -85,6 +87,7 @@ __all__ = [
     "headline_table",
     "judgements_section",
     "map_set_markdown",
+    "maps_run_section",
     "merge_section",
     "paths_section",
     "report_markdown",
@@ -342,6 +345,34 @@ def headline_section(headline_text: str) -> list[str]:
         "test split).",
         "",
     ]
+
+
+def maps_run_section(maps_run: Sequence[Row]) -> list[str]:
+    """Which maps each group holds and which jobs failed (ours; :func:`maps_run_table`)."""
+    if not maps_run:
+        return []
+    failed = sum(r["jobs_failed"] for r in maps_run)
+    lines = [
+        "## Maps and jobs per size and preset (ours)",
+        "",
+        "Map i of a size, density and seed is the same map in every run, so a sweep run in pieces covers "
+        "ranges of map indices; the figures above are over these maps (and, for precision, their well-trained "
+        "agents). "
+        + (
+            f"{failed} job(s) failed; each is listed with the first line of its error, and its maps are in no table."
+            if failed
+            else "No job failed."
+        ),
+        "",
+        "| N | preset | density | jobs done | jobs failed | maps | map indices | failed jobs |",
+        "|---:|---|---:|---:|---:|---:|---|---|",
+    ]
+    for r in maps_run:
+        lines.append(
+            f"| {_size(r['size'])} | {r['preset']} | {r['density']:g} | {r['jobs_done']} | {r['jobs_failed']} | "
+            f"{r['maps']} | {r['map_indices'] or '-'} | {r['failed_jobs'] or '-'} |"
+        )
+    return [*lines, ""]
 
 
 def training_section(training: Sequence[Row]) -> list[str]:
@@ -797,6 +828,7 @@ def report_markdown(name: str, tables: ReportTables, figures: Sequence[str], rev
     md = title_section(name, tables.jobs, revision_line(revision, tables.revision))
     md += merge_section(tables.revision)
     md += headline_section(headline_table(tables.precision, tables.defences, tables.training))
+    md += maps_run_section(tables.maps_run)
     md += training_section(tables.training)
     md += critic_section(tables.critic)
     md += attacks_section(tables.precision)

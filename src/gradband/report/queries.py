@@ -15,6 +15,7 @@ import csv
 import io
 import json
 import math
+import re
 import sqlite3
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -48,10 +49,12 @@ __all__ = [
     "defence_table",
     "failure_tables",
     "groups",
+    "index_ranges",
     "is_map_set_run",
     "job_counts",
     "judgement_table",
     "job_seconds",
+    "maps_run_table",
     "mean_defined",
     "path_table",
     "per_kind_table",
@@ -76,6 +79,9 @@ ATTACK_NAMES: dict[str, str] = {
 }
 
 Row = dict[str, Any]
+
+_MAP_INDEX = re.compile(r"-m(\d+)(?:-p\d+)?$")
+"""A map uid's index in its stream (:func:`gradband.experiments.sweep_config.map_uid`)."""
 
 
 def connect(run_dir: Path) -> sqlite3.Connection:
@@ -800,6 +806,63 @@ def _clock_budgets(con: sqlite3.Connection) -> tuple[dict[str, dict[str, float]]
     return per_job, own
 
 
+def index_ranges(indices: Iterable[int]) -> str:
+    """``[0, 1, 2, 5, 7, 8]`` -> ``"0-2, 5, 7-8"``: sorted, runs of consecutive indices joined."""
+    runs: list[list[int]] = []
+    for i in sorted(set(indices)):
+        if runs and runs[-1][1] == i - 1:
+            runs[-1][1] = i
+        else:
+            runs.append([i, i])
+    return ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs)
+
+
+def maps_run_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
+    """Which maps the run holds (ours): per size, preset and density, the jobs done and failed,
+    the maps of the done jobs and their indices in the map stream (per seed, as ranges), and each
+    failed job with the first line of its error. A report merged from pieces of a sweep says here
+    which maps each group covers, and which jobs failed and why."""
+    maps: dict[tuple[Any, ...], set[tuple[int, int]]] = {}
+    for r in _rows(
+        con,
+        """SELECT j.size, j.preset, j.density, j.seed, a.map_uid FROM agents a JOIN jobs j USING(job_id)
+           WHERE j.status='done'""",
+    ):
+        m = _MAP_INDEX.search(r["map_uid"])
+        idx = int(m.group(1)) if m else -1  # -1: a uid not from the sweep (no stream index)
+        maps.setdefault((r["size"], r["preset"], r["density"]), set()).add((int(r["seed"]), idx))
+    jobs: dict[tuple[Any, ...], dict[str, Any]] = {}
+    for r in _rows(con, "SELECT job_id, size, preset, density, status, error FROM jobs ORDER BY job_id"):
+        g = jobs.setdefault((r["size"], r["preset"], r["density"]), {"done": 0, "failed": []})
+        if r["status"] == "done":
+            g["done"] += 1
+        elif r["status"] == "failed":
+            first = (r["error"] or "").strip().splitlines()
+            g["failed"].append(f"{r['job_id']}: {first[0] if first else 'no error recorded'}")
+    out = []
+    for key in sorted(jobs, key=lambda k: (k[1], k[2], k[0])):
+        size, preset, density = key
+        got = maps.get(key, set())
+        seeds = sorted({s for s, _ in got})
+        ranges = "; ".join(
+            (f"s{seed}: " if len(seeds) > 1 else "") + (index_ranges(i for s, i in got if s == seed and i >= 0) or "-")
+            for seed in seeds
+        )
+        out.append(
+            {
+                "size": size,
+                "preset": preset,
+                "density": density,
+                "jobs_done": jobs[key]["done"],
+                "jobs_failed": len(jobs[key]["failed"]),
+                "maps": len(got),
+                "map_indices": ranges or None,
+                "failed_jobs": "; ".join(jobs[key]["failed"]) or None,
+            }
+        )
+    return out
+
+
 def clock_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
     """Where the wall clock, not the stop rule, ended a stage (ours): per size, preset, density,
     stage (:data:`CLOCK_STAGES`) and budget, the jobs, their stage seconds (median, largest), the
@@ -948,6 +1011,8 @@ class ReportTables:
     """Every defence judged on every attack (ours beyond CDG; :func:`judgement_table`)."""
     clock: list[Row] = field(default_factory=list)
     """Stages the per-job wall-clock budgets ended (ours; :func:`clock_table`)."""
+    maps_run: list[Row] = field(default_factory=list)
+    """Maps and jobs per group, failed jobs with their error (ours; :func:`maps_run_table`)."""
 
     def csv_tables(self) -> dict[str, list[Row]]:
         """The tables written as ``report/<name>.csv``, by name."""
@@ -966,6 +1031,7 @@ class ReportTables:
             "certification": self.certification,
             "judgements": self.judgements,
             "clock": self.clock,
+            "maps_run": self.maps_run,
         }
 
 
@@ -991,4 +1057,5 @@ def collect_tables(con: sqlite3.Connection) -> ReportTables:
         certification=certification_table(con),
         judgements=judgement_table(con),
         clock=clock_table(con),
+        maps_run=maps_run_table(con),
     )
