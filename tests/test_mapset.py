@@ -13,12 +13,12 @@ import csv
 import dataclasses
 import math
 import sqlite3
+import tomllib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-import tomllib
 
 from gradband.agents.config import TrainConfig
 from gradband.attack.config import BaselineConfig

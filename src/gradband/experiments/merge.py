@@ -46,13 +46,12 @@ import math
 import os
 import sqlite3
 import stat
+import tomllib
 import zlib
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-
-import tomllib
 
 from gradband.errors import GradbandError
 from gradband.experiments.columns import COMPACT_ONLY_SOURCE, STORE_COLUMNS

@@ -126,12 +126,11 @@ import itertools
 import math
 import os
 import re
+import tomllib
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
-
-import tomllib
 
 from gradband.agents.config import MAX_SEED, ModelConfig, TrainConfig
 from gradband.attack.config import BaselineConfig, CDGConfig, CertifyConfig
