@@ -19,6 +19,7 @@ import math
 from collections import defaultdict
 from pathlib import Path
 
+from gradband.experiments.sweep_config import map_index
 from gradband.stats import t_interval
 
 PIECES = Path(__file__).resolve().parent / "pieces"
@@ -38,7 +39,9 @@ def per_map(source: str) -> dict[tuple[int, str], dict[int, float]]:
                 if math.isnan(x):
                     continue  # no valid example on this map
                 size, preset = int(r["job_id"].split("-")[0][1:]), r["preset"]
-                out[(size, preset)][int(r["map_uid"].rsplit("m", 1)[1])] = x
+                index = map_index(r["map_uid"])
+                if index is not None:
+                    out[(size, preset)][index] = x
     return out
 
 

@@ -158,6 +158,7 @@ __all__ = [
     "job_count",
     "load_sweep_config",
     "map_file_shape",
+    "map_index",
     "map_uid",
     "parse_sweep_toml",
     "resolve_map_files",
@@ -261,6 +262,16 @@ def map_uid(job: JobSpec, position: int) -> str:
         pair = job.pairs[position] if job.pairs else 0
         return f"file-{stem}-m{index:04d}" + (f"-p{pair}" if pair else "")
     return f"n{job.size}-d{format_density(job.density)}-s{job.seed}-m{index:04d}"
+
+
+_UID_INDEX = re.compile(r"-m(\d+)(?:-p\d+)?$")
+
+
+def map_index(uid: str) -> int | None:
+    """The stream index in a :func:`map_uid` (``n20-d0.1-s0-m0007`` and ``file-a-m0007-p2`` -> 7);
+    None for a uid :func:`map_uid` did not make."""
+    m = _UID_INDEX.search(uid)
+    return int(m.group(1)) if m else None
 
 
 # ---------------------------------------------------------------------------------------------

@@ -15,7 +15,6 @@ import csv
 import io
 import json
 import math
-import re
 import sqlite3
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -79,9 +78,6 @@ ATTACK_NAMES: dict[str, str] = {
 }
 
 Row = dict[str, Any]
-
-_MAP_INDEX = re.compile(r"-m(\d+)(?:-p\d+)?$")
-"""A map uid's index in its stream (:func:`gradband.experiments.sweep_config.map_uid`)."""
 
 
 def connect(run_dir: Path) -> sqlite3.Connection:
@@ -822,14 +818,16 @@ def maps_run_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
     the maps of the done jobs and their indices in the map stream (per seed, as ranges), and each
     failed job with the first line of its error. A report merged from pieces of a sweep says here
     which maps each group covers, and which jobs failed and why."""
+    from gradband.experiments.sweep_config import map_index
+
     maps: dict[tuple[Any, ...], set[tuple[int, int]]] = {}
     for r in _rows(
         con,
         """SELECT j.size, j.preset, j.density, j.seed, a.map_uid FROM agents a JOIN jobs j USING(job_id)
            WHERE j.status='done'""",
     ):
-        m = _MAP_INDEX.search(r["map_uid"])
-        idx = int(m.group(1)) if m else -1  # -1: a uid not from the sweep (no stream index)
+        idx = map_index(r["map_uid"])
+        idx = -1 if idx is None else idx  # -1: a uid not from the sweep (no stream index)
         maps.setdefault((r["size"], r["preset"], r["density"]), set()).add((int(r["seed"]), idx))
     jobs: dict[tuple[Any, ...], dict[str, Any]] = {}
     for r in _rows(con, "SELECT job_id, size, preset, density, status, error FROM jobs ORDER BY job_id"):
