@@ -247,7 +247,14 @@ def _store_with_clock(run_dir: Path, config: SweepConfig | None) -> None:
                         for i, u in enumerate(uids)
                     ],
                     "defences": [
-                        {"map_uid": u, "method": m, "preset": "blind", "well_trained": ok}
+                        # gb's agents keep to their training maps but lose the clean one (retention 0)
+                        {
+                            "map_uid": u,
+                            "method": m,
+                            "preset": "blind",
+                            "well_trained": ok,
+                            "retention": 0 if m == "gb" else ok,
+                        }
                         for u in uids
                         for m, ok in (("gb", 1), ("traditional", 0 if c == 0 else None), ("gb-iterated", 1))
                     ],
@@ -284,6 +291,7 @@ def test_clock_table_counts_the_jobs_at_their_budget(tmp_path: Path) -> None:
     assert (train["budget_seconds"], train["jobs"], train["jobs_at_budget"]) == (10.0, 2, 1)
     assert (train["median_seconds"], train["max_seconds"]) == (pytest.approx(8.2), 10.4)
     assert (train["maps"], train["not_well_trained"]) == (4, 1)
+    # not well trained counts the retraining's stop rule on its training maps, not retention
     assert (gb["budget_seconds"], gb["jobs_at_budget"], gb["maps"], gb["not_well_trained"]) == (5.0, 0, 4, 0)
     # 5.0 s is at a 5 s budget; maps the defence did not defend (well_trained NULL) are not counted
     assert (trad["jobs_at_budget"], trad["maps"], trad["not_well_trained"]) == (1, 2, 2)
@@ -291,6 +299,7 @@ def test_clock_table_counts_the_jobs_at_their_budget(tmp_path: Path) -> None:
     assert "## Wall-clock budgets (ours): where the clock ended a stage" in lines
     assert "| 8 | blind | 0.1 | train | 2 | 10 | 8 | 10 | 1 | 4 | 1 |" in lines
     assert any("train 10 s, defence 5 s" in ln for ln in lines)
+    assert any("stop rule on its training maps" in ln for ln in lines)
 
 
 def test_clock_section_says_when_no_job_reached_a_budget(tmp_path: Path) -> None:

@@ -750,8 +750,9 @@ def clock_section(clock: Sequence[Row]) -> list[str]:
     md += [
         "",
         "Not well trained: agents that miss the criterion at the stage's end (train: of the agents trained; "
-        "a defence: of the maps it defended, on the clean map). Iterated GB is not listed (every round has "
-        "its own budget).",
+        "a defence: of the maps it defended, the retrained agent that missed its stop rule on its training "
+        "maps, the defences table's `well_trained`; whether it still solves the clean map is its retention, "
+        "in the defences table). Iterated GB is not listed (every round has its own budget).",
         "",
         "| N | preset | density | stage | jobs | budget s | median s | max s | jobs at budget | maps | not well trained |",
         "|---:|---|---:|---|---:|---:|---:|---:|---:|---:|---:|",

@@ -866,7 +866,8 @@ def clock_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
     stage (:data:`CLOCK_STAGES`) and budget, the jobs, their stage seconds (median, largest), the
     jobs whose stage lasted at least the budget, and the maps of the stage with the agents that are
     not well trained at its end (clean training: every agent; a defence: the maps it defended,
-    whose retrained agent no longer meets the criterion on the clean map).
+    whose retraining did not meet its stop rule on every training map, the defences' ``well_trained``;
+    not their retention, which is the clean map's).
 
     The budgets are per job, all its maps together (``[train]`` / ``[defence] max_seconds``), so
     they bind by job size and machine speed: a group with jobs at the budget has figures that
