@@ -51,10 +51,10 @@ def test_quickstart_runs(tmp_path: Path) -> None:
     )
     assert out.returncode == 0, out.stderr
     lines = out.stdout.splitlines()
-    assert len(lines) == 3, out.stdout
+    assert len(lines) == 4, out.stdout
     assert lines[0] == "well trained: [True, True, True, True]"
-    assert re.fullmatch(r"generation precision: \d+\.\d % \[\d+\.\d, \d+\.\d\]", lines[1]), lines[1]
-    assert re.fullmatch(r"immune precision \(1:N, held-out examples\): \d+\.\d % \[\d+\.\d, \d+\.\d\]", lines[2]), (
-        lines[2]
-    )
+    ci = r"\d+\.\d % \[\d+\.\d, \d+\.\d\]"
+    assert re.fullmatch(rf"mean generation precision \(over maps, Student-t\): {ci}", lines[1]), lines[1]
+    assert re.fullmatch(rf"pooled success rate \(all valid examples, Wilson\): {ci}", lines[2]), lines[2]
+    assert re.fullmatch(rf"pooled immune rate \(1:N, held-out examples, Wilson\): {ci}", lines[3]), lines[3]
     assert list(tmp_path.iterdir()) == []  # it writes nothing

@@ -161,7 +161,7 @@ def test_report_csv_and_png(run_dir: Path, report_path: Path) -> None:
     assert sorted(int(r["size"]) for r in train) == [6, 10]
     assert all(int(r["maps"]) == 3 for r in train)
     pngs = sorted(out.glob("*.png"))
-    assert [p.name for p in pngs] == ["budget-blind-d0.1.png", "summary-blind-d0.1.png"]
+    assert [p.name for p in pngs] == ["budget-blind-d0.1.png", "distribution-blind-d0.1.png", "summary-blind-d0.1.png"]
     assert all(p.read_bytes()[:8] == PNG_MAGIC for p in pngs)
     assert not list(out.glob(".*.tmp")) and not list(run_dir.glob(".*.tmp"))
 
@@ -423,3 +423,86 @@ def test_report_of_agents_without_training_seconds(run_dir: Path, tmp_path: Path
     section = text.split("## Clean training quality", 1)[1].split("\n## ", 1)[0]
     rows = [ln for ln in section.splitlines() if ln.startswith("| ") and ln[2].isdigit()]
     assert rows and all(ln.endswith("| - |") for ln in rows)
+
+
+def test_distribution_table_matches_the_store(run_dir: Path, report_path: Path) -> None:
+    """The per-map distributions (ours) are over the maps behind the report's means, and the share at or
+    above the paper's one-map figure is counted from the store's per-map values."""
+    import numpy as np
+
+    con = sqlite3.connect(run_dir / "results.sqlite")
+    try:
+        cdg = con.execute(
+            """SELECT j.size, t.precision, t.map_uid FROM attacks t JOIN jobs j USING(job_id) JOIN agents a
+               ON a.job_id=t.job_id AND a.map_uid=t.map_uid
+               WHERE t.source='cdg' AND a.well_trained=1 AND t.precision IS NOT NULL"""
+        ).fetchall()
+        gb = con.execute(
+            """SELECT j.size, d.immune_fair FROM defences d JOIN jobs j USING(job_id)
+               WHERE d.method='gb' AND d.immune_fair IS NOT NULL"""
+        ).fetchall()
+    finally:
+        con.close()
+    with (run_dir / "report" / "distribution.csv").open(newline="") as fh:
+        rows = {(int(r["size"]), r["measure"]): r for r in csv.DictReader(fh)}
+    assert {m for _, m in rows} <= {"cdg", "cdg-m-total", "cdg-path", "gb"}
+    for size in (6, 10):
+        values = np.array([p for s, p, _ in cdg if s == size])
+        if values.size == 0:
+            continue
+        r = rows[(size, "cdg")]
+        assert int(r["maps"]) == values.size
+        assert float(r["median"]) == pytest.approx(float(np.median(values)))
+        assert float(r["best"]) == pytest.approx(values.max())
+        assert r["best_map"] == min(u for s, p, u in cdg if s == size and p == values.max())
+        paper = paper_precision(size)[0]
+        if math.isnan(paper):
+            assert r["at_or_above_paper"] == "" and r["paper"] == ""
+        else:
+            assert int(r["at_or_above_paper"]) == int(np.sum(values >= paper - 0.00005))
+    for size in {s for s, _ in gb}:
+        assert int(rows[(size, "gb")]["maps"]) == sum(1 for s, _ in gb if s == size)
+    text = report_path.read_text()
+    title = "## Per-map distributions against the paper's one-map figures (ours)"
+    section = text.split(title, 1)[1].split("\n## ", 1)[0]
+    assert "17/18" in section and "paper_fractions.py" in section
+    assert "![report/distribution-blind-d0.1.png](report/distribution-blind-d0.1.png)" in text
+
+
+def test_path_table_is_over_the_well_trained_agents(run_dir: Path) -> None:
+    """The on-path table counts the same agents as the precision table, and a blind agent's success is
+    exactly "on its clean path" (a consequence of its observation)."""
+    con = sqlite3.connect(run_dir / "results.sqlite")
+    try:
+        valid = dict(
+            con.execute(
+                """SELECT e.source, COUNT(*) FROM examples e JOIN agents a ON a.job_id=e.job_id AND a.map_uid=e.map_uid
+                   WHERE e.category='valid' AND a.well_trained=1 AND e.on_clean_path IS NOT NULL GROUP BY e.source"""
+            ).fetchall()
+        )
+    finally:
+        con.close()
+    with (run_dir / "report" / "paths.csv").open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    by_source: dict[str, int] = {}
+    for r in rows:
+        by_source[r["source"]] = by_source.get(r["source"], 0) + int(r["valid"])
+        assert int(r["maps"]) >= 1
+        if r["success_on_path"]:
+            assert float(r["success_on_path"]) == 1.0  # blind: a baffle on the path traps the agent
+        if r["success_off_path"]:
+            assert float(r["success_off_path"]) == 0.0  # blind: off the path the clean run is unchanged
+    assert by_source == valid
+
+
+def test_defence_tables_show_the_maps_judged(run_dir: Path, report_path: Path) -> None:
+    with (run_dir / "report" / "defences.csv").open(newline="") as fh:
+        gb = {r["size"]: r for r in csv.DictReader(fh) if r["method"] == "gb"}
+    text = report_path.read_text()
+    headline = text.split("## Headline", 1)[1].split("\n## ", 1)[0]
+    assert "| maps judged |" in headline
+    for line in headline.splitlines():
+        if line.startswith("| 10 | blind"):
+            assert f"| {gb['10']['maps_judged']} | {100 * paper_precision(10)[1]:.2f} |" in line
+    defences = text.split("## Defences (immune precision) beside the paper", 1)[1].split("\n## ", 1)[0]
+    assert "| maps | maps judged |" in defences

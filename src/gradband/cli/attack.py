@@ -337,8 +337,8 @@ def _print_summary(
     )
     print(f"attacks succeeded (F_attack > 0): {summary.n_success} of {summary.n_valid} valid")
     print(
-        f"generation precision: {pooled.format()} of valid examples (Wilson 95 % CI); "
-        f"paper-style {summary.n_success}/{summary.n_examples} = "
+        f"generation precision of this map: {pooled.format()} of valid examples (Wilson 95 % CI over its examples); "
+        f"of all examples (the paper's M_total) {summary.n_success}/{summary.n_examples} = "
         + ("n/a" if math.isnan(summary.precision_paper) else f"{100 * summary.precision_paper:.1f} %")
     )
     if shown is not None:
@@ -347,7 +347,9 @@ def _print_summary(
             f"A_actual {shown.actual}, F_attack {shown.f_attack:.2f}"
         )
     if args.baselines:
-        print("attack comparison (pooled precision, Wilson 95 % CI; maps attacked; max F_attack):")
+        print(
+            "attack comparison (this map's generation precision, Wilson 95 % CI over its examples; attacked; max F_attack):"
+        )
         for r in table:
             prec = (
                 "n/a"

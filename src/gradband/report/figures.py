@@ -41,6 +41,8 @@ from gradband.report.queries import ATTACK_NAMES
 
 __all__ = [
     "budget_figure",
+    "distribution_figure",
+    "plot_distribution",
     "plot_budget",
     "plot_defences",
     "plot_paper_times",
@@ -224,4 +226,75 @@ def budget_figure(rows: Sequence[Row], preset: str, density: float) -> Figure:
     fig = Figure(figsize=(6.5, 4.2))
     plot_budget(fig.subplots(1, 1), rows, preset, density)
     fig.tight_layout()
+    return fig
+
+
+#: The measures of the distribution panels (:data:`gradband.report.queries.DISTRIBUTION_MEASURES`),
+#: their line style and legend name.
+DISTRIBUTION_STYLES: dict[str, tuple[str, str]] = {
+    "cdg": ("C0-", "CDG (successes / valid)"),
+    "cdg-m-total": ("C0:", "CDG (successes / 2(N-1))"),
+    "cdg-path": ("C1--", "CDG-path (ours)"),
+    "gb": ("C2-", "GB 1:N immune"),
+}
+
+
+def plot_distribution(
+    ax: Axes, values: dict[tuple[str, float, int, str], Sequence[float]], preset: str, density: float, size: int
+) -> Axes:
+    """Per-map distributions of one size (ours): the empirical CDF of each measure over the maps
+    (``values`` of :func:`gradband.report.queries.distribution_values`), the maps behind the curves
+    (n, in their order) in the lower right, and the paper's figures for the size as vertical lines (generation dashed,
+    GB immune dotted). The legend is the caller's (:func:`distribution_figure` puts one under the
+    panels)."""
+    counts = []
+    for measure, (style, name) in DISTRIBUTION_STYLES.items():
+        v = np.sort(np.asarray(values.get((preset, density, size, measure), ()), dtype=np.float64))
+        if v.size == 0:
+            continue
+        y = np.arange(1, v.size + 1) / v.size
+        ax.step(100 * v, y, style, where="post", lw=1.2, label=name)
+        counts.append(str(v.size))
+    gen, imm = GENERATION_PRECISION.get(size), IMMUNE_PRECISION.get(size)
+    if gen is not None:
+        ax.axvline(100 * gen, color="0.3", ls="--", lw=1, label="paper: generation precision")
+    if imm is not None:
+        ax.axvline(100 * imm, color="k", ls=":", lw=1.2, label="paper: GB immune precision")
+    ax.text(0.88, 0.04, "n = " + " / ".join(counts), transform=ax.transAxes, ha="right", va="bottom", fontsize=7)
+    ax.set_xlim(-2, 102)
+    ax.set_ylim(0, 1.02)
+    ax.set_title(f"N = {size}", fontsize="medium")
+    ax.set_xlabel("per-map value (%)", fontsize=8)
+    ax.set_ylabel("share of maps at or below", fontsize=8)
+    ax.tick_params(labelsize=7)
+    ax.grid(True, alpha=0.3)
+    return ax
+
+
+def distribution_figure(
+    values: dict[tuple[str, float, int, str], Sequence[float]], preset: str, density: float
+) -> Figure:
+    """The report's per-map distribution figure of one preset and density (ours): one
+    :func:`plot_distribution` panel per map size, five to a row, one legend under them."""
+    sizes = sorted({k[2] for k in values if k[0] == preset and k[1] == density})
+    cols = min(5, max(1, len(sizes)))
+    rows = max(1, -(-len(sizes) // cols))
+    fig = Figure(figsize=(3.4 * cols, 3.1 * rows + 0.9), layout="constrained")
+    axes = np.atleast_1d(fig.subplots(rows, cols, squeeze=False)).ravel()
+    for ax, size in zip(axes, sizes):
+        plot_distribution(ax, values, preset, density, size)
+    for ax in axes[len(sizes) :]:
+        ax.set_visible(False)
+    handles: dict[str, Any] = {}
+    for ax in axes[: len(sizes)]:
+        for h, label in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(label, h)
+    fig.legend(
+        list(handles.values()), list(handles), loc="outside lower center", ncols=min(6, len(handles)), fontsize=8
+    )
+    fig.suptitle(
+        f"per-map distributions (ours) against the paper's one-map figures: {preset}, density {density:g} "
+        "(n: the maps behind each curve, in the legend's order)",
+        fontsize="medium",
+    )
     return fig

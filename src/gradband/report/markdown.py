@@ -51,12 +51,13 @@ from typing import Any
 from gradband.atomic import atomic_write_text
 from gradband.experiments.store import code_revision
 from gradband.report.columns import REPORT_COLUMNS
-from gradband.report.figures import budget_figure, summary_figure
-from gradband.report.paper import DEFENCE_NAMES, paper_precision, paper_seconds
+from gradband.report.figures import budget_figure, distribution_figure, summary_figure
+from gradband.report.paper import DEFENCE_NAMES, one_map_readings, paper_precision, paper_seconds, tail_probability
 from gradband.report.queries import (
     ATTACK_NAMES,
     ATTACK_SOURCES,
     CLOCK_STAGES,
+    DISTRIBUTION_MEASURES,
     JUDGED_ATTACKS,
     OURS,
     STRUCTURED,
@@ -79,6 +80,7 @@ __all__ = [
     "clock_section",
     "critic_section",
     "defences_section",
+    "distribution_section",
     "failures_section",
     "figures_section",
     "headline",
@@ -261,8 +263,8 @@ def headline_table(precision: Sequence[Row], defences: Sequence[Row], training: 
     imm = {(r["size"], r["preset"], r["density"]): r for r in defences if r["method"] == "gb"}
     train = {(r["size"], r["preset"], r["density"]): r for r in training}
     lines = [
-        "| N | preset | density | well trained | CDG generation precision % [95 % CI] | paper | GB immune precision % [95 % CI] | paper |",
-        "|---:|---|---:|---:|---|---:|---|---:|",
+        "| N | preset | density | well trained | CDG mean generation precision % [95 % CI] | paper | GB immune precision % [95 % CI] | maps judged | paper |",
+        "|---:|---|---:|---:|---|---:|---|---:|---:|",
     ]
     for key in sorted(train):
         size, preset, density = key
@@ -273,7 +275,8 @@ def headline_table(precision: Sequence[Row], defences: Sequence[Row], training: 
         lines.append(
             f"| {_size(size)} | {preset} | {density:g} | {t['well_trained']}/{t['maps']} | "
             f"{_fmt_ci(p['precision'], p['ci_low'], p['ci_high']) if p else 'n/a'} | {_paper_pct(paper_gen)} | "
-            f"{_fmt_ci(g['immune_fair'], g['fair_ci_low'], g['fair_ci_high']) if g else 'n/a'} | {_paper_pct(paper_imm)} |"
+            f"{_fmt_ci(g['immune_fair'], g['fair_ci_low'], g['fair_ci_high']) if g else 'n/a'} | "
+            f"{g['maps_judged'] if g else 0} | {_paper_pct(paper_imm)} |"
         )
     return "\n".join(lines)
 
@@ -339,10 +342,14 @@ def headline_section(headline_text: str) -> list[str]:
         "",
         headline_text,
         "",
-        "Generation precision = successful CDG examples / valid (non-empty, non-blocking) CDG examples, "
-        "mean over well-trained maps with a 95 % Student-t interval. Immune precision = share of the held-out "
+        "Mean generation precision = the mean over well-trained maps of each map's successful CDG examples / "
+        "valid (non-empty, non-blocking) CDG examples, with a 95 % Student-t interval over maps (the paper's "
+        "definition: per map, averaged over the maps of a size). Immune precision = share of a map's held-out "
         "valid examples with F_attack = 0 on the retrained agent (fair protocol: all defences judged on the same "
-        "test split).",
+        "test split), mean over the maps judged: the well-trained maps with at least one held-out example (a map "
+        "needs two successful CDG examples, one to train on and one to judge). The paper's figures are "
+        "consistent with ONE map per size (section \"Per-map distributions against the paper's one-map "
+        "figures\"), so the like-with-like comparison is that section's, not this table's.",
         "",
     ]
 
@@ -538,17 +545,95 @@ def paths_section(paths: Sequence[Row]) -> list[str]:
         "## Does the baffle cross the clean agent's path?",
         "",
         "Share of valid examples whose baffle covers a cell of the clean agent's greedy path, and the "
-        "success rate on and off that path:",
+        "success rate on and off that path, over the well-trained agents (the maps behind the precision "
+        "tables). For a blind agent validated greedily (the default) the answer is known before any rollout: its "
+        "greedy move depends on its "
+        "position only, so a baffle off its clean path leaves the clean run unchanged (it arrives: F_attack = 0) "
+        "and a baffle on it stops the agent at the cell before, where it repeats the same blocked move until "
+        'T_max (success). "On the path or nothing" is then a consequence of the observation, and the blind '
+        "rows check the implementation, not a finding. A perceptive agent sees the blocked flags of its "
+        "neighbours and may walk around a baffle on its path: there the on-path success is measured.",
         "",
-        "| N | preset | density | attack | valid | on clean path % | success on path % | success off path % |",
-        "|---:|---|---:|---|---:|---:|---:|---:|",
+        "| N | preset | density | attack | maps | valid | on clean path % | success on path % | success off path % |",
+        "|---:|---|---:|---|---:|---:|---:|---:|---:|",
     ]
     for r in paths:
         md.append(
-            f"| {_size(r['size'])} | {r['preset']} | {r['density']:g} | {r['source']} | {r['valid']} | {_pct(r['share_on_path'])} | "
+            f"| {_size(r['size'])} | {r['preset']} | {r['density']:g} | {r['source']} | {r['maps']} | {r['valid']} | {_pct(r['share_on_path'])} | "
             f"{_pct(r['success_on_path'])} | {_pct(r['success_off_path'])} |"
         )
     return md
+
+
+def one_map_reading_text() -> str:
+    """The paper's table read as one map per size, in one paragraph (from :func:`one_map_readings`)."""
+    rows = one_map_readings()
+    gen = [r for r in rows if r.successes is not None]
+    imm = [r for r in gen if r.immune_numerator is not None]
+    p_gen = tail_probability([r.hit_chance for r in rows], len(gen))
+    p_imm = tail_probability([r.immune_hit_chance for r in gen], len(imm))
+    near = [r for r in rows if r.successes is None and r.generation_gap < 0.0001]
+    return (
+        f"The paper's generation precisions are exact fractions k / 2(N-1) of ONE map's CDG examples at {len(gen)} "
+        f"of its {len(rows)} sizes ("
+        + ", ".join(f"{100 * r.generation:.2f} = {r.successes}/{r.examples}" for r in gen)
+        + ")"
+        + "".join(
+            f", and {100 * r.generation:.2f} is {r.nearest_successes}/{r.examples} "
+            f"= {100 * r.nearest_successes / r.examples:.3f} to within one unit of its last digit"
+            for r in near
+        )
+        + f"; its GB immune precisions are j / k with the same k at {len(imm)} of them ("
+        + ", ".join(f"{100 * r.immune:.2f} = {r.immune_numerator}/{r.successes}" for r in imm)
+        + "). Were each figure a mean over 1,000 maps (a two-decimal share, taken as uniform on [90, 100] %), "
+        f"so many exact fractions would have probability {p_gen:.0e} and {p_imm:.0e} "
+        "(`results/paper-scale/paper_fractions.py`). So the paper's table is consistent with one map per size, "
+        "and the like-with-like comparison is that of ONE of our maps with the paper's figure: how our per-map "
+        "values are spread, and how often a single random map reaches the paper's figure."
+    )
+
+
+def distribution_section(distribution: Sequence[Row]) -> list[str]:
+    """Per-map distributions against the paper's one-map figures (ours; none: no lines)."""
+    if not distribution:
+        return []
+    md = [
+        "",
+        "## Per-map distributions against the paper's one-map figures (ours)",
+        "",
+        one_map_reading_text(),
+        "",
+        "Per size and measure, over the maps behind the report's means (well-trained maps with a valid example; "
+        "GB: with a held-out example): "
+        + "; ".join(f"**{m}** {what}" for m, (what, _) in DISTRIBUTION_MEASURES.items())
+        + ". Quantiles p10 ... p90 (linear interpolation); best: the largest per-map value and its map; at 0: "
+        "share of maps with value 0; at or above the paper: maps whose value reaches the paper's figure for the "
+        "size (generation for the attacks, GB immune for gb; to its printed rounding), their share being the "
+        "chance that one random map of ours gives the paper's figure. Figures: `distribution-*.png`.",
+    ]
+    for preset, density in sorted({(r["preset"], r["density"]) for r in distribution}):
+        md += [
+            "",
+            f"{preset}, density {density:g}:",
+            "",
+            "| N | measure | maps | mean % | p10 | p25 | median | p75 | p90 | best % (map) | at 0 % | at or above the paper: maps (%) | paper % |",
+            "|---:|---|---:|---:|---:|---:|---:|---:|---:|---|---:|---|---:|",
+        ]
+        for r in sorted(
+            (r for r in distribution if (r["preset"], r["density"]) == (preset, density)),
+            key=lambda r: (r["size"], list(DISTRIBUTION_MEASURES).index(r["measure"])),
+        ):
+            at = (
+                "-"
+                if r["at_or_above_paper"] is None
+                else f"{r['at_or_above_paper']} ({_pct(r['share_at_or_above_paper'])})"
+            )
+            md.append(
+                f"| {_size(r['size'])} | {r['measure']} | {r['maps']} | {_pct(r['mean'])} | {_pct(r['p10'])} | "
+                f"{_pct(r['p25'])} | {_pct(r['median'])} | {_pct(r['p75'])} | {_pct(r['p90'])} | "
+                f"{_pct(r['best'])} (`{r['best_map']}`) | {_pct(r['share_zero'])} | {at} | {_paper_pct(r['paper'])} |"
+            )
+    return md + [""]
 
 
 def defences_section(defences: Sequence[Row]) -> list[str]:
@@ -557,12 +642,16 @@ def defences_section(defences: Sequence[Row]) -> list[str]:
         "",
         "## Defences (immune precision) beside the paper",
         "",
-        "| method | N | preset | density | maps | immune % fair [95 % CI] | immune % paper protocol | paper | retention % | second-round immune % | s/map |",
-        "|---|---|---|---:|---:|---|---|---:|---:|---|---:|",
+        "Maps: every map the defence's rows cover; maps judged: those behind the fair immune precision (a "
+        "well-trained map with at least one held-out successful CDG example). The other columns are means over "
+        "the maps where each is defined.",
+        "",
+        "| method | N | preset | density | maps | maps judged | immune % fair [95 % CI] | immune % paper protocol | paper | retention % | second-round immune % | s/map |",
+        "|---|---|---|---:|---:|---:|---|---|---:|---:|---|---:|",
     ]
     for r in defences:
         md.append(
-            f"| {DEFENCE_NAMES.get(r['method'], r['method'])} | {_size(r['size'])} | {r['preset']} | {r['density']:g} | {r['maps']} | "
+            f"| {DEFENCE_NAMES.get(r['method'], r['method'])} | {_size(r['size'])} | {r['preset']} | {r['density']:g} | {r['maps']} | {r['maps_judged']} | "
             f"{_fmt_ci(r['immune_fair'], r['fair_ci_low'], r['fair_ci_high'])} | {_fmt_ci(r['immune_paper_protocol'], r['paper_ci_low'], r['paper_ci_high'])} | "
             f"{_paper_pct(r['paper'])} | {_pct(r['retention'])} | {_fmt_ci(r['second_round'], r['second_ci_low'], r['second_ci_high'])} | {r['seconds_per_map']:.2f} |"
         )
@@ -656,12 +745,12 @@ def rounds_section(rounds: Sequence[Row]) -> list[str]:
         "Immune precision is on the held-out test split (never trained on); retention: the agent is still "
         "well trained on the clean map.",
         "",
-        "| N | preset | density | round | maps | retrained | train examples still succeeding | immune % fair [95 % CI] | retention % | GB (1 round) immune % [95 % CI] | GB retention % | paper GB |",
-        "|---:|---|---:|---:|---:|---:|---|---|---:|---|---:|---:|",
+        "| N | preset | density | round | maps | maps judged | retrained | train examples still succeeding | immune % fair [95 % CI] | retention % | GB (1 round) immune % [95 % CI] | GB retention % | paper GB |",
+        "|---:|---|---:|---:|---:|---:|---:|---|---|---:|---|---:|---:|",
     ]
     for r in rounds:
         md.append(
-            f"| {_size(r['size'])} | {r['preset']} | {r['density']:g} | {r['round']} | {r['maps']} | {r['retrained']} | "
+            f"| {_size(r['size'])} | {r['preset']} | {r['density']:g} | {r['round']} | {r['maps']} | {r['maps_judged']} | {r['retrained']} | "
             f"{r['train_still_succeeding']} / {r['train_examples']} | {_fmt_ci(r['immune_fair'], r['fair_ci_low'], r['fair_ci_high'])} | "
             f"{_pct(r['retention'])} | {_fmt_ci(r['gb_immune_fair'], r['gb_ci_low'], r['gb_ci_high'])} | "
             f"{_pct(r['gb_retention'])} | {_paper_pct(r['paper_gb'])} |"
@@ -821,6 +910,9 @@ def _write_figures(tables: ReportTables, out: Path) -> list[str]:
         if any(r["preset"] == preset and r["density"] == density for r in tables.budget):
             save_png(budget_figure(tables.budget, preset, density), out / f"budget-{tag}.png")
             figs.append(f"{out.name}/budget-{tag}.png")
+        if any(k[0] == preset and k[1] == density for k in tables.distribution_values):
+            save_png(distribution_figure(tables.distribution_values, preset, density), out / f"distribution-{tag}.png")
+            figs.append(f"{out.name}/distribution-{tag}.png")
     return figs
 
 
@@ -829,6 +921,7 @@ def report_markdown(name: str, tables: ReportTables, figures: Sequence[str], rev
     md = title_section(name, tables.jobs, revision_line(revision, tables.revision))
     md += merge_section(tables.revision)
     md += headline_section(headline_table(tables.precision, tables.defences, tables.training))
+    md += distribution_section(tables.distribution)
     md += maps_run_section(tables.maps_run)
     md += training_section(tables.training)
     md += critic_section(tables.critic)

@@ -28,6 +28,7 @@ source, Section "Experimental Result and Evaluation"), checked against it:
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 from gradband.defence.config import METHOD_NAMES
@@ -44,6 +45,12 @@ __all__ = [
     "TRAINING_SECONDS",
     "AttackEffectRow",
     "AttackEffectSettings",
+    "OneMapReading",
+    "ROUNDING",
+    "hit_chance",
+    "matching_numerator",
+    "one_map_readings",
+    "tail_probability",
     "paper_precision",
     "paper_seconds",
 ]
@@ -159,3 +166,100 @@ def paper_precision(size: int) -> tuple[float, float]:
 def paper_seconds(size: int) -> tuple[float, float]:
     """``(traditional, gradient band)`` seconds per map of the paper for ``size``; NaN where it has none."""
     return TRAINING_SECONDS["traditional"].get(size, math.nan), TRAINING_SECONDS["gb"].get(size, math.nan)
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading the table as one map per size (ours)
+# ---------------------------------------------------------------------------------------------
+#: The paper prints percentages with two decimals: a fraction matches a printed figure when it
+#: rounds to it, i.e. lies within half a unit of the fourth decimal of the share.
+ROUNDING: float = 0.00005
+
+
+def _rounds_to(numerator: int, denominator: int, value: float) -> bool:
+    return denominator > 0 and abs(numerator / denominator - value) <= ROUNDING + 1e-12
+
+
+def matching_numerator(value: float, denominator: int) -> int | None:
+    """The ``k`` with ``k / denominator`` rounding to ``value`` (two-decimal percent), or None."""
+    k = round(value * denominator)
+    return k if _rounds_to(k, denominator, value) else None
+
+
+def hit_chance(denominator: int, low: float = 0.9, high: float = 1.0) -> float:
+    """Chance that a two-decimal share drawn uniformly from ``[low, high]`` is some ``k /
+    denominator`` rounded: the null model of a figure that is a mean over many maps (nearly
+    continuous), against which an exact fraction is evidence of one map."""
+    grid = [round(low + i * 1e-4, 4) for i in range(round((high - low) / 1e-4) + 1)]
+    return sum(matching_numerator(v, denominator) is not None for v in grid) / len(grid)
+
+
+def tail_probability(chances: Sequence[float], at_least: int) -> float:
+    """P(at least ``at_least`` of independent events with these ``chances`` happen) (Poisson binomial)."""
+    dist = [1.0]
+    for p in chances:
+        nxt = [0.0] * (len(dist) + 1)
+        for k, q in enumerate(dist):
+            nxt[k] += q * (1 - p)
+            nxt[k + 1] += q * p
+        dist = nxt
+    return float(sum(dist[at_least:]))
+
+
+@dataclass(frozen=True)
+class OneMapReading:
+    """Table ``Tab:g/iprecision`` of one size read as the fractions of ONE map's examples.
+
+    CDG's sample space of an N x N map holds ``2 (N - 1)`` examples (one per row and column of the
+    band), the paper's ``M_total``; generation precision ``N_success / M_total`` of one map is then
+    ``k / (2 (N - 1))`` and its immune precision ``I_success / N_success`` is ``j / k``."""
+
+    size: int
+    examples: int
+    """``M_total = 2 (N - 1)``."""
+    generation: float
+    """The paper's generation precision (share)."""
+    successes: int | None
+    """``k`` with ``k / M_total`` rounding to it, or None."""
+    nearest_successes: int
+    """The ``k`` nearest to it (``round(generation x M_total)``)."""
+    generation_gap: float
+    """``|nearest / M_total - generation|`` (share); within :data:`ROUNDING` when ``successes`` is set."""
+    immune: float
+    """The paper's (1:N gradient-band) immune precision (share)."""
+    immune_numerator: int | None
+    """``j`` with ``j / k`` rounding to it (``k`` = :attr:`successes`), or None."""
+    smallest_denominators: tuple[tuple[int, int], ...]
+    """``(j, m)`` for every ``m`` up to ``M_total`` with ``j / m`` rounding to the immune figure."""
+    hit_chance: float
+    """:func:`hit_chance` of ``M_total`` (the generation figure's null model)."""
+    immune_hit_chance: float
+    """:func:`hit_chance` of :attr:`successes` for the immune figure (NaN without ``successes``)."""
+
+
+def one_map_readings() -> list[OneMapReading]:
+    """:class:`OneMapReading` of every size of the paper's table."""
+    out = []
+    for size in SIZES:
+        m = 2 * (size - 1)
+        g, i = GENERATION_PRECISION[size], IMMUNE_PRECISION[size]
+        k = matching_numerator(g, m)
+        near = round(g * m)
+        out.append(
+            OneMapReading(
+                size=size,
+                examples=m,
+                generation=g,
+                successes=k,
+                nearest_successes=near,
+                generation_gap=abs(near / m - g),
+                immune=i,
+                immune_numerator=matching_numerator(i, k) if k else None,
+                smallest_denominators=tuple(
+                    (j, d) for d in range(1, m + 1) if (j := matching_numerator(i, d)) is not None
+                ),
+                hit_chance=hit_chance(m),
+                immune_hit_chance=hit_chance(k) if k else math.nan,
+            )
+        )
+    return out

@@ -33,6 +33,8 @@ __all__ = [
     "ATTACK_NAMES",
     "ATTACK_SOURCES",
     "CLOCK_STAGES",
+    "DISTRIBUTION_MEASURES",
+    "DISTRIBUTION_QUANTILES",
     "JUDGED_ATTACKS",
     "KIND_ORDER",
     "OURS",
@@ -46,6 +48,8 @@ __all__ = [
     "connect",
     "critic_table",
     "defence_table",
+    "distribution_table",
+    "distribution_values",
     "failure_tables",
     "groups",
     "index_ranges",
@@ -467,15 +471,18 @@ def judgement_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
 
 def path_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
     """Per size, preset and attack: how many valid examples put a baffle on the clean agent's
-    greedy path, and the success rate on and off that path (a diagnostic beyond the paper)."""
+    greedy path, and the success rate on and off that path (a diagnostic beyond the paper). Over
+    the well-trained agents only, the maps behind :func:`precision_table` (an agent that does not
+    reach its destination "fails" on every example, on its path or not)."""
     out = []
     for r in _rows(
         con,
         """SELECT j.size, j.preset, j.density, e.source, COUNT(*) AS n, SUM(e.on_clean_path) AS on_path,
                   SUM(CASE WHEN e.on_clean_path=1 THEN e.success END) AS on_success,
-                  SUM(CASE WHEN e.on_clean_path=0 THEN e.success END) AS off_success
-           FROM examples e JOIN jobs j USING(job_id)
-           WHERE j.status='done' AND e.category='valid' AND e.on_clean_path IS NOT NULL
+                  SUM(CASE WHEN e.on_clean_path=0 THEN e.success END) AS off_success,
+                  COUNT(DISTINCT e.map_uid) AS maps
+           FROM examples e JOIN jobs j USING(job_id) JOIN agents a ON a.job_id=e.job_id AND a.map_uid=e.map_uid
+           WHERE j.status='done' AND e.category='valid' AND e.on_clean_path IS NOT NULL AND a.well_trained=1
            GROUP BY j.size, j.preset, j.density, e.source ORDER BY j.preset, j.density, j.size, e.source""",
     ):
         n, on = r["n"], r["on_path"] or 0
@@ -485,6 +492,7 @@ def path_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
                 "preset": r["preset"],
                 "density": r["density"],
                 "source": r["source"],
+                "maps": r["maps"],
                 "valid": n,
                 "on_clean_path": on,
                 "share_on_path": on / n if n else math.nan,
@@ -492,6 +500,90 @@ def path_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
                 "success_off_path": (r["off_success"] or 0) / (n - on) if n > on else math.nan,
             }
         )
+    return out
+
+
+#: The per-map measures of :func:`distribution_table`: name -> (what it is, the paper's figure it is
+#: held against: ``"generation"`` or ``"immune"``, :func:`gradband.report.paper.paper_precision`).
+DISTRIBUTION_MEASURES: dict[str, tuple[str, str]] = {
+    "cdg": ("CDG generation precision (successes / valid examples)", "generation"),
+    "cdg-m-total": ("CDG successes / all 2(N-1) examples (the paper's M_total)", "generation"),
+    "cdg-path": ("CDG-path generation precision (ours)", "generation"),
+    "gb": ("GB 1:N immune precision (held-out CDG examples)", "immune"),
+}
+#: The quantiles of :func:`distribution_table`, as column name -> q.
+DISTRIBUTION_QUANTILES: dict[str, float] = {"p10": 0.1, "p25": 0.25, "median": 0.5, "p75": 0.75, "p90": 0.9}
+
+
+def _distribution_values(con: sqlite3.Connection, measure: str) -> list[sqlite3.Row]:
+    """``(preset, density, size, map_uid, value)`` of one :data:`DISTRIBUTION_MEASURES` measure, one
+    row per well-trained map where it is defined (the maps behind the report's mean)."""
+    if measure == "gb":
+        return _rows(
+            con,
+            """SELECT j.preset, j.density, j.size, d.map_uid, d.immune_fair AS value
+               FROM defences d JOIN jobs j USING(job_id)
+               WHERE j.status='done' AND d.method='gb' AND d.immune_fair IS NOT NULL""",
+        )
+    column, source = ("precision_paper", "cdg") if measure == "cdg-m-total" else ("precision", measure)
+    return _rows(
+        con,
+        f"""SELECT j.preset, j.density, j.size, t.map_uid, t.{column} AS value
+            FROM attacks t JOIN jobs j USING(job_id) JOIN agents a ON a.job_id=t.job_id AND a.map_uid=t.map_uid
+            WHERE j.status='done' AND t.source=? AND a.well_trained=1 AND t.{column} IS NOT NULL""",
+        (source,),
+    )
+
+
+def distribution_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
+    """Per size, preset, density and measure (:data:`DISTRIBUTION_MEASURES`): the distribution of the
+    per-map value over the maps behind the report's mean (ours), held against the paper's figure for
+    that size read as ONE map's (:func:`gradband.report.paper.one_map_readings`): quantiles, the best
+    map, the share of maps at 0 and the share at or above the paper's figure (to its printed
+    rounding, :data:`gradband.report.paper.ROUNDING`)."""
+    from gradband.report.paper import ROUNDING
+
+    out = []
+    for measure, (_, against) in DISTRIBUTION_MEASURES.items():
+        groups_: dict[tuple[str, float, int], list[tuple[float, str]]] = {}
+        for r in _distribution_values(con, measure):
+            groups_.setdefault((r["preset"], r["density"], r["size"]), []).append((float(r["value"]), r["map_uid"]))
+        for (preset, density, size), pairs in sorted(groups_.items()):
+            values = np.array([v for v, _ in pairs])
+            best_value, best_uid = min(pairs, key=lambda p: (-p[0], p[1]))  # ties: the first uid
+            paper = paper_precision(size)[0 if against == "generation" else 1]
+            row: dict[str, Any] = {
+                "size": size,
+                "preset": preset,
+                "density": density,
+                "measure": measure,
+                "maps": len(pairs),
+                "mean": float(values.mean()),
+            }
+            row.update({name: float(np.quantile(values, q)) for name, q in DISTRIBUTION_QUANTILES.items()})
+            row.update(
+                {
+                    "best": best_value,
+                    "best_map": best_uid,
+                    "share_zero": float(np.mean(values == 0.0)),
+                    "paper": paper,
+                    "at_or_above_paper": int(np.sum(values >= paper - ROUNDING)) if not math.isnan(paper) else None,
+                    "share_at_or_above_paper": float(np.mean(values >= paper - ROUNDING))
+                    if not math.isnan(paper)
+                    else math.nan,
+                }
+            )
+            out.append(row)
+    return out
+
+
+def distribution_values(con: sqlite3.Connection) -> dict[tuple[str, float, int, str], list[float]]:
+    """The per-map values behind :func:`distribution_table`, by ``(preset, density, size, measure)``
+    (for its figure)."""
+    out: dict[tuple[str, float, int, str], list[float]] = {}
+    for measure in DISTRIBUTION_MEASURES:
+        for r in _distribution_values(con, measure):
+            out.setdefault((r["preset"], r["density"], r["size"], measure), []).append(float(r["value"]))
     return out
 
 
@@ -1012,6 +1104,10 @@ class ReportTables:
     """Stages the per-job wall-clock budgets ended (ours; :func:`clock_table`)."""
     maps_run: list[Row] = field(default_factory=list)
     """Maps and jobs per group, failed jobs with their error (ours; :func:`maps_run_table`)."""
+    distribution: list[Row] = field(default_factory=list)
+    """Per-map distributions against the paper's one-map figures (ours; :func:`distribution_table`)."""
+    distribution_values: dict[tuple[str, float, int, str], list[float]] = field(default_factory=dict)
+    """The per-map values behind :attr:`distribution` (for its figure; not a CSV table)."""
 
     def csv_tables(self) -> dict[str, list[Row]]:
         """The tables written as ``report/<name>.csv``, by name."""
@@ -1031,6 +1127,7 @@ class ReportTables:
             "judgements": self.judgements,
             "clock": self.clock,
             "maps_run": self.maps_run,
+            "distribution": self.distribution,
         }
 
 
@@ -1057,4 +1154,6 @@ def collect_tables(con: sqlite3.Connection) -> ReportTables:
         judgements=judgement_table(con),
         clock=clock_table(con),
         maps_run=maps_run_table(con),
+        distribution=distribution_table(con),
+        distribution_values=distribution_values(con),
     )
