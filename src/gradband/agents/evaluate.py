@@ -19,6 +19,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from gradband.agents.interface import Agent, agent_config, n_networks, require_values
 from gradband.agents.models import ActorCritic, agent_env_config, check_maps_fit
 from gradband.errors import ConfigError
 from gradband.world.env import EnvConfig, potential
@@ -52,31 +53,33 @@ class Rollouts:
 
 
 def network_index(
-    net: int | Sequence[int] | NDArray[np.integer] | None, n: int, model: ActorCritic
+    net: int | Sequence[int] | NDArray[np.integer] | None, n: int, model: Agent
 ) -> NDArray[np.int64]:
     """The network of each of ``n`` maps: ``net`` per map, one network for all, or (None) network
-    ``i`` for map ``i`` when the stack has one per map, network 0 when it has one."""
+    ``i`` for map ``i`` when the stack has one per map, network 0 when it has one (any agent but a
+    gradband stack holds one, :func:`gradband.agents.interface.n_networks`)."""
+    n_models = n_networks(model)
     if net is None:
-        if model.n_models == 1:
+        if n_models == 1:
             idx = np.zeros(n, dtype=np.int64)
-        elif model.n_models == n:
+        elif n_models == n:
             idx = np.arange(n, dtype=np.int64)
         else:
-            raise ConfigError(f"model holds {model.n_models} networks for {n} maps: pass net=")
+            raise ConfigError(f"model holds {n_models} networks for {n} maps: pass net=")
     elif isinstance(net, (int, np.integer)):
         idx = np.full(n, int(net), dtype=np.int64)
     else:
         idx = np.asarray(net, dtype=np.int64)
         if idx.shape != (n,):
             raise ConfigError(f"net must have one entry per map ({n}), got shape {idx.shape}")
-    if n and (idx.min() < 0 or idx.max() >= model.n_models):
-        raise ConfigError(f"net indices must lie in 0..{model.n_models - 1}")
+    if n and (idx.min() < 0 or idx.max() >= n_models):
+        raise ConfigError(f"net indices must lie in 0..{n_models - 1}")
     return idx
 
 
 @torch.no_grad()
 def rollout(
-    model: ActorCritic,
+    model: Agent,
     maps: Sequence[GridMap],
     env_config: EnvConfig | None = None,
     *,
@@ -91,7 +94,9 @@ def rollout(
 
     Args:
         model: a stack of networks; ``net[b]`` is the one that walks map ``b`` (default: network
-            ``b`` if the stack has one per map, network 0 if it has one).
+            ``b`` if the stack has one per map, network 0 if it has one). Or any
+            :class:`~gradband.agents.interface.Agent` (ours): one network for all maps, stepped
+            through its ``predict`` (``net`` may only be 0; ``kernels`` does not apply).
         maps: the maps; start, destination and obstacles come from each.
         env_config: the environment settings used in training; default (None) the agent's own
             (:func:`gradband.agents.models.agent_env_config`), and a different one is refused.
@@ -102,6 +107,17 @@ def rollout(
             (:meth:`ActorCritic.fused_heads`, lookup encodings; same numbers to float32
             rounding); 'torch': :meth:`ActorCritic.forward_indexed`.
     """
+    if not isinstance(model, ActorCritic):
+        return _rollout_agent(
+            model,
+            maps,
+            env_config,
+            net=net,
+            greedy=greedy,
+            seed=seed,
+            max_steps=max_steps,
+            record_trajectories=record_trajectories,
+        )
     cfg = agent_env_config(model, env_config)
     if not maps:
         raise ConfigError("rollout needs at least one map")
@@ -155,9 +171,112 @@ def rollout(
     return Rollouts(total, np.stack([fx, fy], axis=1), reached, traj, venv.width)
 
 
+def _check_one_network(agent: Agent, net: int | Sequence[int] | NDArray[np.integer] | None, n: int) -> None:
+    """Any agent but a gradband stack is one network for all maps: ``net`` may only name network 0."""
+    if net is None:
+        return
+    idx = np.asarray(net, dtype=np.int64).reshape(-1)
+    if idx.size and (idx.min() != 0 or idx.max() != 0):
+        raise ConfigError(f"{type(agent).__name__} is one network for all maps: net= can only be 0")
+    if idx.size not in (1, n):
+        raise ConfigError(f"net must have one entry per map ({n}), got {idx.size}")
+
+
+@torch.no_grad()
+def _rollout_agent(
+    agent: Agent,
+    maps: Sequence[GridMap],
+    env_config: EnvConfig | None,
+    *,
+    net: int | Sequence[int] | NDArray[np.integer] | None,
+    greedy: bool,
+    seed: int | None,
+    max_steps: int | None,
+    record_trajectories: bool,
+) -> Rollouts:
+    """:func:`rollout` of any :class:`~gradband.agents.interface.Agent` (ours): one
+    ``agent.predict`` call per step over the environments still running. Sampled actions
+    (``greedy=False``) come from the agent's own ``predict(obs, deterministic=False)``, run with
+    PyTorch's global generator seeded by ``seed`` and restored afterwards (an agent drawing from
+    another generator is not seeded)."""
+    cfg = agent_config(agent, env_config)
+    if not maps:
+        raise ConfigError("rollout needs at least one map")
+    _check_one_network(agent, net, len(maps))
+    venv = VecGridEnv(maps, 1, cfg, rewards=False)
+    b = venv.num_envs
+    limit = venv.max_steps if max_steps is None else min(max_steps, venv.max_steps)
+    done = np.zeros(b, dtype=np.bool_)
+    total = np.full(b, limit, dtype=np.int32)
+    reached = np.zeros(b, dtype=np.bool_)
+    final = venv.cell.copy()
+    traj = np.full((b, limit + 1), -1, dtype=np.int32) if record_trajectories else None
+    if traj is not None:
+        traj[:, 0] = venv.cell
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(0 if seed is None else seed)
+        obs = venv.reset()
+        actions = np.zeros(b, dtype=np.int64)
+        for t in range(limit):
+            active = np.flatnonzero(~done)
+            if active.size == 0:
+                break
+            act = np.asarray(agent.predict(obs[active], deterministic=greedy))
+            if act.shape != (active.size,) or not np.issubdtype(act.dtype, np.integer):
+                raise ConfigError(
+                    f"{type(agent).__name__}.predict returned {act.dtype} actions of shape {act.shape} "
+                    f"for {active.size} observations; expected ({active.size},) integers"
+                )
+            actions[:] = 0
+            actions[active] = act
+            res = venv.step(actions)
+            reached_cell = venv._final_cell  # the cell each env reached this step, before any auto-reset
+            final[active] = reached_cell[active]
+            if traj is not None:
+                traj[active, t + 1] = reached_cell[active]
+            ended = res.terminated[active]
+            reached[active] |= res.reached[active]
+            total[active[ended]] = t + 1
+            done[active[ended]] = True
+            obs = res.obs
+    fx, fy = final % venv.width, final // venv.width
+    return Rollouts(total, np.stack([fx, fy], axis=1), reached, traj, venv.width)
+
+
+@torch.no_grad()
+def _value_map_agent(
+    agent: Agent,
+    maps: Sequence[GridMap],
+    env_config: EnvConfig | None,
+    net: int | Sequence[int] | NDArray[np.integer] | None,
+    unshaped: bool,
+) -> NDArray[np.float32]:
+    """:func:`value_map` of any :class:`~gradband.agents.interface.ValueAgent` (ours): every cell
+    observed as the environment would show it, in one ``predict_values`` call per map."""
+    require_values(agent, "the value map")
+    cfg = agent_config(agent, env_config)
+    _check_one_network(agent, net, len(maps))
+    h, w = maps[0].shape
+    hw = h * w
+    out = np.empty((len(maps), hw), dtype=np.float32)
+    for i, gm in enumerate(maps):
+        venv = VecGridEnv([gm], hw, cfg, rewards=False)
+        venv.cell[:] = np.arange(hw, dtype=np.int64)
+        v = np.asarray(agent.predict_values(venv.observe()), dtype=np.float32)  # type: ignore[attr-defined]
+        if v.shape != (hw,) or not np.isfinite(v).all():
+            raise ConfigError(
+                f"{type(agent).__name__}.predict_values returned shape {v.shape} (finite: {bool(np.isfinite(v).all())}) "
+                f"for {hw} observations; expected ({hw},) finite values"
+            )
+        out[i] = v
+    if unshaped and cfg.shaping:
+        out += np.stack([potential(gm, cfg).ravel() for gm in maps]).astype(np.float32)
+    return out.reshape(len(maps), h, w)
+
+
 @torch.no_grad()
 def value_map(
-    model: ActorCritic,
+    model: Agent,
     maps: Sequence[GridMap],
     env_config: EnvConfig | None = None,
     *,
@@ -178,13 +297,20 @@ def value_map(
 
     ``env_config`` None (default) uses the agent's own settings (its shaping among them); a
     different one is refused (:func:`gradband.agents.models.agent_env_config`).
+
+    Any other agent (ours, :class:`~gradband.agents.interface.ValueAgent`): its
+    ``predict_values`` at every cell; one without a critic is refused. Its ``env_config`` states
+    the reward it was trained on, so with ``shaping`` its critic estimates the shaped value and
+    ``unshaped`` adds ``Phi`` back, as for gradband's own networks.
     """
-    cfg = agent_env_config(model, env_config)
     if not maps:
         raise ConfigError("value_map needs at least one map")
     h, w = maps[0].shape
     if any(gm.shape != (h, w) for gm in maps):
         raise ConfigError("value_map maps must share one size")
+    if not isinstance(model, ActorCritic):
+        return _value_map_agent(model, maps, env_config, net, unshaped)
+    cfg = agent_env_config(model, env_config)
     check_maps_fit(model, maps)
     b, hw = len(maps), h * w
     netidx = torch.from_numpy(network_index(net, b, model))

@@ -434,6 +434,33 @@ class ActorCritic(nn.Module):
         out = torch.einsum("bh,bho->bo", hid, self.w_head[net]) + self.b_head.squeeze(1)[net]
         return out[..., : self.config.n_actions], out[..., self.config.n_actions] * self.config.value_scale
 
+    # -- the agent interface (gradband.agents.interface), one network at a time --------------
+    def _one_network(self, what: str) -> torch.Tensor:
+        if self.n_models != 1:
+            raise ConfigError(
+                f"{what}: this stack holds {self.n_models} networks (one per map); take one with "
+                "model.unstack()[i], or roll the stack out with gradband.agents.evaluate.rollout(net=...)"
+            )
+        return torch.zeros(1, dtype=torch.int64)
+
+    @torch.no_grad()
+    def predict(self, obs: NDArray[Any], deterministic: bool = True) -> NDArray[np.int64]:
+        """:meth:`gradband.agents.interface.Agent.predict` of a one-network stack: the argmax of
+        the policy (``deterministic``) or a sample from it (PyTorch's global generator)."""
+        net = self._one_network("predict").expand(len(obs))
+        logits, _ = self.forward_indexed(torch.as_tensor(np.asarray(obs), dtype=torch.int64), net)
+        if deterministic:
+            return logits.argmax(-1).numpy().astype(np.int64)
+        return torch.distributions.Categorical(logits=logits).sample().numpy().astype(np.int64)
+
+    @torch.no_grad()
+    def predict_values(self, obs: NDArray[Any]) -> NDArray[np.float32]:
+        """:meth:`gradband.agents.interface.ValueAgent.predict_values` of a one-network stack:
+        the critic's raw output (shaped return when the agent was trained with shaping)."""
+        net = self._one_network("predict_values").expand(len(obs))
+        _, v = self.forward_indexed(torch.as_tensor(np.asarray(obs), dtype=torch.int64), net)
+        return v.numpy().astype(np.float32)
+
     # -- slicing one network out of a stack, for checkpoints ---------------------------------
     def _stacked(self, name: str, p: torch.Tensor) -> torch.Tensor:
         """Parameter ``p`` viewed as (n_models, ...) (the lookup table is stored flat)."""

@@ -67,7 +67,7 @@ from gradband.world.env import EnvConfig
 from gradband.world.maps import GridMap
 
 if TYPE_CHECKING:
-    from gradband.agents.models import ActorCritic
+    from gradband.agents.interface import Agent
 
 __all__ = ["RIDGE_SAMPLES_PER_CELL", "generate_path_examples", "greedy_paths", "path_cells", "path_fit_points"]
 
@@ -78,7 +78,7 @@ RIDGE_SAMPLES_PER_CELL = 8
 
 
 def greedy_paths(
-    model: ActorCritic,
+    model: Agent,
     maps: Sequence[GridMap],
     env_config: EnvConfig | None = None,
     *,

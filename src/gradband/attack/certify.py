@@ -43,9 +43,11 @@ Rollouts
     and one fused policy call per step for ``CertifyConfig.batch_size`` perturbed maps; an
     environment stops being stepped once it reaches the destination).
 Shortcut (``CertifyConfig.shortcut``, greedy validation only; exact)
-    The greedy agent is deterministic, and what it sees and how it moves at a cell ``v`` depend
+    The greedy agent is deterministic and memoryless (the agent interface's ``predict`` maps an
+    observation to an action), and what it sees and how it moves at a cell ``v`` depend
     only on ``v`` and the blocked bits of ``v`` (:func:`gradband.world.env.blocked_bits`: the
-    obstacle status of ``v``'s move targets). So a baffle that covers no move target of any
+    obstacle status of ``v``'s move targets), and for the local view (ours) on its
+    ``(2r + 1) x (2r + 1)`` window. So a baffle that covers no such cell of any
     cell where the clean agent chose an action (and none of those cells) leaves every step of
     the clean run unchanged: its outcome *is* the clean run's (``F_attack = 0``, since the
     clean run is sound), and it is not rolled out. Every other example is rolled out.
@@ -70,7 +72,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gradband.agents.evaluate import rollout
-from gradband.agents.models import ActorCritic
+from gradband.agents.interface import Agent, agent_config, n_networks
 from gradband.attack.baselines import allowed_cells
 from gradband.attack.config import CertifyConfig
 from gradband.attack.criteria import ValidationConfig, f_attack_batch
@@ -400,13 +402,18 @@ class CertifyResult:
 # ---------------------------------------------------------------------------------------------
 # Certification
 # ---------------------------------------------------------------------------------------------
-def _neighbourhood(cells: NDArray[np.int64], shape: tuple[int, int], connectivity: int) -> NDArray[np.bool_]:
-    """(H, W): the flat ``cells`` and every in-map move target of them."""
+def _neighbourhood(cells: NDArray[np.int64], shape: tuple[int, int], env: EnvConfig) -> NDArray[np.bool_]:
+    """(H, W): the flat ``cells`` and every in-map cell that the agent's observation or move at
+    them reads: their move targets, and for the local view (ours) their whole window."""
     h, w = shape
     mask = np.zeros(shape, dtype=np.bool_)
     xs, ys = cells % w, cells // w
     mask[ys, xs] = True
-    for dx, dy in moves_for(connectivity):
+    offsets = list(moves_for(env.connectivity))
+    if env.observation == "local":
+        r = env.view_radius
+        offsets += [(dx, dy) for dy in range(-r, r + 1) for dx in range(-r, r + 1)]
+    for dx, dy in offsets:
         nx, ny = xs + dx, ys + dy
         ok = (nx >= 0) & (nx < w) & (ny >= 0) & (ny < h)
         mask[ny[ok], nx[ok]] = True
@@ -414,7 +421,7 @@ def _neighbourhood(cells: NDArray[np.int64], shape: tuple[int, int], connectivit
 
 
 def certify(
-    model: ActorCritic,
+    model: Agent,
     gm: GridMap,
     env_config: EnvConfig | None = None,
     config: CertifyConfig | None = None,
@@ -445,13 +452,13 @@ def certify(
     started = time.perf_counter()
     cfg = config if config is not None else CertifyConfig()
     vcfg = validation if validation is not None else ValidationConfig()
-    env = env_config if env_config is not None else EnvConfig()
+    env = agent_config(model, env_config)
     if cfg.max_length > max(gm.height, gm.width):
         raise ConfigError(
             f"max_length {cfg.max_length} is longer than the {gm.width} x {gm.height} map (at most {max(gm.height, gm.width)})"
         )
-    if not 0 <= net < model.n_models:
-        raise ConfigError(f"net must lie in 0..{model.n_models - 1}, got {net}")
+    if not 0 <= net < n_networks(model):
+        raise ConfigError(f"net must lie in 0..{n_networks(model) - 1}, got {net}")
 
     clean = rollout(model, [gm], env, net=net, greedy=vcfg.greedy, seed=seed, record_trajectories=True)
     t_clean = int(clean.total_time[0])
@@ -487,7 +494,7 @@ def certify(
     shortcut = cfg.shortcut and vcfg.greedy
     if shortcut:
         # The cells where the clean agent chose an action, and their move targets (module docstring).
-        looked_at = _neighbourhood(path[:-1], gm.shape, env.connectivity)
+        looked_at = _neighbourhood(path[:-1], gm.shape, env)
         run = np.flatnonzero(_touches(baffles, looked_at) & ~blocking)
     else:
         run = np.flatnonzero(~blocking)

@@ -60,7 +60,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gradband.agents.evaluate import Rollouts, network_index, rollout
-from gradband.agents.models import ActorCritic, agent_env_config
+from gradband.agents.interface import Agent, agent_config
 from gradband.atomic import atomic_write_text
 from gradband.attack.cdg import CDGResult
 from gradband.attack.criteria import ValidationConfig, f_attack_batch
@@ -392,7 +392,7 @@ def _examples_of(result: CDGResult | Sequence[AdversarialExample]) -> tuple[Adve
 
 
 def validate(
-    model: ActorCritic,
+    model: Agent,
     maps: Sequence[GridMap],
     results: Sequence[CDGResult | Sequence[AdversarialExample]],
     env_config: EnvConfig | None = None,
@@ -428,7 +428,7 @@ def validate(
             :class:`~gradband.attack.criteria.ValidationConfig` itself).
     """
     cfg = config if config is not None else ValidationConfig()
-    env = agent_env_config(model, env_config)
+    env = agent_config(model, env_config)
     maps = list(maps)
     results = list(results)
     if not maps:
