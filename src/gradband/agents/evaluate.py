@@ -52,9 +52,7 @@ class Rollouts:
         return [(int(c % self.width), int(c // self.width)) for c in cells]
 
 
-def network_index(
-    net: int | Sequence[int] | NDArray[np.integer] | None, n: int, model: Agent
-) -> NDArray[np.int64]:
+def network_index(net: int | Sequence[int] | NDArray[np.integer] | None, n: int, model: Agent) -> NDArray[np.int64]:
     """The network of each of ``n`` maps: ``net`` per map, one network for all, or (None) network
     ``i`` for map ``i`` when the stack has one per map, network 0 when it has one (any agent but a
     gradband stack holds one, :func:`gradband.agents.interface.n_networks`)."""
