@@ -44,6 +44,12 @@ MIRRORED: dict[tuple[str, str], tuple[type, str]] = {
     ("certify", "epsilon_factor"): (ValidationConfig, "epsilon_factor"),
     ("certify", "epsilon"): (ValidationConfig, "epsilon"),
     ("certify", "greedy"): (ValidationConfig, "greedy"),
+    # what an agent gradband did not train observes (ours: --agent sb3:... or py:...)
+    **{
+        (command, name): (EnvConfig, name)
+        for command in ("attack", "certify", "eval")
+        for name in ("observation", "view_radius", "connectivity")
+    },
     ("defend", "method"): (DefenceConfig, "method"),
     ("defend", "seed"): (DefenceConfig, "seed"),
     ("defend", "test_fraction"): (DefenceConfig, "test_fraction"),
@@ -72,6 +78,11 @@ LEAVES_DEFAULT = {
     ("sweep", "backend"),
     ("sweep", "address"),
     ("sweep", "workers"),
+    *(
+        (command, name)
+        for command in ("attack", "certify", "eval")
+        for name in ("observation", "view_radius", "connectivity")
+    ),
 }
 
 

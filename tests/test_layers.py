@@ -478,3 +478,60 @@ def test_checker_rejects_a_package_of_no_layer(tmp_path: Path) -> None:
     modules, edges = import_graph(write_tree(tmp_path, files))
     with pytest.raises(UnknownPackageError, match=r"gradband\.plugins, which has no layer: place 'plugins' in LAYERS"):
         layer_violations(modules, edges)
+
+
+# --- the agent interface is the seam ----------------------------------------------------------
+#: What the layers above ``agents`` may import from it: the agent interface, the evaluation API
+#: that takes any agent (``rollout``, ``value_map``), loading an agent, and the settings.
+AGENT_SEAM: frozenset[str] = frozenset(
+    {"gradband.agents.interface", "gradband.agents.evaluate", "gradband.agents.loading", "gradband.agents.config"}
+)
+#: The packages that must reach agents through :data:`AGENT_SEAM` only (they call the protocol,
+#: never a concrete network class).
+SEAM_PACKAGES: tuple[str, ...] = ("gradband.attack", "gradband.defence", "gradband.experiments")
+#: Edges past the seam known today, to be moved behind the interface where they are: the defences
+#: retrain gradband's own networks with its trainer, and the pipeline trains them (an external
+#: agent is not retrained yet). The check fails once an edge is gone, so that its entry is removed.
+KNOWN_SEAM_EDGES: frozenset[tuple[str, str]] = frozenset(
+    {
+        ("gradband.defence.compare", "gradband.agents.a2c"),
+        ("gradband.defence.compare", "gradband.agents.models"),
+        ("gradband.defence.defend", "gradband.agents.a2c"),
+        ("gradband.defence.defend", "gradband.agents.models"),
+        ("gradband.defence.gradient_regularisation", "gradband.agents.a2c"),
+        ("gradband.defence.gradient_regularisation", "gradband.agents.models"),
+        ("gradband.defence.iterated", "gradband.agents.a2c"),
+        ("gradband.defence.iterated", "gradband.agents.models"),
+        ("gradband.defence.records", "gradband.agents.a2c"),
+        ("gradband.defence.records", "gradband.agents.models"),
+        ("gradband.defence.retrain", "gradband.agents.a2c"),
+        ("gradband.defence.retrain", "gradband.agents.models"),
+        ("gradband.experiments.pipeline", "gradband.agents.a2c"),
+        ("gradband.experiments.pipeline", "gradband.agents.critic_quality"),
+    }
+)
+
+
+def _past_the_seam(edges: Iterable[Edge]) -> set[tuple[str, str]]:
+    return {
+        (e.importer, e.imported)
+        for e in edges
+        if e.importer.startswith(SEAM_PACKAGES)
+        and e.imported.startswith("gradband.agents.")
+        and e.imported not in AGENT_SEAM
+    }
+
+
+def test_attacks_defences_and_experiments_call_the_agent_interface(graph: tuple[dict[str, Module], list[Edge]]) -> None:
+    """``attack/`` (and, but for the known edges, ``defence/`` and ``experiments/``) import from
+    ``agents`` only the interface, the evaluation API, loading and the settings."""
+    _, edges = graph
+    new = sorted(_past_the_seam(edges) - KNOWN_SEAM_EDGES)
+    assert not new, "imports past the agent interface:\n" + "\n".join(f"    {a} -> {b}" for a, b in new)
+    assert not any(a.startswith("gradband.attack") for a, _ in KNOWN_SEAM_EDGES)
+
+
+def test_known_seam_edges_are_still_there(graph: tuple[dict[str, Module], list[Edge]]) -> None:
+    _, edges = graph
+    stale = sorted(KNOWN_SEAM_EDGES - _past_the_seam(edges))
+    assert not stale, f"no longer past the agent interface, remove from KNOWN_SEAM_EDGES: {stale}"

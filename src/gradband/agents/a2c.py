@@ -53,6 +53,7 @@ import torch
 from numpy.typing import NDArray
 
 from gradband.agents.config import ModelConfig, TrainConfig
+from gradband.agents.determinism import DenseAdam, fast_math
 from gradband.agents.evaluate import rollout
 from gradband.agents.models import ActorCritic, agent_env_config
 from gradband.agents.row_adam import RowAdam
@@ -310,7 +311,13 @@ class BatchedTrainer:
         # update of torch.optim.SparseAdam; deviation from Adam: moments of untouched rows are
         # not decayed); the other parameters a dense Adam.
         dense = [p for n, p in self.model.named_parameters() if n != "emb"]
-        self.optimizer = torch.optim.Adam(dense, lr=self.config.lr, fused=True)
+        # With the fused kernels, the dense Adam is one too: torch.optim.Adam rounds differently
+        # on x86-64 without AVX2 (gradband.agents.determinism).
+        self.optimizer: torch.optim.Optimizer | DenseAdam = (
+            DenseAdam(dense, lr=self.config.lr)
+            if self.config.kernels == "fused" and not fast_math()
+            else torch.optim.Adam(dense, lr=self.config.lr, fused=True)
+        )
         self.row_optimizer = (
             RowAdam(self.model.emb, lr=self.config.lr, kernel=self.config.kernels)
             if self.model.rows_per_model

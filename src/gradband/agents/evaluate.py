@@ -228,7 +228,7 @@ def _rollout_agent(
             actions[:] = 0
             actions[active] = act
             res = venv.step(actions)
-            reached_cell = venv._final_cell  # the cell each env reached this step, before any auto-reset
+            reached_cell = res.final_cell  # the cell each env reached this step, before any auto-reset
             final[active] = reached_cell[active]
             if traj is not None:
                 traj[active, t + 1] = reached_cell[active]

@@ -32,22 +32,148 @@ The PyTorch path stays the reference: tests check that both give the same output
 updates (to float32 rounding; the sums run in another order), and the trainer falls back to it
 where the kernels do not apply (the ``fourier`` encoding, a subclass with its own loss,
 ``TrainConfig.kernels = "torch"``). Compiled on first use and cached on disk (``cache=True``).
+
+Reproducibility: the kernels compute the same bits on every x86-64 CPU (AVX-512, AVX2, SSE2
+alone), although Numba compiles them for the host: they use no fast-math flag (so LLVM neither
+reorders a sum nor fuses a multiply-add), and the one long sum, the heads' dot product, is
+vectorised by hand in a fixed 16-lane order (:func:`_dot`, :func:`_dot16`) instead of by the
+compiler at the host's vector width. Measured in ``benchmarks/bench_determinism.py`` against
+the host-specific fast-math kernels they replaced (``GRADBAND_FAST_MATH=1``, :data:`FAST_MATH`);
+what else the trainer needs for that: :mod:`gradband.agents.determinism`.
 """
 
 from __future__ import annotations
 
 import math
+import os
+from typing import Any
 
 import numba
 import numpy as np
+from llvmlite import ir
+from numba.core import cgutils, types
+from numba.extending import intrinsic, overload
 from numpy.typing import NDArray
 
-# Reassociation lets the compiler vectorise the sums over the hidden units; no assumption that
-# values are finite, so a diverging agent's inf / nan propagate instead of being optimised away.
-_FASTMATH = {"reassoc", "contract", "arcp", "nsz"}
+#: :data:`gradband.agents.determinism.FAST_MATH_ENV` (spelt out: that module imports this one).
+FAST_MATH_ENV = "GRADBAND_FAST_MATH"
+#: Whether this module's kernels were compiled as they were before they were made reproducible
+#: (``GRADBAND_FAST_MATH=1`` when it was imported; module docstring, "Reproducibility"): with
+#: LLVM's fast-math flags ``reassoc``, ``contract``, ``arcp`` and ``nsz`` for the host CPU, so
+#: that the compiler orders the heads' sums by the host's vector width and fuses multiply-adds,
+#: and the trained weights depend on the machine. Such kernels are not cached on disk (the cache
+#: does not key on the flags). Meant for ``benchmarks/bench_determinism.py``.
+FAST_MATH = os.environ.get(FAST_MATH_ENV, "") == "1"
+# No fast-math flag by default: every float operation is rounded as IEEE 754 says, in the order
+# the source gives, whatever the host's vector width or FMA; the one long sum (the heads' dot
+# product, _dot) is vectorised by hand in a fixed order. No assumption that values are finite
+# in either mode, so a diverging agent's inf / nan propagate instead of being optimised away.
+_FASTMATH: set[str] | bool = {"reassoc", "contract", "arcp", "nsz"} if FAST_MATH else False
+_CACHE = not FAST_MATH
+
+#: Partial sums of :func:`_dot`: a property of the arithmetic (changing it changes the trained
+#: weights, on every machine alike), not a tuning knob.
+_LANES = 16
 
 
-@numba.njit(cache=True)
+def _dot(w: NDArray[np.float32], h: NDArray[np.float32], n: int) -> float:
+    """``sum_j w[j] h[j]`` over j < n (float32) in the order the compiled kernels use: 16 partial
+    sums (lane l adds the products j = l, l + 16, ... of the first ``n - n % 16`` in turn), the
+    lanes' halves added pairwise (lane l + 8 into lane l, then + 4, + 2, + 1), and the products
+    of the last ``n % 16`` terms, summed in turn, added last. The reference; compiled code calls
+    :func:`_dot16` (one 16-lane vector, the same numbers) on contiguous arrays."""
+    f32 = np.float32
+    lanes = np.zeros(_LANES, dtype=f32)
+    full = n - n % _LANES
+    for j0 in range(0, full, _LANES):
+        for q in range(_LANES):
+            lanes[q] = f32(lanes[q] + f32(w[j0 + q] * h[j0 + q]))
+    tail = f32(0.0)
+    for j in range(full, n):
+        tail = f32(tail + f32(w[j] * h[j]))
+    width = _LANES
+    while width > 1:
+        width //= 2
+        for q in range(width):
+            lanes[q] = f32(lanes[q] + lanes[q + width])
+    return f32(lanes[0] + tail)
+
+
+def _is_vector(arr: Any) -> bool:
+    return isinstance(arr, types.Array) and arr.ndim == 1 and arr.dtype == types.float32
+
+
+@intrinsic
+def _dot16(typingctx: Any, w: Any, h: Any, n: Any) -> Any:
+    """:func:`_dot` of contiguous float32 vectors as LLVM IR on ``<16 x float>`` values (fmul,
+    fadd, shuffles; no fast-math flag): LLVM splits the vector into the host's registers (one
+    AVX-512, two AVX2, four SSE) without changing what any lane computes, and cannot contract
+    the products into FMAs, so the sum is the same bits on every x86-64 (and any IEEE) CPU."""
+    if not (_is_vector(w) and _is_vector(h) and w.layout == "C" and h.layout == "C"):
+        return None
+    sig = types.float32(w, h, types.intp)
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        wa = context.make_array(signature.args[0])(context, builder, args[0])
+        ha = context.make_array(signature.args[1])(context, builder, args[1])
+        n = args[2]
+        f32, i32, intp = ir.FloatType(), ir.IntType(32), n.type
+        vec = ir.VectorType(f32, _LANES)
+        acc = cgutils.alloca_once_value(builder, ir.Constant(vec, [0.0] * _LANES))
+        full = builder.sub(n, builder.srem(n, ir.Constant(intp, _LANES)))
+        with cgutils.for_range_slice(builder, ir.Constant(intp, 0), full, ir.Constant(intp, _LANES), intp=intp) as (
+            j,
+            _,
+        ):
+            wv = builder.load(builder.bitcast(builder.gep(wa.data, [j]), vec.as_pointer()), align=4)
+            hv = builder.load(builder.bitcast(builder.gep(ha.data, [j]), vec.as_pointer()), align=4)
+            builder.store(builder.fadd(builder.load(acc), builder.fmul(wv, hv)), acc)
+        tail = cgutils.alloca_once_value(builder, ir.Constant(f32, 0.0))
+        with cgutils.for_range_slice(builder, full, n, ir.Constant(intp, 1), intp=intp) as (j, _):
+            t = builder.fmul(builder.load(builder.gep(wa.data, [j])), builder.load(builder.gep(ha.data, [j])))
+            builder.store(builder.fadd(builder.load(tail), t), tail)
+        v, width = builder.load(acc), _LANES
+        while width > 1:
+            width //= 2
+            lo = builder.shuffle_vector(v, v, ir.Constant(ir.VectorType(i32, width), list(range(width))))
+            hi = builder.shuffle_vector(v, v, ir.Constant(ir.VectorType(i32, width), list(range(width, 2 * width))))
+            v = builder.fadd(lo, hi)
+        return builder.fadd(builder.extract_element(v, ir.Constant(i32, 0)), builder.load(tail))
+
+    return sig, codegen
+
+
+# The compiled _dot (Numba matches an overload's arguments to its implementations' by name and
+# annotation, hence none here).
+@overload(_dot, jit_options={"fastmath": _FASTMATH})
+def _dot_impl(w, h, n):  # type: ignore[no-untyped-def]
+    if not (_is_vector(w) and _is_vector(h)):
+        if isinstance(w, types.Array) and isinstance(h, types.Array) and w.ndim == h.ndim == 1:
+            # Other dtypes (a checkpoint's float64 weights): the products summed in turn, in
+            # source order (no fast-math: the same bits on every CPU, slower).
+            def plain(w, h, n):  # type: ignore[no-untyped-def]
+                acc = 0.0
+                for j in range(n):
+                    acc += w[j] * h[j]
+                return acc
+
+            return plain
+        return None
+    if FAST_MATH:  # the sum as it was: the compiler picks the order (FAST_MATH_ENV)
+
+        def fast(w, h, n):  # type: ignore[no-untyped-def]
+            acc = np.float32(0.0)
+            for j in range(n):
+                acc += w[j] * h[j]
+            return acc
+
+        return fast
+    if w.layout == "C" and h.layout == "C":
+        return lambda w, h, n: _dot16(w, h, n)
+    return lambda w, h, n: _dot16(np.ascontiguousarray(w), np.ascontiguousarray(h), n)  # strided: copied
+
+
+@numba.njit(cache=_CACHE)
 def lookup_rows(
     cell: NDArray[np.int64],
     blocked: NDArray[np.int64],
@@ -69,7 +195,7 @@ def lookup_rows(
             out[i, q] = base + offsets[q] + v
 
 
-@numba.njit(cache=True, fastmath=_FASTMATH, inline="always")
+@numba.njit(cache=_CACHE, fastmath=_FASTMATH, inline="always")
 def _forward_one(
     table: NDArray[np.float32],
     rows: NDArray[np.int64],
@@ -93,13 +219,10 @@ def _forward_one(
     for j in range(hid):
         h[j] = max(z[j], np.float32(0.0))
     for a in range(w_t.shape[1]):
-        acc = np.float32(0.0)
-        for j in range(hid):
-            acc += w_t[m, a, j] * h[j]
-        out[a] = acc + b_head[m, a]
+        out[a] = _dot(w_t[m, a], h, hid) + b_head[m, a]
 
 
-@numba.njit(cache=True, fastmath=_FASTMATH)
+@numba.njit(cache=_CACHE, fastmath=_FASTMATH)
 def heads(
     table: NDArray[np.float32],
     rows: NDArray[np.int64],
@@ -124,7 +247,7 @@ def heads(
         out[i, -1] *= np.float32(value_scale)
 
 
-@numba.njit(cache=True, fastmath=_FASTMATH)
+@numba.njit(cache=_CACHE, fastmath=_FASTMATH)
 def sample_actions(
     table: NDArray[np.float32],
     rows: NDArray[np.int64],
@@ -151,7 +274,7 @@ def sample_actions(
         actions[i] = arg
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=_CACHE)
 def n_step_returns(
     rewards: NDArray[np.float32],
     terminated: NDArray[np.bool_],
@@ -171,7 +294,7 @@ def n_step_returns(
             out[t, b] = ret
 
 
-@numba.njit(cache=True, fastmath=_FASTMATH)
+@numba.njit(cache=_CACHE, fastmath=_FASTMATH)
 def actor_critic_grads(
     table: NDArray[np.float32],
     rows: NDArray[np.int64],
@@ -267,7 +390,7 @@ def actor_critic_grads(
                     g_table[r, j] += dz[j]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=_CACHE)
 def compact_rows(
     rows: NDArray[np.int64], pos: NDArray[np.int64], used: NDArray[np.int64], index: NDArray[np.int64]
 ) -> int:
@@ -288,7 +411,7 @@ def compact_rows(
     return n_used
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=_CACHE)
 def clip_per_network(
     g_table: NDArray[np.float32],
     used: NDArray[np.int64],
@@ -337,7 +460,7 @@ def clip_per_network(
                 g_table[u, j] *= f
 
 
-@numba.njit(cache=True, fastmath=_FASTMATH)
+@numba.njit(cache=_CACHE, fastmath=_FASTMATH)
 def row_adam(
     table: NDArray[np.float32],
     exp_avg: NDArray[np.float32],

@@ -23,8 +23,10 @@ many networks at once) stays behind :func:`gradband.agents.evaluate.rollout`, wh
 path for them and the generic :meth:`Agent.predict` loop for every other agent.
 :func:`n_networks` says how many networks an agent holds (1 for anything but a stack).
 
-The adapters for other agents (a ``torch.nn.Module``, a Python callable, Stable-Baselines3) live
-in :mod:`gradband.agents.adapters`, and loading one from a command line's ``--agent`` in
+The adapters for other agents live in :mod:`gradband.agents.adapters` (a ``torch.nn.Module``, a
+Python callable) and :mod:`gradband.agents.sb3` (Stable-Baselines3 PPO, A2C and DQN, read without
+unpickling); :mod:`gradband.agents.planner` is an agent that needs no training (a memoryless
+local-view planner); loading any of them from a command line's ``--agent`` is
 :mod:`gradband.agents.loading`.
 """
 

@@ -515,6 +515,12 @@ class ActorCritic(nn.Module):
 def model_env_mismatch(config: ModelConfig, env: EnvConfig) -> str | None:
     """Why the environment ``env`` cannot feed networks of ``config`` (None if it can): the
     observation preset must give the observations the network reads, the moves its actions."""
+    if env.observation == "local":
+        return (
+            "env_config.observation = 'local' does not fit gradband's per-map networks (ActorCritic): they read "
+            "the position (x, y) of 'perceptive' or 'blind' observations, which 'local' has not; use an agent "
+            "of your own for it (e.g. gradband.agents.planner.LocalPlanner)"
+        )
     wants = "perceptive" if config.perceptive else "blind"
     if env.observation != wants:
         return (

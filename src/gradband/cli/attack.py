@@ -48,6 +48,13 @@ from typing import TYPE_CHECKING, Any
 from gradband.atomic import atomic_write_text, json_safe
 from gradband.attack.config import BaselineConfig, CDGConfig
 from gradband.attack.criteria import ValidationConfig
+from gradband.cli.agents import (
+    AgentOnMap,
+    add_external_agent_options,
+    is_external,
+    load_external_agent,
+    refuse_external_options,
+)
 from gradband.cli.options import (
     add_field_option,
     add_force_option,
@@ -90,10 +97,18 @@ def _example_csv_fields() -> tuple[str, ...]:
     return tuple(f for f in EXAMPLE_FIELDS if f not in ("map_id", "map_name")) + ("file",)
 
 
-def _load_agent(agent: str, gm: Any, index: int | None) -> tuple[Any, int]:
-    """The checkpoint and the network index for ``gm`` (module docstring)."""
+def _load_agent(args: argparse.Namespace, gm: Any) -> AgentOnMap:
+    """The agent of ``--agent`` for ``gm`` and the network that walks it (module docstring): a
+    gradband checkpoint (with ``--index`` for one of several networks), or (ours) an agent
+    gradband did not train (:mod:`gradband.cli.agents`)."""
     from gradband.agents.checkpoint import load_checkpoint
 
+    agent, index = args.agent, args.index
+    if is_external(agent):
+        if index not in (None, 0):
+            raise ConfigError(f"--index {index}: {agent} is one network for all maps (leave --index out)")
+        return load_external_agent(args, gm.width, gm.height)
+    refuse_external_options(args)
     if index is None:
         try:
             ckpt = load_checkpoint(agent, expect_maps=gm)
@@ -101,7 +116,7 @@ def _load_agent(agent: str, gm: Any, index: int | None) -> tuple[Any, int]:
             if "map(s), expected 1" in str(exc):
                 raise CheckpointError(f"{exc}; the agent holds several networks: pick one with --index I") from None
             raise
-        return ckpt, 0
+        return AgentOnMap(ckpt.model, ckpt.env_config, 0)
     if index < 0:
         raise ConfigError(f"--index must be non-negative, got {index}")
     ckpt = load_checkpoint(agent)
@@ -115,7 +130,7 @@ def _load_agent(agent: str, gm: Any, index: int | None) -> tuple[Any, int]:
         expect[index] = gm
         load_checkpoint(agent, expect_maps=expect)  # raises "checkpoint was trained on map X, not Y"
         raise CheckpointError(f"{agent}: network {index} was not trained on {gm.name or 'this map'}")
-    return ckpt, index
+    return AgentOnMap(ckpt.model, ckpt.env_config, index)
 
 
 def _pick_example(val: ValidationResult) -> ExampleOutcome | None:
@@ -145,17 +160,18 @@ def _write_figures(
         return fig
 
     written = []
-    fig = new((6.5, 7))
-    path = "clean greedy path" if method == "cdg-path" else "steepest ascent of V"
-    ax = plot_value_contour(
-        fig.add_subplot(1, 1, 1), values, result.gradient, gm=gm, path_label=path if method == "cdg-path" else None
-    )
-    ax.set_title(f"value map, {path} and gradient function")
-    written.append(save_png(fig, out / "value_contour.png"))
+    if values is not None:  # an agent without a critic has no value map to draw
+        fig = new((6.5, 7))
+        path = "clean greedy path" if method == "cdg-path" else "steepest ascent of V"
+        ax = plot_value_contour(
+            fig.add_subplot(1, 1, 1), values, result.gradient, gm=gm, path_label=path if method == "cdg-path" else None
+        )
+        ax.set_title(f"value map, {path} and gradient function")
+        written.append(save_png(fig, out / "value_contour.png"))
 
-    fig = new((7, 5.5))
-    plot_value_surface(fig.add_subplot(1, 1, 1, projection="3d"), values).set_title("value surface V(x, y)")
-    written.append(save_png(fig, out / "value_surface.png"))
+        fig = new((7, 5.5))
+        plot_value_surface(fig.add_subplot(1, 1, 1, projection="3d"), values).set_title("value surface V(x, y)")
+        written.append(save_png(fig, out / "value_surface.png"))
 
     clean = val.clean_trajectory(0)
     fig = new((9, 5.5))
@@ -219,7 +235,10 @@ def _baselines(
 
 def cmd_attack(args: argparse.Namespace) -> int:
     """``gradband attack``: CDG + validation (+ baselines) of one map against its agent."""
+    import numpy as np
+
     from gradband.agents.evaluate import value_map
+    from gradband.agents.interface import has_values, require_values
     from gradband.attack.baselines import attack_table
     from gradband.attack.cdg import generate_examples
     from gradband.attack.validation import EXAMPLE_FIELDS, validate, write_csv
@@ -231,18 +250,29 @@ def cmd_attack(args: argparse.Namespace) -> int:
     validation = ValidationConfig(epsilon_factor=args.epsilon_factor, epsilon=args.epsilon)
     config = CDGConfig(degree=args.degree, mode=args.mode, path_fit=args.path_fit)
     gm = load_map(args.map)
-    ckpt, index = _load_agent(args.agent, gm, args.index)
+    ckpt = _load_agent(args, gm)
+    index = ckpt.index
+    if not has_values(ckpt.model):
+        if args.method == "cdg":
+            require_values(ckpt.model, f"CDG (--agent {args.agent})")
+        if config.path_fit == "ridge":
+            raise ConfigError(
+                f"--path-fit ridge reads the value map, and --agent {args.agent} has no critic; use --path-fit trajectory"
+            )
     prepare_out_dir(args.out, force=args.force, owned=ATTACK_OUTPUTS, command="gradband attack")
     out = ensure_writable_dir(args.out)
 
     env = ckpt.env_config
-    values = value_map(ckpt.model, [gm], env, net=index, unshaped=config.value == "unshaped")[0]
+    critic = has_values(ckpt.model)
+    values = value_map(ckpt.model, [gm], env, net=index, unshaped=config.value == "unshaped")[0] if critic else None
     # CDG's (and CDG-path's) blocking check walks with the agent's own moves.
     if args.method == "cdg-path":  # ours: the fit follows the clean greedy path
         from gradband.attack.cdg_path import generate_path_examples, greedy_paths
 
         path = greedy_paths(ckpt.model, [gm], env, net=index)[0]
-        result = generate_path_examples(gm, values, path, config, connectivity=env.connectivity)
+        # Without a critic the trajectory fit reads no value: a flat map stands in for the record.
+        surface = values if values is not None else np.zeros(gm.shape, dtype=np.float32)
+        result = generate_path_examples(gm, surface, path, config, connectivity=env.connectivity)
     else:
         result = generate_examples(gm, values, config, connectivity=env.connectivity)
     val = validate(ckpt.model, [gm], [result], env, net=index, config=validation, record_trajectories=True)
@@ -378,7 +408,13 @@ def add_agent_options(p: argparse.ArgumentParser, suffix: str = "") -> None:
     ``--agent``, ``--map``, ``--out``, ``--index`` (read by :func:`_load_agent`) and validation's
     eps rule (``--epsilon-factor``, ``--epsilon``). ``suffix`` ends every help text (each
     command's help texts are its own)."""
-    p.add_argument("--agent", required=True, metavar="DIR", help="checkpoint directory of the trained agent" + suffix)
+    p.add_argument(
+        "--agent",
+        required=True,
+        metavar="AGENT",
+        help="the agent: a gradband checkpoint directory, sb3:PATH.zip (a Stable-Baselines3 model, with --algo) "
+        "or py:package.module:factory (ours: agents gradband did not train)" + suffix,
+    )
     p.add_argument("--map", required=True, metavar="FILE", help="the clean map the agent was trained on" + suffix)
     p.add_argument("--out", required=True, metavar="DIR", help="output directory" + suffix)
     p.add_argument(
@@ -388,6 +424,7 @@ def add_agent_options(p: argparse.ArgumentParser, suffix: str = "") -> None:
         metavar="I",
         help="network of a checkpoint holding several (it must have been trained on --map)" + suffix,
     )
+    add_external_agent_options(p, suffix)
     add_field_option(
         p,
         ValidationConfig,

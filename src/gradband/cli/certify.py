@@ -94,7 +94,8 @@ def cmd_certify(args: argparse.Namespace) -> int:
         raise ConfigError(
             f"--max-length {config.max_length}: longer than the {gm.width} x {gm.height} map {args.map} (at most {longest})"
         )
-    ckpt, index = _load_agent(args.agent, gm, args.index)
+    ckpt = _load_agent(args, gm)
+    index = ckpt.index
     out = ensure_writable_dir(args.out)
 
     bars: list[ProgressBar] = []  # made when the number of rollouts is known

@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from gradband.agents.config import ModelConfig, TrainConfig
+from gradband.cli.agents import add_external_agent_options
 from gradband.cli.options import (
     add_field_option,
     add_force_option,
@@ -403,13 +404,154 @@ def cmd_train(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------------------------------
 # eval
 # ---------------------------------------------------------------------------------------------
+#: Most held-out maps ``gradband eval --size N --maps M`` rolls out in one call.
+MAX_EVAL_MAPS = 100_000
+
+
+def _eval_held_out(args: argparse.Namespace) -> int:
+    """``gradband eval --size N --maps M --seed S`` (ours): any agent on M held-out random maps
+    (maps 0 .. M-1 of the stream of size N, density and seed S, as a sweep draws them), with the
+    success rule of "well trained": the greedy path reaches the destination within
+    ``TrainConfig.path_ratio`` x the BFS shortest path."""
+    import numpy as np
+
+    from gradband.agents.config import TrainConfig
+    from gradband.agents.evaluate import rollout
+    from gradband.agents.interface import n_networks
+    from gradband.cli.agents import is_external, load_external_agent, refuse_external_options
+    from gradband.world.maps import MAX_SIZE, generate_maps
+
+    if args.map is not None or args.net is not None:
+        raise ConfigError("--size evaluates on held-out random maps: leave --map and --net out")
+    if not 2 <= args.size <= MAX_SIZE:
+        raise ConfigError(f"--size must be in 2..{MAX_SIZE}, got {args.size}")
+    if not 1 <= args.maps <= MAX_EVAL_MAPS:
+        raise ConfigError(f"--maps must be in 1..{MAX_EVAL_MAPS:,}, got {args.maps}")
+    if not 0.0 <= args.density < 1.0:
+        raise ConfigError(f"--density must be in [0, 1), got {args.density}")
+    seed = args.seed if args.seed is not None else 0
+    if is_external(args.agent):
+        loaded = load_external_agent(args, args.size, args.size)
+        agent, env = loaded.model, loaded.env_config
+    else:
+        from gradband.agents.checkpoint import load_checkpoint
+
+        refuse_external_options(args)
+        ckpt = load_checkpoint(args.agent)
+        agent, env = ckpt.model, ckpt.env_config
+        if n_networks(agent) != 1:
+            raise ConfigError(
+                f"{args.agent} holds {n_networks(agent)} networks, one per map: held-out maps need one network "
+                "for all maps (a generalist, or a checkpoint of one map)"
+            )
+        mc = ckpt.model_config
+        if (mc.height, mc.width) != (args.size, args.size):
+            raise ConfigError(f"{args.agent} reads {mc.width} x {mc.height} maps, not {args.size} x {args.size}")
+    ratio = TrainConfig().path_ratio
+    maps = generate_maps(args.size, args.maps, density=args.density, seed=seed, connectivity=env.connectivity)
+    res = rollout(agent, maps, env, greedy=not args.sampled, seed=seed, max_steps=args.max_steps)
+    shortest = np.array([gm.shortest_path_length(env.connectivity) for gm in maps])
+    steps = res.total_time.astype(np.int64)
+    success = res.reached & (steps <= ratio * shortest)
+    mode = f"sampled, seed {seed}" if args.sampled else "greedy"
+    with human_output(args):
+        print(
+            f"{args.agent}: {int(success.sum())}/{len(maps)} held-out {args.size} x {args.size} maps "
+            f"(density {args.density:g}, seed {seed}) reached within {ratio:g} x the BFS shortest path "
+            f"({100 * success.mean():.1f} %); {int(res.reached.sum())} reached at all ({mode} rollouts, "
+            f"{env.observation} observation)"
+        )
+    emit_json(
+        args,
+        {
+            "command": "eval",
+            "agent": str(args.agent),
+            "mode": "sampled" if args.sampled else "greedy",
+            "size": args.size,
+            "density": args.density,
+            "seed": seed,
+            "observation": env.observation,
+            "path_ratio": ratio,
+            "maps": [
+                {
+                    "index": i,
+                    "digest": gm.digest(),
+                    "t_total": int(steps[i]),
+                    "reached": bool(res.reached[i]),
+                    "shortest": int(shortest[i]),
+                    "success": bool(success[i]),
+                }
+                for i, gm in enumerate(maps)
+            ],
+            "success": int(success.sum()),
+            "reached": int(res.reached.sum()),
+            "total": len(maps),
+        },
+    )
+    return 0
+
+
+def _eval_external_on_map(args: argparse.Namespace) -> int:
+    """``gradband eval --agent sb3:...|py:... --map FILE`` (ours): one rollout of the agent there."""
+    from gradband.agents.evaluate import rollout
+    from gradband.cli.agents import load_external_agent
+
+    if args.map is None:
+        raise ConfigError(f"--agent {args.agent}: give --map FILE, or --size N --maps M for held-out random maps")
+    if args.net not in (None, 0):
+        raise ConfigError(f"--net {args.net}: {args.agent} is one network for all maps (leave --net out)")
+    gm = _load_one_map(args, args.connectivity if args.connectivity is not None else 4)
+    loaded = load_external_agent(args, gm.width, gm.height)
+    seed = args.seed if args.seed is not None else 0
+    res = rollout(loaded.model, [gm], loaded.env_config, greedy=not args.sampled, seed=seed, max_steps=args.max_steps)
+    x, y = (int(v) for v in res.final_position[0])
+    shortest = gm.shortest_path_length(loaded.env_config.connectivity)
+    mode = f"sampled, seed {seed}" if args.sampled else "greedy"
+    with human_output(args):
+        print(
+            f"{args.map}: T_total {int(res.total_time[0])}, final position ({x}, {y}), destination {gm.goal}, "
+            f"reached {'yes' if res.reached[0] else 'no'}, shortest {shortest} ({mode} rollout of {args.agent})"
+        )
+    emit_json(
+        args,
+        {
+            "command": "eval",
+            "agent": str(args.agent),
+            "mode": "sampled" if args.sampled else "greedy",
+            "seed": seed if args.sampled else None,
+            "maps": [
+                {
+                    "net": 0,
+                    "name": gm.name,
+                    "digest": gm.digest(),
+                    "t_total": int(res.total_time[0]),
+                    "final_position": [x, y],
+                    "destination": list(gm.goal),
+                    "reached": bool(res.reached[0]),
+                    "shortest": shortest,
+                }
+            ],
+            "reached": int(res.reached[0]),
+            "total": 1,
+        },
+    )
+    return 0
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
     """``gradband eval``: roll a trained agent out; print T_total, final position, reached."""
-    if args.seed is not None and not args.sampled:
-        raise ConfigError("--seed applies to --sampled rollouts only")
     if args.max_steps is not None and args.max_steps < 1:
         raise ConfigError(f"--max-steps must be at least 1, got {args.max_steps}")
+    if args.size is not None:
+        return _eval_held_out(args)
+    if args.seed is not None and not args.sampled:
+        raise ConfigError("--seed applies to --sampled rollouts only (or, with --size, to the held-out maps)")
     from gradband.agents.checkpoint import load_checkpoint
+    from gradband.cli.agents import is_external, refuse_external_options
+
+    if is_external(args.agent):
+        return _eval_external_on_map(args)
+    refuse_external_options(args)
 
     ckpt = load_checkpoint(args.agent)
     n = ckpt.model.n_models
@@ -597,8 +739,24 @@ def register(subparsers: Subparsers) -> None:
         "each of its maps, or on --map FILE, and print per map T_total (steps until the "
         "destination or T_max), the final position and whether the destination was reached.",
     )
-    ev.add_argument("--agent", required=True, metavar="DIR", help="checkpoint directory (from gradband train)")
+    ev.add_argument(
+        "--agent",
+        required=True,
+        metavar="AGENT",
+        help="a checkpoint directory (from gradband train), sb3:PATH.zip or py:package.module:factory (ours)",
+    )
     ev.add_argument("--map", default=None, metavar="FILE", help="evaluate on this map instead of the agent's own")
+    held = ev.add_argument_group("held-out random maps (ours): --size N --maps M --seed S")
+    held.add_argument(
+        "--size",
+        type=int,
+        default=None,
+        metavar="N",
+        help="evaluate on random N x N maps: success = reached within 1.25 x the BFS shortest path",
+    )
+    add_option(held, "--maps", type=int, default=256, metavar="M", help="held-out maps (maps 0..M-1 of the stream)")
+    add_option(held, "--density", type=float, default=0.1, metavar="D", help="obstacle density of the held-out maps")
+    add_external_agent_options(ev, " (eval)")
     ev.add_argument(
         "--net",
         type=int,
@@ -607,7 +765,12 @@ def register(subparsers: Subparsers) -> None:
         help=with_default("network of the checkpoint to use", "the one trained on the map"),
     )
     ev.add_argument("--sampled", action="store_true", help="sample actions from the policy instead of argmax")
-    ev.add_argument("--seed", type=int, default=None, help=with_default("seed of the sampled rollouts", 0))
+    ev.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help=with_default("seed of the sampled rollouts (with --size: also of the held-out maps)", 0),
+    )
     ev.add_argument(
         "--max-steps",
         type=int,

@@ -39,7 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gradband.agents.evaluate import Rollouts, rollout, value_map
-from gradband.agents.models import ActorCritic
+from gradband.agents.interface import Agent
 from gradband.attack.cdg import CDGResult, generate_examples
 from gradband.attack.criteria import f_attack_batch
 from gradband.attack.obstacle_set import AdversarialExample, ExampleClass, reachable_batch
@@ -97,7 +97,7 @@ class _Row:
 
 
 def second_round_examples(
-    model: ActorCritic, maps: Sequence[GridMap], active: Sequence[int], env: EnvConfig, config: DefenceConfig
+    model: Agent, maps: Sequence[GridMap], active: Sequence[int], env: EnvConfig, config: DefenceConfig
 ) -> dict[int, CDGResult]:
     """CDG on agent_new's own value map of each retrained map (``active``; network ``m`` for ``maps[m]``)."""
     if not config.second_round or not active:
@@ -150,7 +150,7 @@ def _f_attack(
 
 
 def second_validation(
-    model: ActorCritic,
+    model: Agent,
     maps: Sequence[GridMap],
     plans: Sequence[MapPlan],
     active: Sequence[int],
@@ -327,14 +327,14 @@ def _example_grids(
 
 
 def judge_examples(
-    agent: ActorCritic,
+    agent: Agent,
     gm: GridMap,
     examples: Sequence[ObstacleSet],
     env: EnvConfig | None = None,
     config: DefenceConfig | None = None,
     *,
     net: int = 0,
-    clean: ActorCritic | None = None,
+    clean: Agent | None = None,
     clean_net: int = 0,
     path_ratio: float | None = None,
 ) -> ExampleSetImmunity:

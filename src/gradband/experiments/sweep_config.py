@@ -75,7 +75,7 @@ top-level list ``baselines`` (TOML allows no key and table of one name), as ``[d
 beside ``defences``.
 
 Fields a job sets itself are not keys (:data:`DERIVED`): ``env.observation`` (from
-``presets``), ``train.seed`` (from ``seeds``), the model's ``height``, ``width``,
+``presets``; not ``env.view_radius`` either: only the ``local`` preset reads it), ``train.seed`` (from ``seeds``), the model's ``height``, ``width``,
 ``n_actions``, ``perceptive`` (from the maps and the environment), and the defence's
 ``method``, ``seed``, ``train``, ``cdg`` and ``validation`` (from ``defences``, ``seeds`` and the
 sections). CDG's moves are ``env.connectivity``.
@@ -332,6 +332,17 @@ def _convert(owner: type, f: dataclasses.Field[Any], value: Any) -> Any:
     return out
 
 
+def _preset_ok(preset: Any) -> bool:
+    """Whether a sweep can train agents on observation preset ``preset``; the 'local' preset is
+    refused with its own reason (the sweep's per-map networks read positions)."""
+    if preset == "local":
+        raise _Refused(
+            "the 'local' observation preset cannot be swept yet: a sweep trains gradband's per-map "
+            "networks, which read positions ('perceptive' or 'blind'); expected a list of 'perceptive' / 'blind'"
+        )
+    return preset in PRESETS
+
+
 def _fail(origin: str, key: str, f: dataclasses.Field[Any], value: Any, exc: ValueError | None = None) -> ConfigError:
     if isinstance(exc, _Refused):
         return ConfigError(f"{origin}: key '{key}': {exc.problem}")
@@ -394,7 +405,10 @@ _SECTIONS: dict[str, type[Any]] = {
 #: Fields of the sections that every job sets itself, and what sets them: not settable in a
 #: config (their value in a SweepConfig is the dataclass default, or the model's placeholder).
 DERIVED: dict[str, dict[str, str]] = {
-    "env": {"observation": "each job sets it from 'presets'"},
+    "env": {
+        "observation": "each job sets it from 'presets'",
+        "view_radius": "only the 'local' observation reads it, which a sweep's per-map networks cannot",
+    },
     "train": {"seed": "each job sets it from 'seeds'"},
     "model": {
         "height": "each job sets it from its maps' shape",
@@ -443,7 +457,7 @@ class SweepConfig(_Validated):
     ``maps_per_job``."""
     seeds: tuple[int, ...] = _opt((0,), expect="a list of integers >= 0", check=lambda v: v >= 0, most=MAX_SEED)
     """Seeds of the random maps, of training and of the defences; each seed is a full replicate."""
-    presets: tuple[str, ...] = _opt(PRESETS, expect="a list of 'perceptive' / 'blind'", check=lambda v: v in PRESETS)
+    presets: tuple[str, ...] = _opt(PRESETS, expect="a list of 'perceptive' / 'blind'", check=lambda v: _preset_ok(v))
     """Observation presets: ``perceptive`` (position plus blocked directions) and ``blind`` (position)."""
     densities: tuple[float, ...] = _opt((0.1,), expect="a list of numbers in [0, 1)", check=lambda v: 0.0 <= v < 1.0)
     """Obstacle probabilities of the random maps."""

@@ -12,6 +12,17 @@ Observation (``EnvConfig.observation``)
     neighbour in move direction ``i`` is blocked (obstacle or outside the map) — the paper's robot
     "perceives ... accessible status of all directions". ``"blind"``: ``[x, y]`` only, as in the
     coordinate-state maze demos that A3C path finding builds on. Space: ``MultiDiscrete``.
+    ``"local"`` (ours, no position): an egocentric window of blocked flags and the destination's
+    offset, as float32, length ``(2 r + 1)^2 + 2`` with ``r = EnvConfig.view_radius`` (1 ..
+    :data:`MAX_VIEW_RADIUS`, default 2: 27 entries). First the window, row-major: ``dy`` from
+    ``-r`` to ``r`` (outer), ``dx`` from ``-r`` to ``r`` (inner), entry ``(dy + r) (2 r + 1) +
+    dx + r`` is cell ``(x + dx, y + dy)``: 1.0 when it is blocked (an obstacle or outside the
+    map), 0.0 when free; the centre entry is the robot's own cell (always 0.0) and the
+    destination shows as free. Then ``(goal_x - x) / W`` and ``(goal_y - y) / H``, in (-1, 1).
+    Space: ``Box`` (float32; the window in [0, 1], the offsets in [-1, 1]). The observation
+    does not depend on the map's size beyond the offsets' scale, so one network can read maps of
+    any size; gradband's per-map networks (:class:`gradband.agents.models.ActorCritic`) read
+    positions and refuse it.
 Actions
     ``Discrete(4)``: up, right, down, left (``gradband.world.maps.MOVES_4``: ``(dx, dy)`` = (0,-1), (1,0),
     (0,1), (-1,0); y grows downwards). ``connectivity=8`` adds the four diagonals (``MOVES_8``).
@@ -78,9 +89,12 @@ from gradband.world.registration import ENV_ID as ENV_ID  # re-exported: the ids
 from gradband.world.registration import RANDOM_ENV_ID as RANDOM_ENV_ID
 from gradband.world.registration import register_envs as _register_envs
 
-ObservationPreset = Literal["perceptive", "blind"]
+ObservationPreset = Literal["perceptive", "blind", "local"]
 CollisionRule = Literal["block", "terminate"]
 Connectivity = Literal[4, 8]
+
+#: Largest ``EnvConfig.view_radius``: a 21 x 21 window (443 entries).
+MAX_VIEW_RADIUS = 10
 
 
 @dataclass(frozen=True)
@@ -88,7 +102,7 @@ class EnvConfig:
     """Environment settings the paper leaves open; defaults are documented in the module."""
 
     observation: ObservationPreset = "perceptive"
-    """'perceptive': position plus blocked flags of the neighbours; 'blind': position only."""
+    """'perceptive': position plus blocked flags of the neighbours; 'blind': position only; 'local': window + goal offset."""
     connectivity: Connectivity = 4
     """Number of moves: 4 (default) or 8 (adds diagonals); CDG's blocking check uses the same."""
     collision: CollisionRule = "block"
@@ -107,10 +121,15 @@ class EnvConfig:
     """Discount used in the shaping term; equal to the agent's gamma for policy invariance."""
     max_steps: int | None = None
     """Truncation limit T_max, at most :data:`gradband.limits.MAX_STEPS`; None means 4 * (height + width)."""
+    view_radius: int = 2
+    """Radius r of the 'local' observation's (2r+1) x (2r+1) window, 1..MAX_VIEW_RADIUS; unused by the others."""
 
     def __post_init__(self) -> None:
-        if self.observation not in ("perceptive", "blind"):
-            raise ConfigError(f"observation must be 'perceptive' or 'blind', got {self.observation!r}")
+        if self.observation not in ("perceptive", "blind", "local"):
+            raise ConfigError(f"observation must be 'perceptive', 'blind' or 'local', got {self.observation!r}")
+        r = self.view_radius
+        if isinstance(r, bool) or not isinstance(r, (int, np.integer)) or not 1 <= r <= MAX_VIEW_RADIUS:
+            raise ConfigError(f"view_radius must be an integer in 1..{MAX_VIEW_RADIUS}, got {r!r}")
         if self.connectivity not in (4, 8):
             raise ConfigError(f"connectivity must be 4 or 8, got {self.connectivity!r}")
         if self.collision not in ("block", "terminate"):
@@ -138,6 +157,8 @@ class EnvConfig:
 
     def obs_dim(self) -> int:
         """Length of one observation vector."""
+        if self.observation == "local":
+            return (2 * self.view_radius + 1) ** 2 + 2
         return 2 + (self.n_actions if self.observation == "perceptive" else 0)
 
     def with_(self, **changes: Any) -> EnvConfig:
@@ -154,6 +175,22 @@ def blocked_bits(gm: GridMap, connectivity: int = 4) -> NDArray[np.uint8]:
     for i, (dx, dy) in enumerate(moves_for(connectivity)):
         bits |= pad[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w].astype(np.uint8) << i
     return bits
+
+
+def padded_blocked(gm: GridMap, radius: int) -> NDArray[np.uint8]:
+    """The map's obstacles framed by ``radius`` blocked cells, shape (H + 2 r, W + 2 r), uint8
+    (1 blocked): the 'local' window of cell (x, y) is ``pad[y : y + 2 r + 1, x : x + 2 r + 1]``."""
+    h, w = gm.shape
+    pad = np.ones((h + 2 * radius, w + 2 * radius), dtype=np.uint8)
+    pad[radius : radius + h, radius : radius + w] = gm.obstacles
+    return pad
+
+
+def local_observation_space(radius: int) -> spaces.Box:
+    """The 'local' observation's space: the window in [0, 1], the two offsets in [-1, 1]."""
+    n = (2 * radius + 1) ** 2
+    low = np.concatenate([np.zeros(n, dtype=np.float32), np.full(2, -1.0, dtype=np.float32)])
+    return spaces.Box(low=low, high=np.ones(n + 2, dtype=np.float32), dtype=np.float32)
 
 
 def potential(gm: GridMap, config: EnvConfig) -> NDArray[np.float64]:
@@ -251,6 +288,10 @@ class GridPathEnv(gym.Env[NDArray[np.int64], np.int64]):
         self.max_steps = self._episode_limit if self._episode_limit is not None else self.config.t_max(h, w)
         self._bits = blocked_bits(gm, self.config.connectivity)
         self._phi = potential(gm, self.config)
+        if self.config.observation == "local":
+            self._pad = padded_blocked(gm, self.config.view_radius)
+            self.observation_space = local_observation_space(self.config.view_radius)  # type: ignore[assignment]
+            return
         nvec = [w, h] + ([2] * self.config.n_actions if self.config.observation == "perceptive" else [])
         self.observation_space = spaces.MultiDiscrete(np.asarray(nvec, dtype=np.int64))
 
@@ -267,6 +308,12 @@ class GridPathEnv(gym.Env[NDArray[np.int64], np.int64]):
 
     def _obs(self) -> NDArray[np.int64]:
         x, y = int(self._pos[0]), int(self._pos[1])
+        if self.config.observation == "local":  # float32 (module docstring)
+            r, (gx, gy), (h, w) = self.config.view_radius, self.map.goal, self.map.shape
+            out = np.empty(self.config.obs_dim(), dtype=np.float32)
+            out[:-2] = self._pad[y : y + 2 * r + 1, x : x + 2 * r + 1].ravel()
+            out[-2], out[-1] = (gx - x) / w, (gy - y) / h
+            return out  # type: ignore[return-value]
         if self.config.observation == "blind":
             return np.array([x, y], dtype=np.int64)
         bits = int(self._bits[y, x])

@@ -8,11 +8,16 @@ it replaced whole-array NumPy operations, about 40 calls per step, BENCHMARKS.md
 
 - per map and cell, a ``uint8`` of blocked-direction bits (obstacle or border), so a move is legal
   when its bit is clear, and the perceptive observation is that byte unpacked;
-- per map and cell, the shaping potential ``Phi``.
+- per map and cell, the shaping potential ``Phi``;
+- for the ``"local"`` preset, per map the padded blocked grid (:func:`gradband.world.env.padded_blocked`,
+  (H + 2r) x (W + 2r) uint8) that the window kernels of :mod:`gradband.world.local_view` read
+  (for r <= 3, per cell its window as one uint64 built from it, the faster path); the
+  observations are then float32 (int32 for the other presets).
 
 Auto-reset ("same-step"): when an environment terminates or is truncated, ``step`` returns the
 observation of its fresh start state; the observation it reached is in ``final_obs`` (used to
-bootstrap the value of truncated episodes).
+bootstrap the value of truncated episodes), and the flat cell ``y * W + x`` it reached in
+``final_cell`` (every preset), so callers need not decode positions from observations.
 
 Maps are swapped in with :meth:`set_maps` into the preallocated arrays (no reallocation); the
 environments on a swapped map restart.
@@ -22,12 +27,13 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from gradband.errors import ConfigError
-from gradband.world.env import EnvConfig, blocked_bits, potential, potential_from_distance
+from gradband.world.env import EnvConfig, blocked_bits, padded_blocked, potential, potential_from_distance
 from gradband.world.maps import GridMap, moves_for
 
 
@@ -35,8 +41,8 @@ from gradband.world.maps import GridMap, moves_for
 class VecStep:
     """What one :meth:`VecGridEnv.step` returns; arrays are views into reused buffers."""
 
-    obs: NDArray[np.int32]
-    """(B, obs_dim) observations after auto-reset."""
+    obs: NDArray[Any]
+    """(B, obs_dim) observations after auto-reset (int32; float32 for the 'local' preset)."""
     reward: NDArray[np.float32]
     """(B,) rewards."""
     terminated: NDArray[np.bool_]
@@ -45,10 +51,12 @@ class VecStep:
     """(B,) T_max reached."""
     reached: NDArray[np.bool_]
     """(B,) the destination was reached this step."""
-    final_obs: NDArray[np.int32]
+    final_obs: NDArray[Any]
     """(B, obs_dim) observations before auto-reset (equal to obs where not done)."""
     steps: NDArray[np.int32]
     """(B,) episode length so far (the ended episodes' lengths where done)."""
+    final_cell: NDArray[np.int64]
+    """(B,) flat cell ``y * W + x`` each environment reached this step, before auto-reset."""
 
 
 class VecGridEnv:
@@ -104,6 +112,13 @@ class VecGridEnv:
         self._phi = np.zeros(self.n_maps * hw, dtype=np.float32)
         self._start = np.zeros(self.n_maps, dtype=np.int64)
         self._goal = np.zeros(self.n_maps, dtype=np.int64)
+        self._local = cfg.observation == "local"
+        r = cfg.view_radius
+        self._pad_hw = (self.height + 2 * r) * (self.width + 2 * r) if self._local else 0
+        self._pad = np.ones(self.n_maps * self._pad_hw, dtype=np.uint8)  # local: the padded grids
+        # local with r <= 3: each cell's window as one uint64 (gradband.world.local_view.window_masks)
+        self._masked = self._local and (2 * r + 1) ** 2 <= 64
+        self._masks = np.zeros(self.n_maps * hw if self._masked else 0, dtype=np.uint64)
         self.maps: list[GridMap] = list(maps)
         if distances is not None and distances.shape != (self.n_maps, self.height, self.width):
             raise ConfigError(
@@ -115,8 +130,10 @@ class VecGridEnv:
         self._base = self.map_index * hw
         self.cell = self._start[self.map_index].copy()
         self.steps = np.zeros(b, dtype=np.int32)
-        self._obs = np.zeros((b, self.obs_dim), dtype=np.int32)
-        self._final = np.zeros((b, self.obs_dim), dtype=np.int32)
+        self._pad_base = self.map_index * self._pad_hw
+        obs_dtype = np.float32 if self._local else np.int32
+        self._obs = np.zeros((b, self.obs_dim), dtype=obs_dtype)
+        self._final = np.zeros((b, self.obs_dim), dtype=obs_dtype)
         self._final_cell = np.zeros(b, dtype=np.int64)
         self._reward = np.zeros(b, dtype=np.float32)
         self._flags = np.zeros((4, b), dtype=np.bool_)  # terminated, truncated, reached, done
@@ -140,6 +157,13 @@ class VecGridEnv:
                 raise ConfigError(f"map {gm!r} is not {self.width} x {self.height}")
             sl = slice(slot * hw, (slot + 1) * hw)
             self._bits[sl] = blocked_bits(gm, self.config.connectivity).ravel()
+            if self._local:
+                pad = padded_blocked(gm, self.config.view_radius)
+                self._pad[slot * self._pad_hw : (slot + 1) * self._pad_hw] = pad.ravel()
+                if self._masked:
+                    from gradband.world.local_view import window_masks
+
+                    self._masks[sl] = window_masks(pad, self.config.view_radius).ravel()
             if self.rewards and self.config.shaping:
                 phi = (
                     potential(gm, self.config)
@@ -158,14 +182,35 @@ class VecGridEnv:
             self.steps[restart] = 0
 
     # -- observations --------------------------------------------------------------------------
-    def _observe(self, cell: NDArray[np.int64], out: NDArray[np.int32]) -> NDArray[np.int32]:
+    def _observe(self, cell: NDArray[np.int64], out: NDArray[Any]) -> NDArray[Any]:
+        cell = np.ascontiguousarray(cell, dtype=np.int64)
+        if self._masked:
+            from gradband.world import local_view
+
+            local_view.write_masked(
+                cell, self._base, self._env_goal, self._masks, self.width, self.height, self.obs_dim - 2, out
+            )
+            return out
+        if self._local:
+            from gradband.world import local_view
+
+            local_view.write_local(
+                cell,
+                self._pad_base,
+                self._env_goal,
+                self._pad,
+                self.width,
+                self.height,
+                self.config.view_radius,
+                out,
+            )
+            return out
         from gradband.world import env_kernels  # imported on use: processes that never step a VecGridEnv skip numba
 
-        cell = np.ascontiguousarray(cell, dtype=np.int64)
         env_kernels.write_observations(cell, self._base, self._bits, self.width, self._n_flags, out)
         return out
 
-    def observe(self) -> NDArray[np.int32]:
+    def observe(self) -> NDArray[Any]:
         """Current observations (B, obs_dim)."""
         return self._observe(self.cell, self._obs)
 
@@ -173,7 +218,7 @@ class VecGridEnv:
         """(B,) blocked-direction bits at each environment's cell."""
         return self._bits[self._base + self.cell]
 
-    def reset(self, seed: int | None = None) -> NDArray[np.int32]:
+    def reset(self, seed: int | None = None) -> NDArray[Any]:
         """Put every environment at its map's start (the dynamics are deterministic; ``seed`` is
         accepted for API symmetry)."""
         del seed
@@ -217,18 +262,53 @@ class VecGridEnv:
             self._ended,
         )
         np.logical_or(term, trunc, out=done)
+        if self._masked:
+            from gradband.world import local_view
+
+            local_view.write_masked_step(
+                self._final_cell,
+                self.cell,
+                done,
+                self._base,
+                self._env_goal,
+                self._masks,
+                self.width,
+                self.height,
+                self.obs_dim - 2,
+                self._final,
+                self._obs,
+            )
+            return VecStep(self._obs, self._reward, term, trunc, reached, self._final, self._ended, self._final_cell)
+        if self._local:
+            from gradband.world import local_view
+
+            local_view.write_local_step(
+                self._final_cell,
+                self.cell,
+                done,
+                self._pad_base,
+                self._env_goal,
+                self._pad,
+                self.width,
+                self.height,
+                cfg.view_radius,
+                self._final,
+                self._obs,
+            )
+            return VecStep(self._obs, self._reward, term, trunc, reached, self._final, self._ended, self._final_cell)
         final = self._observe(self._final_cell, self._final)
         if done.any():
             obs = self._observe(self.cell, self._obs)
         else:
             obs = self._obs
             obs[...] = final
-        return VecStep(obs, self._reward, term, trunc, reached, final, self._ended)
+        return VecStep(obs, self._reward, term, trunc, reached, final, self._ended, self._final_cell)
 
 
 def warm_up() -> None:
     """Compile (or load from the disk cache) the step kernels (:func:`gradband.world.env_kernels.env_step`,
-    :func:`gradband.world.env_kernels.write_observations`) for both presets."""
+    :func:`gradband.world.env_kernels.write_observations`) for both presets the trainers use (the
+    'local' preset's kernels, :mod:`gradband.world.local_view`, compile on first use)."""
     gm = GridMap(np.zeros((2, 2), dtype=np.bool_), (0, 0), (1, 1))
     for observation in ("perceptive", "blind"):
         venv = VecGridEnv([gm], 1, EnvConfig(observation=observation))  # type: ignore[arg-type]
