@@ -178,3 +178,24 @@ def test_an_sb3_model_is_attacked_certified_and_evaluated(capsys: CapSys, tmp_pa
     assert_one_line_error(code, err, "--algo")
     code, out, _ = run(capsys, "eval", *agent, "--json")
     assert code == 0 and json.loads(out)["total"] == 1
+
+
+def test_a_generalist_is_attacked_and_certified_from_its_checkpoint(
+    capsys: CapSys, tmp_path: Path, map_file: Path
+) -> None:
+    """A gradband generalist's checkpoint (one network for all maps) is an ``--agent`` of attack and
+    certify: it carries its own settings, has a critic (so CDG runs), and walks a map of any size."""
+    gen = tmp_path / "gen"
+    code, _, err = run(capsys, "train", "--generalist", "--size", "6", "--max-updates", "4", "--quiet", "--out", gen)
+    assert code == 0, err
+    code, out, err = run(
+        capsys, "attack", "--agent", gen, "--map", map_file, "--out", tmp_path / "a", "--no-figures", "--json"
+    )
+    assert code == 0, err
+    assert json.loads(out)["map_summary"]["n_examples"] == 18  # 10 x 10: the network was trained on 6 x 6
+    code, _, err = run(capsys, "attack", "--agent", gen, "--map", map_file, "--index", "2", "--out", tmp_path / "b")
+    assert_one_line_error(code, err, "--index 2", "one network")
+    code, _, err = run(
+        capsys, "attack", "--agent", gen, "--map", map_file, "--observation", "local", "--out", tmp_path / "c"
+    )
+    assert_one_line_error(code, err, "--observation", "states its own settings")

@@ -34,6 +34,7 @@ MIRRORED: dict[tuple[str, str], tuple[type, str]] = {
     ("train", "log_every"): (TrainConfig, "log_every"),
     ("train", "max_seconds"): (TrainConfig, "max_seconds"),
     ("train", "seed"): (TrainConfig, "seed"),
+    ("train", "view_radius"): (EnvConfig, "view_radius"),
     ("attack", "epsilon_factor"): (ValidationConfig, "epsilon_factor"),
     ("attack", "epsilon"): (ValidationConfig, "epsilon"),
     ("attack", "degree"): (CDGConfig, "degree"),

@@ -6,7 +6,10 @@ Three forms:
     a gradband checkpoint directory, loaded by
     :func:`gradband.agents.checkpoint.load_checkpoint` (never unpickles); the agent is its model,
     the :class:`~gradband.agents.models.ActorCritic` stack (one network per map) carrying its
-    ``env_config``.
+    ``env_config``. A directory holding ``generalist.json`` is a generalist's checkpoint
+    (:func:`gradband.agents.generalist.load_generalist`, never unpickles either): the agent is
+    the :class:`~gradband.agents.generalist.GeneralistAgent`, told the maps' ``width`` and
+    ``height`` where they are given (default: the size it was trained on).
 ``sb3:PATH.zip``
     a Stable-Baselines3 model, loaded by :func:`gradband.agents.sb3.load_sb3` with ``algo``
     (required), ``env_config``, ``width`` and ``height`` (required: the observation space
@@ -135,7 +138,7 @@ def load_agent(
         env_config: the environment settings; required for ``sb3:`` and for a ``py:`` factory
             whose agent states none; for a checkpoint it must equal the saved ones.
         width, height: the maps' size; required for ``sb3:``; for a checkpoint they must be its
-            networks' size when given.
+            networks' size when given; a generalist walks maps of that size.
         trusted: for ``sb3:`` only: load with SB3's own (pickle-based) loader.
 
     Raises:
@@ -174,6 +177,17 @@ def load_agent(
     if not path.is_dir():
         hint = f" (an SB3 model? use sb3:{spec})" if path.suffix == ".zip" else ""
         raise ConfigError(f"--agent {spec!r}: not a checkpoint directory{hint}; --agent takes {AGENT_FORMS}")
+    from gradband.agents.generalist import is_generalist_dir
+
+    if is_generalist_dir(path):
+        from gradband.agents.checkpoint import META_FILE
+        from gradband.agents.generalist import load_generalist
+
+        if (path / META_FILE).exists():
+            raise ConfigError(
+                f"--agent {spec!r}: holds both a generalist and a per-map checkpoint ({META_FILE}); keep one"
+            )
+        return load_generalist(path, env_config=env_config, width=width, height=height).agent
     from gradband.agents.checkpoint import load_checkpoint
 
     model = load_checkpoint(path, env_config=env_config).model

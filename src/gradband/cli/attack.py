@@ -102,13 +102,21 @@ def _load_agent(args: argparse.Namespace, gm: Any) -> AgentOnMap:
     gradband checkpoint (with ``--index`` for one of several networks), or (ours) an agent
     gradband did not train (:mod:`gradband.cli.agents`)."""
     from gradband.agents.checkpoint import load_checkpoint
+    from gradband.agents.generalist import is_generalist_dir
 
     agent, index = args.agent, args.index
+    generalist = is_generalist_dir(agent)
+    if (is_external(agent) or generalist) and index not in (None, 0):
+        raise ConfigError(f"--index {index}: {agent} is one network for all maps (leave --index out)")
     if is_external(agent):
-        if index not in (None, 0):
-            raise ConfigError(f"--index {index}: {agent} is one network for all maps (leave --index out)")
         return load_external_agent(args, gm.width, gm.height)
     refuse_external_options(args)
+    if generalist:  # a gradband generalist (ours): one network for all maps, told this map's size
+        from gradband.agents.interface import agent_config
+        from gradband.agents.loading import load_agent
+
+        model = load_agent(agent, width=gm.width, height=gm.height)
+        return AgentOnMap(model, agent_config(model), 0)
     if index is None:
         try:
             ckpt = load_checkpoint(agent, expect_maps=gm)

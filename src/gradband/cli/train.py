@@ -7,6 +7,13 @@
     one agent per random map, all maps trained together by the batched A2C trainer
     (:class:`gradband.agents.a2c.BatchedTrainer`).
 
+``gradband train --generalist --size 20 [--view-radius R] [--max-seconds S] --out gen/`` (ours)
+    one network for all maps, on the local view (:mod:`gradband.agents.generalist`: PPO over
+    fresh random maps, stopped at a validation success or a budget); ``--out`` holds its
+    checkpoint (``generalist.json`` + ``generalist.safetensors``), rewritten atomically whenever
+    the validation success improves, so a killed run leaves its best network. Evaluate it with
+    ``gradband eval --agent gen/ --size N --maps M --seed S`` (any N: it is told the maps' size).
+
 Training runs until every map is *well trained* (greedy path within ``path_ratio`` x the BFS
 shortest path, :mod:`gradband.agents.a2c`) or a budget (``--max-seconds``, ``--max-updates``) ends.
 A progress bar on stderr (tqdm) shows maps solved / total, samples per second and the time
@@ -57,7 +64,7 @@ from gradband.cli.options import (
 )
 from gradband.errors import CheckpointError, ConfigError
 from gradband.progress import ScalarLog, TrainerProgress
-from gradband.settings import field_choices
+from gradband.settings import field_choices, field_default
 from gradband.world.env import EnvConfig
 
 if TYPE_CHECKING:
@@ -335,6 +342,10 @@ def _train_maps(args: argparse.Namespace, connectivity: int) -> list[GridMap]:
 
 def cmd_train(args: argparse.Namespace) -> int:
     """``gradband train``: train one agent per map; write checkpoint, maps and a report."""
+    if args.generalist:
+        return cmd_train_generalist(args)
+    if args.view_radius != EnvConfig().view_radius:
+        raise ConfigError("--view-radius applies to --generalist (one network over the local view)")
     if args.hidden < 1:
         raise ConfigError(f"--hidden must be at least 1, got {args.hidden}")
     if args.max_updates < 1:
@@ -402,6 +413,99 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------------------------------
+# train --generalist
+# ---------------------------------------------------------------------------------------------
+class _GeneralistProgress(TrainerProgress):
+    """The generalist trainer's progress callback: the bar of validation maps solved (the last
+    validation), with samples per second, updates, the best success and the time left."""
+
+    def __init__(self, n_maps: int, max_updates: int, max_seconds: float, quiet: bool, tensorboard: str | None):
+        log = None if tensorboard is None else ScalarLog(tensorboard)
+        super().__init__(n_maps, desc="generalist", counting="validation maps solved", enabled=not quiet, log=log)
+        self.max_updates, self.max_seconds = max_updates, max_seconds
+
+    def close(self, solved: int | None = None) -> None:
+        super().close(solved)
+        if self.log is not None:
+            self.log.close()
+
+    def postfix(self, rec: Mapping[str, float]) -> str:
+        update, samples, seconds = rec["update"], rec["samples"], rec["seconds"]
+        left = self.max_seconds - seconds
+        if update > 0:
+            left = min(left, (self.max_updates - update) * seconds / update)
+        return (
+            f"best {100 * rec['charts/best_success']:.1f} %, {samples / max(seconds, 1e-9):,.0f} samples/s, "
+            f"update {int(update)}/{self.max_updates}, budget ETA {_format_seconds(max(left, 0.0))}"
+        )
+
+
+def cmd_train_generalist(args: argparse.Namespace) -> int:
+    """``gradband train --generalist --size N``: one network for all maps (PPO over fresh random
+    maps, :func:`gradband.agents.generalist.train_generalist`); writes its checkpoint to --out
+    (the best network so far, atomically, at every improvement) and prints the report."""
+    from gradband.agents.generalist import META_FILE, WEIGHTS_FILE, GeneralistConfig
+
+    if args.size is None:
+        raise ConfigError("--generalist needs --size N (the side of its random training maps)")
+    named = [
+        flag
+        for flag, given in (
+            ("--map", args.map is not None),
+            ("--maps", args.maps is not None),
+            ("--start", args.start is not None),
+            ("--goal", args.goal is not None),
+            ("--scen", args.scen is not None),
+            ("--endpoints", args.endpoints is not None),
+            ("--observation", args.observation not in (EnvConfig().observation, "local")),
+            ("--encoding", args.encoding != field_default(ModelConfig, "encoding")),
+            ("--hidden", args.hidden != field_default(ModelConfig, "hidden")),
+        )
+        if given
+    ]
+    if named:
+        raise ConfigError(
+            f"{', '.join(named)}: not for --generalist (fresh random maps of --size N, the local view, "
+            "GeneralistConfig's network)"
+        )
+    check_tensorboard(args)
+    kwargs: dict[str, Any] = {"size": args.size, "seed": args.seed, "max_updates": args.max_updates}
+    if args.density is not None:
+        kwargs["density"] = args.density
+    if args.max_seconds is not None:
+        kwargs["max_seconds"] = float(args.max_seconds)
+    config = GeneralistConfig(**kwargs)
+    env_config = EnvConfig(
+        observation="local", view_radius=args.view_radius, collision=args.collision, connectivity=args.connectivity
+    )
+    out = Path(args.out)
+    _check_out_dir(out)
+    prepare_out_dir(out, force=args.force, owned=(META_FILE, WEIGHTS_FILE), command="gradband train --generalist")
+    ensure_writable_dir(out, parent_too=True)  # the checkpoint is staged beside OUT and renamed into place
+
+    from gradband.agents.generalist import save_generalist, train_generalist
+
+    progress = _GeneralistProgress(
+        config.eval_maps, config.max_updates, config.max_seconds, args.quiet, args.tensorboard
+    )
+    solved = None
+    try:
+        agent, report = train_generalist(config, env_config, progress, save_best=out)
+        solved = int(round(report.best_success * config.eval_maps))
+    finally:
+        progress.close(solved)
+    save_generalist(agent, out, report)
+    with human_output(args):
+        print(f"generalist, {args.size} x {args.size} maps (r = {env_config.view_radius}): {report.summary()}")
+        print(f"wrote {out} (evaluate it with: gradband eval --agent {out} --size N --maps 256 --seed S)")
+    emit_json(
+        args,
+        {"command": "train", "generalist": True, "out": str(out), "config": config.to_dict(), **report.to_dict()},
+    )
+    return 0
+
+
+# ---------------------------------------------------------------------------------------------
 # eval
 # ---------------------------------------------------------------------------------------------
 #: Most held-out maps ``gradband eval --size N --maps M`` rolls out in one call.
@@ -417,6 +521,7 @@ def _eval_held_out(args: argparse.Namespace) -> int:
 
     from gradband.agents.config import TrainConfig
     from gradband.agents.evaluate import rollout
+    from gradband.agents.generalist import is_generalist_dir
     from gradband.agents.interface import n_networks
     from gradband.cli.agents import is_external, load_external_agent, refuse_external_options
     from gradband.world.maps import MAX_SIZE, generate_maps
@@ -433,6 +538,12 @@ def _eval_held_out(args: argparse.Namespace) -> int:
     if is_external(args.agent):
         loaded = load_external_agent(args, args.size, args.size)
         agent, env = loaded.model, loaded.env_config
+    elif is_generalist_dir(args.agent):
+        from gradband.agents.loading import load_agent
+
+        refuse_external_options(args)
+        agent = load_agent(args.agent, width=args.size, height=args.size)
+        env = agent.env_config
     else:
         from gradband.agents.checkpoint import load_checkpoint
 
@@ -500,8 +611,19 @@ def _eval_external_on_map(args: argparse.Namespace) -> int:
         raise ConfigError(f"--agent {args.agent}: give --map FILE, or --size N --maps M for held-out random maps")
     if args.net not in (None, 0):
         raise ConfigError(f"--net {args.net}: {args.agent} is one network for all maps (leave --net out)")
-    gm = _load_one_map(args, args.connectivity if args.connectivity is not None else 4)
-    loaded = load_external_agent(args, gm.width, gm.height)
+    from gradband.agents.generalist import is_generalist_dir
+
+    if is_generalist_dir(args.agent):  # a generalist checkpoint states its own settings
+        from gradband.agents.generalist import load_generalist
+        from gradband.cli.agents import AgentOnMap, refuse_external_options
+
+        refuse_external_options(args)
+        agent = load_generalist(args.agent).agent
+        gm = _load_one_map(args, agent.env_config.connectivity)
+        loaded = AgentOnMap(agent.for_size(gm.width, gm.height), agent.env_config)
+    else:
+        gm = _load_one_map(args, args.connectivity if args.connectivity is not None else 4)
+        loaded = load_external_agent(args, gm.width, gm.height)
     seed = args.seed if args.seed is not None else 0
     res = rollout(loaded.model, [gm], loaded.env_config, greedy=not args.sampled, seed=seed, max_steps=args.max_steps)
     x, y = (int(v) for v in res.final_position[0])
@@ -547,9 +669,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if args.seed is not None and not args.sampled:
         raise ConfigError("--seed applies to --sampled rollouts only (or, with --size, to the held-out maps)")
     from gradband.agents.checkpoint import load_checkpoint
+    from gradband.agents.generalist import is_generalist_dir
     from gradband.cli.agents import is_external, refuse_external_options
 
-    if is_external(args.agent):
+    if is_external(args.agent) or is_generalist_dir(args.agent):
         return _eval_external_on_map(args)
     refuse_external_options(args)
 
@@ -692,6 +815,21 @@ def register(subparsers: Subparsers) -> None:
         help="a move into an obstacle: stay in place with a penalty, or end the episode",
     )
     add_field_option(env, EnvConfig, "connectivity", "--connectivity", help="number of moves")
+    env.add_argument(
+        "--generalist",
+        action="store_true",
+        help="train one network for all maps instead (ours): PPO over fresh random --size N maps on the local "
+        "view, until its validation success reaches GeneralistConfig.target_success or the budget ends "
+        "(--max-seconds left out: GeneralistConfig's); evaluate it with 'gradband eval --agent OUT --size N'",
+    )
+    add_field_option(
+        env,
+        EnvConfig,
+        "view_radius",
+        "--view-radius",
+        metavar="R",
+        help="radius of the generalist's (2R+1) x (2R+1) local window (with --generalist)",
+    )
     encodings = ", ".join(field_choices(ModelConfig, "encoding") or ())
     add_field_option(
         env,
@@ -783,4 +921,4 @@ def register(subparsers: Subparsers) -> None:
     ev.set_defaults(func=cmd_eval)
 
 
-__all__ = ["build_report", "cmd_eval", "cmd_train", "register", "report_lines", "summary_line"]
+__all__ = ["build_report", "cmd_eval", "cmd_train", "cmd_train_generalist", "register", "report_lines", "summary_line"]
