@@ -68,7 +68,7 @@ import sys
 import tempfile
 import types
 import typing
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, Union
@@ -309,6 +309,38 @@ def _make_temp_dir(parent: Path, prefix: str) -> Path:
     raise FileExistsError(f"{parent}: no free temporary name {prefix}*")
 
 
+def write_checkpoint_dir(
+    target: Path,
+    tensors: dict[str, torch.Tensor],
+    st_meta: dict[str, str],
+    weights_file: str,
+    meta_file: str,
+    document: Callable[[str], str],
+) -> Path:
+    """Write a checkpoint directory atomically: ``tensors`` as safetensors (header metadata
+    ``st_meta``) to ``weights_file`` and ``document(sha256 of the weights)`` to ``meta_file``, in a
+    temporary sibling directory, fsynced, then renamed onto ``target`` (nothing half-written
+    stays on an error or a kill); returns ``target``. Used by :func:`save_checkpoint` and
+    :func:`gradband.agents.generalist.save_generalist`."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = _make_temp_dir(target.parent, f".{target.name}.tmp-")
+    try:
+        weights = tmp / weights_file
+        _write_weights(tensors, weights, metadata=st_meta)
+        text = document(hashlib.sha256(weights.read_bytes()).hexdigest())
+        with open(tmp / meta_file, "w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        _fsync_dir(tmp)
+        _replace_dir(tmp, target)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    _fsync_dir(target.parent)
+    return target
+
+
 def _write_weights(
     tensors: Mapping[str, torch.Tensor], filename: str | os.PathLike[str], metadata: Mapping[str, str]
 ) -> None:
@@ -414,12 +446,7 @@ def save_checkpoint(
         "gradband_version": __version__,
     }
 
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _make_temp_dir(target.parent, f".{target.name}.tmp-")
-    try:
-        weights = tmp / WEIGHTS_FILE
-        _write_weights(tensors, weights, metadata=st_meta)
-        sha = hashlib.sha256(weights.read_bytes()).hexdigest()
+    def document(sha: str) -> str:
         doc = {
             "format": FORMAT_NAME,
             "format_version": FORMAT_VERSION,
@@ -445,19 +472,9 @@ def save_checkpoint(
             "report": report_data,
             "extra": extra_data,
         }
-        text = json.dumps(doc, indent=1, sort_keys=True, allow_nan=False, default=_json_default) + "\n"
-        meta = tmp / META_FILE
-        with open(meta, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        _fsync_dir(tmp)
-        _replace_dir(tmp, target)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    _fsync_dir(target.parent)
-    return target
+        return json.dumps(doc, indent=1, sort_keys=True, allow_nan=False, default=_json_default) + "\n"
+
+    return write_checkpoint_dir(target, tensors, st_meta, WEIGHTS_FILE, META_FILE, document)
 
 
 # ---------------------------------------------------------------------------------------------

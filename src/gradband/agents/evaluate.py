@@ -11,9 +11,9 @@ position) and whether the destination was reached, as Algorithm 2 of the paper n
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -120,11 +120,40 @@ def rollout(
     if not maps:
         raise ConfigError("rollout needs at least one map")
     check_maps_fit(model, maps)
+    if kernels not in ("fused", "torch"):
+        raise ConfigError(f"kernels must be 'fused' or 'torch', got {kernels!r}")
     venv = VecGridEnv(maps, 1, cfg, rewards=False)
-    b = venv.num_envs
-    netidx = torch.from_numpy(network_index(net, b, model))
-    limit = venv.max_steps if max_steps is None else min(max_steps, venv.max_steps)
+    netidx = torch.from_numpy(network_index(net, venv.num_envs, model))
     gen = torch.Generator().manual_seed(0 if seed is None else seed)
+    params = model.kernel_params() if kernels == "fused" and model.has_fused_heads else None
+    net_np = netidx.numpy()
+
+    def act(active: NDArray[np.int64], obs: NDArray[np.int32]) -> NDArray[np.int64]:
+        if greedy:
+            noise = torch.zeros((active.size, venv.n_actions))
+        else:  # Gumbel-max sampling
+            u = torch.rand((active.size, venv.n_actions), generator=gen).clamp_(1e-9, 1.0)
+            noise = -torch.log(-torch.log(u))
+        if params is not None:
+            rows = model.rows_of_cells(venv.cell[active], venv.blocked()[active], net_np[active])
+            return model.fused_actions(rows, net_np[active], noise.numpy(), params)
+        logits, _ = model.forward_indexed(torch.from_numpy(obs[active].astype(np.int64)), netidx[active])
+        return (logits + noise).argmax(-1).numpy()
+
+    return _episodes(venv, act, max_steps, record_trajectories)
+
+
+def _episodes(
+    venv: VecGridEnv,
+    act: Callable[[NDArray[np.int64], NDArray[Any]], NDArray[np.integer]],
+    max_steps: int | None,
+    record_trajectories: bool,
+) -> Rollouts:
+    """One episode per environment of ``venv``: ``act(active, obs)`` gives the actions of the
+    environments still running (indices ``active``) from all observations ``obs``; an environment
+    stops being stepped once it terminates."""
+    b = venv.num_envs
+    limit = venv.max_steps if max_steps is None else min(max_steps, venv.max_steps)
     obs = venv.reset()
     done = np.zeros(b, dtype=np.bool_)
     total = np.full(b, limit, dtype=np.int32)
@@ -133,33 +162,18 @@ def rollout(
     traj = np.full((b, limit + 1), -1, dtype=np.int32) if record_trajectories else None
     if traj is not None:
         traj[:, 0] = venv.cell
-    if kernels not in ("fused", "torch"):
-        raise ConfigError(f"kernels must be 'fused' or 'torch', got {kernels!r}")
-    params = model.kernel_params() if kernels == "fused" and model.has_fused_heads else None
-    net_np = netidx.numpy()
+    actions = np.zeros(b, dtype=np.int64)
     for t in range(limit):
         active = np.flatnonzero(~done)
         if active.size == 0:
             break
-        if greedy:
-            noise = torch.zeros((active.size, venv.n_actions))
-        else:  # Gumbel-max sampling
-            u = torch.rand((active.size, venv.n_actions), generator=gen).clamp_(1e-9, 1.0)
-            noise = -torch.log(-torch.log(u))
-        if params is not None:
-            rows = model.rows_of_cells(venv.cell[active], venv.blocked()[active], net_np[active])
-            act = torch.from_numpy(model.fused_actions(rows, net_np[active], noise.numpy(), params))
-        else:
-            logits, _ = model.forward_indexed(torch.from_numpy(obs[active].astype(np.int64)), netidx[active])
-            act = (logits + noise).argmax(-1)
-        actions = np.zeros(b, dtype=np.int64)
-        actions[active] = act.numpy()
+        actions[:] = 0
+        actions[active] = act(active, obs)
         res = venv.step(actions)
-        # Positions reached this step (before any auto-reset), for the still-active envs.
-        reached_cell = res.final_obs[:, 1].astype(np.int64) * venv.width + res.final_obs[:, 0]
-        final[active] = reached_cell[active]
+        # The cells reached this step (before any auto-reset), for the still-active envs.
+        final[active] = res.final_cell[active]
         if traj is not None:
-            traj[active, t + 1] = reached_cell[active]
+            traj[active, t + 1] = res.final_cell[active]
         ended = res.terminated[active]
         reached[active] |= res.reached[active]
         total[active[ended]] = t + 1
@@ -202,43 +216,19 @@ def _rollout_agent(
         raise ConfigError("rollout needs at least one map")
     _check_one_network(agent, net, len(maps))
     venv = VecGridEnv(maps, 1, cfg, rewards=False)
-    b = venv.num_envs
-    limit = venv.max_steps if max_steps is None else min(max_steps, venv.max_steps)
-    done = np.zeros(b, dtype=np.bool_)
-    total = np.full(b, limit, dtype=np.int32)
-    reached = np.zeros(b, dtype=np.bool_)
-    final = venv.cell.copy()
-    traj = np.full((b, limit + 1), -1, dtype=np.int32) if record_trajectories else None
-    if traj is not None:
-        traj[:, 0] = venv.cell
+
+    def act(active: NDArray[np.int64], obs: NDArray[Any]) -> NDArray[np.integer]:
+        a = np.asarray(agent.predict(obs[active], deterministic=greedy))
+        if a.shape != (active.size,) or not np.issubdtype(a.dtype, np.integer):
+            raise ConfigError(
+                f"{type(agent).__name__}.predict returned {a.dtype} actions of shape {a.shape} "
+                f"for {active.size} observations; expected ({active.size},) integers"
+            )
+        return a
+
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(0 if seed is None else seed)
-        obs = venv.reset()
-        actions = np.zeros(b, dtype=np.int64)
-        for t in range(limit):
-            active = np.flatnonzero(~done)
-            if active.size == 0:
-                break
-            act = np.asarray(agent.predict(obs[active], deterministic=greedy))
-            if act.shape != (active.size,) or not np.issubdtype(act.dtype, np.integer):
-                raise ConfigError(
-                    f"{type(agent).__name__}.predict returned {act.dtype} actions of shape {act.shape} "
-                    f"for {active.size} observations; expected ({active.size},) integers"
-                )
-            actions[:] = 0
-            actions[active] = act
-            res = venv.step(actions)
-            reached_cell = res.final_cell  # the cell each env reached this step, before any auto-reset
-            final[active] = reached_cell[active]
-            if traj is not None:
-                traj[active, t + 1] = reached_cell[active]
-            ended = res.terminated[active]
-            reached[active] |= res.reached[active]
-            total[active[ended]] = t + 1
-            done[active[ended]] = True
-            obs = res.obs
-    fx, fy = final % venv.width, final // venv.width
-    return Rollouts(total, np.stack([fx, fy], axis=1), reached, traj, venv.width)
+        return _episodes(venv, act, max_steps, record_trajectories)
 
 
 @torch.no_grad()

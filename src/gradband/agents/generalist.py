@@ -68,7 +68,6 @@ import hashlib
 import json
 import math
 import os
-import shutil
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -785,7 +784,7 @@ def save_generalist(
     ``path`` (an existing generalist checkpoint there is replaced; any other non-empty directory
     or a file is refused with CheckpointError)."""
     from gradband._version import __version__
-    from gradband.agents.checkpoint import _fsync_dir, _make_temp_dir, _replace_dir, _to_json_data, _write_weights
+    from gradband.agents.checkpoint import _to_json_data, write_checkpoint_dir
 
     if not isinstance(agent, GeneralistAgent):
         raise ConfigError(f"agent must be a GeneralistAgent, got {type(agent).__name__}")
@@ -803,11 +802,9 @@ def save_generalist(
     report_data = None if report is None else _to_json_data(report, "report")
     if report_data is not None and not isinstance(report_data, dict):
         raise ConfigError(f"a generalist checkpoint's report must be a dict, got {type(report).__name__}")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _make_temp_dir(target.parent, f".{target.name}.tmp-")
-    try:
-        weights = tmp / WEIGHTS_FILE
-        _write_weights(tensors, weights, metadata={"format": FORMAT_NAME, "format_version": str(FORMAT_VERSION)})
+    st_meta = {"format": FORMAT_NAME, "format_version": str(FORMAT_VERSION)}
+
+    def document(sha: str) -> str:
         doc = {
             "format": FORMAT_NAME,
             "format_version": FORMAT_VERSION,
@@ -819,21 +816,12 @@ def save_generalist(
             "width": agent.width,
             "height": agent.height,
             "tensors": {name: list(t.shape) for name, t in sorted(tensors.items())},
-            "weights_sha256": hashlib.sha256(weights.read_bytes()).hexdigest(),
+            "weights_sha256": sha,
             "report": report_data,
         }
-        text = json.dumps(doc, indent=1, sort_keys=True, allow_nan=False) + "\n"
-        with open(tmp / META_FILE, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        _fsync_dir(tmp)
-        _replace_dir(tmp, target)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    _fsync_dir(target.parent)
-    return target
+        return json.dumps(doc, indent=1, sort_keys=True, allow_nan=False) + "\n"
+
+    return write_checkpoint_dir(target, tensors, st_meta, WEIGHTS_FILE, META_FILE, document)
 
 
 @dataclass(frozen=True)
