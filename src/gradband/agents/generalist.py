@@ -100,6 +100,7 @@ __all__ = [
     "LoadedGeneralist",
     "is_generalist_dir",
     "load_generalist",
+    "retrain_generalist",
     "save_generalist",
     "train_generalist",
     "training_map",
@@ -553,29 +554,117 @@ def train_generalist(
         torch.set_num_threads(threads)
 
 
+def retrain_generalist(
+    agent: GeneralistAgent,
+    maps: Sequence[GridMap],
+    *,
+    max_updates: int = 500,
+    max_seconds: float = math.inf,
+    seed: int = 0,
+    n_envs: int = 64,
+    eval_every: int = 5,
+    min_updates: int = 0,
+    progress: Callable[[Mapping[str, float]], None] | None = None,
+) -> tuple[GeneralistAgent, GeneralistReport]:
+    """``agent`` trained further on ``maps`` alone; returns a new agent (``agent`` is unchanged)
+    and the report. What a defence calls (:mod:`gradband.agents.retraining`).
+
+    The same PPO and the agent's own settings (``agent.config``: network, learning rate, epochs,
+    ...), "without taking any modification" as the paper retrains (Section 4.3), except what a
+    fixed set of maps needs: at least ``n_envs`` environments, ``ceil(n_envs / K)`` on each of the
+    ``K`` maps (no fresh maps); the stop rule is the maps themselves -- every ``eval_every``
+    updates the greedy policy plays each of ``maps``, and training stops once it reaches the
+    destination of all of them within ``agent.config.path_ratio`` x BFS (the per-map trainer's
+    "well trained"), or the budget (``max_updates``, ``max_seconds``) ends. The network returned
+    is the best on ``maps`` so far (the earlier on a tie: the start itself when no update helps);
+    with ``min_updates`` > 0 training runs at least that many updates and the best network from
+    then on is returned (never the start).
+    The maps must share one size, the size the agent is told (:meth:`GeneralistAgent.for_size`).
+    """
+    if not isinstance(agent, GeneralistAgent):
+        raise ConfigError(f"retrain_generalist needs a GeneralistAgent, got {type(agent).__name__}")
+    maps = list(maps)
+    if not maps or not all(isinstance(gm, GridMap) for gm in maps):
+        raise ConfigError("retrain_generalist needs at least one GridMap to train on")
+    if len({gm.shape for gm in maps}) != 1:
+        raise ConfigError("retrain_generalist: the maps must share one size")
+    if not _is_int(n_envs) or not 1 <= n_envs <= MAX_ENVS:
+        raise ConfigError(f"n_envs must be an integer in 1..{MAX_ENVS:,}, got {n_envs!r}")
+    per = -(-n_envs // len(maps))
+    if per * len(maps) > MAX_ENVS:
+        raise ConfigError(f"{len(maps)} maps x {per} environments is more than {MAX_ENVS:,} environments")
+    h, w = maps[0].shape
+    cfg = dataclasses.replace(
+        agent.config,
+        n_envs=per * len(maps),
+        refresh_maps=0,
+        max_updates=max_updates,
+        max_seconds=max_seconds,
+        seed=seed,
+        eval_every=eval_every,
+        eval_maps=len(maps),
+        target_success=1.0,
+        n_minibatches=min(agent.config.n_minibatches, per * len(maps) * agent.config.n_steps),
+    )
+    start = agent.for_size(w, h)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return _train(
+            cfg,
+            agent.env_config,
+            progress,
+            None,
+            start=start,
+            fixed_maps=(maps, per),
+            validation=maps,
+            min_updates=min_updates,
+        )
+    finally:
+        torch.set_num_threads(threads)
+
+
 def _train(
     config: GeneralistConfig,
     env_config: EnvConfig,
     progress: Callable[[Mapping[str, float]], None] | None,
     save_best: str | os.PathLike[str] | None,
+    *,
+    start: GeneralistAgent | None = None,
+    fixed_maps: tuple[Sequence[GridMap], int] | None = None,
+    validation: Sequence[GridMap] | None = None,
+    min_updates: int = 0,
 ) -> tuple[GeneralistAgent, GeneralistReport]:
+    """The PPO loop. From scratch on random maps (:func:`train_generalist`), or (``start``, its
+    network copied; ``fixed_maps``: the maps and the environments on each; ``validation``: the
+    stop rule's maps; ``min_updates``: updates before the stop rule may end it, the start then
+    never returned) further on given maps (:func:`retrain_generalist`)."""
     from gradband.world.vec_env import VecGridEnv
 
     t0 = time.perf_counter()
     cfg = config
     gen = torch.Generator().manual_seed(cfg.seed)
     agent = make_agent(cfg, env_config)
-    net = agent.net
-    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, eps=1e-5)
     conn = env_config.connectivity
     r, w, h = env_config.view_radius, cfg.size, cfg.size
+    if start is not None:
+        agent.net.load_state_dict(start.net.state_dict())
+        agent = agent.for_size(start.width, start.height)
+        w, h = start.width, start.height
+    net = agent.net
+    net.train()
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr, eps=1e-5)
 
-    val_maps = validation_maps(cfg, conn)
+    val_maps = list(validation) if validation is not None else validation_maps(cfg, conn)
     val_shortest = np.array([gm.shortest_path_length(conn) for gm in val_maps])
-    maps = [training_map(cfg, i, conn) for i in range(cfg.n_envs)]
-    next_map = cfg.n_envs
+    if fixed_maps is None:
+        maps = [training_map(cfg, i, conn) for i in range(cfg.n_envs)]
+        venv = VecGridEnv(maps, 1, env_config)
+        next_map = cfg.n_envs
+    else:
+        venv = VecGridEnv(list(fixed_maps[0]), fixed_maps[1], env_config)
+        next_map = len(fixed_maps[0])
     slot = 0
-    venv = VecGridEnv(maps, 1, env_config)
     b, t_len, n_act = venv.num_envs, cfg.n_steps, env_config.n_actions
     obs = torch.from_numpy(venv.reset().copy())
     feat_dim = n_features(r)
@@ -593,10 +682,12 @@ def _train(
     mb_size = batch // cfg.n_minibatches
 
     best_state = {k: v.clone() for k, v in net.state_dict().items()}
-    best_success = success_share(agent, val_maps, val_shortest, cfg.path_ratio)
+    start_success = success_share(agent, val_maps, val_shortest, cfg.path_ratio)
+    # With min_updates the start may not be returned: the best from update min_updates on.
+    best_success = -1.0 if min_updates else start_success
     best_update = 0
     history: list[dict[str, float]] = [
-        {"update": 0, "samples": 0, "seconds": time.perf_counter() - t0, "success": best_success}
+        {"update": 0, "samples": 0, "seconds": time.perf_counter() - t0, "success": start_success}
     ]
     samples = 0
     update = 0
@@ -620,7 +711,7 @@ def _train(
         out = make_agent(cfg, env_config)
         out.net.load_state_dict(best_state)
         out.net.eval()
-        return out
+        return out if start is None else out.for_size(w, h)
 
     if save_best is not None:
         save_generalist(best_agent(), save_best, snapshot_report(time.perf_counter() - t0))
@@ -704,7 +795,7 @@ def _train(
         losses = {k: v / count for k, v in sums.items()}
         losses["train_reached"] = arrived / max(ended, 1)
         # -- fresh maps ------------------------------------------------------------------------
-        if cfg.refresh_maps:
+        if cfg.refresh_maps and fixed_maps is None:
             slots = [(slot + i) % b for i in range(cfg.refresh_maps)]
             fresh = [training_map(cfg, next_map + i, conn) for i in range(cfg.refresh_maps)]
             next_map += cfg.refresh_maps
@@ -712,7 +803,7 @@ def _train(
             venv.set_maps(slots, fresh)
             obs = torch.from_numpy(venv.observe().copy())
         # -- validation ------------------------------------------------------------------------
-        if update % cfg.eval_every == 0 or update >= cfg.max_updates:
+        if update % cfg.eval_every == 0 or update >= cfg.max_updates or update == min_updates:
             net.eval()
             success = success_share(agent, val_maps, val_shortest, cfg.path_ratio)
             net.train()
@@ -720,7 +811,7 @@ def _train(
             rec = {"update": float(update), "samples": float(samples), "seconds": seconds, "success": success}
             rec.update({f"loss_{k}": v for k, v in losses.items()})
             history.append(rec)
-            if success > best_success:
+            if success > best_success and update >= min_updates:
                 best_success, best_update = success, update
                 best_state = {k: v.clone() for k, v in net.state_dict().items()}
                 if success >= cfg.target_success:

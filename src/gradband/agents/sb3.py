@@ -84,7 +84,7 @@ if TYPE_CHECKING:
 
     from gradband.world.env import EnvConfig
 
-__all__ = ["DATA_LIMIT", "POLICY_LIMIT", "ZIP_LIMIT", "SB3Agent", "load_sb3"]
+__all__ = ["DATA_LIMIT", "HYPER_FIELDS", "POLICY_LIMIT", "ZIP_LIMIT", "SB3Agent", "load_sb3", "retrain_sb3"]
 
 Algo = Literal["ppo", "a2c", "dqn"]
 Activation = Literal["tanh", "relu"]
@@ -517,12 +517,22 @@ class SB3Agent:
 
     has_critic = True
 
-    def __init__(self, policy: Any, algo: Algo, env_config: EnvConfig, *, path: Path | None = None) -> None:
+    def __init__(
+        self,
+        policy: Any,
+        algo: Algo,
+        env_config: EnvConfig,
+        *,
+        path: Path | None = None,
+        hyper: Mapping[str, float | int] | None = None,
+    ) -> None:
         if algo not in _ALGO_NAMES:
             raise ConfigError(f"algo must be one of {', '.join(_ALGO_NAMES)}, got {algo!r}")
         self.policy = policy
         self.algo: Algo = algo
         self.path = path
+        self.hyper: dict[str, float | int] = dict(hyper or {})
+        """The training hyper-parameters found in the model's file as plain values (:data:`HYPER_FIELDS`); what :func:`retrain_sb3` uses."""
         self._env_config = env_config
         self._who = f"{path}" if path is not None else f"SB3 {_ALGO_NAMES[algo]} policy"
         policy.set_training_mode(False)
@@ -612,7 +622,7 @@ def load_sb3(
     act = _activation(zf, algo, activation, pk)
     state = zf.policy_state()
     policy = _build_policy(zf, algo, state, obs_space, act_space, act)
-    return SB3Agent(policy, algo, env_config, path=path)
+    return SB3Agent(policy, algo, env_config, path=path, hyper=_hyper(zf.data, algo))
 
 
 def _load_trusted(zf: _Zip, sb3: Any, algo: Algo, env_config: EnvConfig, obs_space: spaces.Space) -> SB3Agent:
@@ -628,4 +638,169 @@ def _load_trusted(zf: _Zip, sb3: Any, algo: Algo, env_config: EnvConfig, obs_spa
         ) from None
     if model.observation_space != obs_space:
         raise _fail(zf.path, f"observation space {model.observation_space} does not match {obs_space!r}")
-    return SB3Agent(model.policy, algo, env_config, path=zf.path)
+    hyper = _hyper({k: getattr(model, k) for k in HYPER_FIELDS[algo] if hasattr(model, k)}, algo)
+    return SB3Agent(model.policy, algo, env_config, path=zf.path, hyper=hyper)
+
+
+# -- retraining ------------------------------------------------------------------------------
+#: The SB3 constructor arguments :func:`retrain_sb3` takes from the model's file (or the trusted
+#: model), with their ranges; each is used only where the file holds it as a plain finite number
+#: in range (schedules are pickled, and never read: SB3's default then applies).
+HYPER_FIELDS: dict[str, dict[str, tuple[type, float, float]]] = {
+    "ppo": {
+        "learning_rate": (float, 0.0, 1.0),
+        "n_steps": (int, 1, 1 << 16),
+        "batch_size": (int, 1, 1 << 20),
+        "n_epochs": (int, 1, 1000),
+        "gamma": (float, 0.0, 1.0),
+        "gae_lambda": (float, 0.0, 1.0),
+        "ent_coef": (float, 0.0, 1e3),
+        "vf_coef": (float, 0.0, 1e3),
+        "max_grad_norm": (float, 0.0, 1e6),
+        "n_envs": (int, 1, 4096),
+    },
+    "a2c": {
+        "learning_rate": (float, 0.0, 1.0),
+        "n_steps": (int, 1, 1 << 16),
+        "gamma": (float, 0.0, 1.0),
+        "gae_lambda": (float, 0.0, 1.0),
+        "ent_coef": (float, 0.0, 1e3),
+        "vf_coef": (float, 0.0, 1e3),
+        "max_grad_norm": (float, 0.0, 1e6),
+        "n_envs": (int, 1, 4096),
+    },
+    "dqn": {
+        "learning_rate": (float, 0.0, 1.0),
+        "buffer_size": (int, 1, 1 << 24),
+        "learning_starts": (int, 0, 1 << 24),
+        "batch_size": (int, 1, 1 << 20),
+        "tau": (float, 0.0, 1.0),
+        "gamma": (float, 0.0, 1.0),
+        "gradient_steps": (int, 1, 1 << 16),
+        "target_update_interval": (int, 1, 1 << 24),
+        "exploration_final_eps": (float, 0.0, 1.0),
+        "max_grad_norm": (float, 0.0, 1e6),
+        "n_envs": (int, 1, 4096),
+    },
+}
+
+
+def _hyper(data: Mapping[str, Any], algo: Algo) -> dict[str, float | int]:
+    """The fields of :data:`HYPER_FIELDS` that ``data`` holds as plain numbers in range."""
+    out: dict[str, float | int] = {}
+    for name, (kind, lo, hi) in HYPER_FIELDS[algo].items():
+        value = data.get(name)
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            continue
+        if kind is int and (not float(value).is_integer()):
+            continue
+        v = float(value)
+        if not (np.isfinite(v) and lo <= v <= hi) or (name == "learning_rate" and v <= 0):
+            continue
+        out[name] = int(v) if kind is int else v
+    return out
+
+
+def retrain_sb3(agent: SB3Agent, maps: Any, budget: Any) -> Any:
+    """``agent`` trained further by SB3's own ``learn`` on ``maps`` (a new agent; ``agent`` is unchanged).
+
+    The algorithm's class is built with the default ``MlpPolicy`` of the agent's architecture
+    (``net_arch``, ``activation_fn`` of its policy), the hyper-parameters of ``agent.hyper``
+    (else SB3's defaults) and the agent's weights, on a ``DummyVecEnv`` of
+    :class:`~gradband.world.env.GridPathEnv` with ``budget.n_envs`` (else the model's own
+    ``n_envs``, else 8) environments spread evenly over ``maps``. Deviations a fixed, small task
+    needs, each for the reason given: PPO's ``batch_size`` becomes the rollout's size where it
+    does not divide it (SB3 would warn and drop a truncated minibatch); DQN keeps exploring at
+    its final epsilon (``exploration_initial_eps = exploration_final_eps``: re-exploring from 1.0
+    would first unlearn the policy) and starts learning after one rollout. Every
+    ``budget.eval_every`` rollouts the greedy policy plays every map (the stop rule of
+    :class:`gradband.agents.retraining.RetrainBudget`); training stops when it solves all of
+    them, or at ``budget.max_updates`` rollouts or ``budget.max_seconds``. Returns a
+    :class:`gradband.agents.retraining.Retrained` holding the best policy on the maps.
+    """
+    import copy
+    import time
+
+    sb3 = _require_sb3()
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from gradband.agents.evaluate import rollout
+    from gradband.agents.retraining import Retrained
+    from gradband.world.env import GridPathEnv
+
+    maps = list(maps)
+    env_config = agent.env_config
+    hyper = dict(agent.hyper)
+    own_envs = int(hyper.pop("n_envs", 8))
+    n_envs = budget.n_envs if budget.n_envs is not None else own_envs
+    per = -(-n_envs // len(maps))
+    layout = [maps[j % len(maps)] for j in range(per * len(maps))]
+
+    def make(gm: Any) -> Any:
+        return lambda: GridPathEnv(gm, config=env_config)
+
+    venv = DummyVecEnv([make(gm) for gm in layout])
+    policy = agent.policy
+    policy_kwargs: dict[str, Any] = {"net_arch": policy.net_arch, "activation_fn": policy.activation_fn}
+    if agent.algo == "dqn":
+        eps = float(hyper.get("exploration_final_eps", 0.05))
+        hyper.update(exploration_initial_eps=eps, exploration_final_eps=eps)
+        hyper.setdefault("learning_starts", 0)
+        hyper["learning_starts"] = min(int(hyper["learning_starts"]), len(layout))
+        steps_per_update = 4 * len(layout)  # SB3's default train_freq: 4 steps of every environment
+    else:
+        n_steps = int(hyper.get("n_steps", 2048 if agent.algo == "ppo" else 5))
+        hyper["n_steps"] = n_steps
+        steps_per_update = n_steps * len(layout)
+        if agent.algo == "ppo":
+            batch = int(hyper.get("batch_size", 64))
+            if batch > steps_per_update or steps_per_update % batch:
+                batch = steps_per_update  # not in SB3: one minibatch rather than a ragged last one
+            hyper["batch_size"] = batch
+    cls = getattr(sb3, _ALGO_NAMES[agent.algo])
+    model = cls("MlpPolicy", venv, policy_kwargs=policy_kwargs, seed=budget.seed, device="cpu", verbose=0, **hyper)
+    model.policy.load_state_dict(policy.state_dict())
+    shortest = np.array([gm.shortest_path_length(env_config.connectivity) for gm in maps])
+
+    def score() -> float:
+        res = rollout(SB3Agent(model.policy, agent.algo, env_config), maps, env_config)
+        return float(np.mean(res.reached & (res.total_time <= budget.path_ratio * shortest)))
+
+    t0 = time.perf_counter()
+    state: dict[str, Any] = {
+        "best": -1.0 if budget.min_updates else score(),  # with min_updates the start is never returned
+        "updates": 0,
+        "stop": False,
+        "best_state": copy.deepcopy(model.policy.state_dict()),
+    }
+
+    class _Stop(BaseCallback):  # type: ignore[misc]
+        """Counts rollouts, checks the stop rule every eval_every of them, and the wall clock."""
+
+        def _on_step(self) -> bool:
+            return not state["stop"] and time.perf_counter() - t0 < budget.max_seconds
+
+        def _on_rollout_end(self) -> None:
+            state["updates"] += 1
+
+        def _on_rollout_start(self) -> None:
+            n = state["updates"]
+            if n and n >= budget.min_updates and (n % budget.eval_every == 0 or n == budget.min_updates):
+                s = score()
+                if s > state["best"]:
+                    state["best"], state["best_state"] = s, copy.deepcopy(model.policy.state_dict())
+                state["stop"] = s >= 1.0
+            state["stop"] = state["stop"] or n >= budget.max_updates
+
+    if state["best"] < 1.0:  # always with min_updates (best -1)
+        model.learn(total_timesteps=(budget.max_updates + 1) * steps_per_update, callback=_Stop())
+        s = score()
+        if s > state["best"]:
+            state["best"], state["best_state"] = s, copy.deepcopy(model.policy.state_dict())
+    seconds = time.perf_counter() - t0
+    out = copy.deepcopy(policy)
+    out.load_state_dict(state["best_state"])
+    new = SB3Agent(out, agent.algo, env_config, hyper=agent.hyper)
+    best = float(state["best"])
+    return Retrained(new, best >= 1.0, best, int(state["updates"]), int(model.num_timesteps), seconds)

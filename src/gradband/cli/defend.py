@@ -9,6 +9,16 @@
                     [--epsilon-factor F | --epsilon STEPS] [--epsilon-reference clean|self]
                     [--no-second-round] [--quiet] [--force] [--json] [--tensorboard DIR]
 
+Any agent (ours): with ``--agent`` a gradband generalist, ``sb3:PATH.zip`` (``--algo``) or
+``py:package.module:factory``, the agent is one network for all maps, and the command defends it
+on ``--maps M`` held-out random maps of ``--size N`` (``--density``, ``--map-seed``; the maps of
+``gradband eval --size N --maps M --seed S``): the attack (``--attack cdg|cdg-path``) runs here,
+then :func:`gradband.defence.any_agent.defend_agent` retrains one copy of the agent per map by its
+own algorithm (:mod:`gradband.agents.retraining`; ``--method gr`` is refused) and judges it on the
+map's held-out test split and on ``--judge-maps K`` other maps (clean success and their
+examples). Written: ``maps.csv`` (one row per map) and ``summary.json``; the retrained copies
+are not written (one per map). ``--examples`` is for gradband's per-map checkpoints only.
+
 Each ``--examples DIR`` is the output directory of ``gradband attack`` for one map. What is read
 from it:
 
@@ -50,16 +60,19 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 import json
 import math
 import re
+import sys
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from gradband.atomic import atomic_write_text, json_safe
 from gradband.attack.criteria import ValidationConfig
+from gradband.cli.agents import add_external_agent_options
 from gradband.cli.options import (
     add_field_option,
     add_force_option,
@@ -258,7 +271,7 @@ def _config_from_args(args: argparse.Namespace, sources: list[AttackExamples]) -
     if args.epsilon is not None and args.epsilon_factor is not None:
         raise ConfigError("give --epsilon or --epsilon-factor, not both")
     factor, eps = args.epsilon_factor, args.epsilon
-    if factor is None and eps is None:
+    if factor is None and eps is None and sources:  # none for an agent attacked here: the defaults
         rules = {s.epsilon_rule for s in sources}
         if len(rules) > 1:
             raise ConfigError(
@@ -347,6 +360,22 @@ def cmd_defend(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"{out}: exists and is not a directory")
+    from gradband.agents.generalist import is_generalist_dir
+    from gradband.cli.agents import is_external, refuse_external_options
+
+    if is_external(args.agent) or is_generalist_dir(args.agent):
+        return _defend_any_agent(args, out)
+    refuse_external_options(args)
+    if args.examples is None:
+        raise ConfigError("--examples DIR is required for a gradband checkpoint of per-map networks")
+    for flag, given in (
+        ("--size", args.size),
+        ("--maps", args.maps),
+        ("--attack", args.attack),
+        ("--judge-maps", args.judge_maps),
+    ):
+        if given is not None:
+            raise ConfigError(f"{flag}: only for one agent for all maps (a generalist, sb3: or py:)")
     ckpt = load_checkpoint(args.agent)
     sources = [read_attack_dir(d, ckpt) for d in args.examples]
     nets = [s.network for s in sources]
@@ -448,6 +477,155 @@ def cmd_defend(args: argparse.Namespace) -> int:
     return 0
 
 
+#: Most held-out maps ``gradband defend --size N --maps M`` defends (one retraining each).
+MAX_DEFEND_MAPS = 4096
+
+
+def _defend_any_agent(args: argparse.Namespace, out: Path) -> int:
+    """``gradband defend`` of one agent for all maps on held-out random maps (module docstring)."""
+    import numpy as np
+
+    from gradband.agents.evaluate import rollout, value_map
+    from gradband.agents.interface import has_values
+    from gradband.agents.retraining import RetrainBudget, retrain_refusal
+    from gradband.attack.config import CDGConfig
+    from gradband.cli.agents import is_external, load_external_agent, refuse_external_options
+    from gradband.defence.any_agent import METHODS, defend_agent
+    from gradband.world.maps import MAX_SIZE, generate_maps
+
+    if args.examples is not None:
+        raise ConfigError(
+            "--examples: the per-map checkpoints' input; for one agent for all maps give --size N --maps M (the attack runs here)"
+        )
+    if args.method not in METHODS:
+        raise ConfigError(
+            f"--method {args.method}: needs gradband's per-map trainer; for this agent use one of {', '.join(METHODS)}"
+        )
+    if args.size is None:
+        raise ConfigError("--size N is required: the agent is defended on held-out random N x N maps")
+    if not 2 <= args.size <= MAX_SIZE:
+        raise ConfigError(f"--size must be in 2..{MAX_SIZE}, got {args.size}")
+    maps_n = 16 if args.maps is None else args.maps
+    if not 1 <= maps_n <= MAX_DEFEND_MAPS:
+        raise ConfigError(f"--maps must be in 1..{MAX_DEFEND_MAPS:,}, got {maps_n}")
+    if not 0.0 <= args.density < 1.0:
+        raise ConfigError(f"--density must be in [0, 1), got {args.density}")
+    judge = 16 if args.judge_maps is None else args.judge_maps
+    if judge < 0:
+        raise ConfigError(f"--judge-maps must be at least 0, got {judge}")
+    if is_external(args.agent):
+        agent = load_external_agent(args, args.size, args.size).model
+    else:
+        from gradband.agents.loading import load_agent
+
+        refuse_external_options(args)
+        agent = load_agent(args.agent, width=args.size, height=args.size)
+    refusal = retrain_refusal(agent)
+    if refusal is not None:
+        raise ConfigError(f"{args.agent}: {refusal}")
+    attack = args.attack or "cdg"
+    if not has_values(agent):
+        raise ConfigError(
+            f"{args.agent} has no critic: both attacks read its value map (cdg-path fits the clean path; "
+            "certify needs no values)"
+        )
+    config = _config_from_args(args, [])
+    budget = RetrainBudget(
+        max_updates=args.max_updates,
+        max_seconds=math.inf if args.max_seconds is None else args.max_seconds,
+        seed=args.seed,
+    )
+    prepare_out_dir(out, force=args.force, owned=DEFEND_OUTPUTS, command="gradband defend")
+    ensure_writable_dir(out)
+    import torch
+
+    torch.set_num_threads(max(1, int(args.threads)))
+    maps = generate_maps(args.size, maps_n, args.density, seed=args.map_seed)
+    env = agent.env_config
+    cdg_cfg = config.cdg or CDGConfig()
+    values = value_map(agent, maps, env, unshaped=cdg_cfg.value == "unshaped")
+    if attack == "cdg":
+        from gradband.attack.cdg import generate_examples
+
+        attacks = [
+            generate_examples(gm, values[i], cdg_cfg, connectivity=env.connectivity) for i, gm in enumerate(maps)
+        ]
+    else:
+        from gradband.attack.cdg_path import generate_path_examples
+
+        clean = rollout(agent, maps, env, record_trajectories=True)
+        attacks = [
+            generate_path_examples(gm, values[i], clean.trajectory(i), cdg_cfg, connectivity=env.connectivity)
+            for i, gm in enumerate(maps)
+        ]
+    bar = None
+    if not args.quiet:
+        from tqdm import tqdm
+
+        bar = tqdm(total=maps_n, desc="maps defended", unit="map", file=sys.stderr, leave=False)
+
+    def progress(_m: int, _rec: Any) -> None:
+        if bar is not None:
+            bar.update(1)
+
+    try:
+        result = defend_agent(agent, maps, attacks, config, budget, judge_maps=judge, progress=progress)
+    finally:
+        if bar is not None:
+            bar.close()
+    rows = [r.to_row() for r in result.per_map]
+    fields = list(rows[0]) if rows else []
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write_text(out / "maps.csv", buf.getvalue())
+    before, after = result.other_clean()
+    d = result.defended()
+    summary = {
+        "agent": args.agent,
+        "method": args.method,
+        "attack": attack,
+        "size": args.size,
+        "maps": maps_n,
+        "density": args.density,
+        "map_seed": args.map_seed,
+        "judge_maps": judge,
+        "defence_config": asdict(config),
+        "budget": asdict(budget),
+        "defended": len(d),
+        "immune_own_test": asdict(result.pooled_own()),
+        "examples_own_test": [sum(r.n_test_immune for r in d), sum(r.n_test for r in d)],
+        "immune_other_maps": asdict(result.pooled_other()),
+        "examples_other_maps": [sum(r.other_immune for r in d), sum(r.other_examples for r in d)],
+        "retention": [sum(r.retained for r in d), len(d)],
+        "other_maps_clean": {
+            "clean_agent": [sum(r.other_clean_before for r in d), sum(r.other_maps for r in d)],
+            "agent_new": [sum(r.other_clean_after for r in d), sum(r.other_maps for r in d)],
+        },
+        "seconds_per_map": float(np.mean([r.seconds for r in d])) if d else None,
+    }
+    atomic_write_text(out / "summary.json", json.dumps(json_safe(summary), indent=1) + "\n")
+    with human_output(args):
+        print(
+            f"defence: {METHOD_NAMES[args.method]} of {args.agent} on {maps_n} held-out {args.size} x {args.size} maps ({attack} examples)"
+        )
+        print(f"defended {len(d)} map(s) (clean run sound, V not empty), one retrained copy each")
+        print(
+            f"immune on the maps' own held-out test split: {result.pooled_own().format()} "
+            f"({summary['examples_own_test'][0]}/{summary['examples_own_test'][1]})"
+        )
+        print(
+            f"immune on {judge} other maps' examples: {result.pooled_other().format()} "
+            f"({summary['examples_other_maps'][0]}/{summary['examples_other_maps'][1]}); "
+            f"clean success there {before.format()} before, {after.format()} after"
+        )
+        print(f"retention (own clean map): {result.retention().format()}")
+        print(f"wrote {out / 'maps.csv'}, {out / 'summary.json'}")
+    emit_json(args, {**summary, "command": "defend", "out": str(out)})
+    return 0
+
+
 def _log_results(log: ScalarLog, result: Any, summary: Any) -> None:
     """The defence's results as TensorBoard scalars (ours), at the retraining's last step:
     immune precision (fair and paper protocol, mean over maps and pooled), retention, the
@@ -539,14 +717,48 @@ def register(subparsers: Subparsers) -> None:
     add_field_option(
         p, DefenceConfig, "method", "--method", required=True, help="the defence (gb-iterated: ours, not in the paper)"
     )
-    p.add_argument("--agent", required=True, metavar="DIR", help="checkpoint of the clean agent(s)")
+    p.add_argument(
+        "--agent",
+        required=True,
+        metavar="AGENT",
+        help="the clean agent(s): a checkpoint of per-map networks, or (ours) one agent for all maps: "
+        "a generalist directory, sb3:PATH.zip or py:package.module:factory",
+    )
     p.add_argument(
         "--examples",
-        required=True,
         action="append",
         metavar="DIR",
-        help="output directory of gradband attack for one map (repeat for several maps of one size)",
+        help="output directory of gradband attack for one map (repeat for several maps of one size; per-map checkpoints)",
     )
+    g = p.add_argument_group("one agent for all maps (ours): held-out random maps, attacked here")
+    g.add_argument("--size", type=int, metavar="N", help="defend on held-out random N x N maps")
+    g.add_argument(
+        "--maps", type=int, metavar="M", help="how many held-out maps, one retrained copy each (default: 16)"
+    )
+    g.add_argument(
+        "--density",
+        type=float,
+        default=0.1,
+        metavar="P",
+        help="obstacle probability of the held-out maps (default: 0.1)",
+    )
+    g.add_argument(
+        "--map-seed",
+        type=int,
+        default=0,
+        metavar="S",
+        help="seed of the held-out maps, as gradband eval --seed (default: 0)",
+    )
+    g.add_argument(
+        "--attack", choices=("cdg", "cdg-path"), help="the attack whose examples are defended against (default: cdg)"
+    )
+    g.add_argument(
+        "--judge-maps",
+        type=int,
+        metavar="K",
+        help="other held-out maps each retrained copy is judged on: clean success and their examples (default: 16)",
+    )
+    add_external_agent_options(g, " (--agent sb3: / py:)")
     p.add_argument(
         "--out",
         required=True,
