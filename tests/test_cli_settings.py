@@ -48,7 +48,7 @@ MIRRORED: dict[tuple[str, str], tuple[type, str]] = {
     # what an agent gradband did not train observes (ours: --agent sb3:... or py:...)
     **{
         (command, name): (EnvConfig, name)
-        for command in ("attack", "certify", "eval")
+        for command in ("attack", "certify", "defend", "eval")
         for name in ("observation", "view_radius", "connectivity")
     },
     ("defend", "method"): (DefenceConfig, "method"),
@@ -81,7 +81,7 @@ LEAVES_DEFAULT = {
     ("sweep", "workers"),
     *(
         (command, name)
-        for command in ("attack", "certify", "eval")
+        for command in ("attack", "certify", "defend", "eval")
         for name in ("observation", "view_radius", "connectivity")
     ),
 }

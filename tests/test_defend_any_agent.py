@@ -3,11 +3,15 @@ gradband.defence.any_agent): a tiny generalist, a tiny SB3 PPO, refusals, determ
 
 from __future__ import annotations
 
+import csv
+import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from cli_helpers import CapSys, assert_one_line_error, run
+from generalist_helpers import TINY
 from gradband.agents import generalist as G
 from gradband.agents.evaluate import rollout
 from gradband.agents.planner import LocalPlanner
@@ -20,20 +24,6 @@ from gradband.world.env import EnvConfig
 from gradband.world.maps import GridMap, parse_rows
 
 LOCAL = EnvConfig(observation="local")
-TINY = G.GeneralistConfig(
-    size=6,
-    density=0.0,
-    hidden=(32, 32),
-    n_envs=16,
-    n_steps=16,
-    n_minibatches=2,
-    refresh_maps=0,
-    eval_maps=4,
-    eval_every=5,
-    target_success=1.0,
-    max_updates=300,
-    max_seconds=30.0,
-)
 #: Open 6 x 6 maps, start top left, destination bottom right (the tiny generalist's maps).
 OPEN = parse_rows(["S.....", "......", "......", "......", "......", ".....G"])
 #: A wall with a gap: the baffle that closes the near gap forces a detour through the far one.
@@ -215,3 +205,38 @@ def test_defend_agent_refusals(agent: G.GeneralistAgent) -> None:
         defend_agent(agent, [OPEN], [[]], DefenceConfig(method="gb"), judge_maps=-1)
     with pytest.raises(ConfigError, match="map index 3"):
         defend_agent(agent, [OPEN], [[]], DefenceConfig(method="gb"), only=[3])
+
+
+# -- the command line ---------------------------------------------------------------------------
+def test_cli_defend_a_generalist(capsys: CapSys, agent: G.GeneralistAgent, tmp_path: Path) -> None:
+    ckpt = tmp_path / "gen"
+    G.save_generalist(agent, ckpt)
+    out = tmp_path / "def"
+    args = ["defend", "--method", "gb", "--agent", ckpt, "--size", "8", "--maps", "3", "--judge-maps", "2"]
+    code, stdout, err = run(capsys, *args, "--max-updates", "20", "--quiet", "--out", out, "--json")
+    assert code == 0, err
+    doc = json.loads(stdout)
+    assert doc["maps"] == 3 and doc["method"] == "gb" and doc["attack"] == "cdg" and doc["size"] == 8
+    with open(out / "maps.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["map_index"]) for r in rows] == [0, 1, 2]
+    assert doc["defended"] == sum(r["defended"] == "True" for r in rows)
+    assert sorted(p.name for p in out.iterdir()) == ["maps.csv", "summary.json"]
+
+
+def test_cli_defend_refusals(capsys: CapSys, agent: G.GeneralistAgent, tmp_path: Path) -> None:
+    ckpt = tmp_path / "gen"
+    G.save_generalist(agent, ckpt)
+    out = tmp_path / "def"
+    base = ["defend", "--agent", ckpt, "--out", out]
+    code, _, err = run(capsys, *base, "--method", "gr", "--size", "8")
+    assert_one_line_error(code, err, "--method gr", "per-map trainer")
+    code, _, err = run(capsys, *base, "--method", "gb")
+    assert_one_line_error(code, err, "--size N is required")
+    code, _, err = run(capsys, *base, "--method", "gb", "--size", "8", "--examples", tmp_path)
+    assert_one_line_error(code, err, "--examples", "--size N --maps M")
+    code, _, err = run(capsys, *base, "--method", "gb", "--size", "8", "--maps", "0")
+    assert_one_line_error(code, err, "--maps must be in 1..")
+    code, _, err = run(capsys, *base, "--method", "gb", "--size", "8", "--algo", "ppo")
+    assert_one_line_error(code, err, "--algo", "only for an agent gradband did not train")
+    assert not out.exists()

@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from cli_helpers import CapSys, assert_one_line_error, run
+from generalist_helpers import TINY
 from gradband.agents import generalist as G
 from gradband.agents.evaluate import rollout, value_map
 from gradband.agents.interface import Agent, ValueAgent, has_values
@@ -21,21 +22,6 @@ from gradband.world.maps import GridMap, generate_maps
 from gradband.world.vec_env import VecGridEnv
 
 LOCAL = EnvConfig(observation="local")
-#: A tiny run: 6 x 6 open maps (all alike), few environments, validation every 5 updates.
-TINY = G.GeneralistConfig(
-    size=6,
-    density=0.0,
-    hidden=(32, 32),
-    n_envs=16,
-    n_steps=16,
-    n_minibatches=2,
-    refresh_maps=0,
-    eval_maps=4,
-    eval_every=5,
-    target_success=1.0,
-    max_updates=300,
-    max_seconds=30.0,
-)
 
 
 def _obs(n: int = 7, size: int = 8, config: EnvConfig = LOCAL) -> np.ndarray:

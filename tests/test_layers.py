@@ -482,16 +482,24 @@ def test_checker_rejects_a_package_of_no_layer(tmp_path: Path) -> None:
 
 # --- the agent interface is the seam ----------------------------------------------------------
 #: What the layers above ``agents`` may import from it: the agent interface, the evaluation API
-#: that takes any agent (``rollout``, ``value_map``), loading an agent, and the settings.
+#: that takes any agent (``rollout``, ``value_map``), retraining any agent by its own algorithm,
+#: loading an agent, and the settings.
 AGENT_SEAM: frozenset[str] = frozenset(
-    {"gradband.agents.interface", "gradband.agents.evaluate", "gradband.agents.loading", "gradband.agents.config"}
+    {
+        "gradband.agents.interface",
+        "gradband.agents.evaluate",
+        "gradband.agents.retraining",
+        "gradband.agents.loading",
+        "gradband.agents.config",
+    }
 )
 #: The packages that must reach agents through :data:`AGENT_SEAM` only (they call the protocol,
 #: never a concrete network class).
 SEAM_PACKAGES: tuple[str, ...] = ("gradband.attack", "gradband.defence", "gradband.experiments")
 #: Edges past the seam known today, to be moved behind the interface where they are: the defences
-#: retrain gradband's own networks with its trainer, and the pipeline trains them (an external
-#: agent is not retrained yet). The check fails once an edge is gone, so that its entry is removed.
+#: retrain gradband's own per-map networks with its batched trainer (any other agent is retrained
+#: through ``gradband.agents.retraining``: ``gradband.defence.any_agent``), and the pipeline trains
+#: them. The check fails once an edge is gone, so that its entry is removed.
 KNOWN_SEAM_EDGES: frozenset[tuple[str, str]] = frozenset(
     {
         ("gradband.defence.compare", "gradband.agents.a2c"),

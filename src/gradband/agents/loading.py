@@ -35,14 +35,15 @@ from __future__ import annotations
 import importlib
 import inspect
 import re
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from gradband.agents.interface import Agent, agent_config
 from gradband.errors import ConfigError
 from gradband.world.env import EnvConfig
 
-__all__ = ["AGENT_FORMS", "load_agent"]
+__all__ = ["AGENT_FORMS", "AgentOptions", "agent_label", "load_agent", "load_with_options"]
 
 #: The three forms of an agent spec, for messages.
 AGENT_FORMS = "a gradband checkpoint directory, sb3:PATH.zip (with --algo ppo|a2c|dqn) or py:package.module:factory"
@@ -195,3 +196,65 @@ def load_agent(
     if (width is not None and width != size[0]) or (height is not None and height != size[1]):
         raise ConfigError(f"--agent {spec!r}: its networks are for {size[0]} x {size[1]} maps, not {width} x {height}")
     return model
+
+
+@dataclass(frozen=True)
+class AgentOptions:
+    """How a sweep's ``agents`` (ours) are loaded where the spec does not state it (``[agent]``).
+
+    A gradband checkpoint or generalist directory states its own settings (these are then not
+    used); an ``sb3:`` model and a ``py:`` factory observe the sweep's ``[env]`` with this
+    observation (and view radius), and an ``sb3:`` model needs its algorithm.
+    """
+
+    algo: Literal["", "ppo", "a2c", "dqn"] = ""
+    """The algorithm of the sb3: models ("" for none: then no sb3: agent may be listed)."""
+    trusted: bool = False
+    """Load sb3: models with SB3's own loader (cloudpickle, which can run code): only files you trust."""
+    observation: Literal["perceptive", "blind", "local"] = "local"
+    """What the sb3: and py: agents observe."""
+    view_radius: int = 2
+    """Radius of their local view's (2r+1) x (2r+1) window (observation 'local')."""
+
+    def __post_init__(self) -> None:
+        if self.algo not in ("", "ppo", "a2c", "dqn"):
+            raise ConfigError(f"algo must be '', 'ppo', 'a2c' or 'dqn', got {self.algo!r}")
+        if not isinstance(self.trusted, bool):
+            raise ConfigError(f"trusted must be true or false, got {self.trusted!r}")
+        if self.observation not in ("perceptive", "blind", "local"):
+            raise ConfigError(f"observation must be 'perceptive', 'blind' or 'local', got {self.observation!r}")
+        if (
+            isinstance(self.view_radius, bool)
+            or not isinstance(self.view_radius, int)
+            or not 1 <= self.view_radius <= 10
+        ):
+            raise ConfigError(f"view_radius must be an integer in 1..10, got {self.view_radius!r}")
+
+
+def agent_label(spec: str) -> str:
+    """A short name of an agent spec for job ids and the store's ``preset`` column: the file's
+    or directory's name without ``.zip`` (the factory's name for ``py:``), characters other than
+    letters, digits, ``.``, ``_`` and ``-`` replaced by ``-``."""
+    body = spec.split(":", 1)[1] if _PREFIX.match(spec) and not Path(spec).exists() else spec
+    if spec.startswith("py:"):
+        body = body.rsplit(":", 1)[-1]
+    name = Path(body.rstrip("/")).name.removesuffix(".zip") or "agent"
+    return re.sub(r"[^A-Za-z0-9._-]", "-", name)
+
+
+def load_with_options(spec: str, options: AgentOptions, env: EnvConfig, width: int, height: int) -> Agent:
+    """The agent of ``spec`` for ``width`` x ``height`` maps, a sweep's way (:class:`AgentOptions`):
+    ``sb3:`` and ``py:`` specs observe ``env`` with the options' observation and view radius."""
+    from dataclasses import replace
+
+    kind = _PREFIX.match(spec)
+    if kind is None or Path(spec).exists():
+        return load_agent(spec, width=width, height=height)
+    env_config = replace(env, observation=options.observation, view_radius=options.view_radius)
+    if kind.group(1) == "sb3":
+        if not options.algo:
+            raise ConfigError(f"agent {spec!r}: an SB3 model needs [agent] algo = 'ppo' | 'a2c' | 'dqn'")
+        return load_agent(
+            spec, algo=options.algo, env_config=env_config, width=width, height=height, trusted=options.trusted
+        )
+    return load_agent(spec, env_config=env_config, width=width, height=height)

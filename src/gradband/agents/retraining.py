@@ -174,4 +174,5 @@ def retrain(agent: Agent, maps: Sequence[GridMap], budget: RetrainBudget | None 
         )
     from gradband.agents.sb3 import retrain_sb3
 
-    return retrain_sb3(agent, maps, budget)  # type: ignore[arg-type]
+    new_agent, success, updates, samples, seconds = retrain_sb3(agent, maps, budget)  # type: ignore[arg-type]
+    return Retrained(new_agent, success >= 1.0, success, updates, samples, seconds)

@@ -701,7 +701,7 @@ def _hyper(data: Mapping[str, Any], algo: Algo) -> dict[str, float | int]:
     return out
 
 
-def retrain_sb3(agent: SB3Agent, maps: Any, budget: Any) -> Any:
+def retrain_sb3(agent: SB3Agent, maps: Any, budget: Any) -> tuple[SB3Agent, float, int, int, float]:
     """``agent`` trained further by SB3's own ``learn`` on ``maps`` (a new agent; ``agent`` is unchanged).
 
     The algorithm's class is built with the default ``MlpPolicy`` of the agent's architecture
@@ -715,8 +715,9 @@ def retrain_sb3(agent: SB3Agent, maps: Any, budget: Any) -> Any:
     would first unlearn the policy) and starts learning after one rollout. Every
     ``budget.eval_every`` rollouts the greedy policy plays every map (the stop rule of
     :class:`gradband.agents.retraining.RetrainBudget`); training stops when it solves all of
-    them, or at ``budget.max_updates`` rollouts or ``budget.max_seconds``. Returns a
-    :class:`gradband.agents.retraining.Retrained` holding the best policy on the maps.
+    them, or at ``budget.max_updates`` rollouts or ``budget.max_seconds``. Returns the agent
+    with the best policy on the maps, its share of the maps solved, the rollouts, the
+    environment steps and the seconds (what :func:`gradband.agents.retraining.retrain` reports).
     """
     import copy
     import time
@@ -726,7 +727,6 @@ def retrain_sb3(agent: SB3Agent, maps: Any, budget: Any) -> Any:
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from gradband.agents.evaluate import rollout
-    from gradband.agents.retraining import Retrained
     from gradband.world.env import GridPathEnv
 
     maps = list(maps)
@@ -802,5 +802,4 @@ def retrain_sb3(agent: SB3Agent, maps: Any, budget: Any) -> Any:
     out = copy.deepcopy(policy)
     out.load_state_dict(state["best_state"])
     new = SB3Agent(out, agent.algo, env_config, hyper=agent.hyper)
-    best = float(state["best"])
-    return Retrained(new, best >= 1.0, best, int(state["updates"]), int(model.num_timesteps), seconds)
+    return new, max(float(state["best"]), 0.0), int(state["updates"]), int(model.num_timesteps), seconds

@@ -758,7 +758,7 @@ def register(subparsers: Subparsers) -> None:
         metavar="K",
         help="other held-out maps each retrained copy is judged on: clean success and their examples (default: 16)",
     )
-    add_external_agent_options(g, " (--agent sb3: / py:)")
+    add_external_agent_options(p, " (--agent sb3: / py:)")
     p.add_argument(
         "--out",
         required=True,

@@ -225,7 +225,8 @@ def _finite(x: float) -> float | None:
 def job_settings(config: SweepConfig, preset: str, seed: int) -> tuple[EnvConfig, TrainConfig]:
     """The environment and the training of one job: the sweep's ``[env]`` with the job's
     observation preset, its ``[train]`` with the job's seed (the only place they are derived)."""
-    env = replace(config.env, observation=preset)
+    # A given agent (the sweep's ``agents``) states what it observes: _given_agent reads it.
+    env = config.env if config.agent_spec(preset) is not None else replace(config.env, observation=preset)
     return env, replace(config.train, seed=seed)
 
 
@@ -285,9 +286,14 @@ def run_pipeline(
     def timed(stage: str, t0: float) -> None:
         rows["timings"].append({"job_id": job_id, "stage": stage, "seconds": time.perf_counter() - t0, "n_maps": n})
 
-    # 1-2. Clean agents.
+    # 1-2. Clean agents: trained here, one per map, or (ours) a given agent for all maps.
     t0 = time.perf_counter()
-    model, report = train_agents(maps, env_config, train_config, model_config)
+    spec = config.agent_spec(preset)
+    if spec is None:
+        model, report = train_agents(maps, env_config, train_config, model_config)
+    else:
+        model, env_config, report = _given_agent(spec, maps, config, train_config)
+        conn = env_config.connectivity
     timed("train", t0)
     for i, gm in enumerate(maps):
         rows["maps"].append(
@@ -321,8 +327,8 @@ def run_pipeline(
                 "path_ratio": _finite(float(report.path_ratio[i])),
                 "updates": int(report.frozen_at_update[i]) if report.solved[i] else report.updates,
                 "train_seconds": report.seconds / max(n, 1),
-                "first_success_update": int(report.solved_at_update[i]) if report.solved[i] else None,
-                "critic_converged": int(report.critic_converged[i]),
+                "first_success_update": int(report.solved_at_update[i]) if report.solved[i] and spec is None else None,
+                "critic_converged": int(report.critic_converged[i]) if spec is None else None,
             }
         )
 
@@ -330,9 +336,11 @@ def run_pipeline(
     t0 = time.perf_counter()
     values = value_map(model, maps, env_config, unshaped=config.cdg.value == "unshaped")
     cdg = [generate_examples(gm, values[i], config.cdg, connectivity=conn) for i, gm in enumerate(maps)]
-    _critic_columns(
-        rows["agents"], critic_quality(model, maps, env_config, train_config.gamma, value=config.cdg.value), cdg
+    # The critic's quality is measured for gradband's per-map networks (critic_quality walks them).
+    quality = (
+        critic_quality(model, maps, env_config, train_config.gamma, value=config.cdg.value) if spec is None else None
     )
+    _critic_columns(rows["agents"], quality, cdg)
     shares = [band_obstacle_share(gm, r) for gm, r in zip(maps, cdg)]
     clean = rollout(model, maps, env_config, record_trajectories=True)
     trajectories = [clean.trajectory(i) for i in range(n)]
@@ -388,11 +396,132 @@ def run_pipeline(
         timed(f"baseline_{name}", t0)
 
     # 5. Adversarial training module and second validation.
-    if config.defences:
+    if config.defences and spec is None:
         rows["defences"] += _defence_rows(
             job_id, uids, preset, model, maps, cdg, env_config, train_config, config, rows, attack_sets
         )
+    elif config.defences:
+        rows["defences"] += _given_agent_defence_rows(
+            job_id, uids, preset, model, maps, cdg, config, train_config, rows
+        )
     return rows
+
+
+def check_given_agents(config: SweepConfig, jobs: Sequence[JobSpec]) -> None:
+    """Load every agent of ``config.agents`` for every map shape of ``jobs`` and check it has a
+    critic (CDG reads its value map), so that a bad spec, a mismatched observation space or an
+    agent without values is refused, one line naming it, before any job runs."""
+    from gradband.agents.interface import require_values
+    from gradband.agents.loading import load_with_options
+
+    shapes: set[tuple[int, int]] = set()
+    for job in jobs:
+        if config.agent_spec(job.preset) is None:
+            continue
+        if job.map_files:
+            from gradband.experiments.sweep_config import map_file_shape
+
+            shapes.update(map_file_shape(f) for f in job.map_files)
+        else:
+            shapes.add((job.size, job.size))
+    for spec in config.agents:
+        for h, w in sorted(shapes):
+            agent = load_with_options(spec, config.agent, config.env, w, h)
+            require_values(agent, f"a sweep's CDG attack (agent {spec})")
+
+
+def _given_agent(
+    spec: str, maps: Sequence[GridMap], config: SweepConfig, train_config: TrainConfig
+) -> tuple[Any, EnvConfig, Any]:
+    """A given agent (the sweep's ``agents``, ours) for the job's maps, its EnvConfig, and a
+    stand-in for the training report: its clean greedy run judged by the training's stop rule
+    ("well trained": within ``[train] path_ratio`` x BFS), no updates, no training time."""
+    from types import SimpleNamespace
+
+    from gradband.agents.evaluate import rollout
+    from gradband.agents.interface import agent_config, require_values
+    from gradband.agents.loading import load_with_options
+
+    h, w = maps[0].shape
+    agent = load_with_options(spec, config.agent, config.env, w, h)
+    env = agent_config(agent)
+    require_values(agent, f"a sweep's CDG attack (agent {spec})")
+    res = rollout(agent, maps, env)
+    shortest = np.array([gm.shortest_path_length(env.connectivity) for gm in maps], dtype=np.int64)
+    length = res.total_time.astype(np.int64)
+    solved = res.reached & (length <= train_config.path_ratio * shortest)
+    ratio = np.where(res.reached, length / np.maximum(shortest, 1), np.inf)
+    report = SimpleNamespace(
+        solved=solved,
+        path_length=length,
+        shortest=shortest,
+        path_ratio=ratio,
+        frozen_at_update=np.zeros(len(maps), dtype=np.int64),
+        solved_at_update=np.zeros(len(maps), dtype=np.int64),
+        critic_converged=np.zeros(len(maps), dtype=np.bool_),
+        updates=0,
+        seconds=0.0,
+    )
+    return agent, env, report
+
+
+def _given_agent_defence_rows(
+    job_id: str,
+    uids: Sequence[str],
+    preset: str,
+    agent: Any,
+    maps: Sequence[GridMap],
+    cdg: Sequence[CDGResult],
+    config: SweepConfig,
+    train_config: TrainConfig,
+    rows: Rows,
+) -> list[dict[str, Any]]:
+    """The defences of a given agent (ours): :func:`gradband.defence.any_agent.defend_agent`, one
+    retrained copy per map, on CDG's examples and the same split rule; ``gr`` (a penalty in
+    gradband's per-map loss) is skipped. Each retraining's budget is ``[defence]``'s
+    ``max_updates`` and ``max_seconds`` (per map here: the copies are trained one by one); other
+    maps are not judged (``judge_maps = 0``: a sweep's store has no column for it; the study
+    script and ``gradband defend --size`` report it). ``second_round`` and ``immune_paper`` are not
+    computed (None)."""
+    from gradband.agents.retraining import RetrainBudget, retrain_refusal
+    from gradband.defence.any_agent import METHODS as ANY_METHODS
+    from gradband.defence.any_agent import defend_agent
+
+    if retrain_refusal(agent) is not None:
+        return []
+    d = config.defence
+    budget = RetrainBudget(
+        max_updates=d.max_updates,
+        max_seconds=d.max_seconds,
+        seed=train_config.seed,
+        path_ratio=train_config.path_ratio,
+    )
+    out: list[dict[str, Any]] = []
+    for method in (m for m in config.defences if m in ANY_METHODS):
+        t0 = time.perf_counter()
+        dc = replace(d, method=method, seed=train_config.seed, cdg=config.cdg, validation=config.validation)  # type: ignore[arg-type]
+        result = defend_agent(agent, maps, cdg, dc, budget, judge_maps=0)
+        rows["timings"].append(
+            {"job_id": job_id, "stage": f"defence_{method}", "seconds": time.perf_counter() - t0, "n_maps": len(maps)}
+        )
+        for r in result.per_map:
+            out.append(
+                {
+                    "job_id": job_id,
+                    "map_uid": uids[r.map_index],
+                    "preset": preset,
+                    "method": method,
+                    "n_train": r.n_train,
+                    "n_test": r.n_test,
+                    "immune_fair": _finite(r.immune_fair) if r.defended else None,
+                    "immune_paper": None,
+                    "retention": int(r.retained) if r.defended else None,
+                    "second_round": None,
+                    "seconds_per_map": r.seconds if r.defended else None,
+                    "well_trained": int(r.solved) if r.defended else None,
+                }
+            )
+    return out
 
 
 def _defence_rows(
@@ -490,6 +619,7 @@ def _certification(
 
     A map with a side shorter than ``max_length`` on both axes (only a map file can be: the sweep
     config refuses such ``sizes``) has no baffle of that length and is skipped."""
+    from gradband.agents.interface import n_networks
     from gradband.attack.certify import certify
 
     rows: list[dict[str, Any]] = []
@@ -498,7 +628,8 @@ def _certification(
         if not well_trained[i] or not val.maps[i].clean_ok or config.certify.max_length > max(gm.shape):
             continue
         try:
-            res = certify(model, gm, env_config, config.certify, config.validation, net=i, seed=seed)
+            net = i if n_networks(model) > 1 else 0  # one network per map, or one for all maps
+            res = certify(model, gm, env_config, config.certify, config.validation, net=net, seed=seed)
         except ConfigError:
             # Only with sampled actions (validation.greedy = false): certify's own seeded clean run
             # missed the destination, so there is no sound clean run to certify against.
@@ -608,20 +739,22 @@ def _round_row(job_id: str, uid: str, preset: str, method: str, r: MapRound) -> 
     }
 
 
-def _critic_columns(agents: list[dict[str, Any]], quality: Sequence[Any], cdg: Sequence[CDGResult]) -> None:
+def _critic_columns(agents: list[dict[str, Any]], quality: Sequence[Any] | None, cdg: Sequence[CDGResult]) -> None:
     """Add each agent's critic quality (:class:`gradband.agents.critic_quality.CriticQuality`,
-    in the units of the value map CDG read) and CDG's descent record to its ``agents`` row."""
+    in the units of the value map CDG read; None for a given agent: not measured) and CDG's
+    descent record to its ``agents`` row."""
     from gradband.agents.critic_quality import descent_stats
 
-    for row, q, result in zip(agents, quality, cdg):
+    for k, (row, result) in enumerate(zip(agents, cdg, strict=True)):
         left, points = descent_stats(result)
+        q = None if quality is None else quality[k]
         row.update(
             {
-                "critic_error": _finite(q.mean_error),
-                "critic_start_error": _finite(q.start_error),
-                "value_step": _finite(q.step_change),
-                "spurious_maxima": _finite(q.spurious_maxima),
-                "greedy_reach": _finite(q.greedy_reach),
+                "critic_error": None if q is None else _finite(q.mean_error),
+                "critic_start_error": None if q is None else _finite(q.start_error),
+                "value_step": None if q is None else _finite(q.step_change),
+                "spurious_maxima": None if q is None else _finite(q.spurious_maxima),
+                "greedy_reach": None if q is None else _finite(q.greedy_reach),
                 "descent_left_start": int(left),
                 "descent_points": points,
             }

@@ -894,6 +894,10 @@ def run_sweep(
     jobs = expand_jobs(config)
     if not jobs:
         raise ConfigError("the configuration gives no jobs")
+    if config.agents:  # every given agent loads, on every map shape, with a critic: before any work
+        from gradband.experiments.pipeline import check_given_agents
+
+        check_given_agents(config, jobs)
     with contextlib.ExitStack() as session:
         if config.execution.backend == "ray":
             session.enter_context(_ray_session(config.execution))  # before the run directory is touched

@@ -133,6 +133,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from gradband.agents.config import MAX_SEED, ModelConfig, TrainConfig
+from gradband.agents.loading import AgentOptions, agent_label
 from gradband.attack.config import BaselineConfig, CDGConfig, CertifyConfig
 from gradband.attack.criteria import ValidationConfig
 from gradband.defence.config import METHODS, PAPER_METHODS, DefenceConfig
@@ -184,6 +185,8 @@ MAX_MAPS_PER_SIZE = 1_000_000
 #: Agents a sweep trains: maps x presets over every size, density and seed (map files: files x
 #: pairs_per_map x seeds x presets); the paper's sweep trains 20,000.
 MAX_AGENTS = 2_000_000
+#: Entries of ``agents`` (each is loaded before any work to check it).
+MAX_AGENTS_LISTED = 64
 #: Jobs of a sweep (:func:`job_count`).
 MAX_JOBS = 100_000
 #: Items of one list-valued key (``seeds``, ``densities``, ``map_files``, ...).
@@ -398,6 +401,7 @@ _SECTIONS: dict[str, type[Any]] = {
     "defence": DefenceConfig,
     "baseline": BaselineConfig,
     "certify": CertifyConfig,
+    "agent": AgentOptions,
     "execution": Execution,
 }
 """The ``[section]`` tables of a sweep config and their dataclasses (module docstring)."""
@@ -459,6 +463,14 @@ class SweepConfig(_Validated):
     """Seeds of the random maps, of training and of the defences; each seed is a full replicate."""
     presets: tuple[str, ...] = _opt(PRESETS, expect="a list of 'perceptive' / 'blind'", check=lambda v: _preset_ok(v))
     """Observation presets: ``perceptive`` (position plus blocked directions) and ``blind`` (position)."""
+    agents: tuple[str, ...] = _opt(
+        (),
+        expect="a list of agent specs (a generalist or checkpoint directory, 'sb3:PATH.zip', 'py:package.module:factory')",
+        check=lambda v: bool(v.strip()),
+    )
+    """Agents gradband does not train per map (ours): each runs every stage but the training, under
+    its own name (:func:`gradband.agents.loading.agent_label`) where a preset's would be; ``[agent]``
+    says how ``sb3:`` / ``py:`` specs are loaded."""
     densities: tuple[float, ...] = _opt((0.1,), expect="a list of numbers in [0, 1)", check=lambda v: 0.0 <= v < 1.0)
     """Obstacle probabilities of the random maps."""
     maps_per_job: int = _opt(32, expect="an integer >= 1", check=lambda v: v >= 1, most=MAX_MAPS_PER_SIZE)
@@ -499,13 +511,26 @@ class SweepConfig(_Validated):
     """The baseline attacks' settings (``[baseline]``; which baselines run: ``baselines``)."""
     certify: CertifyConfig = field(default_factory=CertifyConfig)
     """Straight-baffle certification (ours, ``[certify]``); it runs when ``attacks`` lists "certify"."""
+    agent: AgentOptions = field(default_factory=AgentOptions)
+    """How the ``agents`` given as ``sb3:`` / ``py:`` specs are loaded (``[agent]``, ours)."""
     execution: Execution = field(default_factory=Execution)
     """Backend and parallelism (``[execution]``)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if not self.presets:
-            raise ConfigError("SweepConfig: key 'presets': expected at least one preset, got []")
+        if not self.presets and not self.agents:
+            raise ConfigError(
+                "SweepConfig: key 'presets': expected at least one preset (or an entry of 'agents'), got []"
+            )
+        if len(self.agents) > MAX_AGENTS_LISTED:
+            raise ConfigError(f"SweepConfig: key 'agents': at most {MAX_AGENTS_LISTED} agents, got {len(self.agents)}")
+        labels = [agent_label(a) for a in self.agents]
+        for label in labels:
+            if labels.count(label) > 1 or label in PRESETS:
+                raise ConfigError(
+                    f"SweepConfig: key 'agents': two agents (or an agent and a preset) share the name {label!r}; "
+                    "give each its own file or directory name"
+                )
         for name, cls in _SECTIONS.items():
             value = getattr(self, name)
             if not isinstance(value, cls):
@@ -556,6 +581,17 @@ class SweepConfig(_Validated):
         if not self.map_files:
             _check_counts(self, None)
 
+    def job_presets(self) -> tuple[str, ...]:
+        """What each chunk of maps runs under: the observation presets, then the agents' names."""
+        return tuple(self.presets) + tuple(agent_label(a) for a in self.agents)
+
+    def agent_spec(self, preset: str) -> str | None:
+        """The spec of the agent named ``preset`` (None: a per-map observation preset)."""
+        for spec in self.agents:
+            if agent_label(spec) == preset:
+                return spec
+        return None
+
 
 def _ceil_div(a: int, b: int) -> int:
     return -(-a // b)
@@ -565,7 +601,7 @@ def job_count(config: SweepConfig, groups: Mapping[tuple[int, int], int] | None 
     """The number of jobs :func:`expand_jobs` gives, computed without building them: random maps
     from the configuration alone; map files from ``groups``, the number of map entries (files
     x pairs) of each (height, width)."""
-    per_seed = len(config.presets)
+    per_seed = len(config.job_presets())
     if groups is None:
         chunks = _ceil_div(config.maps_per_size, config.maps_per_job)
         return len(config.seeds) * len(config.densities) * len(config.sizes) * chunks * per_seed
@@ -575,7 +611,7 @@ def job_count(config: SweepConfig, groups: Mapping[tuple[int, int], int] | None 
 def _check_counts(config: SweepConfig, groups: Mapping[tuple[int, int], int] | None) -> None:
     """Refuse a sweep of more than :data:`MAX_AGENTS` agents or :data:`MAX_JOBS` jobs, by
     arithmetic on the configuration (before any job or map list is built)."""
-    n_seeds, n_presets = len(config.seeds), len(config.presets)
+    n_seeds, n_presets = len(config.seeds), len(config.job_presets())
     if groups is None:
         n_dens = len(config.densities)
         agents = len(config.sizes) * n_dens * n_seeds * config.maps_per_size * n_presets
@@ -941,6 +977,9 @@ def _toml_value(v: Any) -> str:
 def to_toml(config: SweepConfig) -> str:
     """The configuration as TOML text that :func:`load_sweep_config` reads back to an equal one."""
     data = config_to_dict(config)
+    if not config.agents:  # a sweep of per-map agents only reads as it did before 'agents' existed
+        data.pop("agents", None)
+        data.pop("agent", None)
     lines = ["# gradband sweep configuration"]
     tables = []
     for key, value in data.items():
@@ -1048,11 +1087,11 @@ def expand_jobs(config: SweepConfig) -> list[JobSpec]:
     jobs: list[JobSpec] = []
     if config.map_files:
         files = resolve_map_files(config)
-        agents = len(files) * config.pairs_per_map * len(config.seeds) * len(config.presets)
+        agents = len(files) * config.pairs_per_map * len(config.seeds) * len(config.job_presets())
         if agents > MAX_AGENTS:
             raise ConfigError(
                 f"key 'pairs_per_map': {len(files):,} map file(s) x {config.pairs_per_map} pair(s) x "
-                f"{len(config.seeds)} seed(s) x {len(config.presets)} preset(s) is {agents:,} agents to train, "
+                f"{len(config.seeds)} seed(s) x {len(config.job_presets())} preset(s) is {agents:,} agents to train, "
                 f"more than the limit of {MAX_AGENTS:,}"
             )
         shapes = [map_file_shape(path) for path in files]
@@ -1067,7 +1106,7 @@ def expand_jobs(config: SweepConfig) -> list[JobSpec]:
             for (h, w), entries in sorted(groups.items()):
                 for chunk, pos in enumerate(_chunks(len(entries), config.maps_per_job)):
                     part = [entries[p] for p in pos]
-                    for preset in config.presets:
+                    for preset in config.job_presets():
                         jobs.append(
                             JobSpec(
                                 job_id=f"files-h{h}w{w}-{preset}-s{seed}-c{chunk:03d}",
@@ -1089,7 +1128,7 @@ def expand_jobs(config: SweepConfig) -> list[JobSpec]:
                 for offset, local in enumerate(_chunks(config.maps_per_size, config.maps_per_job)):
                     chunk = first_chunk + offset
                     idx = tuple(config.first_map + i for i in local)
-                    for preset in config.presets:
+                    for preset in config.job_presets():
                         jobs.append(
                             JobSpec(
                                 job_id=f"n{size}-{preset}-d{format_density(density)}-s{seed}-c{chunk:03d}",
