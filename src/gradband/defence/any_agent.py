@@ -226,11 +226,13 @@ def defend_agent(
         config: the method (``"gb"``, ``"traditional"``, ``"gb-iterated"``), split, seed, eps rule
             (``max_updates`` / ``max_seconds`` are the per-map trainer's: ``budget`` bounds each retraining here).
         budget: each retraining's budget and stop rule (the seed is added to each map's round).
-        judge_maps: other defended maps each retrained copy is judged on (0: none).
+        judge_maps: other maps (clean run sound) each retrained copy is judged on (0: none).
         only: defend only these map indices (all other maps still serve as "other maps").
         control: a control, no defence: retrain each copy on its CLEAN map alone (same budget and
             stop rule), so that what retraining by itself does to the examples -- any change of
-            the network moves a fragile attack's outcome -- is measured beside the defences.
+            the network moves a fragile attack's outcome -- is measured beside the defences. Give
+            ``budget.min_updates > 0``: the clean agent already solves its clean map, so the stop
+            rule would otherwise end the retraining before its first update.
         progress: called after each map with its index and record.
     """
     cfg = DefenceConfig() if config is None else config
