@@ -29,7 +29,9 @@ def _load(name: str, size: int) -> object:
     if "algo" in spec:
         pytest.importorskip("stable_baselines3", reason="the sb3 extra is not installed")
         env = EnvConfig(observation="local", view_radius=int(spec["r"]))
-        return load_agent(f"sb3:{STUDY / 'agents' / (name + '.zip')}", algo="ppo", env_config=env, width=size, height=size)
+        return load_agent(
+            f"sb3:{STUDY / 'agents' / (name + '.zip')}", algo="ppo", env_config=env, width=size, height=size
+        )
     return load_agent(str(STUDY / "agents" / name), width=size, height=size)
 
 

@@ -479,6 +479,8 @@ def cmd_defend(args: argparse.Namespace) -> int:
 
 #: Most held-out maps ``gradband defend --size N --maps M`` defends (one retraining each).
 MAX_DEFEND_MAPS = 4096
+#: Most cells of those maps together (maps x N^2), checked before any map is made.
+MAX_DEFEND_CELLS = 1 << 26
 
 
 def _defend_any_agent(args: argparse.Namespace, out: Path) -> int:
@@ -508,8 +510,17 @@ def _defend_any_agent(args: argparse.Namespace, out: Path) -> int:
     maps_n = 16 if args.maps is None else args.maps
     if not 1 <= maps_n <= MAX_DEFEND_MAPS:
         raise ConfigError(f"--maps must be in 1..{MAX_DEFEND_MAPS:,}, got {maps_n}")
+    if maps_n * args.size * args.size > MAX_DEFEND_CELLS:
+        raise ConfigError(
+            f"--maps {maps_n} x --size {args.size}: {maps_n * args.size**2:,} cells, more than the limit of "
+            f"{MAX_DEFEND_CELLS:,} (fewer or smaller maps)"
+        )
     if not 0.0 <= args.density < 1.0:
         raise ConfigError(f"--density must be in [0, 1), got {args.density}")
+    from gradband.agents.config import MAX_SEED
+
+    if not 0 <= args.map_seed <= MAX_SEED:
+        raise ConfigError(f"--map-seed must be an integer in 0..{MAX_SEED}, got {args.map_seed}")
     judge = 16 if args.judge_maps is None else args.judge_maps
     if judge < 0:
         raise ConfigError(f"--judge-maps must be at least 0, got {judge}")
