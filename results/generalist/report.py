@@ -356,27 +356,32 @@ def figures(attacks: list[dict[str, Any]], paths: list[dict[str, Any]], defences
     fig.savefig(p, dpi=110)
     written.append(str(p.relative_to(HERE)))
 
-    rows = [r for r in defences if r["agent"] in GENERALISTS]
+    rows = [r for r in defences if r["agent"] in GENERALISTS and r["attack"] == "cdg"]
     if rows:
-        fig = Figure(figsize=(12, 4.5))
-        ax = fig.add_subplot(1, 1, 1)
-        xs = list(range(len(rows)))
-        ax.bar(
-            [x - 0.2 for x in xs], [100 * r["own_est"] for r in rows], 0.4, label="immune, own map's held-out examples"
-        )
-        ax.bar([x + 0.2 for x in xs], [100 * r["other_est"] for r in rows], 0.4, label="immune, other maps' examples")
-        ax.plot(
-            xs, [100 * r["after_est"] for r in rows], "k_", markersize=14, label="clean success on other maps after"
-        )
-        ax.set_xticks(xs)
-        ax.set_xticklabels(
-            [f"{r['agent']} {r['size']} {r['attack']}\n{r['method']}" for r in rows],
-            rotation=45,
-            ha="right",
-            fontsize=7,
-        )
-        ax.set_ylabel("%")
-        ax.legend(fontsize=8)
+        fig = Figure(figsize=(14, 7))
+        for k, (size, agent) in enumerate((n, a) for n in SIZES for a in GENERALISTS):
+            ax = fig.add_subplot(len(SIZES), len(GENERALISTS), k + 1)
+            cell = [r for r in rows if r["size"] == size and r["agent"] == agent]
+            xs = list(range(len(cell)))
+            ax.bar(
+                [x - 0.2 for x in xs],
+                [100 * r["own_est"] for r in cell],
+                0.4,
+                label="immune: own map's held-out examples",
+            )
+            ax.bar(
+                [x + 0.2 for x in xs],
+                [100 * r["other_est"] for r in cell],
+                0.4,
+                label="immune: 16 other maps' examples",
+            )
+            ax.plot(xs, [100 * r["after_est"] for r in cell], "k_", markersize=16, label="other maps still solved")
+            ax.set_xticks(xs)
+            ax.set_xticklabels([r["method"] for r in cell], fontsize=8)
+            ax.set_ylim(0, 105)
+            ax.set_title(f"{agent}, {size} x {size} (CDG examples)", fontsize=9)
+            if k == 0:
+                ax.legend(fontsize=7, loc="lower left")
         fig.tight_layout()
         p = HERE / "figures" / "defences.png"
         fig.savefig(p, dpi=110)
