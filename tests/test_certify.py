@@ -240,6 +240,8 @@ def test_cli_writes_summary_and_csv(capsys: CapSys, files: dict[str, Path], tmp_
     for key in ("examples", "blocking", "succeeded", "immune_share", "certified", "worst_f_attack", "per_length"):
         assert key in doc
     assert (doc["succeeded"], doc["certified"], doc["max_length"]) == (1, False, 2)
+    # the blind agent's path crosses one non-cut cell, (3, 0): the baffle that succeeds
+    assert doc["blind_trap_cells"] == [[3, 0]] and "blind agent: 1 cell(s) of its clean path" in stdout
     assert doc["map_digest"] == BYPASS.digest() and doc["agent"] == str(files["agent"]) and doc["seconds"] > 0
     assert doc["epsilon_rule"] == "1.5 x T_clean" and doc["w1"] == 0.25 and doc["greedy"] is True
     assert doc["succeeded_baffles"] == [["cell", 3, 0, 1, doc["worst_f_attack"]]]
@@ -286,3 +288,23 @@ def test_cli_bad_files(capsys: CapSys, files: dict[str, Path], tmp_path: Path) -
     code, _, err = run(capsys, *base, "--agent", files["stuck"], "--map", files["map"])
     assert_one_line_error(code, err, "does not reach the destination", "nothing to certify")
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "gm", [BYPASS, POCKETS, parse_rows(["S....", ".....", "....G"])], ids=["bypass", "pockets", "open"]
+)
+def test_blind_trap_cells_are_exactly_the_breaking_one_cell_baffles(gm: GridMap) -> None:
+    """docs/paper.md, "What can be certified": a blind agent is trapped by a one-cell baffle on a
+    path cell exactly where that cell is not a cut cell; with none, it is certified at every L."""
+    from gradband.attack.certify import blind_trap_cells
+
+    rows = [np.full(gm.shape, RIGHT, dtype=np.int64)]
+    if gm.height == 3:  # the open map: right along row 0, then down column 4
+        rows[0][:, 4] = 2
+    model = tabular_agent(gm, rows)
+    clean = rollout(model, [gm], BLIND, record_trajectories=True)
+    assert clean.reached[0]
+    traps = blind_trap_cells(gm, clean.trajectory(0))
+    res = certify(model, gm, BLIND, CertifyConfig(max_length=1))
+    assert {o.cells[0] for o in res.succeeded_baffles()} == set(traps)
+    assert res.certified == (not traps)

@@ -89,6 +89,7 @@ __all__ = [
     "CertifyConfig",
     "CertifyResult",
     "LengthCounts",
+    "blind_trap_cells",
     "certify",
     "enumerate_baffles",
 ]
@@ -538,3 +539,22 @@ def certify(
         shortcut=shortcut,
         seconds=time.perf_counter() - started,
     )
+
+
+def blind_trap_cells(gm: GridMap, path: list[Cell], connectivity: int = 4) -> list[Cell]:
+    """The interior cells of a blind agent's clean ``path`` that are not start-destination cut cells.
+
+    A blind greedy agent's moves depend on its position only, so a one-cell baffle on such a cell
+    (the destination stays reachable without it) stops it at the cell before, for ever (a blocked
+    move keeps its position, and so its move): each of these cells is a baffle that succeeds, and
+    the agent can be certified at no L >= 1 unless the list is empty (docs/paper.md, "What can be
+    certified"). Exact for greedy validation with ``collision = "block"``.
+    """
+    interior = [c for c in dict.fromkeys(path) if c not in (gm.start, gm.goal)]
+    if not interior:
+        return []
+    grids = np.repeat(gm.obstacles[None], len(interior), axis=0)
+    for k, (x, y) in enumerate(interior):
+        grids[k, y, x] = True
+    reach = reachable_batch(~grids, gm.start, gm.goal, connectivity)
+    return [c for c, r in zip(interior, reach, strict=True) if r]

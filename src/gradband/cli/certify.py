@@ -76,7 +76,27 @@ def _print_summary(doc: dict[str, Any]) -> None:
         if doc["certified"]
         else f"NOT certified: {doc['succeeded']} baffle(s) break the agent (succeeded.csv)"
     )
+    traps = doc.get("blind_trap_cells")
+    if traps:
+        print(
+            f"blind agent: {len(traps)} cell(s) of its clean path are not cut cells, and a one-cell baffle on any "
+            "of them traps it for ever, so no retraining of a blind agent can certify it on this map "
+            "(docs/paper.md, 'What can be certified'; gradband.defence.oracle decides other observations)"
+        )
     print(f"{doc['seconds']:.2f} s; wrote {doc['files']['succeeded']} and {doc['files']['summary']}")
+
+
+def _blind_traps(result: Any, ckpt: Any, gm: Any, validation: ValidationConfig) -> list[list[int]] | None:
+    """For a blind agent validated greedily with blocking collisions: the cells of its clean path
+    that trap it (:func:`gradband.attack.certify.blind_trap_cells`); None for any other agent."""
+    env = ckpt.env_config
+    if env.observation != "blind" or not validation.greedy or env.collision != "block":
+        return None
+    from gradband.agents.evaluate import rollout
+    from gradband.attack.certify import blind_trap_cells
+
+    clean = rollout(ckpt.model, [gm], env, net=ckpt.index, record_trajectories=True)
+    return [list(c) for c in blind_trap_cells(gm, clean.trajectory(0), env.connectivity)]
 
 
 def cmd_certify(args: argparse.Namespace) -> int:
@@ -123,6 +143,7 @@ def cmd_certify(args: argparse.Namespace) -> int:
         "agent": str(args.agent),
         "map": str(args.map),
         **result.summary(),
+        "blind_trap_cells": _blind_traps(result, ckpt, gm, validation),
         "seed": args.seed,
         "files": {"succeeded": str(csv_path), "summary": str(summary_path)},
     }
