@@ -88,3 +88,19 @@ def test_refusals(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(builtins, "__import__", no_ortools)
     with pytest.raises(ConfigError, match=r"pip install 'gradband\[oracle\]'"):
         immunity_oracle(OPEN, BLIND)
+
+
+def test_the_core_is_drawn(tmp_path: Any) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from gradband.report.defence_figures import plot_oracle_core
+
+    res = immunity_oracle(OPEN, BLIND, OracleConfig(max_length=1, max_seconds=60))
+    assert res.status == "infeasible"
+    fig = Figure(figsize=(4, 4))
+    FigureCanvasAgg(fig)
+    ax = plot_oracle_core(fig.add_subplot(1, 1, 1), OPEN, res.core)
+    assert len(ax.collections) >= len(res.core) and str(len(res.core)) in ax.get_title()
+    fig.savefig(tmp_path / "core.png")
+    assert (tmp_path / "core.png").stat().st_size > 0

@@ -29,6 +29,7 @@ import math
 from collections.abc import Iterable, Sequence
 from typing import TYPE_CHECKING, Literal
 
+import matplotlib
 import numpy as np
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -40,6 +41,7 @@ from gradband.report.paper import DEFENCE_IMMUNE_PRECISION, DEFENCES, IMMUNE_PRE
 
 if TYPE_CHECKING:
     from gradband.defence.records import DefenceSizeSummary
+    from gradband.world.maps import GridMap
 
 __all__ = [
     "METHOD_COLORS",
@@ -49,6 +51,7 @@ __all__ = [
     "note_not_run",
     "plot_defence_time",
     "plot_immune_comparison",
+    "plot_oracle_core",
     "plot_paper_times",
     "size_axis",
     "size_limits",
@@ -275,3 +278,24 @@ def defence_comparison_figure(
         ax3.set_title("the paper's time table (other machine, not comparable)")
         ax3.legend(loc="upper left", fontsize="small")
     return fig
+
+
+def plot_oracle_core(
+    ax: Axes, gm: GridMap, core: Sequence[Sequence[tuple[int, int]]], *, title: str | None = None
+) -> Axes:
+    """An infeasible answer of the immunity oracle (:func:`gradband.defence.oracle.immunity_oracle`):
+    the map with the baffles of its core, each in its own colour and numbered, on ``ax``.
+
+    No memoryless policy on the oracle's observation survives all of them at once (together with
+    the clean map); the title says how many there are unless ``title`` is given.
+    """
+    from gradband.world.render import plot_map
+
+    plot_map(ax, gm, title=title if title is not None else f"no immune policy: a core of {len(core)} baffle(s)")
+    colours = matplotlib.colormaps["tab10"]
+    for k, cells in enumerate(core):
+        xs = [x for x, _ in cells]
+        ys = [y for _, y in cells]
+        ax.scatter(xs, ys, marker="s", s=160, color=colours(k % 10), edgecolors="black", zorder=5)
+        ax.annotate(str(k + 1), (xs[0], ys[0]), ha="center", va="center", fontsize=7, zorder=6)
+    return ax
