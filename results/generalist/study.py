@@ -217,13 +217,30 @@ def seen_from(path_mask: np.ndarray, env: Any) -> np.ndarray:
     return out
 
 
+def attack_examples(agent: Any, maps: list[Any], cfg: Any, attack: str, clean: Any = None) -> list[Any]:
+    """CDG's (``attack = "cdg"``) or CDG-path's examples of every map, on the agent's own value map
+    (the sweep's ``[cdg]``); CDG-path fits the clean greedy paths of ``clean`` (rolled out when None)."""
+    from gradband.agents.evaluate import rollout, value_map
+    from gradband.attack.cdg import generate_examples
+    from gradband.attack.cdg_path import generate_path_examples
+
+    env = agent.env_config
+    values = value_map(agent, maps, env, unshaped=cfg.cdg.value == "unshaped")
+    if attack == "cdg":
+        return [generate_examples(gm, values[i], cfg.cdg, connectivity=env.connectivity) for i, gm in enumerate(maps)]
+    if clean is None:
+        clean = rollout(agent, maps, env, record_trajectories=True)
+    return [
+        generate_path_examples(gm, values[i], clean.trajectory(i), cfg.cdg, connectivity=env.connectivity)
+        for i, gm in enumerate(maps)
+    ]
+
+
 def cmd_attack(args: argparse.Namespace) -> int:
     import torch
 
-    from gradband.agents.evaluate import rollout, value_map
+    from gradband.agents.evaluate import rollout
     from gradband.attack.baselines import random_baseline
-    from gradband.attack.cdg import generate_examples
-    from gradband.attack.cdg_path import generate_path_examples
     from gradband.attack.certify import certify
     from gradband.attack.validation import validate
     from gradband.experiments.pipeline import exhaustive_sample
@@ -244,12 +261,8 @@ def cmd_attack(args: argparse.Namespace) -> int:
     paths = [set(clean.trajectory(i)) for i in range(len(maps))]
     shortest = np.array([gm.shortest_path_length(conn) for gm in maps])
     solved = clean.reached & (clean.total_time <= 1.25 * shortest)
-    values = value_map(agent, maps, env, unshaped=cfg.cdg.value == "unshaped")
-    cdg = [generate_examples(gm, values[i], cfg.cdg, connectivity=conn) for i, gm in enumerate(maps)]
-    cdg_path = [
-        generate_path_examples(gm, values[i], clean.trajectory(i), cfg.cdg, connectivity=conn)
-        for i, gm in enumerate(maps)
-    ]
+    cdg = attack_examples(agent, maps, cfg, "cdg")
+    cdg_path = attack_examples(agent, maps, cfg, "cdg-path", clean)
     rnd = [b.examples for b in random_baseline(maps, cdg, seed=SEED, connectivity=conn)]
     bc = cfg.baseline
     exh = [
@@ -342,9 +355,7 @@ def cmd_attack(args: argparse.Namespace) -> int:
 def cmd_defend(args: argparse.Namespace) -> int:
     import torch
 
-    from gradband.agents.evaluate import value_map
     from gradband.agents.retraining import RetrainBudget
-    from gradband.attack.cdg import generate_examples
     from gradband.defence.any_agent import defend_agent
     from gradband.defence.config import DefenceConfig
 
@@ -357,20 +368,8 @@ def cmd_defend(args: argparse.Namespace) -> int:
         return 0
     cfg = sweep_settings()
     agent = load(name, size)
-    env = agent.env_config
     maps = study_maps(size)
-    values = value_map(agent, maps, env, unshaped=cfg.cdg.value == "unshaped")
-    if args.attack == "cdg":
-        cdg = [generate_examples(gm, values[i], cfg.cdg, connectivity=env.connectivity) for i, gm in enumerate(maps)]
-    else:
-        from gradband.agents.evaluate import rollout
-        from gradband.attack.cdg_path import generate_path_examples
-
-        clean = rollout(agent, maps, env, record_trajectories=True)
-        cdg = [
-            generate_path_examples(gm, values[i], clean.trajectory(i), cfg.cdg, connectivity=env.connectivity)
-            for i, gm in enumerate(maps)
-        ]
+    cdg = attack_examples(agent, maps, cfg, args.attack)
     d = cfg.defence
     control = method == "control"
     dc = DefenceConfig(

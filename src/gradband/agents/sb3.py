@@ -775,6 +775,13 @@ def retrain_sb3(agent: SB3Agent, maps: Any, budget: Any) -> tuple[SB3Agent, floa
         "best_state": copy.deepcopy(model.policy.state_dict()),
     }
 
+    def keep_best() -> float:
+        """Score the current policy; keep its weights when it is the best so far."""
+        s = score()
+        if s > state["best"]:
+            state["best"], state["best_state"] = s, copy.deepcopy(model.policy.state_dict())
+        return s
+
     class _Stop(BaseCallback):  # type: ignore[misc]
         """Counts rollouts, checks the stop rule every eval_every of them, and the wall clock."""
 
@@ -787,17 +794,12 @@ def retrain_sb3(agent: SB3Agent, maps: Any, budget: Any) -> tuple[SB3Agent, floa
         def _on_rollout_start(self) -> None:
             n = state["updates"]
             if n and n >= budget.min_updates and (n % budget.eval_every == 0 or n == budget.min_updates):
-                s = score()
-                if s > state["best"]:
-                    state["best"], state["best_state"] = s, copy.deepcopy(model.policy.state_dict())
-                state["stop"] = s >= 1.0
+                state["stop"] = keep_best() >= 1.0
             state["stop"] = state["stop"] or n >= budget.max_updates
 
     if state["best"] < 1.0:  # always with min_updates (best -1)
         model.learn(total_timesteps=(budget.max_updates + 1) * steps_per_update, callback=_Stop())
-        s = score()
-        if s > state["best"]:
-            state["best"], state["best_state"] = s, copy.deepcopy(model.policy.state_dict())
+        keep_best()
     seconds = time.perf_counter() - t0
     out = copy.deepcopy(policy)
     out.load_state_dict(state["best_state"])

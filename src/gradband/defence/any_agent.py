@@ -51,6 +51,7 @@ from gradband.attack.criteria import f_attack_batch
 from gradband.attack.obstacle_set import AdversarialExample
 from gradband.attack.validation import ValidationResult, validate
 from gradband.defence.config import DefenceConfig
+from gradband.defence.defend import plan_map
 from gradband.defence.split import MapPlan, ValidExample, examples_by_digest, map_rng, valid_space
 from gradband.errors import ConfigError
 from gradband.stats import Interval, wilson_interval
@@ -150,12 +151,6 @@ class AgentDefence:
 def defended_maps(validation: ValidationResult) -> list[int]:
     """The maps a defence retrains: clean run sound (F_attack = 0) and V not empty."""
     return [m for m, s in enumerate(validation.maps) if s.clean_ok and s.n_success > 0]
-
-
-def _plan(method: str, gm: GridMap, valid: list[ValidExample], config: DefenceConfig, defended: bool) -> MapPlan:
-    from gradband.defence.defend import plan_map
-
-    return plan_map("gb" if method == "gb-iterated" else method, gm, valid, config, defended)  # type: ignore[arg-type]
 
 
 class _Judge:
@@ -285,7 +280,7 @@ def _defend_one(
     control: bool,
 ) -> AgentMapDefence:
     gm = maps[m]
-    plan = _plan(cfg.method, gm, valid[m], cfg, defended)
+    plan = plan_map(cfg.method, gm, valid[m], cfg, defended)  # iterated GB's first round is GB's draw
     method = "control" if control else cfg.method
     base = dict(map_index=m, map_name=gm.name or "", digest=gm.digest(), method=method, n_valid=len(valid[m]))
     n_train = sum(1 for v in valid[m] if v.digest in set(plan.train))

@@ -319,13 +319,12 @@ def _walk(problem: _Problem, table: NDArray[np.int64], maps: NDArray[np.int64]) 
 class _Encoding:
     """The CP-SAT model, maps added on demand (module docstring, "Encoding")."""
 
-    def __init__(self, problem: _Problem, cfg: OracleConfig, shortest: int, cp_model: Any) -> None:
+    def __init__(self, problem: _Problem, cfg: OracleConfig, cp_model: Any) -> None:
         self.pb, self.cfg, self.cp = problem, cfg, cp_model
         self.model = cp_model.CpModel()
         self.x: dict[int, list[Any]] = {}
         self.steps: dict[int, Any] = {}
         self.enforce: dict[int, Any] = {}
-        self.shortest = shortest
 
     def action_vars(self, o: int) -> list[Any]:
         if o not in self.x:
@@ -480,13 +479,21 @@ def immunity_oracle(
     def left() -> float:
         return cfg.max_seconds - (time.perf_counter() - t0)
 
-    def passes(table: NDArray[np.int64], t_clean: int) -> NDArray[np.int64]:
-        """The baffle maps the policy fails on."""
+    def solution(enc: _Encoding, solver: Any) -> tuple[NDArray[np.int64], int, NDArray[np.int64]]:
+        """The solver's policy table, its clean steps, and the baffle maps it fails on (walked);
+        a clean walk that is not the model's is a bug of the encoding, never an answer."""
+        table = enc.policy(solver)
+        t_clean = int(solver.Value(enc.steps[0]))
+        if _walk(pb, table, np.zeros(1, dtype=np.int64))[0] != t_clean:
+            raise AssertionError("immunity_oracle: the model's clean walk is not the policy's")
         walked = _walk(pb, table, baffles)
         ok = walked >= 0
         if cfg.validation.epsilon is None:
             ok &= walked <= cfg.validation.epsilon_factor * t_clean + 1e-9
-        return baffles[~ok]
+        return table, t_clean, baffles[~ok]
+
+    def agent(enc: _Encoding, table: NDArray[np.int64]) -> OraclePolicy:
+        return OraclePolicy(env, {pb.keys[o].tobytes(): int(table[o]) for o in enc.x}, pb.dtype)
 
     def core_clock(total_left: Any) -> Any:
         """Seconds left for the core: at most core_seconds from now, within max_seconds."""
@@ -502,7 +509,7 @@ def immunity_oracle(
     # Phase 1, lazy: the maps the policies found so far fail on, 16 a round, each search started
     # from the last policy; quick to prove "infeasible" (a few baffles suffice), slow when most
     # baffles end up added, so it gets at most lazy_share of the time and half the baffles.
-    enc = _Encoding(pb, cfg, shortest, cp_model)
+    enc = _Encoding(pb, cfg, cp_model)
     enc.add(0)
     added: list[int] = []
     lazy_end = time.perf_counter() + cfg.lazy_share * cfg.max_seconds
@@ -510,22 +517,15 @@ def immunity_oracle(
         code, solver = enc.solve(min(left(), max(0.05, lazy_end - time.perf_counter())))
         if code == cp_model.INFEASIBLE:
             status, decided = "infeasible", time.perf_counter() - t0
-            idx, minimal = _core(pb, cfg, shortest, cp_model, added, core_clock(left))
+            idx, minimal = _core(pb, cfg, cp_model, added, core_clock(left))
             core = tuple(pb.baffle_cells[p - 1] for p in idx)
             break
         if code not in (cp_model.OPTIMAL, cp_model.FEASIBLE):
             break
-        table = enc.policy(solver)
-        t_clean = int(solver.Value(enc.steps[0]))
-        if _walk(pb, table, np.zeros(1, dtype=np.int64))[0] != t_clean:  # encoding and walk disagree: a bug
-            raise AssertionError("immunity_oracle: the model's clean walk is not the policy's")
-        failing = passes(table, t_clean)
+        table, t_clean, failing = solution(enc, solver)
         if not len(failing):
             status, decided = "feasible", time.perf_counter() - t0
-            policy, clean_steps = (
-                OraclePolicy(env, {pb.keys[o].tobytes(): int(table[o]) for o in enc.x}, pb.dtype),
-                t_clean,
-            )
+            policy, clean_steps = agent(enc, table), t_clean
             break
         for p in failing[:16].tolist():
             enc.add(int(p))
@@ -535,7 +535,7 @@ def immunity_oracle(
             break
     if status == "unknown" and left() > 0:
         # Phase 2, every baffle map at once, from the last lazy policy.
-        enc = _Encoding(pb, cfg, shortest, cp_model)
+        enc = _Encoding(pb, cfg, cp_model)
         for p in range(len(pb.maps)):
             enc.add(p)
         if table is not None:
@@ -543,20 +543,14 @@ def immunity_oracle(
         code, solver = enc.solve(left())
         if code == cp_model.INFEASIBLE:
             status, decided = "infeasible", time.perf_counter() - t0
-            idx, minimal = _core(pb, cfg, shortest, cp_model, baffles.tolist(), core_clock(left))
+            idx, minimal = _core(pb, cfg, cp_model, baffles.tolist(), core_clock(left))
             core = tuple(pb.baffle_cells[p - 1] for p in idx)
         elif code in (cp_model.OPTIMAL, cp_model.FEASIBLE):
-            table = enc.policy(solver)
-            t_clean = int(solver.Value(enc.steps[0]))
-            if _walk(pb, table, np.zeros(1, dtype=np.int64))[0] != t_clean or len(
-                passes(table, t_clean)
-            ):  # the encoding and the walk disagree: a bug, never an answer
+            table, t_clean, failing = solution(enc, solver)
+            if len(failing):  # the encoding and the walk disagree: a bug, never an answer
                 raise AssertionError("immunity_oracle: a policy of the full model fails a baffle map")
             status, decided = "feasible", time.perf_counter() - t0
-            policy, clean_steps = (
-                OraclePolicy(env, {pb.keys[o].tobytes(): int(table[o]) for o in enc.x}, pb.dtype),
-                t_clean,
-            )
+            policy, clean_steps = agent(enc, table), t_clean
     return OracleResult(
         status=status,
         max_length=cfg.max_length,
@@ -573,13 +567,11 @@ def immunity_oracle(
     )
 
 
-def _core(
-    pb: _Problem, cfg: OracleConfig, shortest: int, cp_model: Any, added: list[int], left: Any
-) -> tuple[list[int], bool]:
+def _core(pb: _Problem, cfg: OracleConfig, cp_model: Any, added: list[int], left: Any) -> tuple[list[int], bool]:
     """A conflicting subset of the baffle maps ``added`` (with the clean map): the solver's
     sufficient assumptions, then (``shrink_core``) deletion of one baffle at a time while the rest
     stays infeasible, within the time left (the core is then minimal: no single baffle can go)."""
-    enc = _Encoding(pb, cfg, shortest, cp_model)
+    enc = _Encoding(pb, cfg, cp_model)
     enc.add(0)
     for p in added:
         enc.add(p, assumption=True)
