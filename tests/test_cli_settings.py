@@ -16,7 +16,7 @@ from gradband.attack.config import BaselineConfig, CDGConfig, CertifyConfig
 from gradband.attack.criteria import ValidationConfig
 from gradband.cli.main import build_parser
 from gradband.cli.options import FIELD_ATTRIBUTE, add_field_option, add_option, with_default
-from gradband.defence.config import DefenceConfig
+from gradband.defence.config import CertifiedConfig, DefenceConfig
 from gradband.errors import ConfigError
 from gradband.experiments.sweep_config import Execution
 from gradband.settings import field_choices, field_default, type_hints
@@ -64,6 +64,11 @@ MIRRORED: dict[tuple[str, str], tuple[type, str]] = {
     ("defend", "iterated_rounds"): (DefenceConfig, "iterated_rounds"),
     ("defend", "second_round"): (DefenceConfig, "second_round"),
     ("defend", "epsilon_factor"): (ValidationConfig, "epsilon_factor"),
+    ("defend", "certified_max_length"): (CertifiedConfig, "max_length"),
+    ("defend", "sample"): (CertifiedConfig, "sample"),
+    ("defend", "pool"): (CertifiedConfig, "pool"),
+    ("defend", "oracle_seconds"): (CertifiedConfig, "oracle_seconds"),
+    ("defend", "distil"): (CertifiedConfig, "distil"),
     ("defend", "epsilon"): (ValidationConfig, "epsilon"),
     ("sweep", "backend"): (Execution, "backend"),
     ("sweep", "address"): (Execution, "ray_address"),
@@ -139,6 +144,10 @@ def test_option_mirrors_its_field(parsers: dict[str, argparse.ArgumentParser], c
     if choices is not None and action.choices is None:
         # a bad value is refused by the dataclass (one error line), the help lists the choices
         assert action.help is not None and all(str(c) in action.help for c in choices), (command, dest)
+    elif (command, dest) == ("defend", "method"):
+        # certified training (ours) is a loop of its own (gradband.defence.certified), not a
+        # DefenceConfig method: the field's choices, then it
+        assert tuple(action.choices or ()) == (*choices, "certified")
     elif choices is not None:
         assert tuple(action.choices or ()) == choices, (command, dest)
 

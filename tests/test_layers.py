@@ -502,6 +502,7 @@ SEAM_PACKAGES: tuple[str, ...] = ("gradband.attack", "gradband.defence", "gradba
 #: them. The check fails once an edge is gone, so that its entry is removed.
 KNOWN_SEAM_EDGES: frozenset[tuple[str, str]] = frozenset(
     {
+        ("gradband.defence.certified", "gradband.agents.models"),
         ("gradband.defence.compare", "gradband.agents.a2c"),
         ("gradband.defence.compare", "gradband.agents.models"),
         ("gradband.defence.defend", "gradband.agents.a2c"),

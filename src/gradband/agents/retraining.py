@@ -21,20 +21,30 @@ many maps). Every other agent is retrained by the algorithm that trained it, beh
 
 :func:`retrain_refusal` answers before any work whether an agent can be retrained, so a defence
 refuses at once rather than after its attacks.
+
+:func:`distil` ``(agent, observations, actions) -> (agent, agreement)`` (ours) fits a copy of the
+agent's greedy policy to a table of moves by supervised learning (cross-entropy of its logits):
+gradband's per-map networks, generalists and SB3 policies; certified training
+(:mod:`gradband.defence.certified`) distils an immune policy the oracle found.
 """
 
 from __future__ import annotations
 
+import copy
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
 
 from gradband.agents.config import MAX_SEED, MAX_UPDATES
 from gradband.agents.interface import Agent
 from gradband.errors import ConfigError
 from gradband.world.maps import GridMap
 
-__all__ = ["RetrainBudget", "Retrained", "retrain", "retrain_refusal"]
+__all__ = ["RetrainBudget", "Retrained", "distil", "retrain", "retrain_refusal"]
 
 
 @dataclass(frozen=True)
@@ -176,3 +186,82 @@ def retrain(agent: Agent, maps: Sequence[GridMap], budget: RetrainBudget | None 
 
     new_agent, success, updates, samples, seconds = retrain_sb3(agent, maps, budget)  # type: ignore[arg-type]
     return Retrained(new_agent, success >= 1.0, success, updates, samples, seconds)
+
+
+# ---------------------------------------------------------------------------------------------
+# Distillation: fitting the agent's greedy policy to a table (ours)
+# ---------------------------------------------------------------------------------------------
+def _fit(params: list[Any], logits_of: Callable[[], Any], target: Any, steps: int) -> float:
+    """Full-batch Adam on the cross-entropy of ``logits_of()`` to ``target`` until every argmax
+    agrees or ``steps`` end; returns the share that agrees."""
+    import torch
+
+    opt = torch.optim.Adam(params, lr=1e-2)
+    agree = 0.0
+    for _ in range(steps):
+        logits = logits_of()
+        agree = float((logits.argmax(-1) == target).float().mean())
+        if agree == 1.0:
+            break
+        loss = torch.nn.functional.cross_entropy(logits, target)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    else:
+        with torch.no_grad():
+            agree = float((logits_of().argmax(-1) == target).float().mean())
+    return agree
+
+
+def distil(
+    agent: Agent, observations: NDArray[Any], actions: NDArray[np.int64], *, net: int = 0, steps: int = 3000
+) -> tuple[Agent, float]:
+    """A copy of ``agent`` whose greedy policy picks ``actions[i]`` at ``observations[i]`` (ours;
+    :mod:`gradband.defence.certified` fits an immune policy of the oracle into the agent).
+
+    Supervised: the cross-entropy of the policy's logits (a DQN's Q values) to the table's moves,
+    full-batch Adam (lr 0.01) on all parameters of a copy until every argmax agrees or ``steps``
+    end. For a per-map stack, network ``net`` is fitted and returned as a one-network stack.
+
+    Returns:
+        The copy and the share of the observations where its argmax is the table's move.
+
+    Raises:
+        ConfigError: an agent whose network gradband cannot reach (a callable, the planner).
+    """
+    import torch
+
+    from gradband.agents.generalist import GeneralistAgent
+    from gradband.agents.models import ActorCritic
+    from gradband.agents.sb3 import SB3Agent
+
+    target = torch.as_tensor(np.asarray(actions, dtype=np.int64))
+    with torch.enable_grad():
+        if isinstance(agent, ActorCritic):
+            one = ActorCritic(agent.config, n_models=1, env_config=agent.env_config)
+            one.to(next(agent.parameters()).dtype)
+            one.load_network_state(0, agent.network_state(int(net)))
+            x = torch.as_tensor(np.asarray(observations), dtype=torch.int64)
+            zero = torch.zeros(len(x), dtype=torch.int64)
+            agree = _fit(list(one.parameters()), lambda: one.forward_indexed(x, zero)[0], target, steps)
+            one.eval()
+            return one, agree
+        if isinstance(agent, GeneralistAgent):
+            new = GeneralistAgent(copy.deepcopy(agent.net), agent.config, agent.env_config, agent.width, agent.height)
+            x = new._input(observations)
+            agree = _fit(list(new.net.parameters()), lambda: new.net(x)[0], target, steps)
+            return new, agree
+        if isinstance(agent, SB3Agent):
+            policy = copy.deepcopy(agent.policy)
+            policy.set_training_mode(True)
+            x, _ = policy.obs_to_tensor(np.asarray(observations))
+            if agent.algo == "dqn":
+                logits_of = lambda: policy.q_net(x)  # noqa: E731
+            else:
+                logits_of = lambda: policy.get_distribution(x).distribution.logits  # noqa: E731
+            agree = _fit(list(policy.parameters()), logits_of, target, steps)
+            policy.set_training_mode(False)
+            return SB3Agent(policy, agent.algo, agent.env_config, path=None, hyper=agent.hyper), agree
+    raise ConfigError(
+        f"gradband cannot distil into {type(agent).__name__}: it fits gradband's networks, generalists and SB3 policies"
+    )

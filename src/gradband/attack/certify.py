@@ -89,6 +89,7 @@ __all__ = [
     "CertifyConfig",
     "CertifyResult",
     "LengthCounts",
+    "blind_immune_path",
     "blind_trap_cells",
     "certify",
     "enumerate_baffles",
@@ -558,3 +559,50 @@ def blind_trap_cells(gm: GridMap, path: list[Cell], connectivity: int = 4) -> li
         grids[k, y, x] = True
     reach = reachable_batch(~grids, gm.start, gm.goal, connectivity)
     return [c for c, r in zip(interior, reach, strict=True) if r]
+
+
+def blind_immune_path(gm: GridMap, connectivity: int = 4) -> list[Cell] | None:
+    """A start-destination path whose interior cells are all cut cells, or None where there is none.
+
+    A cut cell lies on every path from the start to the destination (a one-cell obstacle there
+    blocks). A blind agent's walk is its path, so (greedy validation, ``collision = "block"``)
+    SOME blind policy is immune against every non-blocking baffle of any length exactly when such
+    a path exists: following it, a baffle on one of its cells blocks (no example) and a baffle
+    off it changes nothing; any other path has a non-cut interior cell, a trap
+    (:func:`blind_trap_cells`). The path found is a shortest one (docs/paper.md, "What can be
+    certified"). None also where the destination cannot be reached.
+    """
+    free = gm.free
+    interior = [(int(x), int(y)) for y, x in zip(*np.nonzero(free), strict=True) if (x, y) not in (gm.start, gm.goal)]
+    if gm.shortest_path_length(connectivity) < 0:
+        return None
+    cut = np.zeros(gm.shape, dtype=np.bool_)
+    if interior:
+        grids = np.repeat(gm.obstacles[None], len(interior), axis=0)
+        for k, (x, y) in enumerate(interior):
+            grids[k, y, x] = True
+        reach = reachable_batch(~grids, gm.start, gm.goal, connectivity)
+        for (x, y), r in zip(interior, reach, strict=True):
+            cut[y, x] = not r
+    allowed = cut.copy()
+    allowed[gm.start[1], gm.start[0]] = allowed[gm.goal[1], gm.goal[0]] = True
+    # BFS from the start over the cut cells (and the destination), keeping parents.
+    parent: dict[Cell, Cell | None] = {gm.start: None}
+    frontier = [gm.start]
+    while frontier and gm.goal not in parent:
+        nxt: list[Cell] = []
+        for x, y in frontier:
+            for dx, dy in moves_for(connectivity):
+                c = (x + dx, y + dy)
+                if 0 <= c[0] < gm.width and 0 <= c[1] < gm.height and allowed[c[1], c[0]] and c not in parent:
+                    parent[c] = (x, y)
+                    nxt.append(c)
+        frontier = nxt
+    if gm.goal not in parent:
+        return None
+    path: list[Cell] = []
+    at: Cell | None = gm.goal
+    while at is not None:
+        path.append(at)
+        at = parent[at]
+    return path[::-1]

@@ -33,6 +33,7 @@ __all__ = [
     "external_env_config",
     "is_external",
     "load_external_agent",
+    "load_retrainable_agent",
     "refuse_external_options",
 ]
 
@@ -137,3 +138,21 @@ def load_external_agent(args: argparse.Namespace, width: int, height: int) -> Ag
         trusted=bool(args.trusted) if args.agent.startswith("sb3:") else False,
     )
     return AgentOnMap(agent, agent_config(agent, env), 0, external=True)
+
+
+def load_retrainable_agent(args: argparse.Namespace, size: int) -> Agent:
+    """The one agent for all maps of ``args.agent`` (a generalist directory, ``sb3:`` or ``py:``)
+    for ``size`` x ``size`` maps, refused in one line where gradband cannot retrain it."""
+    from gradband.agents.loading import load_agent
+    from gradband.agents.retraining import retrain_refusal
+    from gradband.errors import ConfigError
+
+    if is_external(args.agent):
+        agent: Any = load_external_agent(args, size, size).model
+    else:
+        refuse_external_options(args)
+        agent = load_agent(args.agent, width=size, height=size)
+    refusal = retrain_refusal(agent)
+    if refusal is not None:
+        raise ConfigError(f"{args.agent}: {refusal}")
+    return agent

@@ -74,6 +74,8 @@ from gradband.atomic import atomic_write_text, json_safe
 from gradband.attack.criteria import ValidationConfig
 from gradband.cli.agents import add_external_agent_options
 from gradband.cli.options import (
+    MAX_DEFEND_CELLS,
+    MAX_DEFEND_MAPS,
     add_field_option,
     add_force_option,
     add_json_option,
@@ -360,6 +362,11 @@ def cmd_defend(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"{out}: exists and is not a directory")
+    from gradband.cli.defend_certified import cmd_defend_certified, refuse_certified_options
+
+    if args.method == "certified":
+        return cmd_defend_certified(args, out)
+    refuse_certified_options(args)
     from gradband.agents.generalist import is_generalist_dir
     from gradband.cli.agents import is_external, refuse_external_options
 
@@ -477,21 +484,15 @@ def cmd_defend(args: argparse.Namespace) -> int:
     return 0
 
 
-#: Most held-out maps ``gradband defend --size N --maps M`` defends (one retraining each).
-MAX_DEFEND_MAPS = 4096
-#: Most cells of those maps together (maps x N^2), checked before any map is made.
-MAX_DEFEND_CELLS = 1 << 26
-
-
 def _defend_any_agent(args: argparse.Namespace, out: Path) -> int:
     """``gradband defend`` of one agent for all maps on held-out random maps (module docstring)."""
     import numpy as np
 
     from gradband.agents.evaluate import rollout, value_map
     from gradband.agents.interface import has_values
-    from gradband.agents.retraining import RetrainBudget, retrain_refusal
+    from gradband.agents.retraining import RetrainBudget
     from gradband.attack.config import CDGConfig
-    from gradband.cli.agents import is_external, load_external_agent, refuse_external_options
+    from gradband.cli.agents import load_retrainable_agent
     from gradband.defence.any_agent import METHODS, defend_agent
     from gradband.world.maps import MAX_SIZE, generate_maps
 
@@ -524,16 +525,7 @@ def _defend_any_agent(args: argparse.Namespace, out: Path) -> int:
     judge = 16 if args.judge_maps is None else args.judge_maps
     if judge < 0:
         raise ConfigError(f"--judge-maps must be at least 0, got {judge}")
-    if is_external(args.agent):
-        agent = load_external_agent(args, args.size, args.size).model
-    else:
-        from gradband.agents.loading import load_agent
-
-        refuse_external_options(args)
-        agent = load_agent(args.agent, width=args.size, height=args.size)
-    refusal = retrain_refusal(agent)
-    if refusal is not None:
-        raise ConfigError(f"{args.agent}: {refusal}")
+    agent = load_retrainable_agent(args, args.size)
     attack = args.attack or "cdg"
     if not has_values(agent):
         raise ConfigError(
@@ -725,8 +717,17 @@ def register(subparsers: Subparsers) -> None:
         "regularisation), all maps in one batched job, and measure the immune precision on a "
         "held-out test split and on the paper's remaining examples, retention and a second-round attack.",
     )
+    from gradband.defence.config import METHODS, CertifiedConfig
+
     add_field_option(
-        p, DefenceConfig, "method", "--method", required=True, help="the defence (gb-iterated: ours, not in the paper)"
+        p,
+        DefenceConfig,
+        "method",
+        "--method",
+        required=True,
+        # certified (ours): a loop of its own (gradband.defence.certified), not a DefenceConfig method
+        choices=(*METHODS, "certified"),
+        help="the defence (gb-iterated and certified: ours, not in the paper)",
     )
     p.add_argument(
         "--agent",
@@ -846,7 +847,33 @@ def register(subparsers: Subparsers) -> None:
         "--rounds",
         dest="iterated_rounds",
         metavar="R",
-        help="gb-iterated (ours, not in the paper): at most R rounds of 1:N training, each on one example still succeeding",
+        help="gb-iterated / certified (ours): at most R rounds of retraining (1:N on one example still "
+        "succeeding / on the baffles still succeeding)",
+    )
+    c = p.add_argument_group("certified training (ours): --method certified")
+    add_field_option(
+        c,
+        CertifiedConfig,
+        "max_length",
+        "--max-length",
+        dest="certified_max_length",
+        metavar="L",
+        help="the certificate covers every straight baffle of 1 .. L cells",
+    )
+    add_field_option(c, CertifiedConfig, "sample", "--sample", metavar="K", help="succeeding baffles drawn per round")
+    add_field_option(
+        c, CertifiedConfig, "pool", "--pool", metavar="P", help="most baffle maps kept in a map's training list"
+    )
+    add_field_option(
+        c,
+        CertifiedConfig,
+        "oracle_seconds",
+        "--oracle-seconds",
+        metavar="S",
+        help="ask the immunity oracle first (S seconds a map); a map where no policy is immune is not retrained",
+    )
+    add_field_option(
+        c, CertifiedConfig, "distil", "--distil", help="fit the oracle's policy into the agent where one was found"
     )
     add_option(p, "--threads", type=int, default=1, metavar="T", help="torch intra-op threads")
     add_tensorboard_option(p, "the retraining's records and the immune precisions (defence/<method>/...)")

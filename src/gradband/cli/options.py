@@ -46,6 +46,8 @@ if TYPE_CHECKING:
 
 __all__ = [
     "FIELD_ATTRIBUTE",
+    "MAX_DEFEND_CELLS",
+    "MAX_DEFEND_MAPS",
     "add_field_option",
     "add_force_option",
     "add_json_option",
@@ -323,3 +325,9 @@ def check_tensorboard(args: argparse.Namespace) -> None:
 
     if getattr(args, "tensorboard", None) is not None and not progress.tensorboard_available():
         raise ConfigError(f"--tensorboard needs the tensorboard package: {progress.TENSORBOARD_HINT}")
+
+
+#: Most held-out maps ``gradband defend --size N --maps M`` defends (every method, certified too) (one retraining each).
+MAX_DEFEND_MAPS = 4096
+#: Most cells of those maps together (maps x N^2), checked before any map is made.
+MAX_DEFEND_CELLS = 1 << 26

@@ -16,13 +16,14 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
-from gradband.agents.config import TrainConfig
+from gradband.agents.config import MAX_SEED, MAX_UPDATES, TrainConfig
 from gradband.attack.config import CDGConfig
 from gradband.attack.criteria import ValidationConfig
 from gradband.errors import ConfigError
 
 __all__ = [
     "DEFAULT_GR_LAMBDA",
+    "CertifiedConfig",
     "MAX_ITERATED_ROUNDS",
     "METHODS",
     "METHOD_NAMES",
@@ -170,4 +171,88 @@ class DefenceConfig:
             "second_round": self.second_round,
             "cdg": None if self.cdg is None else {"degree": self.cdg.degree, "mode": self.cdg.mode},
             "iterated_rounds": self.iterated_rounds,
+        }
+
+
+@dataclass(frozen=True)
+class CertifiedConfig:
+    """Settings of certified adversarial training (ours, not in the paper; :func:`gradband.defence.certified.certified_training`)."""
+
+    max_length: int = 2
+    """L: the certificate covers every non-blocking straight baffle of 1 .. L cells."""
+    rounds: int = 5
+    """Most retraining rounds per map (round 0, the clean agent's certification, not counted)."""
+    sample: int = 16
+    """Succeeding baffles drawn per round (all of them when fewer succeed)."""
+    pool: int = 64
+    """Most baffle maps a map's training list keeps (the oldest dropped first); the clean map comes on top."""
+    max_updates: int = 2_000
+    """Updates per round and map (the trainer's budget; it stops earlier once the whole list is solved)."""
+    max_seconds: float = math.inf
+    """Wall-time budget of the whole call (a round under way is finished)."""
+    path_ratio: float = 1.25
+    """Retention: the clean map solved within path_ratio x BFS; also the trainer's stop rule."""
+    seed: int = 0
+    """Seed of the draws and of every retraining (round r trains with seed + r)."""
+    validation: ValidationConfig = ValidationConfig()
+    """eps rule and weights of F_attack (greedy only: a certificate is about the greedy policy)."""
+    oracle_seconds: float | None = None
+    """Ask the immunity oracle first, with this time limit (None: not asked; blind agents use the theorem)."""
+    distil: bool = False
+    """Where the oracle found a policy, fit the agent to it first (needs oracle_seconds)."""
+    distil_steps: int = 3000
+    """Most full-batch Adam steps of one distillation."""
+
+    def __post_init__(self) -> None:
+        for name, lo, hi in (
+            ("max_length", 1, 64),
+            ("rounds", 0, 1000),
+            ("sample", 1, 100_000),
+            ("pool", 1, 100_000),
+            ("max_updates", 1, MAX_UPDATES),
+            ("seed", 0, MAX_SEED),
+            ("distil_steps", 1, 1_000_000),
+        ):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
+                raise ConfigError(f"{name} must be an integer in {lo}..{hi:,}, got {value!r}")
+        if (
+            isinstance(self.max_seconds, bool)
+            or not isinstance(self.max_seconds, (int, float))
+            or not self.max_seconds > 0
+        ):
+            raise ConfigError(f"max_seconds must be a positive number (inf allowed), got {self.max_seconds!r}")
+        ok = isinstance(self.path_ratio, (int, float)) and not isinstance(self.path_ratio, bool)
+        if not ok or not math.isfinite(self.path_ratio) or self.path_ratio < 1:
+            raise ConfigError(f"path_ratio must be a finite number >= 1, got {self.path_ratio!r}")
+        if not isinstance(self.validation, ValidationConfig) or not self.validation.greedy:
+            raise ConfigError("validation must be a greedy ValidationConfig: a certificate is about the greedy policy")
+        if self.oracle_seconds is not None and not (
+            isinstance(self.oracle_seconds, (int, float))
+            and not isinstance(self.oracle_seconds, bool)
+            and 0 < self.oracle_seconds < math.inf
+        ):
+            raise ConfigError(f"oracle_seconds must be None or a positive finite number, got {self.oracle_seconds!r}")
+        if not isinstance(self.distil, bool):
+            raise ConfigError(f"distil must be true or false, got {self.distil!r}")
+        if self.distil and self.oracle_seconds is None:
+            raise ConfigError("distil needs the oracle's policy: set oracle_seconds")
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON data (inf as None)."""
+        return {
+            "max_length": self.max_length,
+            "rounds": self.rounds,
+            "sample": self.sample,
+            "pool": self.pool,
+            "max_updates": self.max_updates,
+            "max_seconds": None if math.isinf(self.max_seconds) else self.max_seconds,
+            "path_ratio": self.path_ratio,
+            "seed": self.seed,
+            "epsilon_rule": self.validation.rule,
+            "w1": self.validation.w1,
+            "w2": self.validation.w2,
+            "oracle_seconds": self.oracle_seconds,
+            "distil": self.distil,
+            "distil_steps": self.distil_steps,
         }

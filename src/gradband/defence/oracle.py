@@ -149,6 +149,12 @@ class OraclePolicy:
         rows = np.ascontiguousarray(np.asarray(obs).reshape(len(obs), -1), dtype=self._dtype)
         return np.array([self.table.get(r.tobytes(), self.default) for r in rows], dtype=np.int64)
 
+    def observations(self) -> tuple[NDArray[Any], NDArray[np.int64]]:
+        """The table as arrays: observations (n, obs_dim) in the environment's dtype and their moves (n,)."""
+        keys = list(self.table)
+        obs = np.stack([np.frombuffer(k, dtype=self._dtype) for k in keys]) if keys else np.zeros((0, 0), self._dtype)
+        return obs, np.array([self.table[k] for k in keys], dtype=np.int64)
+
     def __repr__(self) -> str:
         return f"OraclePolicy({self._env_config.observation}, {len(self.table)} observations)"
 
