@@ -242,6 +242,9 @@ def test_cli_writes_summary_and_csv(capsys: CapSys, files: dict[str, Path], tmp_
     assert (doc["succeeded"], doc["certified"], doc["max_length"]) == (1, False, 2)
     # the blind agent's path crosses one non-cut cell, (3, 0): the baffle that succeeds
     assert doc["blind_trap_cells"] == [[3, 0]] and "blind agent: 1 cell(s) of its clean path" in stdout
+    # ... and no path of cut cells joins start and destination: no blind policy is immune there
+    assert doc["blind_immune_path"] is None and "no blind policy at all is immune" in stdout
+    assert doc["oracle"] is None and "oracle:" not in stdout
     assert doc["map_digest"] == BYPASS.digest() and doc["agent"] == str(files["agent"]) and doc["seconds"] > 0
     assert doc["epsilon_rule"] == "1.5 x T_clean" and doc["w1"] == 0.25 and doc["greedy"] is True
     assert doc["succeeded_baffles"] == [["cell", 3, 0, 1, doc["worst_f_attack"]]]
@@ -308,3 +311,20 @@ def test_blind_trap_cells_are_exactly_the_breaking_one_cell_baffles(gm: GridMap)
     res = certify(model, gm, BLIND, CertifyConfig(max_length=1))
     assert {o.cells[0] for o in res.succeeded_baffles()} == set(traps)
     assert res.certified == (not traps)
+
+
+def test_cli_oracle_says_whether_any_policy_can_be_immune(capsys: CapSys, files: dict[str, Path], tmp_path: Path) -> None:
+    pytest.importorskip("ortools", reason="the oracle extra (OR-Tools) is not installed")
+    out = tmp_path / "out"
+    argv = ["certify", "--agent", files["agent"], "--map", files["map"], "--max-length", "1", "--out", out]
+    code, stdout, err = run(capsys, *argv, "--quiet", "--oracle-seconds", "30")
+    assert code == 0, err
+    doc = json.loads((out / "summary.json").read_text())
+    # blind on BYPASS: the oracle proves what the theorem says, with the trap cell as its core
+    assert doc["oracle"]["status"] == "infeasible" and doc["oracle"]["core"] == [[[3, 0]]]
+    assert "oracle: there is no memoryless blind policy immune to every baffle of 1..1 cells" in stdout
+    assert "no retraining can certify a blind agent here" in stdout
+    code, _, err = run(capsys, *argv, "--oracle-seconds", "30", "--sampled")
+    assert_one_line_error(code, err, "--oracle-seconds", "greedy")
+    code, _, err = run(capsys, *argv, "--oracle-seconds", "0")
+    assert_one_line_error(code, err, "--oracle-seconds must be a positive number")

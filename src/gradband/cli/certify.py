@@ -3,7 +3,8 @@
 ::
 
     gradband certify --agent DIR --map FILE --max-length L --out DIR [--index I]
-                     [--epsilon-factor F] [--epsilon STEPS] [--sampled] [--seed S] [--json] [--quiet]
+                     [--epsilon-factor F] [--epsilon STEPS] [--sampled] [--seed S] [--oracle-seconds S]
+                     [--json] [--quiet]
 
 Loads the checkpoint as ``gradband attack`` does (it must hold the map; ``--index I`` picks one
 network of several), enumerates every horizontal and vertical segment of 1 .. L free cells (not
@@ -17,6 +18,14 @@ to DIR, each file atomically (``succeeded.csv`` first, ``summary.json`` last):
 - ``summary.json``: examples, blocking, succeeded, immune_share, certified, worst_f_attack, the
   per-length counts, the succeeding baffles, the settings, the agent, the map's digest and the
   seconds taken.
+
+Whether the agent CAN be certified at all (docs/paper.md, "What can be certified"): for a blind
+agent (greedy, blocking collisions) the summary lists its trap cells and whether any blind
+policy is immune on the map (``blind_immune_path``, exact and instant); with ``--oracle-seconds
+S`` (ours, needs the ``oracle`` extra) the immunity oracle (:mod:`gradband.defence.oracle`)
+decides within S seconds whether ANY memoryless policy of the agent's observation is immune at
+L: ``oracle`` in ``summary.json`` (status, seconds, the core of an infeasible answer), and the
+summary says so, so that no one retrains in vain.
 
 Prints a summary of one screen on stdout, or with ``--json`` exactly one JSON object, the
 summary. A progress bar of the rollouts is shown on stderr unless ``--quiet``.
@@ -78,11 +87,32 @@ def _print_summary(doc: dict[str, Any]) -> None:
     )
     traps = doc.get("blind_trap_cells")
     if traps:
+        path = doc.get("blind_immune_path")
         print(
             f"blind agent: {len(traps)} cell(s) of its clean path are not cut cells, and a one-cell baffle on any "
-            "of them traps it for ever, so no retraining of a blind agent can certify it on this map "
-            "(docs/paper.md, 'What can be certified'; gradband.defence.oracle decides other observations)"
+            "of them traps it for ever (docs/paper.md, 'What can be certified'); "
+            + (
+                "no blind policy at all is immune on this map, so no retraining of a blind agent can certify it"
+                if path is None
+                else f"a blind policy walking the {len(path) - 1}-step path of cut cells would be immune"
+            )
         )
+    oracle = doc.get("oracle")
+    if oracle is not None:
+        what = f"memoryless {doc['observation']} policy immune to every baffle of 1..{doc['max_length']} cells"
+        if oracle["status"] == "infeasible":
+            print(
+                f"oracle: there is no {what} on this map (proved in {oracle['seconds']:.1f} s; a core of "
+                f"{len(oracle['core'])} baffle(s) already admits none): no retraining can certify a "
+                f"{doc['observation']} agent here"
+            )
+        elif oracle["status"] == "feasible":
+            print(
+                f"oracle: there is a {what} (found in {oracle['seconds']:.1f} s): certified training may reach a "
+                "certificate (gradband defend --method certified)"
+            )
+        else:
+            print(f"oracle: undecided within {oracle['seconds']:.1f} s whether there is a {what}")
     print(f"{doc['seconds']:.2f} s; wrote {doc['files']['succeeded']} and {doc['files']['summary']}")
 
 
@@ -99,6 +129,36 @@ def _blind_traps(result: Any, ckpt: Any, gm: Any, validation: ValidationConfig) 
     return [list(c) for c in blind_trap_cells(gm, clean.trajectory(0), env.connectivity)]
 
 
+def _blind_path(gm: Any, ckpt: Any) -> list[list[int]] | None:
+    """A start-destination path of cut cells only, which a blind policy may walk immune; None: none exists."""
+    from gradband.attack.certify import blind_immune_path
+
+    path = blind_immune_path(gm, ckpt.env_config.connectivity)
+    return None if path is None else [list(c) for c in path]
+
+
+def _oracle(args: argparse.Namespace, ckpt: Any, gm: Any, config: CertifyConfig, validation: ValidationConfig) -> Any:
+    """The oracle's answer as JSON data (``--oracle-seconds``), else None."""
+    if args.oracle_seconds is None:
+        return None
+    from gradband.defence.oracle import OracleConfig, immunity_oracle
+
+    res = immunity_oracle(
+        gm,
+        ckpt.env_config,
+        OracleConfig(max_length=config.max_length, validation=validation, max_seconds=args.oracle_seconds),
+    )
+    return {
+        "status": res.status,
+        "seconds": res.seconds,
+        "n_baffles": res.n_baffles,
+        "n_observations": res.n_observations,
+        "clean_steps": res.clean_steps,
+        "core": [[list(c) for c in cells] for cells in res.core],
+        "core_minimal": res.core_minimal,
+    }
+
+
 def cmd_certify(args: argparse.Namespace) -> int:
     """``gradband certify`` (module docstring)."""
     from gradband.attack.certify import SUCCEEDED_FIELDS, certify
@@ -108,6 +168,14 @@ def cmd_certify(args: argparse.Namespace) -> int:
 
     config = CertifyConfig(max_length=args.max_length)  # refuses L < 1
     validation = ValidationConfig(epsilon_factor=args.epsilon_factor, epsilon=args.epsilon, greedy=args.greedy)
+    if args.oracle_seconds is not None:
+        if not (0 < args.oracle_seconds < math.inf):
+            raise ConfigError(f"--oracle-seconds must be a positive number, got {args.oracle_seconds}")
+        if not validation.greedy:
+            raise ConfigError("--oracle-seconds: the oracle decides greedy policies; leave out --sampled")
+        from gradband.defence.oracle import _require_ortools
+
+        _require_ortools()
     gm = load_map(args.map)
     longest = max(gm.height, gm.width)
     if config.max_length > longest:
@@ -136,6 +204,7 @@ def cmd_certify(args: argparse.Namespace) -> int:
             bar.close()
 
     csv_path, summary_path = out / "succeeded.csv", out / "summary.json"
+    traps = _blind_traps(result, ckpt, gm, validation)
     write_csv(csv_path, [o.to_row() for o in result.succeeded_baffles()], SUCCEEDED_FIELDS)
     doc: dict[str, Any] = {
         "command": "certify",
@@ -143,7 +212,9 @@ def cmd_certify(args: argparse.Namespace) -> int:
         "agent": str(args.agent),
         "map": str(args.map),
         **result.summary(),
-        "blind_trap_cells": _blind_traps(result, ckpt, gm, validation),
+        "blind_trap_cells": traps,
+        "blind_immune_path": None if traps is None else _blind_path(gm, ckpt),
+        "oracle": _oracle(args, ckpt, gm, config, validation),
         "seed": args.seed,
         "files": {"succeeded": str(csv_path), "summary": str(summary_path)},
     }
@@ -184,6 +255,13 @@ def register(subparsers: Subparsers) -> None:
         help="sampled actions instead of greedy ones (every example rolled out)",
     )
     add_option(p, "--seed", type=int, default=0, help="seed of the sampled actions")
+    p.add_argument(
+        "--oracle-seconds",
+        type=float,
+        metavar="S",
+        help="also decide, within S seconds, whether any memoryless policy of this observation is immune "
+        "at L (ours; the immunity oracle, extra 'oracle')",
+    )
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object instead of text")
     p.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
     p.set_defaults(func=cmd_certify)
