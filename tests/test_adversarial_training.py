@@ -355,19 +355,21 @@ def test_every_list_of_methods_is_methods() -> None:
     import typing
 
     from gradband.cli.main import build_parser
-    from gradband.defence.config import METHOD_NAMES, METHODS, PAPER_METHODS, Method
+    from gradband.defence.config import ALL_DEFENCES, METHOD_NAMES, METHODS, PAPER_METHODS, Method
     from gradband.experiments.sweep_config import DEFENCES, SweepConfig
     from gradband.report import defence_figures, paper
 
     assert typing.get_args(Method) == METHODS
-    assert DEFENCES is METHODS and SweepConfig().defences == PAPER_METHODS  # ours ("gb-iterated") opt-in
+    # ours ("gb-iterated", "certified": a loop of its own) opt-in
+    assert ALL_DEFENCES == (*METHODS, "certified") and DEFENCES is ALL_DEFENCES
+    assert SweepConfig().defences == PAPER_METHODS
     assert METHODS[: len(PAPER_METHODS)] == PAPER_METHODS and set(METHODS) - set(PAPER_METHODS) == {"gb-iterated"}
     assert paper.DEFENCES == PAPER_METHODS and paper.DEFENCE_NAMES is METHOD_NAMES
     assert "ours" in METHOD_NAMES["gb-iterated"]
     assert defence_figures.METHOD_LABELS is METHOD_NAMES and set(METHOD_NAMES) == set(METHODS)
     sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
     method = next(a for a in sub.choices["defend"]._actions if a.dest == "method")
-    assert tuple(method.choices) == METHODS  # type: ignore[arg-type]
+    assert tuple(method.choices) == ALL_DEFENCES  # type: ignore[arg-type]
 
 
 def test_defence_config_imports_neither_torch_nor_numpy() -> None:

@@ -313,7 +313,9 @@ def test_blind_trap_cells_are_exactly_the_breaking_one_cell_baffles(gm: GridMap)
     assert res.certified == (not traps)
 
 
-def test_cli_oracle_says_whether_any_policy_can_be_immune(capsys: CapSys, files: dict[str, Path], tmp_path: Path) -> None:
+def test_cli_oracle_says_whether_any_policy_can_be_immune(
+    capsys: CapSys, files: dict[str, Path], tmp_path: Path
+) -> None:
     pytest.importorskip("ortools", reason="the oracle extra (OR-Tools) is not installed")
     out = tmp_path / "out"
     argv = ["certify", "--agent", files["agent"], "--map", files["map"], "--max-length", "1", "--out", out]

@@ -146,7 +146,7 @@ def test_option_mirrors_its_field(parsers: dict[str, argparse.ArgumentParser], c
         assert action.help is not None and all(str(c) in action.help for c in choices), (command, dest)
     elif (command, dest) == ("defend", "method"):
         # certified training (ours) is a loop of its own (gradband.defence.certified), not a
-        # DefenceConfig method: the field's choices, then it
+        # DefenceConfig method: the field's choices, then it (gradband.defence.config.ALL_DEFENCES)
         assert tuple(action.choices or ()) == (*choices, "certified")
     elif choices is not None:
         assert tuple(action.choices or ()) == choices, (command, dest)

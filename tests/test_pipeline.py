@@ -377,3 +377,69 @@ def test_band_obstacle_share_edge_cases() -> None:
     assert math.isnan(band_obstacle_share(gm, result(np.zeros(gm.shape, dtype=bool))))
     assert band_obstacle_share(gm, result(np.ones(gm.shape, dtype=bool))) == pytest.approx(gm.density)
     assert band_obstacle_share(gm, result(gm.obstacles.copy())) == (1.0 if gm.obstacles.any() else math.nan)
+
+
+def test_certified_training_rows(tmp_path: Path) -> None:
+    """defences = ["certified"] (ours): one certified_defences row per sound map, certified training
+    to [certify] max_length; the rows agree with certified_training called directly."""
+    from gradband.attack.config import CertifyConfig
+    from gradband.defence.certified import certified_training
+    from gradband.defence.config import CertifiedConfig
+    from gradband.experiments.pipeline import job_settings
+
+    maps = tiny_maps()
+    cfg = small(
+        defences=("certified",),
+        baselines=(),
+        certify=CertifyConfig(max_length=1),
+        defence=DefenceConfig(max_updates=100),  # no wall-clock budget: the two runs below must agree
+    )
+    rows = run_pipeline("job-c", maps, uids_for(3), "perceptive", 0, cfg)
+    check_schema(rows)
+    assert rows["defences"] == [] and not rows["defence_judgements"]
+    got = rows["certified_defences"]
+    assert [r["map_uid"] for r in got] == uids_for(3)
+    assert {t["stage"] for t in rows["timings"]} >= {"defence_certified"}
+    for r in got:
+        assert r["max_length"] == 1 and r["preset"] == "perceptive"
+        assert r["certified"] == int(r["succeeded_after"] == 0) and r["succeeded_after"] <= r["succeeded_before"]
+        assert r["retained"] == 1 and r["oracle"] == "not asked"
+    # the same as the API on the same agents and settings
+    from gradband.agents.a2c import train_agents
+
+    env, tc = job_settings(cfg, "perceptive", 0)
+    model, _ = train_agents(maps, env, tc)
+    d = cfg.defence
+    direct = certified_training(
+        model,
+        maps,
+        env,
+        CertifiedConfig(max_length=1, rounds=d.iterated_rounds, max_updates=d.max_updates, max_seconds=d.max_seconds),
+        train_config=tc,
+    )
+    assert [m.succeeded_after for m in direct.per_map] == [r["succeeded_after"] for r in got]
+    # the store and the report's table and section
+    import sqlite3
+
+    from gradband.report.markdown import certified_section
+    from gradband.report.queries import certified_table
+
+    spec = JobSpec(job_id="job-c", size=6, preset="perceptive", density=0.1, seed=0, chunk=0, map_indices=(0, 1, 2))
+    with ResultStore(tmp_path / "results.sqlite") as store:
+        store.write_job(spec, 1.0, rows)
+    con = sqlite3.connect(tmp_path / "results.sqlite")
+    con.row_factory = sqlite3.Row
+    (t,) = certified_table(con)
+    assert (t["size"], t["preset"], t["maps"], t["max_length"]) == (6, "perceptive", 3, "1")
+    assert t["certified"] == sum(r["certified"] for r in got) and t["retained"] == 1.0
+    lines = certified_section([t])
+    assert "## Certified training (ours, not in the paper)" in lines
+    assert any(line.startswith("| 6 | perceptive | 0.1 | 1 | 3 |") for line in lines)
+    con.close()
+
+
+def test_certified_needs_greedy_validation() -> None:
+    from gradband.attack.criteria import ValidationConfig
+
+    with pytest.raises(ConfigError, match="'certified' certifies the greedy policy"):
+        small(defences=("certified",), validation=ValidationConfig(greedy=False))

@@ -717,7 +717,7 @@ def register(subparsers: Subparsers) -> None:
         "regularisation), all maps in one batched job, and measure the immune precision on a "
         "held-out test split and on the paper's remaining examples, retention and a second-round attack.",
     )
-    from gradband.defence.config import METHODS, CertifiedConfig
+    from gradband.defence.config import ALL_DEFENCES, CertifiedConfig
 
     add_field_option(
         p,
@@ -726,7 +726,7 @@ def register(subparsers: Subparsers) -> None:
         "--method",
         required=True,
         # certified (ours): a loop of its own (gradband.defence.certified), not a DefenceConfig method
-        choices=(*METHODS, "certified"),
+        choices=ALL_DEFENCES,
         help="the defence (gb-iterated and certified: ours, not in the paper)",
     )
     p.add_argument(

@@ -22,6 +22,7 @@ from gradband.attack.criteria import ValidationConfig
 from gradband.errors import ConfigError
 
 __all__ = [
+    "ALL_DEFENCES",
     "DEFAULT_GR_LAMBDA",
     "CertifiedConfig",
     "MAX_ITERATED_ROUNDS",
@@ -48,6 +49,11 @@ PAPER_METHODS: tuple[Method, ...] = ("gb", "traditional", "gr")
 #: regularisation, which :func:`gradband.defence.compare.compare_defences` relies on to give GR
 #: the updates GB used, and before iterated GB, whose first round is GB's.
 METHODS: tuple[Method, ...] = (*PAPER_METHODS, "gb-iterated")
+
+#: Every defence a sweep (``defences``) or ``gradband defend --method`` runs: the methods above,
+#: then certified training (ours, a loop of its own: :mod:`gradband.defence.certified`, settings
+#: :class:`CertifiedConfig`).
+ALL_DEFENCES: tuple[str, ...] = (*METHODS, "certified")
 
 #: How reports, tables and figures name the defences (the one place for these names).
 METHOD_NAMES: dict[str, str] = {

@@ -394,6 +394,31 @@ STORE_COLUMNS: dict[str, tuple[ColumnDoc, ...]] = {
         _c("simulated", "integer", "examples rolled out (the others took the clean run's outcome, exactly)", "baffles"),
         _c("seconds", "real", "wall time of the certification of this map", "s"),
     ),
+    "certified_defences": (
+        _JOB,
+        _UID,
+        _PRESET,
+        _c("max_length", "integer", "longest baffle of the certificate ([certify] max_length)", "cells"),
+        _c("examples", "integer", "the non-blocking straight baffles of 1 .. max_length cells", "baffles"),
+        _c("succeeded_before", "integer", "baffles with F_attack > 0 against the clean agent", "baffles"),
+        _c("succeeded_after", "integer", "baffles with F_attack > 0 against the defended agent", "baffles"),
+        _c("certified", "boolean", "no baffle succeeds against the defended agent"),
+        _c(
+            "stop",
+            "text",
+            "why certified training ended: certified, distilled, impossible (no policy can be immune), rounds, seconds",
+        ),
+        _c(
+            "oracle",
+            "text",
+            "what was known of the map before training: infeasible (blind) / feasible (blind) by the theorem, "
+            "or not asked",
+        ),
+        _c("retained", "boolean", "the defended agent solves the clean map within path_ratio x BFS"),
+        _c("rounds", "integer", "retraining rounds run", "rounds"),
+        _c("updates", "integer", "updates over all rounds", "updates"),
+        _c("seconds_per_map", "real", "wall time of the map's certified training (its share of a batched job)", "s"),
+    ),
     "defence_judgements": (
         _JOB,
         _UID,

@@ -269,6 +269,7 @@ def run_pipeline(
             "defence_rounds",
             "certification",
             "defence_judgements",
+            "certified_defences",
         )
     }
     n = len(maps)
@@ -396,15 +397,79 @@ def run_pipeline(
         timed(f"baseline_{name}", t0)
 
     # 5. Adversarial training module and second validation.
-    if config.defences and spec is None:
+    example_defences = [m for m in config.defences if m != "certified"]
+    if example_defences and spec is None:
         rows["defences"] += _defence_rows(
             job_id, uids, preset, model, maps, cdg, env_config, train_config, config, rows, attack_sets
         )
-    elif config.defences:
+    elif example_defences:
         rows["defences"] += _given_agent_defence_rows(
             job_id, uids, preset, model, maps, cdg, config, train_config, rows
         )
+    if "certified" in config.defences:  # ours, beyond the paper (gradband.defence.certified)
+        t0 = time.perf_counter()
+        rows["certified_defences"] = _certified_rows(
+            job_id, uids, preset, model, maps, env_config, train_config, config, given=spec is not None
+        )
+        timed("defence_certified", t0)
     return rows
+
+
+def _certified_rows(
+    job_id: str,
+    uids: Sequence[str],
+    preset: str,
+    model: Any,
+    maps: Sequence[GridMap],
+    env_config: EnvConfig,
+    train_config: TrainConfig,
+    config: SweepConfig,
+    *,
+    given: bool,
+) -> list[dict[str, Any]]:
+    """Certified training (ours): :func:`gradband.defence.certified.certified_training` of every
+    map to ``[certify] max_length``, ``[defence]``'s ``iterated_rounds``, ``max_updates`` (per
+    round) and ``max_seconds`` (the job), the job's seed and ``[validation]``, retraining from the
+    clean agents' ``train_config`` (a given agent: its own trainer, one copy per map, or none where
+    gradband cannot retrain it). The oracle is not asked (blind maps: the theorem); one row per map
+    whose clean run is sound."""
+    from gradband.agents.retraining import retrain_refusal
+    from gradband.defence.certified import certified_training
+    from gradband.defence.config import CertifiedConfig
+
+    if given and retrain_refusal(model) is not None:
+        return []
+    d = config.defence
+    cfg = CertifiedConfig(
+        max_length=config.certify.max_length,
+        rounds=d.iterated_rounds,
+        max_updates=d.max_updates,
+        max_seconds=d.max_seconds,
+        path_ratio=train_config.path_ratio,
+        seed=train_config.seed,
+        validation=config.validation,
+    )
+    result = certified_training(model, maps, env_config, cfg, train_config=train_config)
+    return [
+        {
+            "job_id": job_id,
+            "map_uid": uids[md.map_index],
+            "preset": preset,
+            "max_length": cfg.max_length,
+            "examples": md.examples,
+            "succeeded_before": md.succeeded_before,
+            "succeeded_after": md.succeeded_after,
+            "certified": int(md.certified),
+            "stop": md.stop,
+            "oracle": md.oracle,
+            "retained": int(md.retained),
+            "rounds": md.rounds,
+            "updates": md.updates,
+            "seconds_per_map": md.seconds,
+        }
+        for md in result.per_map
+        if md.sound
+    ]
 
 
 def check_given_agents(config: SweepConfig, jobs: Sequence[JobSpec]) -> None:

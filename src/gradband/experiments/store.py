@@ -217,6 +217,25 @@ SCHEMA: dict[str, tuple[Column, ...]] = {
         ("simulated", "INTEGER"),  # examples rolled out (the others: the exact shortcut)
         ("seconds", "REAL"),
     ),
+    # Certified training (ours, not in the paper; gradband.defence.certified; sweep defences list
+    # "certified"): one row per map whose clean agent was sound. Absent in stores made before it was
+    # recorded.
+    "certified_defences": (
+        ("job_id", "TEXT"),
+        ("map_uid", "TEXT"),
+        ("preset", "TEXT"),
+        ("max_length", "INTEGER"),
+        ("examples", "INTEGER"),  # non-blocking baffles of 1 .. max_length cells
+        ("succeeded_before", "INTEGER"),  # against the clean agent
+        ("succeeded_after", "INTEGER"),  # against the defended agent
+        ("certified", "INTEGER"),  # no baffle succeeds against the defended agent
+        ("stop", "TEXT"),  # certified, distilled, impossible, rounds, seconds
+        ("oracle", "TEXT"),  # what was known of the map: "infeasible (blind)", "feasible (blind)", "not asked", ...
+        ("retained", "INTEGER"),  # the defended agent solves the clean map within path_ratio x BFS
+        ("rounds", "INTEGER"),
+        ("updates", "INTEGER"),
+        ("seconds_per_map", "REAL"),
+    ),
     # Every defended agent judged on every attack's example set (ours beyond "cdg"): one row per
     # defended map, method and attack. "cdg": the held-out test split of V (the defences table's
     # immune_fair); "cdg-path" (ours): CDG-path's valid examples that succeeded against the clean
@@ -248,6 +267,7 @@ TIMING_COLUMNS: dict[str, frozenset[str]] = {
     "timings": frozenset({"seconds"}),
     "defence_rounds": frozenset({"seconds_per_map"}),
     "certification": frozenset({"seconds"}),
+    "certified_defences": frozenset({"seconds_per_map"}),
 }
 
 _SQL_TYPES = ("INTEGER", "REAL", "TEXT", "BLOB")

@@ -19,6 +19,7 @@ fields, and its defaults that dataclass's (the one place a default lives)::
     densities = [0.1]
     maps_per_job = 32
     defences = ["gb", "traditional", "gr"]   # also "gb-iterated" (ours; rounds: [defence] iterated_rounds)
+                                  # and "certified" (ours: certified training, L = [certify] max_length)
     baselines = ["random", "exhaustive"]
     attacks = ["cdg"]             # or ["cdg", "cdg-path"]: CDG-path (ours) validated beside CDG;
                                   # "certify" (ours): certify every well-trained clean agent ([certify])
@@ -136,7 +137,7 @@ from gradband.agents.config import MAX_SEED, ModelConfig, TrainConfig
 from gradband.agents.loading import AgentOptions, agent_label
 from gradband.attack.config import BaselineConfig, CDGConfig, CertifyConfig
 from gradband.attack.criteria import ValidationConfig
-from gradband.defence.config import METHODS, PAPER_METHODS, DefenceConfig
+from gradband.defence.config import ALL_DEFENCES, PAPER_METHODS, DefenceConfig
 from gradband.errors import ConfigError
 from gradband.files import MiB, read_file_text
 from gradband.settings import SettingError, convert, replace_checked, settable_fields, to_dict, to_plain, type_hints
@@ -167,7 +168,9 @@ __all__ = [
 ]
 
 PRESETS = ("perceptive", "blind")
-DEFENCES = METHODS
+#: The defences of a sweep; certified training (ours) takes L from ``[certify] max_length`` and its
+#: rounds and budget from ``[defence]``.
+DEFENCES = ALL_DEFENCES
 BASELINES = ("random", "exhaustive")
 #: The attacks a sweep can validate: the paper's CDG, CDG-path (ours, gradband.attack.cdg_path) and
 #: "certify" (ours: every straight baffle of at most ``[certify] max_length`` cells, gradband.attack.certify).
@@ -478,7 +481,8 @@ class SweepConfig(_Validated):
     defences: tuple[str, ...] = _opt(
         PAPER_METHODS, expect="a list of " + " / ".join(f"'{m}'" for m in DEFENCES), check=lambda v: v in DEFENCES
     )
-    """Defences to evaluate: the paper's three (default: gb, traditional, gr) and 'gb-iterated' (ours: GB repeated)."""
+    """Defences to evaluate: the paper's three (default: gb, traditional, gr), 'gb-iterated' (ours: GB repeated) and
+    'certified' (ours: certified training to ``[certify] max_length``; store table ``certified_defences``)."""
     baselines: tuple[str, ...] = _opt(
         BASELINES, expect="a list of 'random' / 'exhaustive'", check=lambda v: v in BASELINES
     )
@@ -551,7 +555,15 @@ class SweepConfig(_Validated):
                     raise ConfigError(f"SweepConfig: key '{key}': expected a non-empty list, got []")
         elif not self.seeds:
             raise ConfigError("SweepConfig: key 'seeds': expected a non-empty list, got []")
-        if "certify" in self.attacks and not self.map_files and self.certify.max_length > min(self.sizes):
+        if "certified" in self.defences and not self.validation.greedy:
+            raise ConfigError(
+                "SweepConfig: key 'defences': 'certified' certifies the greedy policy; it needs validation.greedy = true"
+            )
+        if (
+            ("certify" in self.attacks or "certified" in self.defences)
+            and not self.map_files
+            and self.certify.max_length > min(self.sizes)
+        ):
             raise ConfigError(
                 f"SweepConfig: key 'certify.max_length': {self.certify.max_length} cells is longer than the "
                 f"smallest map side ({min(self.sizes)}) of 'sizes'"

@@ -77,6 +77,7 @@ __all__ = [
     "attacks_section",
     "budget_section",
     "certification_section",
+    "certified_section",
     "clock_section",
     "critic_section",
     "defences_section",
@@ -684,6 +685,35 @@ def certification_section(certification: Sequence[Row]) -> list[str]:
     return md
 
 
+def certified_section(certified: Sequence[Row]) -> list[str]:
+    """Certified training (ours; none: no lines)."""
+    if not certified:
+        return []
+    md = [
+        "",
+        "## Certified training (ours, not in the paper)",
+        "",
+        "Each sound clean agent certified against every straight baffle of 1 .. L cells, retrained on the "
+        "baffles that still succeed with the clean map in the mix, certified again, until certified or "
+        "`[defence] iterated_rounds` rounds (gradband.defence.certified; L = `[certify] max_length`). The agent "
+        "kept is the round with the fewest succeeding baffles whose clean map is solved within path_ratio x BFS. "
+        "Impossible: no policy of the observation can be certified on the map (blind agents: a path of cut "
+        "cells is missing; docs/paper.md, 'What can be certified'), so it was not retrained.",
+        "",
+        "| N | preset | density | L | maps | certified before | certified after % | impossible | retained % | "
+        "succeeded / map before -> after | rounds / map | s/map |",
+        "|---:|---|---:|---|---:|---:|---:|---:|---:|---|---:|---:|",
+    ]
+    for r in certified:
+        md.append(
+            f"| {_size(r['size'])} | {r['preset']} | {r['density']:g} | {r['max_length']} | {r['maps']} | "
+            f"{r['certified_before']} | {_pct(r['share_certified'])} | {r['impossible']} | {_pct(r['retained'])} | "
+            f"{r['succeeded_before_per_map']:.1f} -> {r['succeeded_after_per_map']:.1f} | "
+            f"{r['rounds_per_map']:.1f} | {r['seconds_per_map']:.2f} |"
+        )
+    return md
+
+
 def judgements_section(judgements: Sequence[Row]) -> list[str]:
     """Every defence judged on every attack (ours beyond CDG), one table per preset and density (none: no lines)."""
     if not judgements:
@@ -932,6 +962,7 @@ def report_markdown(name: str, tables: ReportTables, figures: Sequence[str], rev
     md += defences_section(tables.defences)
     md += rounds_section(tables.rounds)
     md += certification_section(tables.certification)
+    md += certified_section(tables.certified)
     md += judgements_section(tables.judgements)
     md += times_section(tables.defences)
     md += clock_section(tables.clock)

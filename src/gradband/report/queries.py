@@ -43,6 +43,7 @@ __all__ = [
     "RunRevision",
     "budget_table",
     "certification_table",
+    "certified_table",
     "clock_table",
     "collect_tables",
     "connect",
@@ -390,6 +391,41 @@ def certification_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
                 "examples_per_map": float(np.mean([r["examples"] for r in rs])),
                 "succeeded_per_map": float(np.mean([r["succeeded"] for r in rs])),
                 "seconds_per_map": float(np.mean([r["seconds"] for r in rs])),
+            }
+        )
+    return out
+
+
+def certified_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
+    """Certified training (ours, beyond the paper), per preset, density and size: maps defended,
+    certified before (the clean agent) and after, impossible (no policy of the observation can be
+    immune: blind maps by the theorem), the clean map retained, succeeding baffles per map before
+    and after, rounds, updates and seconds per map. Empty for a run without it (or a store made
+    before the ``certified_defences`` table existed)."""
+    if not _has_table(con, "certified_defences"):
+        return []
+    out = []
+    sql = """SELECT c.* FROM certified_defences c JOIN jobs j USING(job_id)
+             WHERE j.status='done' AND j.preset=? AND j.density=? AND j.size=?"""
+    for preset, density, size, rs in _per_group(con, sql):
+        n = len(rs)
+        out.append(
+            {
+                "size": size,
+                "preset": preset,
+                "density": density,
+                "max_length": ",".join(str(v) for v in sorted({int(r["max_length"]) for r in rs})),
+                "maps": n,
+                "certified_before": sum(int(r["succeeded_before"]) == 0 for r in rs),
+                "certified": sum(int(r["certified"]) for r in rs),
+                "share_certified": sum(int(r["certified"]) for r in rs) / n,
+                "impossible": sum(r["stop"] == "impossible" for r in rs),
+                "retained": sum(int(r["retained"]) for r in rs) / n,
+                "succeeded_before_per_map": float(np.mean([r["succeeded_before"] for r in rs])),
+                "succeeded_after_per_map": float(np.mean([r["succeeded_after"] for r in rs])),
+                "rounds_per_map": float(np.mean([r["rounds"] for r in rs])),
+                "updates_per_map": float(np.mean([r["updates"] for r in rs])),
+                "seconds_per_map": float(np.mean([r["seconds_per_map"] for r in rs])),
             }
         )
     return out
@@ -1098,6 +1134,8 @@ class ReportTables:
     """Iterated gradient band per round (ours; :func:`round_table`)."""
     certification: list[Row] = field(default_factory=list)
     """Straight-baffle certification of the clean agents (ours; :func:`certification_table`)."""
+    certified: list[Row] = field(default_factory=list)
+    """Certified training (ours; :func:`certified_table`)."""
     judgements: list[Row] = field(default_factory=list)
     """Every defence judged on every attack (ours beyond CDG; :func:`judgement_table`)."""
     clock: list[Row] = field(default_factory=list)
@@ -1124,6 +1162,7 @@ class ReportTables:
             "per_kind": self.per_kind,
             "rounds": self.rounds,
             "certification": self.certification,
+            "certified": self.certified,
             "judgements": self.judgements,
             "clock": self.clock,
             "maps_run": self.maps_run,
@@ -1151,6 +1190,7 @@ def collect_tables(con: sqlite3.Connection) -> ReportTables:
         budget=budget_table(con),
         rounds=round_table(con),
         certification=certification_table(con),
+        certified=certified_table(con),
         judgements=judgement_table(con),
         clock=clock_table(con),
         maps_run=maps_run_table(con),
