@@ -39,7 +39,9 @@ PyTorch, ``gradband.write_report`` matplotlib, ``gradband.GridMap`` only NumPy. 
    :mod:`gradband.defence.iterated`) and :func:`judge_examples` (a defended agent's immune
    precision on any example set; :mod:`gradband.defence.second_validation`),
    :class:`DefenceConfig` (:mod:`gradband.defence.config`), :class:`DefenceResult`
-   (:mod:`gradband.defence.records`).
+   (:mod:`gradband.defence.records`); ours: :func:`immunity_oracle` (can any memoryless policy
+   be certified on a map; :mod:`gradband.defence.oracle`) and :func:`certified_training`
+   (retrain until certified, :class:`CertifiedConfig`; :mod:`gradband.defence.certified`).
 9. Sweeps (:mod:`gradband.experiments.sweep`, :mod:`gradband.experiments.sweep_config`):
    :func:`run_sweep`, :func:`sweep_summary`, :class:`SweepConfig`, :func:`load_sweep_config`.
 10. Report (:mod:`gradband.report.markdown`): :func:`write_report` (``report.md`` and figures of a
@@ -122,6 +124,9 @@ _LAZY: dict[str, str] = {
     "judge_examples": "gradband.defence.second_validation",
     "DefenceConfig": "gradband.defence.config",
     "DefenceResult": "gradband.defence.records",
+    "immunity_oracle": "gradband.defence.oracle",
+    "certified_training": "gradband.defence.certified",
+    "CertifiedConfig": "gradband.defence.config",
     # 9. sweeps
     "run_sweep": "gradband.experiments.sweep",
     "sweep_summary": "gradband.experiments.sweep",
@@ -175,6 +180,9 @@ __all__ = [
     "judge_examples",
     "DefenceConfig",
     "DefenceResult",
+    "immunity_oracle",
+    "certified_training",
+    "CertifiedConfig",
     "run_sweep",
     "sweep_summary",
     "SweepConfig",
@@ -195,10 +203,12 @@ if TYPE_CHECKING:
     from gradband.attack.config import CDGConfig
     from gradband.attack.criteria import ValidationConfig, f_attack
     from gradband.attack.validation import ValidationResult, validate
+    from gradband.defence.certified import certified_training
     from gradband.defence.compare import compare_defences
-    from gradband.defence.config import DefenceConfig
+    from gradband.defence.config import CertifiedConfig, DefenceConfig
     from gradband.defence.defend import defend
     from gradband.defence.iterated import iterated_gradient_band
+    from gradband.defence.oracle import immunity_oracle
     from gradband.defence.records import DefenceResult
     from gradband.defence.second_validation import judge_examples
     from gradband.experiments.store import StoreError
