@@ -159,6 +159,8 @@ def test_refusals(stack: Any) -> None:
         certified_training(LocalPlanner(LOCAL, 6, 6), [OPEN], LOCAL)
     with pytest.raises(ConfigError, match="one size"):
         certified_training(model, [maps[0], GridMap(np.zeros((5, 5), dtype=bool), (0, 0), (4, 4))], PERCEPTIVE)
+    with pytest.raises(ConfigError, match="judge maps are for one agent"):
+        certified_training(model, maps, PERCEPTIVE, judge=maps[:1])
     with pytest.raises(ConfigError, match="pass net="):
         certified_training(model, generate_maps(6, 3, seed=9), PERCEPTIVE)
     with pytest.raises(ConfigError, match="cannot distil"):

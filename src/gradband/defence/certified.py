@@ -337,6 +337,8 @@ def certified_training(
         raise ConfigError("certified_training: the maps (and judge maps) must share one size")
     env = agent_config(agent, env_config)
     stacked = isinstance(agent, ActorCritic)
+    if stacked and judge:
+        raise ConfigError("judge maps are for one agent for all maps; a per-map network walks its own map only")
     if stacked:
         from gradband.defence.retrain import substack
 
