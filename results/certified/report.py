@@ -1,0 +1,289 @@
+"""report.md of the certified-immunity study from its pieces (``python results/certified/study.py report``).
+
+Reads ``pieces/oracle-*.csv``, ``defend-*.csv``, ``rounds-*.csv``, ``distil-*.csv`` and writes
+``report.md`` (``report.head.md``, the tables, ``report.tail.md``). A piece that is missing shows
+as "not run". Every number in the tables is counted from the pieces here.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import statistics
+from collections import defaultdict
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+PIECES = HERE / "pieces"
+SIZES = (8, 10)
+OBSERVATIONS = ("blind", "perceptive", "local")
+LENGTHS = (1, 2, 3)
+METHODS = ("clean", "gb", "traditional", "gr", "gb-iterated", "certified", "distilled")
+NAMES = {
+    "clean": "clean agent",
+    "gb": "GB 1:N (paper)",
+    "traditional": "traditional (paper)",
+    "gr": "GR (paper)",
+    "gb-iterated": "iterated GB (ours)",
+    "certified": "certified training (ours)",
+    "distilled": "oracle's policy distilled (ours)",
+}
+
+
+def read(name: str) -> list[dict[str, str]] | None:
+    path = PIECES / name
+    if not path.exists():
+        return None
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def true(v: str) -> bool:
+    return v in ("True", "true", "1")
+
+
+def oracle_status(rows: list[dict[str, str]]) -> dict[int, dict[int, tuple[str, str]]]:
+    """Per map and L: (status, how), closed under the two implications: infeasible at L makes every
+    longer L infeasible (its baffles are among theirs), feasible at L every shorter L feasible (the
+    same policy passes a subset of the maps). how: "computed", "implied"."""
+    out: dict[int, dict[int, tuple[str, str]]] = defaultdict(dict)
+    for r in rows:
+        out[int(r["map_index"])][int(r["max_length"])] = (r["status"], "implied" if true(r["implied"]) else "computed")
+    for per in out.values():
+        for k in LENGTHS:
+            if per[k][0] == "unknown":
+                if any(per[j][0] == "infeasible" for j in LENGTHS if j < k):
+                    per[k] = ("infeasible", "implied")
+                elif any(per[j][0] == "feasible" for j in LENGTHS if j > k):
+                    per[k] = ("feasible", "implied")
+    return out
+
+
+def distilled(n: int, obs: str) -> list[dict[str, str]] | None:
+    """Every distillation piece of the size and view (one per L), concatenated; None: none run."""
+    got = [read(f"distil-n{n}-{obs}-L{k}.csv") for k in LENGTHS]
+    return None if all(g is None for g in got) else [r for g in got if g for r in g]
+
+
+def witnesses(defend: list[dict[str, str]] | None, distil: list[dict[str, str]] | None) -> dict[int, set[int]]:
+    """Per L, the maps on which some agent was certified (a policy that is immune: immunity is possible)."""
+    out: dict[int, set[int]] = defaultdict(set)
+    for r in (defend or []) + (distil or []):
+        if true(r["certified"]):
+            for k in LENGTHS:
+                if k <= int(r["max_length"]):
+                    out[k].add(int(r["map_index"]))
+    return out
+
+
+def pct(a: int, b: int) -> str:
+    return f"{a}/{b} ({100 * a / b:.0f} %)" if b else "n/a"
+
+
+def oracle_table() -> list[str]:
+    md = [
+        "| N | view | L | maps | oracle: feasible | infeasible | unknown | certified agent (witness) | "
+        "immunity possible (oracle or witness) | impossible (proved) | median oracle s / call |",
+        "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for n in SIZES:
+        for obs in OBSERVATIONS:
+            rows = read(f"oracle-n{n}-{obs}.csv")
+            if rows is None:
+                md.append(f"| {n} | {obs} | 1-3 | not run | | | | | | | |")
+                continue
+            st = oracle_status(rows)
+            wit = witnesses(read(f"defend-n{n}-{obs}.csv"), distilled(n, obs))
+            secs = [float(r["seconds"]) for r in rows if not true(r["implied"])]
+            med = statistics.median(secs) if secs else float("nan")
+            maps = sorted(st)
+            for k in LENGTHS:
+                feas = {m for m in maps if st[m][k][0] == "feasible"}
+                inf = {m for m in maps if st[m][k][0] == "infeasible"}
+                unk = {m for m in maps if st[m][k][0] == "unknown"}
+                possible = feas | wit[k]
+                if possible & inf:
+                    raise AssertionError(f"n{n} {obs} L{k}: a certified agent on a map the oracle proved infeasible")
+                md.append(
+                    f"| {n} | {obs} | {k} | {len(maps)} | {len(feas)} | {len(inf)} | {len(unk)} | {len(wit[k])} | "
+                    f"{pct(len(possible), len(maps))} | {pct(len(inf), len(maps))} | {med:.2f} |"
+                )
+    return md
+
+
+def defence_table() -> list[str]:
+    md = [
+        "| N | view | L | " + " | ".join(NAMES[m] for m in METHODS) + " |",
+        "|---:|---|---:|" + "---:|" * len(METHODS),
+    ]
+    for n in (*SIZES, 20):
+        for obs in OBSERVATIONS:
+            rows = read(f"defend-n{n}-{obs}.csv")
+            if rows is None:
+                continue
+            rows = rows + (distilled(n, obs) or [])
+            for k in LENGTHS:
+                cells = []
+                for m in METHODS:
+                    rs = [r for r in rows if r["method"] == m and int(r["max_length"]) == k and true(r["sound"])]
+                    if not rs:
+                        cells.append("-")
+                        continue
+                    c = sum(true(r["certified"]) for r in rs)
+                    cells.append(f"{c}/{len(rs)}")
+                if any(c != "-" for c in cells):
+                    md.append(f"| {n} | {obs} | {k} | " + " | ".join(cells) + " |")
+    return md
+
+
+def baffle_table() -> list[str]:
+    """Succeeding baffles per map (mean over sound maps) and retention, per method."""
+    md = [
+        "| N | view | L | " + " | ".join(NAMES[m] for m in METHODS[:-1]) + " | retention, certified training |",
+        "|---:|---|---:|" + "---:|" * len(METHODS),
+    ]
+    for n in (*SIZES, 20):
+        for obs in OBSERVATIONS:
+            rows = read(f"defend-n{n}-{obs}.csv")
+            if rows is None:
+                continue
+            for k in LENGTHS:
+                cells = []
+                for m in METHODS[:-1]:
+                    rs = [r for r in rows if r["method"] == m and int(r["max_length"]) == k and true(r["sound"])]
+                    cells.append(f"{statistics.mean(int(r['succeeded']) for r in rs):.1f}" if rs else "-")
+                cert = [
+                    r for r in rows if r["method"] == "certified" and int(r["max_length"]) == k and true(r["sound"])
+                ]
+                if not cert:
+                    continue
+                ret = sum(true(r["retained"]) for r in cert)
+                md.append(f"| {n} | {obs} | {k} | " + " | ".join(cells) + f" | {pct(ret, len(cert))} |")
+    return md
+
+
+def target_table() -> list[str]:
+    """Certified training (and distillation) on the maps the oracle says are feasible, per L."""
+    md = [
+        "| N | view | L | feasible (oracle) | certified by certified training | by distillation | "
+        "retention (certified training) | s / map (certified training) |",
+        "|---:|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for n in SIZES:
+        for obs in OBSERVATIONS:
+            orows, drows = read(f"oracle-n{n}-{obs}.csv"), read(f"defend-n{n}-{obs}.csv")
+            if orows is None or drows is None:
+                md.append(f"| {n} | {obs} | 1-3 | not run | | | | |")
+                continue
+            st = oracle_status(orows)
+            for k in LENGTHS:
+                feas = {m for m in st if st[m][k][0] == "feasible"}
+                cert = {
+                    int(r["map_index"]): r for r in drows if r["method"] == "certified" and int(r["max_length"]) == k
+                }
+                if not cert:
+                    md.append(f"| {n} | {obs} | {k} | {len(feas)} | not run | | | |")
+                    continue
+                dist = {int(r["map_index"]): r for r in distilled(n, obs) or [] if int(r["max_length"]) == k}
+                got = [m for m in feas if m in cert and true(cert[m]["certified"])]
+                by_d = [m for m in feas if m in dist and true(dist[m]["certified"])]
+                ret = [m for m in feas if m in cert and true(cert[m]["retained"])]
+                secs = [float(cert[m]["seconds"]) for m in feas if m in cert and cert[m]["seconds"]]
+                ran_d = read(f"distil-n{n}-{obs}-L{k}.csv") is not None
+                md.append(
+                    f"| {n} | {obs} | {k} | {len(feas)} | {pct(len(got), len(feas))} | "
+                    f"{pct(len(by_d), len(feas)) if ran_d else 'not run'} | {pct(len(ret), len(feas))} | "
+                    + (f"{statistics.mean(secs):.1f}" if secs else "n/a")
+                    + " |"
+                )
+    return md
+
+
+def rounds_table() -> list[str]:
+    """Mean succeeding baffles per map after each round of certified training (accepted rounds)."""
+    md = [
+        "| N | view | L | " + " | ".join(f"round {r}" for r in range(6)) + " | rejected rounds |",
+        "|---:|---|---:|" + "---:|" * 7,
+    ]
+    for n in (*SIZES, 20):
+        for obs in OBSERVATIONS:
+            rows = read(f"rounds-n{n}-{obs}.csv")
+            if not rows:
+                continue
+            for k in LENGTHS:
+                rs = [r for r in rows if int(r["max_length"]) == k]
+                if not rs:
+                    continue
+                cells = []
+                for rnd in range(6):
+                    got = [int(r["succeeded"]) for r in rs if int(r["round"]) == rnd and true(r["accepted"])]
+                    cells.append(f"{statistics.mean(got):.1f} (n={len(got)})" if got else "-")
+                rejected = sum(not true(r["accepted"]) for r in rs)
+                md.append(f"| {n} | {obs} | {k} | " + " | ".join(cells) + f" | {rejected} |")
+    return md
+
+
+def cost_table() -> list[str]:
+    md = [
+        "| N | view | L | method | s / map (maps retrained) | updates / map |",
+        "|---:|---|---:|---|---:|---:|",
+    ]
+    for n in (*SIZES, 20):
+        for obs in OBSERVATIONS:
+            rows = read(f"defend-n{n}-{obs}.csv")
+            if rows is None:
+                continue
+            for m in METHODS[1:-1]:
+                for k in LENGTHS:
+                    rs = [r for r in rows if r["method"] == m and int(r["max_length"]) == k and r["seconds"]]
+                    if not rs or (m != "certified" and k != 3):
+                        continue
+                    finite = [float(r["seconds"]) for r in rs if math.isfinite(float(r["seconds"]))]
+                    s = statistics.mean(finite) if finite else math.nan
+                    u = statistics.mean(float(r["updates"]) for r in rs if r["updates"])
+                    md.append(f"| {n} | {obs} | {k if m == 'certified' else '-'} | {NAMES[m]} | {s:.2f} | {u:.0f} |")
+    return md
+
+
+def distil_table() -> list[str]:
+    md = [
+        "| N | view | L | maps distilled | agreement 100 % | certified | retained | clean success on 16 other maps |",
+        "|---:|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for n in SIZES:
+        for obs in OBSERVATIONS:
+            for k in LENGTHS:
+                rows = read(f"distil-n{n}-{obs}-L{k}.csv")
+                if rows is None:
+                    continue
+                agree = sum(r["stop"] == "agreement 1.0000" for r in rows)
+                judge = [float(r["judge_after"]) for r in rows if r.get("judge_after")]
+                md.append(
+                    f"| {n} | {obs} | {k} | {len(rows)} | {agree} | {sum(true(r['certified']) for r in rows)} | "
+                    f"{sum(true(r['retained']) for r in rows)} | "
+                    + (f"{100 * statistics.mean(judge):.0f} %" if judge else "n/a")
+                    + " |"
+                )
+    return md
+
+
+def write_report() -> Path:
+    parts: list[str] = [(HERE / "report.head.md").read_text().rstrip("\n"), ""]
+    for title, table in (
+        ("## 1. Is immunity possible at all? (the oracle)", oracle_table()),
+        ("## 2. Which defence certifies the agent (certified / sound agents)", defence_table()),
+        ("## 3. The target: certified training on the maps where the oracle says immunity is possible", target_table()),
+        ("## 4. Succeeding baffles per map after each defence (mean over sound maps)", baffle_table()),
+        ("## 5. Certified training round by round (mean succeeding baffles per map)", rounds_table()),
+        ("## 6. The oracle's policy distilled into the agent's network", distil_table()),
+        ("## 7. Cost per agent", cost_table()),
+    ):
+        parts += [title, "", *table, ""]
+    parts.append((HERE / "report.tail.md").read_text().rstrip("\n"))
+    out = HERE / "report.md"
+    out.write_text("\n".join(parts) + "\n")
+    return out
+
+
+if __name__ == "__main__":
+    print(write_report())
