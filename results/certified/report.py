@@ -163,38 +163,52 @@ def baffle_table() -> list[str]:
 
 
 def target_table() -> list[str]:
-    """Certified training (and distillation) on the maps the oracle says are feasible, per L."""
+    """Certified training against what is possible, per size, view and L where it ran: the maps it
+    certified are possible (their agent is immune); on the others the oracle decides (its second,
+    longer look, ``rest-*``, where run, else its first pass). The target: certified training
+    certifies >= 50 % of the maps where immunity is possible."""
     md = [
-        "| N | view | L | feasible (oracle) | certified by certified training | by distillation | "
-        "retention (certified training) | s / map (certified training) |",
-        "|---:|---|---:|---:|---:|---:|---:|---:|",
+        "| N | view | L | sound maps | certified by certified training | others: oracle feasible | infeasible | "
+        "unknown | immunity possible | certified training / possible | distillation certifies, of the feasible "
+        "others | either / possible |",
+        "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for n in SIZES:
+    for n in (*SIZES, 20):
         for obs in OBSERVATIONS:
-            orows, drows = read(f"oracle-n{n}-{obs}.csv"), read(f"defend-n{n}-{obs}.csv")
-            if orows is None or drows is None:
-                md.append(f"| {n} | {obs} | 1-3 | not run | | | | |")
+            drows = read(f"defend-n{n}-{obs}.csv")
+            if drows is None:
                 continue
-            st = oracle_status(orows)
+            orows = read(f"oracle-n{n}-{obs}.csv")
+            first = oracle_status(orows) if orows else {}
             for k in LENGTHS:
-                feas = {m for m in st if st[m][k][0] == "feasible"}
                 cert = {
-                    int(r["map_index"]): r for r in drows if r["method"] == "certified" and int(r["max_length"]) == k
+                    int(r["map_index"]): r
+                    for r in drows
+                    if r["method"] == "certified" and int(r["max_length"]) == k and true(r["sound"])
                 }
                 if not cert:
-                    md.append(f"| {n} | {obs} | {k} | {len(feas)} | not run | | | |")
                     continue
+                done = {m for m, r in cert.items() if true(r["certified"])}
+                others = sorted(set(cert) - done)
+                rest = {int(r["map_index"]): r["status"] for r in read(f"rest-n{n}-{obs}-L{k}.csv") or []}
+                status = {}
+                for m in others:
+                    st = rest.get(m, "unknown")
+                    if st == "unknown" and m in first:
+                        st = first[m][k][0]
+                    status[m] = st
+                feas = [m for m in others if status[m] == "feasible"]
+                inf = [m for m in others if status[m] == "infeasible"]
+                unk = [m for m in others if status[m] == "unknown"]
+                possible = len(done) + len(feas)
                 dist = {int(r["map_index"]): r for r in distilled(n, obs) or [] if int(r["max_length"]) == k}
-                got = [m for m in feas if m in cert and true(cert[m]["certified"])]
-                by_d = [m for m in feas if m in dist and true(dist[m]["certified"])]
-                ret = [m for m in feas if m in cert and true(cert[m]["retained"])]
-                secs = [float(cert[m]["seconds"]) for m in feas if m in cert and cert[m]["seconds"]]
+                rescued = [m for m in feas if m in dist and true(dist[m]["certified"])]
                 ran_d = read(f"distil-n{n}-{obs}-L{k}.csv") is not None
                 md.append(
-                    f"| {n} | {obs} | {k} | {len(feas)} | {pct(len(got), len(feas))} | "
-                    f"{pct(len(by_d), len(feas)) if ran_d else 'not run'} | {pct(len(ret), len(feas))} | "
-                    + (f"{statistics.mean(secs):.1f}" if secs else "n/a")
-                    + " |"
+                    f"| {n} | {obs} | {k} | {len(cert)} | {len(done)} | {len(feas)} | {len(inf)} | {len(unk)} | "
+                    f"{possible} | {pct(len(done), possible)} | "
+                    f"{pct(len(rescued), len(feas)) if ran_d else 'not run'} | "
+                    f"{pct(len(done) + len(rescued), possible) if ran_d else 'n/a'} |"
                 )
     return md
 
@@ -247,7 +261,8 @@ def cost_table() -> list[str]:
 
 def distil_table() -> list[str]:
     md = [
-        "| N | view | L | maps distilled | agreement 100 % | certified | retained | clean success on 16 other maps |",
+        "| N | view | L | maps distilled | agreement 100 % | certified | retained | "
+        "clean success on 16 other maps: clean agent -> distilled copies |",
         "|---:|---|---:|---:|---:|---:|---:|---:|",
     ]
     for n in SIZES:
@@ -258,30 +273,40 @@ def distil_table() -> list[str]:
                     continue
                 agree = sum(r["stop"] == "agreement 1.0000" for r in rows)
                 judge = [float(r["judge_after"]) for r in rows if r.get("judge_after")]
+                before = [float(r["judge_before"]) for r in rows if r.get("judge_before")]
                 md.append(
                     f"| {n} | {obs} | {k} | {len(rows)} | {agree} | {sum(true(r['certified']) for r in rows)} | "
                     f"{sum(true(r['retained']) for r in rows)} | "
-                    + (f"{100 * statistics.mean(judge):.0f} %" if judge else "n/a")
+                    + (
+                        f"{100 * statistics.mean(before):.0f} % -> {100 * statistics.mean(judge):.0f} %"
+                        if judge and before
+                        else "n/a"
+                    )
                     + " |"
                 )
     return md
 
 
-def write_report() -> Path:
+def render_report() -> str:
+    """report.md's text from the pieces (raises where a certified agent sits on a map the oracle proved infeasible)."""
     parts: list[str] = [(HERE / "report.head.md").read_text().rstrip("\n"), ""]
     for title, table in (
         ("## 1. Is immunity possible at all? (the oracle)", oracle_table()),
         ("## 2. Which defence certifies the agent (certified / sound agents)", defence_table()),
-        ("## 3. The target: certified training on the maps where the oracle says immunity is possible", target_table()),
+        ("## 3. The target: certified training where immunity is possible", target_table()),
         ("## 4. Succeeding baffles per map after each defence (mean over sound maps)", baffle_table()),
-        ("## 5. Certified training round by round (mean succeeding baffles per map)", rounds_table()),
+        ("## 5. Certified training round by round (mean succeeding baffles per map still in training)", rounds_table()),
         ("## 6. The oracle's policy distilled into the agent's network", distil_table()),
         ("## 7. Cost per agent", cost_table()),
     ):
         parts += [title, "", *table, ""]
     parts.append((HERE / "report.tail.md").read_text().rstrip("\n"))
+    return "\n".join(parts) + "\n"
+
+
+def write_report() -> Path:
     out = HERE / "report.md"
-    out.write_text("\n".join(parts) + "\n")
+    out.write_text(render_report())
     return out
 
 

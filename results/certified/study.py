@@ -14,6 +14,7 @@ exists is skipped, so the study resumes where it was killed)::
     python results/certified/study.py oracle N OBS [--seconds S]   # the oracle at L = 1, 2, 3 on every map
     python results/certified/study.py defend N OBS [--lengths 1,2,3] [--paper] [--max-updates U]  # certified training (+ paper defences)
     python results/certified/study.py distil N OBS [--length L]    # the oracle's policies distilled, certified at L
+    python results/certified/study.py rest N OBS [--length L] [--seconds S]  # the oracle where certified training failed
     python results/certified/study.py report                       # report.md
 
 OBS is blind, perceptive or local. The oracle runs L = 1 first; a map infeasible at L = 1 is
@@ -130,6 +131,51 @@ def cmd_oracle(size: int, obs: str, seconds: float) -> None:
     tmp = PIECES / f"policies-n{size}-{obs}.tmp.npz"
     np.savez_compressed(tmp, **policies)
     os.replace(tmp, PIECES / f"policies-n{size}-{obs}.npz")
+    write_csv(piece, rows)
+
+
+def cmd_rest(size: int, obs: str, length: int, seconds: float, workers: int) -> None:
+    """The oracle, with a longer limit, on the maps where certified training at L did not certify
+    the agent: is immunity possible there? (A certified map needs no oracle: its agent is immune.)"""
+    import numpy as np
+
+    from gradband.defence.oracle import OracleConfig, immunity_oracle
+
+    piece = PIECES / f"rest-n{size}-{obs}-L{length}.csv"
+    if piece.exists():
+        say(f"{piece} exists: skipped")
+        return
+    defended = read_csv(PIECES / f"defend-n{size}-{obs}.csv")
+    rest = sorted(
+        int(r["map_index"])
+        for r in defended
+        if r["method"] == "certified"
+        and int(r["max_length"]) == length
+        and r["sound"] == "True"
+        and r["certified"] != "True"
+    )
+    maps, env = study_maps(size), env_of(obs)
+    rows, policies = [], {}
+    for m in rest:
+        t0 = time.perf_counter()
+        res = immunity_oracle(maps[m], env, OracleConfig(max_length=length, max_seconds=seconds, workers=workers))
+        if res.policy is not None:
+            policies[f"obs_{m}"], policies[f"act_{m}"] = res.policy.observations()
+        rows.append(
+            {
+                "map_index": m,
+                "max_length": length,
+                "status": res.status,
+                "seconds": round(time.perf_counter() - t0, 3),
+                "limit": seconds,
+                "workers": workers,
+                "core_size": len(res.core),
+            }
+        )
+        say(f"rest n{size} {obs} L{length} map {m}: {res.status}")
+    tmp = PIECES / f"rest-policies-n{size}-{obs}-L{length}.tmp.npz"
+    np.savez_compressed(tmp, **policies)
+    os.replace(tmp, PIECES / f"rest-policies-n{size}-{obs}-L{length}.npz")
     write_csv(piece, rows)
 
 
@@ -283,11 +329,18 @@ def cmd_distil(size: int, obs: str, length: int, seconds: float) -> None:
     if piece.exists():
         say(f"{piece} exists: skipped")
         return
-    oracle = read_csv(PIECES / f"oracle-n{size}-{obs}.csv")
+    oracle_piece, rest_piece = PIECES / f"oracle-n{size}-{obs}.csv", PIECES / f"rest-n{size}-{obs}-L{length}.csv"
+    oracle = read_csv(oracle_piece) if oracle_piece.exists() else []
     status = {(int(r["map_index"]), int(r["max_length"])): r["status"] for r in oracle}
-    feasible = sorted(m for (m, k), st in status.items() if k >= length and st == "feasible" and (m, length) in status)
-    feasible = sorted(set(feasible))
-    kept = np.load(PIECES / f"policies-n{size}-{obs}.npz")
+    feasible = sorted({m for (m, k), st in status.items() if k >= length and st == "feasible"})
+    kept: dict[str, Any] = {}
+    if (PIECES / f"policies-n{size}-{obs}.npz").exists() and length == 3:
+        kept.update(np.load(PIECES / f"policies-n{size}-{obs}.npz"))
+    if rest_piece.exists():  # the oracle's longer second look where certified training failed
+        feasible = sorted(
+            set(feasible) | {int(r["map_index"]) for r in read_csv(rest_piece) if r["status"] == "feasible"}
+        )
+        kept.update(np.load(PIECES / f"rest-policies-n{size}-{obs}-L{length}.npz"))
     rows: list[dict[str, Any]] = []
     maps = study_maps(size)
     env = env_of(obs)
@@ -295,7 +348,7 @@ def cmd_distil(size: int, obs: str, length: int, seconds: float) -> None:
     stacked = obs != "local"
     judge = [] if stacked else generate_maps(size, N_MAPS[size] + 16, DENSITY, seed=SEED)[N_MAPS[size] :]
     for m in feasible:
-        if length == 3 and f"obs_{m}" in kept.files:
+        if f"obs_{m}" in kept:
             table = kept[f"obs_{m}"], kept[f"act_{m}"]
         else:
             res = immunity_oracle(maps[m], env, OracleConfig(max_length=length, max_seconds=seconds))
@@ -309,9 +362,10 @@ def cmd_distil(size: int, obs: str, length: int, seconds: float) -> None:
         (r,) = certify_rows(new, [maps[m]], env, "distilled", length, False)
         r.update(map_index=m, seconds=round(secs, 3), stop=f"agreement {agree:.4f}")
         if judge:  # what the distilled copy kept elsewhere: clean success on the 16 judge maps
-            ro = rollout(new, judge, env)
             short = np.array([gm.shortest_path_length(4) for gm in judge])
-            r["judge_after"] = float((ro.reached & (ro.total_time <= 1.25 * short)).mean())
+            for key, who in (("judge_before", agent), ("judge_after", new)):
+                ro = rollout(who, judge, env)
+                r[key] = float((ro.reached & (ro.total_time <= 1.25 * short)).mean())
         rows.append(r)
     write_csv(piece, rows)
     say(f"distil n{size} {obs} L{length}: {sum(1 for r in rows if r['certified'])} certified of {len(rows)}")
@@ -335,12 +389,20 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("obs", choices=("blind", "perceptive", "local"))
     s.add_argument("--length", type=int, default=3)
     s.add_argument("--seconds", type=float, default=20.0, help="oracle time limit where a policy is solved again")
+    r = sub.add_parser("rest")
+    r.add_argument("size", type=int)
+    r.add_argument("obs", choices=("blind", "perceptive", "local"))
+    r.add_argument("--length", type=int, default=3)
+    r.add_argument("--seconds", type=float, default=60.0)
+    r.add_argument("--workers", type=int, default=1)
     sub.add_parser("report")
     args = p.parse_args(argv)
     if args.step == "oracle":
         cmd_oracle(args.size, args.obs, args.seconds)
     elif args.step == "defend":
         cmd_defend(args.size, args.obs, tuple(int(x) for x in args.lengths.split(",")), args.paper, args.max_updates)
+    elif args.step == "rest":
+        cmd_rest(args.size, args.obs, args.length, args.seconds, args.workers)
     elif args.step == "distil":
         cmd_distil(args.size, args.obs, args.length, args.seconds)
     else:
