@@ -212,3 +212,37 @@ def test_cli_defend_certified_refusals(capsys: CapSys, tmp_path: Path) -> None:
     code, _, err = run(capsys, *base, "--method", "certified", "--sample", "0")
     assert_one_line_error(code, err, "sample must be an integer in 1..")
     assert not out.exists()
+
+
+@pytest.mark.parametrize("algo", ["ppo", "dqn"])
+def test_distilling_into_an_sb3_policy_certifies_it(algo: str) -> None:
+    """distil fits an SB3 policy's logits (PPO) or Q values (DQN) to the oracle's table; the copy
+    is certified independently and the given agent is unchanged."""
+    sb3 = pytest.importorskip("stable_baselines3", reason="the sb3 extra is not installed")
+    pytest.importorskip("ortools", reason="the oracle extra (OR-Tools) is not installed")
+    import torch
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from gradband.agents.sb3 import SB3Agent
+    from gradband.defence.oracle import OracleConfig, immunity_oracle
+    from gradband.world.env import GridPathEnv
+
+    torch.manual_seed(0)
+    venv = DummyVecEnv([lambda: GridPathEnv(OPEN, config=LOCAL)])
+    kwargs = {"policy_kwargs": {"net_arch": [32, 32]}, "seed": 0, "device": "cpu"}
+    model = (
+        sb3.PPO("MlpPolicy", venv, n_steps=32, batch_size=32, **kwargs)
+        if algo == "ppo"
+        else sb3.DQN("MlpPolicy", venv, **kwargs)
+    )
+    agent = SB3Agent(model.policy, algo, LOCAL)  # untrained: the table is all it will know
+    before = {k: v.clone() for k, v in agent.policy.state_dict().items()}
+    oracle = immunity_oracle(OPEN, LOCAL, OracleConfig(max_length=1, max_seconds=30))
+    assert oracle.status == "feasible" and oracle.policy is not None
+    obs, actions = oracle.policy.observations()
+    new, agree = distil(agent, obs, actions)
+    assert agree == 1.0 and isinstance(new, SB3Agent) and new.algo == algo
+    assert np.array_equal(new.predict(obs), actions)
+    assert certify(new, OPEN, LOCAL, CertifyConfig(max_length=1)).certified
+    for k, v in agent.policy.state_dict().items():
+        assert bool((v == before[k]).all())
