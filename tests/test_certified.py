@@ -246,3 +246,24 @@ def test_distilling_into_an_sb3_policy_certifies_it(algo: str) -> None:
     assert certify(new, OPEN, LOCAL, CertifyConfig(max_length=1)).certified
     for k, v in agent.policy.state_dict().items():
         assert bool((v == before[k]).all())
+
+
+def test_cli_defend_certified_one_agent_for_all_maps(capsys: CapSys, tmp_path: Path) -> None:
+    """A generalist is defended on held-out random maps, one copy per map, judged on other maps;
+    the copies are not written."""
+    agent = G.train_generalist(TINY, LOCAL)[0]
+    ckpt, out = tmp_path / "gen", tmp_path / "def"
+    G.save_generalist(agent, ckpt)
+    args = ["defend", "--method", "certified", "--agent", ckpt, "--size", "6", "--maps", "2", "--judge-maps", "3"]
+    code, stdout, err = run(
+        capsys, *args, "--max-length", "1", "--rounds", "1", "--max-updates", "20", "--out", out, "--json"
+    )
+    assert code == 0, err
+    doc = json.loads(stdout)
+    assert doc["maps"] == 2 and doc["judge_maps"] == 3 and doc["observation"] == "local" and doc["size"] == [6, 6]
+    assert sorted(p.name for p in out.iterdir()) == ["maps.csv", "rounds.csv", "summary.json"]
+    with open(out / "maps.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2 and all(r["judge_before"] != "" for r in rows if r["sound"] == "true")
+    code, _, err = run(capsys, *args, "--out", tmp_path / "x", "--maps", "0")
+    assert_one_line_error(code, err, "--maps must be in 1..")
