@@ -76,6 +76,11 @@ def witnesses(defend: list[dict[str, str]] | None, distil: list[dict[str, str]] 
     return out
 
 
+def sound(rows: list[dict[str, str]], method: str, length: int) -> list[dict[str, str]]:
+    """The rows of ``method`` at L = ``length`` whose clean run was sound."""
+    return [r for r in rows if r["method"] == method and int(r["max_length"]) == length and true(r["sound"])]
+
+
 def pct(a: int, b: int) -> str:
     return f"{a}/{b} ({100 * a / b:.0f} %)" if b else "n/a"
 
@@ -125,7 +130,7 @@ def defence_table() -> list[str]:
             for k in LENGTHS:
                 cells = []
                 for m in METHODS:
-                    rs = [r for r in rows if r["method"] == m and int(r["max_length"]) == k and true(r["sound"])]
+                    rs = sound(rows, m, k)
                     if not rs:
                         cells.append("-")
                         continue
@@ -150,11 +155,9 @@ def baffle_table() -> list[str]:
             for k in LENGTHS:
                 cells = []
                 for m in METHODS[:-1]:
-                    rs = [r for r in rows if r["method"] == m and int(r["max_length"]) == k and true(r["sound"])]
+                    rs = sound(rows, m, k)
                     cells.append(f"{statistics.mean(int(r['succeeded']) for r in rs):.1f}" if rs else "-")
-                cert = [
-                    r for r in rows if r["method"] == "certified" and int(r["max_length"]) == k and true(r["sound"])
-                ]
+                cert = sound(rows, "certified", k)
                 if not cert:
                     continue
                 ret = sum(true(r["retained"]) for r in cert)
@@ -181,11 +184,7 @@ def target_table() -> list[str]:
             orows = read(f"oracle-n{n}-{obs}.csv")
             first = oracle_status(orows) if orows else {}
             for k in LENGTHS:
-                cert = {
-                    int(r["map_index"]): r
-                    for r in drows
-                    if r["method"] == "certified" and int(r["max_length"]) == k and true(r["sound"])
-                }
+                cert = {int(r["map_index"]): r for r in sound(drows, "certified", k)}
                 if not cert:
                     continue
                 done = {m for m, r in cert.items() if true(r["certified"])}

@@ -89,6 +89,7 @@ __all__ = [
     "CertifyConfig",
     "CertifyResult",
     "LengthCounts",
+    "UnsoundCleanRun",
     "blind_immune_path",
     "blind_trap_cells",
     "certify",
@@ -404,6 +405,10 @@ class CertifyResult:
 # ---------------------------------------------------------------------------------------------
 # Certification
 # ---------------------------------------------------------------------------------------------
+class UnsoundCleanRun(ConfigError):
+    """The clean agent does not reach the destination with ``F_attack = 0``: nothing to certify."""
+
+
 def _neighbourhood(cells: NDArray[np.int64], shape: tuple[int, int], env: EnvConfig) -> NDArray[np.bool_]:
     """(H, W): the flat ``cells`` and every in-map cell that the agent's observation or move at
     them reads: their move targets, and for the local view (ours) their whole window."""
@@ -448,8 +453,9 @@ def certify(
         progress: called as ``progress(done, total)`` with the examples rolled out so far.
 
     Raises:
-        ConfigError: ``max_length`` longer than both sides of the map, a bad ``net``, or a clean
-            run that does not reach the destination with ``F_attack = 0``.
+        ConfigError: ``max_length`` longer than both sides of the map, a bad ``net``, or
+            (:class:`UnsoundCleanRun`) a clean run that does not reach the destination with
+            ``F_attack = 0``.
     """
     started = time.perf_counter()
     cfg = config if config is not None else CertifyConfig()
@@ -468,7 +474,7 @@ def certify(
     goal = np.asarray(gm.goal)
     f_clean = float(f_attack_batch(clean.final_position, goal, clean.total_time, eps, vcfg.w1, vcfg.w2)[0])
     if not clean.reached[0] or f_clean > 0.0:
-        raise ConfigError(
+        raise UnsoundCleanRun(
             f"the clean agent does not reach the destination of its map in time (T_total {t_clean}, "
             f"F_attack {f_clean:.3g}, eps {vcfg.rule}): there is nothing to certify"
         )

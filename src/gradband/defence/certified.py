@@ -51,7 +51,7 @@ from gradband.agents.evaluate import network_index, rollout
 from gradband.agents.interface import Agent, agent_config
 from gradband.agents.models import ActorCritic
 from gradband.agents.retraining import RetrainBudget, distil, retrain, retrain_refusal
-from gradband.attack.certify import CertifyResult, blind_immune_path, certify
+from gradband.attack.certify import CertifyResult, UnsoundCleanRun, blind_immune_path, certify
 from gradband.attack.config import CertifyConfig
 from gradband.defence.config import CertifiedConfig
 from gradband.errors import ConfigError
@@ -232,6 +232,8 @@ class _MapState:
     last: CertifyResult | None = None
     oracle_policy: Any = None
     """The oracle's policy (feasible answers of immunity_oracle)."""
+    succeeded_before: int = -1
+    """Succeeding baffles against the clean agent (-1: unsound)."""
     best: tuple[CertifyResult, Any, int] | None = None
     """The accepted round with the fewest succeeding baffles (the earlier on a tie): its
     certification, its agent (per-map stacks: network m's state) and its number."""
@@ -248,19 +250,17 @@ class _MapState:
     seconds: float = 0.0
 
 
-def _clean_ratio(agent: Agent, gm: GridMap, env: EnvConfig, net: int, shortest: int) -> float:
-    ro = rollout(agent, [gm], env, net=net)
-    return float(ro.total_time[0]) / shortest if ro.reached[0] else math.inf
-
-
 def _certify(agent: Agent, gm: GridMap, env: EnvConfig, cfg: CertifiedConfig, net: int) -> CertifyResult | None:
     """The certification of ``agent`` on ``gm``; None where its clean run is unsound."""
     try:
         return certify(agent, gm, env, CertifyConfig(max_length=cfg.max_length), cfg.validation, net=net)
-    except ConfigError as err:
-        if "nothing to certify" in str(err):
-            return None
-        raise
+    except UnsoundCleanRun:
+        return None
+
+
+def _clean_ratio(res: CertifyResult | None, shortest: int) -> float:
+    """The certified agent's clean path / BFS (inf where its clean run is unsound)."""
+    return math.inf if res is None else res.t_clean / shortest
 
 
 def _draw(cfg: CertifiedConfig, st: _MapState, rnd: int) -> list[GridMap]:
@@ -362,10 +362,10 @@ def certified_training(
     judge = list(judge)
     judge_shortest = [gm.shortest_path_length(env.connectivity) for gm in judge]
 
-    def judged(a: Agent, net: int | None = None) -> float:
+    def judged(a: Agent) -> float:
         if not judge:
             return math.nan
-        ro = rollout(a, judge, env, net=0 if net is None else net)
+        ro = rollout(a, judge, env)
         ok = ro.reached & (ro.total_time <= cfg.path_ratio * np.asarray(judge_shortest))
         return float(ok.mean())
 
@@ -382,6 +382,7 @@ def certified_training(
         if st.last is None:
             st.stop = "unsound"
         else:
+            st.succeeded_before = st.last.succeeded
             st.keep_if_best(st.last, st.agent, st.net, 0)
             rounds.append(
                 CertifiedRound(
@@ -390,7 +391,7 @@ def certified_training(
                     True,
                     st.last.succeeded,
                     st.last.examples,
-                    st.last.t_clean / shortest,
+                    _clean_ratio(st.last, shortest),
                     0,
                     0,
                     True,
@@ -404,14 +405,13 @@ def certified_training(
             if oracle_of[m][0].startswith("infeasible"):
                 st.stop = "impossible"
             elif cfg.distil and oracle_of[m][0] == "feasible":
-                _try_distil(st, env, cfg, oracle_of, distil_of, stacked)
+                _try_distil(st, env, cfg, distil_of)
         st.seconds += time.perf_counter() - t_map
         say(
             f"map {m}: {'unsound' if st.last is None else f'{st.last.succeeded} of {st.last.examples} baffles succeed'}"
             f"{'' if m not in oracle_of else f', oracle {oracle_of[m][0]}'}{'' if st.stop is None else f' -> {st.stop}'}"
         )
         states.append(st)
-    before = {st.m: (-1 if st.stop == "unsound" else _round0(rounds, st.m)) for st in states}
     judge_before = judged(agent) if not stacked and judge else math.nan
 
     for rnd in range(1, cfg.rounds + 1):
@@ -438,15 +438,16 @@ def certified_training(
                 r = retrain(
                     st.agent,
                     lst,
-                    RetrainBudget(max_updates=min(cfg.max_updates, 10**6), seed=seed, path_ratio=cfg.path_ratio),
+                    RetrainBudget(max_updates=cfg.max_updates, seed=seed, path_ratio=cfg.path_ratio),
                 )
                 trained.append((r.agent, 0, r.updates, r.solved, r.seconds))
         for st, (cand, net, upd_m, solved_m, secs_m), lst in zip(going, trained, lists, strict=True):
             t_c = time.perf_counter()
-            ratio = _clean_ratio(cand, st.gm, env, net, st.shortest)
-            res = _certify(cand, st.gm, env, cfg, net) if ratio <= cfg.path_ratio else None
-            accepted = res is not None
-            if res is not None:
+            res = _certify(cand, st.gm, env, cfg, net)
+            ratio = _clean_ratio(res, st.shortest)
+            accepted = ratio <= cfg.path_ratio  # the clean map kept (module docstring)
+            if accepted:
+                assert res is not None
                 st.last = res
                 st.keep_if_best(res, cand, net, rnd)
                 if stacked:
@@ -463,7 +464,7 @@ def certified_training(
                     st.m,
                     rnd,
                     accepted,
-                    -1 if res is None else res.succeeded,
+                    res.succeeded if accepted and res is not None else -1,
                     st.last.examples if st.last is not None else 0,
                     ratio,
                     len(lst),
@@ -492,9 +493,8 @@ def certified_training(
             else:
                 st.agent = kept
         final_agent: Agent = current if stacked else st.agent  # type: ignore[assignment]
-        net = st.m if stacked else 0
         sound = st.last is not None
-        ratio = _clean_ratio(final_agent, st.gm, env, net, st.shortest) if sound else math.inf
+        ratio = _clean_ratio(st.last, st.shortest)  # st.last: the kept agent's own certification
         oracle, o_secs = oracle_of.get(st.m, ("not asked", math.nan))
         per_map[st.m] = CertifiedMap(
             map_index=st.m,
@@ -506,9 +506,9 @@ def certified_training(
             oracle_seconds=o_secs,
             distilled=st.m in distil_of,
             distil_agreement=distil_of.get(st.m, math.nan),
-            certified=bool(sound and st.last is not None and st.last.certified),
+            certified=st.last is not None and st.last.certified,
             stop=st.stop if st.stop is not None else "rounds",
-            succeeded_before=before[st.m],
+            succeeded_before=st.succeeded_before,
             succeeded_after=-1 if st.last is None else st.last.succeeded,
             examples=0 if st.last is None else st.last.examples,
             clean_ratio=ratio,
@@ -524,11 +524,6 @@ def certified_training(
     return CertifiedResult(
         cfg, tuple(p for p in per_map if p is not None), tuple(rounds), current, time.perf_counter() - t0
     )
-
-
-def _round0(rounds: Sequence[CertifiedRound], m: int) -> int:
-    """Succeeding baffles of map ``m``'s round 0 (the clean agent)."""
-    return next(r.succeeded for r in rounds if r.map_index == m and r.round == 0)
 
 
 def _ask_oracle(st: _MapState, env: EnvConfig, cfg: CertifiedConfig) -> tuple[str, float]:
@@ -556,15 +551,8 @@ def _ask_oracle(st: _MapState, env: EnvConfig, cfg: CertifiedConfig) -> tuple[st
     return res.status, res.seconds
 
 
-def _try_distil(
-    st: _MapState,
-    env: EnvConfig,
-    cfg: CertifiedConfig,
-    oracle_of: dict[int, tuple[str, float]],
-    distil_of: dict[int, float],
-    stacked: bool,
-) -> None:
-    """Distil the oracle's policy into the map's agent; keep it where it certifies."""
+def _try_distil(st: _MapState, env: EnvConfig, cfg: CertifiedConfig, distil_of: dict[int, float]) -> None:
+    """Distil the oracle's policy into the map's agent; keep it (as the best round) where it certifies."""
     policy = st.oracle_policy
     if policy is None:
         return
@@ -572,13 +560,8 @@ def _try_distil(
     new, agree = distil(st.agent, obs, actions, net=st.net, steps=cfg.distil_steps)
     distil_of[st.m] = agree
     res = _certify(new, st.gm, env, cfg, 0)
-    if res is not None and res.certified and _clean_ratio(new, st.gm, env, 0, st.shortest) <= cfg.path_ratio:
+    if res is not None and res.certified and _clean_ratio(res, st.shortest) <= cfg.path_ratio:
         st.last = res
         st.stop = "distilled"
         st.best = None
-        st.keep_if_best(res, new, 0, 0)
-        if stacked:
-            assert isinstance(st.agent, ActorCritic) and isinstance(new, ActorCritic)
-            st.agent.load_network_state(st.m, new.network_state(0))
-        else:
-            st.agent = new
+        st.keep_if_best(res, new, 0, 0)  # the result (loaded into a stack at the end)
