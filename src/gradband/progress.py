@@ -209,7 +209,11 @@ class ScalarLog:
 
 
 def write(message: str, bars_shown: bool = True) -> None:
-    """``message`` as one line on stderr: above the bars while ``bars_shown``, else plainly."""
+    """``message`` as one line on stderr: above the bars while ``bars_shown``, else plainly; its
+    control characters (a file name's ESC, say) as visible escapes (:func:`gradband.escape.terminal`)."""
+    from gradband.escape import terminal
+
+    message = terminal(message)
     if bars_shown:
         from tqdm import tqdm
 

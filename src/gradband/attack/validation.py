@@ -66,6 +66,7 @@ from gradband.attack.cdg import CDGResult
 from gradband.attack.criteria import ValidationConfig, f_attack_batch
 from gradband.attack.obstacle_set import AdversarialExample
 from gradband.errors import ConfigError
+from gradband.escape import csv_text
 from gradband.stats import Interval, t_interval, wilson_interval
 from gradband.world.env import EnvConfig
 from gradband.world.maps import Cell, GridMap
@@ -550,6 +551,8 @@ def _csv_value(value: Any) -> Any:
         return "" if math.isnan(value) else f"{value:.6g}"
     if isinstance(value, (bool, np.bool_)):
         return "true" if value else "false"
+    if isinstance(value, str):
+        return csv_text(value)  # a map name starting with '=' is no spreadsheet formula
     return value
 
 
@@ -559,7 +562,8 @@ def write_csv(
     """Write ``rows`` as CSV atomically (temporary file in the same directory, then rename).
 
     ``fields`` gives the columns (default: the first row's keys). None and NaN are written as
-    empty cells, booleans as ``true`` / ``false``. A failure leaves no partial file at ``path``.
+    empty cells, booleans as ``true`` / ``false``, text through :func:`gradband.escape.csv_text`
+    (no cell a spreadsheet reads as a formula). A failure leaves no partial file at ``path``.
     """
     path = Path(path)
     if fields is None:

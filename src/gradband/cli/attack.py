@@ -66,6 +66,7 @@ from gradband.cli.options import (
     prepare_out_dir,
 )
 from gradband.errors import CheckpointError, ConfigError
+from gradband.escape import terminal
 
 if TYPE_CHECKING:
     from gradband.attack.validation import ExampleOutcome, ValidationResult
@@ -357,11 +358,11 @@ def _print_summary(
     """The one screen of summary of :func:`cmd_attack`."""
     pooled = val.pooled()
     print(
-        f"map {args.map}: {gm.width} x {gm.height}, start {gm.start}, destination {gm.goal}, "
-        f"shortest path {gm.shortest_path_length(env.connectivity)} ({env.connectivity} moves)"
+        terminal(f"map {args.map}: {gm.width} x {gm.height}, start {gm.start}, destination {gm.goal}, ")
+        + f"shortest path {gm.shortest_path_length(env.connectivity)} ({env.connectivity} moves)"
     )
     print(
-        f"agent {args.agent} (network {doc['network']}): clean run "
+        terminal(f"agent {args.agent} (network {doc['network']}): clean run ")
         + (
             f"reached the destination in {summary.t_clean} steps"
             if summary.clean_reached
@@ -404,10 +405,12 @@ def _print_summary(
             print(f"  note: {note}")
     n_files = sum(1 for r in rows if r["file"])
     print(
-        f"wrote {out / 'examples.csv'}, {n_files} example maps in {out / 'examples'}, "
-        f"{out / 'summary.json'}"
-        + (f", {len(figures)} figures" if figures else "")
-        + (f", baselines in {out / 'baselines'}" if args.baselines else "")
+        terminal(
+            f"wrote {out / 'examples.csv'}, {n_files} example maps in {out / 'examples'}, "
+            f"{out / 'summary.json'}"
+            + (f", {len(figures)} figures" if figures else "")
+            + (f", baselines in {out / 'baselines'}" if args.baselines else "")
+        )
     )
 
 

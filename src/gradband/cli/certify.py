@@ -44,6 +44,7 @@ from gradband.attack.criteria import ValidationConfig
 from gradband.cli.attack import _load_agent, add_agent_options
 from gradband.cli.options import add_field_option, add_option, ensure_writable_dir
 from gradband.errors import ConfigError
+from gradband.escape import terminal
 
 if TYPE_CHECKING:
     from gradband.cli.options import Subparsers
@@ -58,8 +59,10 @@ def _print_summary(doc: dict[str, Any]) -> None:
     """The one-screen human summary of ``doc`` (the summary dict)."""
     print(f"certification ({NOT_IN_PAPER})")
     print(
-        f"map {doc['map']}: {doc['width']} x {doc['height']}; agent {doc['agent']} (network {doc['network']}, "
-        f"{doc['observation']}, {doc['connectivity']} moves): clean run {doc['t_clean']} steps, "
+        terminal(
+            f"map {doc['map']}: {doc['width']} x {doc['height']}; agent {doc['agent']} (network {doc['network']}, "
+        )
+        + f"{doc['observation']}, {doc['connectivity']} moves): clean run {doc['t_clean']} steps, "
         f"eps = {doc['epsilon']:g} steps ({doc['epsilon_rule']}), {'greedy' if doc['greedy'] else 'sampled'}"
     )
     print(
@@ -113,7 +116,7 @@ def _print_summary(doc: dict[str, Any]) -> None:
             )
         else:
             print(f"oracle: undecided within {oracle['seconds']:.1f} s whether there is a {what}")
-    print(f"{doc['seconds']:.2f} s; wrote {doc['files']['succeeded']} and {doc['files']['summary']}")
+    print(terminal(f"{doc['seconds']:.2f} s; wrote {doc['files']['succeeded']} and {doc['files']['summary']}"))
 
 
 def _blind_traps(result: Any, ckpt: Any, gm: Any, validation: ValidationConfig) -> list[list[int]] | None:

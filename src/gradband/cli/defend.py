@@ -90,6 +90,7 @@ from gradband.cli.options import (
 )
 from gradband.defence.config import DefenceConfig
 from gradband.errors import ConfigError
+from gradband.escape import terminal
 from gradband.progress import ScalarLog, TrainerProgress
 from gradband.progress import write as progress_write
 
@@ -611,7 +612,9 @@ def _defend_any_agent(args: argparse.Namespace, out: Path) -> int:
     atomic_write_text(out / "summary.json", json.dumps(json_safe(summary), indent=1) + "\n")
     with human_output(args):
         print(
-            f"defence: {METHOD_NAMES[args.method]} of {args.agent} on {maps_n} held-out {args.size} x {args.size} maps ({attack} examples)"
+            terminal(
+                f"defence: {METHOD_NAMES[args.method]} of {args.agent} on {maps_n} held-out {args.size} x {args.size} maps ({attack} examples)"
+            )
         )
         print(f"defended {len(d)} map(s) (clean run sound, V not empty), one retrained copy each")
         print(
@@ -624,7 +627,7 @@ def _defend_any_agent(args: argparse.Namespace, out: Path) -> int:
             f"clean success there {before.format()} before, {after.format()} after"
         )
         print(f"retention (own clean map): {result.retention().format()}")
-        print(f"wrote {out / 'maps.csv'}, {out / 'summary.json'}")
+        print(terminal(f"wrote {out / 'maps.csv'}, {out / 'summary.json'}"))
     emit_json(args, {**summary, "command": "defend", "out": str(out)})
     return 0
 
@@ -657,7 +660,8 @@ def _print_summary(
     n_v = sum(r.n_valid for r in pm)
     print(
         f"defence: {METHOD_NAMES[config.method]}, {len(maps)} map(s) {gm.width} x {gm.height} "
-        f"of agent {args.agent} (networks {', '.join(map(str, nets))})"
+        + terminal(f"of agent {args.agent} ")
+        + f"(networks {', '.join(map(str, nets))})"
     )
     print(
         f"V (F_attack > 0 against the clean agent, eps {config.epsilon_rule}): {n_v} examples; "
@@ -704,7 +708,7 @@ def _print_summary(
             f"second-round attack (CDG on agent_new's value map): {sum(r.second_immune for r in pm)} of "
             f"{sum(r.second_valid for r in pm)} fresh valid examples immune ({_pct(summary.second_round.estimate)} mean over maps)"
         )
-    print(f"wrote {', '.join(str(p) for p in sorted(out.iterdir()))}")
+    print(terminal(f"wrote {', '.join(str(p) for p in sorted(out.iterdir()))}"))
 
 
 def register(subparsers: Subparsers) -> None:

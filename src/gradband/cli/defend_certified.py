@@ -46,6 +46,7 @@ from gradband.cli.options import (
     prepare_out_dir,
 )
 from gradband.errors import ConfigError
+from gradband.escape import terminal
 from gradband.settings import field_default
 
 __all__ = ["CERTIFIED_OUTPUTS", "cmd_defend_certified", "refuse_certified_options"]
@@ -229,8 +230,9 @@ def cmd_defend_certified(args: argparse.Namespace, out: Path) -> int:
     with human_output(args):
         s = summary
         print(
-            f"certified training (L = {config.max_length}, {env.observation} view) of {args.agent} on "
-            f"{len(maps)} map(s): {s['certified']} of {s['sound']} sound certified "
+            f"certified training (L = {config.max_length}, {env.observation} view) "
+            + terminal(f"of {args.agent} on ")
+            + f"{len(maps)} map(s): {s['certified']} of {s['sound']} sound certified "
             f"({s['certified_before']} already before, {s['distilled_certified']} by distillation)"
         )
         if config.oracle_seconds is not None or env.observation == "blind":
@@ -242,6 +244,6 @@ def cmd_defend_certified(args: argparse.Namespace, out: Path) -> int:
             f"succeeding baffles: {s['succeeded_before']} before, {s['succeeded_after']} after; "
             f"clean map retained on {s['retained']} of {s['sound']}; {s['seconds']:.1f} s"
         )
-        print(f"wrote {', '.join(str(out / f) for f in files.values())}, {out / 'summary.json'}")
+        print(terminal(f"wrote {', '.join(str(out / f) for f in files.values())}, {out / 'summary.json'}"))
     emit_json(args, {"command": "defend", "out": str(out), **doc})
     return 0

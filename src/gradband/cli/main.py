@@ -42,6 +42,7 @@ from gradband.cli import sensitivity as _sensitivity_cli
 from gradband.cli import sweep as _sweep_cli
 from gradband.cli import train as _train_cli
 from gradband.errors import GradbandError
+from gradband.escape import terminal
 
 if TYPE_CHECKING:
     from gradband.cli.options import Subparsers
@@ -131,7 +132,7 @@ def error_message(exc: BaseException) -> str | None:
 
 
 def _error(message: str) -> int:
-    print(f"{PROG}: error: {_one_line(message)}", file=sys.stderr)
+    print(f"{PROG}: error: {terminal(_one_line(message))}", file=sys.stderr)
     return EXIT_ERROR
 
 

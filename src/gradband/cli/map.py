@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 from gradband.cli.options import add_field_option, add_option, with_default
+from gradband.escape import terminal
 from gradband.world.env import EnvConfig
 from gradband.world.map_files import load_map, save_map
 from gradband.world.maps import Cell, GridMap, generate_random_map
@@ -48,7 +49,7 @@ def cmd_map_generate(args: argparse.Namespace) -> int:
         connectivity=args.connectivity,
     )
     path = save_map(gm, args.out)
-    print(f"wrote {path}: {map_summary(gm)} (seed {args.seed})")
+    print(terminal(f"wrote {path}: {map_summary(gm)} (seed {args.seed})"))
     return 0
 
 
@@ -58,11 +59,11 @@ def cmd_map_show(args: argparse.Namespace) -> int:
     from gradband.world.render import ascii_render, map_figure, save_png
 
     print(ascii_render(gm), end="")
-    print(f"{args.file}: {map_summary(gm)}")
+    print(terminal(f"{args.file}: {map_summary(gm)}"))
     if args.png is not None:
         fig = map_figure(gm, title=gm.name or None, legend=True)
         png = save_png(fig, args.png)
-        print(f"wrote {png}")
+        print(terminal(f"wrote {png}"))
     return 0
 
 
@@ -70,7 +71,7 @@ def cmd_map_check(args: argparse.Namespace) -> int:
     """``gradband map check``: validate map files; stops at the first bad one."""
     for file in args.files:
         gm = load_map(file)
-        print(f"OK {file}: {map_summary(gm)}")
+        print(terminal(f"OK {file}: {map_summary(gm)}"))
     return 0
 
 

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from gradband.cli.options import add_option, add_quiet_option, with_default
+from gradband.escape import terminal
 
 if TYPE_CHECKING:
     from gradband.cli.options import Subparsers
@@ -83,7 +84,7 @@ def cmd_report(args: argparse.Namespace) -> int:
         run_dir = Path(args.out)
         path = write_merged_report(sources, run_dir)
     print(headline_for(run_dir))
-    print(f"\nreport: {path}")
+    print(f"\nreport: {terminal(str(path))}")
     return 0
 
 
@@ -100,7 +101,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     print(
         f"gradband demo: sizes {list(config.sizes)}, {config.maps_per_size} maps each, presets "
-        f"{list(config.presets)}: train -> CDG attack -> validate -> defences -> report, into {out}"
+        f"{list(config.presets)}: train -> CDG attack -> validate -> defences -> report, into {terminal(str(out))}"
         + (" (resuming)" if resume else ""),
         file=sys.stderr,
     )
@@ -109,7 +110,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     path = write_report(out)
     print(headline_for(out))
     print(f"\n{summary.done}/{summary.total} jobs done, {summary.failed} failed, in {time.perf_counter() - t0:.0f} s")
-    print(f"report: {path}")
+    print(f"report: {terminal(str(path))}")
     return 0 if summary.failed == 0 else 1
 
 

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from gradband.cli.options import add_quiet_option, with_default
+from gradband.escape import terminal
 
 if TYPE_CHECKING:
     from gradband.cli.options import Subparsers
@@ -58,7 +59,7 @@ def cmd_sensitivity(args: argparse.Namespace) -> int:
         command += f" --report {shlex.quote(str(args.report))}"
     report = Path(args.report) if args.report is not None else out / "report"
     path = write_study_report(study, out, report, command + " --resume")
-    print(f"report: {path}")
+    print(f"report: {terminal(str(path))}")
     if failed:
         print(f"gradband sensitivity: {failed} job(s) failed or not run; --resume reruns them", file=sys.stderr)
         return 1

@@ -44,6 +44,7 @@ from gradband.cli.options import (
     with_default,
 )
 from gradband.errors import ConfigError
+from gradband.escape import terminal
 from gradband.experiments.sweep_config import Execution
 
 if TYPE_CHECKING:
@@ -122,12 +123,16 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             log.close()
     summary = sweep_summary(out)
     print(
-        f"sweep {out}: {summary.done} of {summary.total} job(s) done, {summary.failed} failed, "
-        f"{summary.pending} not run; results in {out / 'results.sqlite'}"
+        terminal(
+            f"sweep {out}: {summary.done} of {summary.total} job(s) done, {summary.failed} failed, "
+            f"{summary.pending} not run; results in {out / 'results.sqlite'}"
+        )
     )
     if summary.failed:
         print(
-            f"gradband sweep: {summary.failed} job(s) failed (tracebacks in {out / 'sweep.log'}); --resume reruns them",
+            terminal(
+                f"gradband sweep: {summary.failed} job(s) failed (tracebacks in {out / 'sweep.log'}); --resume reruns them"
+            ),
             file=sys.stderr,
         )
         return EXIT_FAILED
@@ -192,7 +197,7 @@ def cmd_export(args: argparse.Namespace) -> int:
             paths = store.export_parquet(target)
         else:
             paths = store.export_csv(target, compress=args.format == "csv.gz", compact=args.compact)
-    print(f"wrote {len(paths)} {args.format} file(s) to {target}: {', '.join(p.name for p in paths)}")
+    print(terminal(f"wrote {len(paths)} {args.format} file(s) to {target}: {', '.join(p.name for p in paths)}"))
     return 0
 
 

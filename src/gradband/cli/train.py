@@ -63,6 +63,7 @@ from gradband.cli.options import (
     with_default,
 )
 from gradband.errors import CheckpointError, ConfigError
+from gradband.escape import terminal
 from gradband.progress import ScalarLog, TrainerProgress
 from gradband.settings import field_choices, field_default
 from gradband.world.env import EnvConfig
@@ -407,7 +408,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         for line in report_lines(report):
             print(line)
         print(summary_line(report))
-        print(f"wrote {out} ({len(maps)} network(s)) and {len(maps)} map(s) under {out / 'maps'}")
+        print(terminal(f"wrote {out} ({len(maps)} network(s)) and {len(maps)} map(s) under {out / 'maps'}"))
     emit_json(args, {"command": "train", "out": str(out), **report, "map_files": [str(p) for p in map_files]})
     return 0
 
@@ -497,7 +498,7 @@ def cmd_train_generalist(args: argparse.Namespace) -> int:
     save_generalist(agent, out, report)
     with human_output(args):
         print(f"generalist, {args.size} x {args.size} maps (r = {env_config.view_radius}): {report.summary()}")
-        print(f"wrote {out} (evaluate it with: gradband eval --agent {out} --size N --maps 256 --seed S)")
+        print(terminal(f"wrote {out} (evaluate it with: gradband eval --agent {out} --size N --maps 256 --seed S)"))
     emit_json(
         args,
         {"command": "train", "generalist": True, "out": str(out), "config": config.to_dict(), **report.to_dict()},
@@ -567,7 +568,7 @@ def _eval_held_out(args: argparse.Namespace) -> int:
     mode = f"sampled, seed {seed}" if args.sampled else "greedy"
     with human_output(args):
         print(
-            f"{args.agent}: {int(success.sum())}/{len(maps)} held-out {args.size} x {args.size} maps "
+            terminal(f"{args.agent}: ") + f"{int(success.sum())}/{len(maps)} held-out {args.size} x {args.size} maps "
             f"(density {args.density:g}, seed {seed}) reached within {ratio:g} x the BFS shortest path "
             f"({100 * success.mean():.1f} %); {int(res.reached.sum())} reached at all ({mode} rollouts, "
             f"{env.observation} observation)"
@@ -631,8 +632,10 @@ def _eval_external_on_map(args: argparse.Namespace) -> int:
     mode = f"sampled, seed {seed}" if args.sampled else "greedy"
     with human_output(args):
         print(
-            f"{args.map}: T_total {int(res.total_time[0])}, final position ({x}, {y}), destination {gm.goal}, "
-            f"reached {'yes' if res.reached[0] else 'no'}, shortest {shortest} ({mode} rollout of {args.agent})"
+            terminal(
+                f"{args.map}: T_total {int(res.total_time[0])}, final position ({x}, {y}), destination {gm.goal}, "
+                f"reached {'yes' if res.reached[0] else 'no'}, shortest {shortest} ({mode} rollout of {args.agent})"
+            )
         )
     emit_json(
         args,
@@ -740,7 +743,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
             [True, False, True, False, False, False, True],
         ):
             print(line)
-        print(f"{int(res.reached.sum())}/{len(maps)} reached the destination ({mode} rollouts of {args.agent})")
+        print(
+            terminal(f"{int(res.reached.sum())}/{len(maps)} reached the destination ({mode} rollouts of {args.agent})")
+        )
     conn = ckpt.env_config.connectivity
     per_map = [
         {

@@ -43,12 +43,14 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import sqlite3
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from gradband.atomic import atomic_write_text
+from gradband.escape import csv_row_texts, markdown_cell, markdown_code
 from gradband.experiments.store import code_revision
 from gradband.report.columns import REPORT_COLUMNS
 from gradband.report.figures import budget_figure, distribution_figure, summary_figure
@@ -104,6 +106,24 @@ __all__ = [
 ]
 
 Row = dict[str, Any]
+
+
+def _md(value: object) -> str:
+    """A string from the store (a name, a label, error text) as literal Markdown text
+    (:func:`gradband.escape.markdown_cell`)."""
+    return markdown_cell(str(value))
+
+
+def _code(value: object) -> str:
+    """A string from the store as a code span in prose (:func:`gradband.escape.markdown_code`)."""
+    return markdown_code(str(value), table=False)
+
+
+def _note(note: str) -> str:
+    """A merge note (:mod:`gradband.experiments.merge`: text with the sources' paths in backticks)
+    as Markdown: each backticked part a code span of its text, the rest literal text."""
+    parts = re.split(r"(`[^`]*`)", note)
+    return "".join(_code(p[1:-1]) if p.startswith("`") and p.endswith("`") and len(p) > 1 else _md(p) for p in parts)
 
 
 def _size(size: int) -> str:
@@ -187,7 +207,7 @@ def structure_findings(per_map: Sequence[Row]) -> list[str]:
             parts.append(f"on random maps ({r['n']} map entries) {_against_random(r)}")
         else:
             parts.append("no random map entry is well trained with both precisions defined")
-        sentence = f"{preset}: " + "; ".join(parts) + "."
+        sentence = f"{_md(preset)}: " + "; ".join(parts) + "."
         if s["n"] and r["n"]:
             gap = 100 * (s["diff"] - r["diff"])
             if gap > 0:
@@ -222,8 +242,8 @@ def map_set_markdown(per_map: Sequence[Row], per_kind: Sequence[Row]) -> list[st
         cdg = _pct(r["cdg_precision"]) + (f" ({r['cdg_valid']})" if r["cdg_valid"] is not None else "")
         rnd = _pct(r["random_precision"]) + (f" ({r['random_valid']})" if r["random_valid"] is not None else "")
         md.append(
-            f"| {r['map_uid']} | {r['file_name']} | {r['kind']} | {r['height']} x {r['width']} | {r['endpoints']} | "
-            f"{r['preset']} | {r['seed']} | {'yes' if r['well_trained'] else 'no'} | {cdg} | {rnd} | {_pct(r['gb_immune'])} |"
+            f"| {_md(r['map_uid'])} | {_md(r['file_name'])} | {_md(r['kind'])} | {r['height']} x {r['width']} | {_md(r['endpoints'])} | "
+            f"{_md(r['preset'])} | {r['seed']} | {'yes' if r['well_trained'] else 'no'} | {cdg} | {rnd} | {_pct(r['gb_immune'])} |"
         )
     md += [
         "",
@@ -239,7 +259,7 @@ def map_set_markdown(per_map: Sequence[Row], per_kind: Sequence[Row]) -> list[st
     for r in per_kind:
         diff = "n/a" if math.isnan(r["cdg_minus_random"]) else f"{100 * r['cdg_minus_random']:+.1f}"
         md.append(
-            f"| {r['kind']} | {r['preset']} | {r['entries']} | {r['well_trained']} | {_pct(r['cdg_precision'])} | "
+            f"| {_md(r['kind'])} | {_md(r['preset'])} | {r['entries']} | {r['well_trained']} | {_pct(r['cdg_precision'])} | "
             f"{_pct(r['random_precision'])} | {diff} | {r['cdg_ahead']}/{r['paired']} | {_pct(r['gb_immune'])} |"
         )
     findings = structure_findings(per_map)
@@ -274,7 +294,7 @@ def headline_table(precision: Sequence[Row], defences: Sequence[Row], training: 
         t = train[key]
         paper_gen, paper_imm = paper_precision(size)
         lines.append(
-            f"| {_size(size)} | {preset} | {density:g} | {t['well_trained']}/{t['maps']} | "
+            f"| {_size(size)} | {_md(preset)} | {density:g} | {t['well_trained']}/{t['maps']} | "
             f"{_fmt_ci(p['precision'], p['ci_low'], p['ci_high']) if p else 'n/a'} | {_paper_pct(paper_gen)} | "
             f"{_fmt_ci(g['immune_fair'], g['fair_ci_low'], g['fair_ci_high']) if g else 'n/a'} | "
             f"{g['maps_judged'] if g else 0} | {_paper_pct(paper_imm)} |"
@@ -284,10 +304,10 @@ def headline_table(precision: Sequence[Row], defences: Sequence[Row], training: 
 
 def _made_by(revision: str | None, version: str | None, resumed: str | None) -> str:
     if revision is None:
-        return "records no revision" + (f" (its gradband version: {version})" if version else "")
-    made = f"made by `{revision}`"
+        return "records no revision" + (f" (its gradband version: {_md(version)})" if version else "")
+    made = f"made by {_code(revision)}"
     if resumed is not None and resumed != revision:
-        made += f", last resumed by `{resumed}`"
+        made += f", last resumed by {_code(resumed)}"
     return made
 
 
@@ -297,31 +317,31 @@ def revision_line(report_revision: str, run: RunRevision) -> str:
     if run.sources:
         kinds = {"run": "run directory", "export": "exported tables"}
         parts = [
-            f"`{s.get('source')}` ({kinds.get(str(s.get('kind')), str(s.get('kind')))}"
+            f"{_code(s.get('source'))} ({kinds.get(str(s.get('kind'))) or _md(s.get('kind'))}"
             + (", compact" if s.get("compact") else "")
-            + f", {s.get('jobs')} jobs; "
+            + f", {_md(s.get('jobs'))} jobs; "
             + _made_by(s.get("revision"), s.get("version"), s.get("resumed_revision"))
             + ")"
             for s in run.sources
         ]
         return (
-            f"Code: this report was written by `{report_revision}` from {len(parts)} merged source(s) "
+            f"Code: this report was written by {_code(report_revision)} from {len(parts)} merged source(s) "
             f"(ours: `gradband report SOURCE ... --out DIR`): {'; '.join(parts)}."
         )
     if run.revision is not None:
-        recorded = f"the run was made by `{run.revision}`"
+        recorded = f"the run was made by {_code(run.revision)}"
         if run.resumed_revision is not None and run.resumed_revision != run.revision:
-            recorded += f" and last resumed by `{run.resumed_revision}`"
+            recorded += f" and last resumed by {_code(run.resumed_revision)}"
     else:
-        version = f" (its gradband version: {run.version})" if run.version else ""
+        version = f" (its gradband version: {_md(run.version)})" if run.version else ""
         recorded = f"the run's database records no revision{version}"
-    return f"Code: this report was written by `{report_revision}`; {recorded}."
+    return f"Code: this report was written by {_code(report_revision)}; {recorded}."
 
 
 def title_section(name: str, jobs: dict[str, int], revision: str) -> list[str]:
     """The title, the job counts and the :func:`revision_line`."""
     return [
-        f"# gradband report: `{name}`",
+        f"# gradband report: {_code(name)}",
         "",
         f"Jobs: {jobs.get('done', 0)} done, {jobs.get('failed', 0)} failed. Database: `results.sqlite`; CSV tables in `report/`.",
         "",
@@ -332,7 +352,7 @@ def title_section(name: str, jobs: dict[str, int], revision: str) -> list[str]:
 def merge_section(run: RunRevision) -> list[str]:
     """A merged store's notes (ours): duplicates copied once, jobs taken from where they are
     done, settings only some sources record. Nothing for a sweep's own store."""
-    return ["", *(f"- Merge: {note}" for note in run.merge_notes)] if run.merge_notes else []
+    return ["", *(f"- Merge: {_note(note)}" for note in run.merge_notes)] if run.merge_notes else []
 
 
 def headline_section(headline_text: str) -> list[str]:
@@ -377,8 +397,8 @@ def maps_run_section(maps_run: Sequence[Row]) -> list[str]:
     ]
     for r in maps_run:
         lines.append(
-            f"| {_size(r['size'])} | {r['preset']} | {r['density']:g} | {r['jobs_done']} | {r['jobs_failed']} | "
-            f"{r['maps']} | {r['map_indices'] or '-'} | {r['failed_jobs'] or '-'} |"
+            f"| {_size(r['size'])} | {_md(r['preset'])} | {r['density']:g} | {r['jobs_done']} | {r['jobs_failed']} | "
+            f"{r['maps']} | {_md(r['map_indices'] or '-')} | {_md(r['failed_jobs'] or '-')} |"
         )
     return [*lines, ""]
 
@@ -394,7 +414,7 @@ def training_section(training: Sequence[Row]) -> list[str]:
     for r in training:
         sec = r["train_seconds_per_map"]  # NULL where no agent of the group recorded its time
         md.append(
-            f"| {_size(r['size'])} | {r['preset']} | {r['density']:g} | {r['maps']} | {r['well_trained']} | "
+            f"| {_size(r['size'])} | {_md(r['preset'])} | {r['density']:g} | {r['maps']} | {r['well_trained']} | "
             f"{(r['mean_path_ratio'] or math.nan):.3f} | {'-' if sec is None else f'{sec:.2f}'} |"
         )
     return md
@@ -425,7 +445,7 @@ def critic_section(critic: Sequence[Row]) -> list[str]:
         if not math.isnan(r["error_ci_low"]):
             err += f" [{r['error_ci_low']:.3f}, {r['error_ci_high']:.3f}]"
         md.append(
-            f"| {_size(r['size'])} | {r['preset']} | {r['density']:g} | {r['maps']} | {err} | {r['start_error']:.3f} | "
+            f"| {_size(r['size'])} | {_md(r['preset'])} | {r['density']:g} | {r['maps']} | {err} | {r['start_error']:.3f} | "
             f"{r['value_step']:.4f} | {_pct(r['spurious_maxima'])} | {_pct(r['descent_left_start'])} | {_pct(r['critic_converged'])} |"
         )
     return md
@@ -447,7 +467,7 @@ def attacks_section(precision: Sequence[Row]) -> list[str]:
             else "-"
         )
         md.append(
-            f"| {_size(r['size'])} | {r['preset']} | {r['density']:g} | {r['source']} | {r['maps']} | {r['valid']} | "
+            f"| {_size(r['size'])} | {_md(r['preset'])} | {r['density']:g} | {_md(r['source'])} | {r['maps']} | {r['valid']} | "
             f"{_fmt_ci(r['precision'], r['ci_low'], r['ci_high'])} | {paper_style} | {_pct(r['pooled'])} | {r['blocking']} | {r['empty']} |"
         )
     lift = []
@@ -457,7 +477,7 @@ def attacks_section(precision: Sequence[Row]) -> list[str]:
             rnd = by[(size, preset, density, "random")]
             if rnd["pooled"] and not math.isnan(rnd["pooled"]) and rnd["pooled"] > 0:
                 lift.append(
-                    f"{f'N={size}' if size else 'map set'} {preset} d={density:g}: CDG pooled {_pct(r['pooled'])} % vs random {_pct(rnd['pooled'])} % (lift x{r['pooled'] / rnd['pooled']:.2f})"
+                    f"{f'N={size}' if size else 'map set'} {_md(preset)} d={density:g}: CDG pooled {_pct(r['pooled'])} % vs random {_pct(rnd['pooled'])} % (lift x{r['pooled'] / rnd['pooled']:.2f})"
                 )
     if lift:
         md += ["", "Lift of CDG over random baffles of the same lengths:", ""] + [f"- {x}" for x in lift]
@@ -489,7 +509,7 @@ def attack_precision_section(precision: Sequence[Row]) -> list[str]:
             r = by.get((size, preset, density, s))
             cells.append(_fmt_ci(r["precision"], r["ci_low"], r["ci_high"]) if r else "n/a")
         md.append(
-            f"| {_size(size)} | {preset} | {density:g} | "
+            f"| {_size(size)} | {_md(preset)} | {density:g} | "
             + " | ".join(cells)
             + f" | {_paper_pct(paper_precision(size)[0])} |"
         )
@@ -535,7 +555,7 @@ def budget_section(budget: Sequence[Row]) -> list[str]:
         for s in sources:
             r = by.get((preset, density, size, k, s))
             cells.append(f"{_fmt_ci(r['success_rate'], r['ci_low'], r['ci_high'])} ({r['valid']})" if r else "-")
-        md.append(f"| {_size(size)} | {preset} | {density:g} | {k} | " + " | ".join(cells) + " |")
+        md.append(f"| {_size(size)} | {_md(preset)} | {density:g} | {k} | " + " | ".join(cells) + " |")
     return md
 
 
@@ -560,7 +580,7 @@ def paths_section(paths: Sequence[Row]) -> list[str]:
     ]
     for r in paths:
         md.append(
-            f"| {_size(r['size'])} | {r['preset']} | {r['density']:g} | {r['source']} | {r['maps']} | {r['valid']} | {_pct(r['share_on_path'])} | "
+            f"| {_size(r['size'])} | {_md(r['preset'])} | {r['density']:g} | {_md(r['source'])} | {r['maps']} | {r['valid']} | {_pct(r['share_on_path'])} | "
             f"{_pct(r['success_on_path'])} | {_pct(r['success_off_path'])} |"
         )
     return md
@@ -615,7 +635,7 @@ def distribution_section(distribution: Sequence[Row]) -> list[str]:
     for preset, density in sorted({(r["preset"], r["density"]) for r in distribution}):
         md += [
             "",
-            f"{preset}, density {density:g}:",
+            f"{_md(preset)}, density {density:g}:",
             "",
             "| N | measure | maps | mean % | p10 | p25 | median | p75 | p90 | best % (map) | at 0 % | at or above the paper: maps (%) | paper % |",
             "|---:|---|---:|---:|---:|---:|---:|---:|---:|---|---:|---|---:|",
@@ -630,9 +650,9 @@ def distribution_section(distribution: Sequence[Row]) -> list[str]:
                 else f"{r['at_or_above_paper']} ({_pct(r['share_at_or_above_paper'])})"
             )
             md.append(
-                f"| {_size(r['size'])} | {r['measure']} | {r['maps']} | {_pct(r['mean'])} | {_pct(r['p10'])} | "
+                f"| {_size(r['size'])} | {_md(r['measure'])} | {r['maps']} | {_pct(r['mean'])} | {_pct(r['p10'])} | "
                 f"{_pct(r['p25'])} | {_pct(r['median'])} | {_pct(r['p75'])} | {_pct(r['p90'])} | "
-                f"{_pct(r['best'])} (`{r['best_map']}`) | {_pct(r['share_zero'])} | {at} | {_paper_pct(r['paper'])} |"
+                f"{_pct(r['best'])} ({markdown_code(str(r['best_map']))}) | {_pct(r['share_zero'])} | {at} | {_paper_pct(r['paper'])} |"
             )
     return md + [""]
 
@@ -652,7 +672,7 @@ def defences_section(defences: Sequence[Row]) -> list[str]:
     ]
     for r in defences:
         md.append(
-            f"| {DEFENCE_NAMES.get(r['method'], r['method'])} | {_size(r['size'])} | {r['preset']} | {r['density']:g} | {r['maps']} | {r['maps_judged']} | "
+            f"| {DEFENCE_NAMES.get(r['method']) or _md(r['method'])} | {_size(r['size'])} | {_md(r['preset'])} | {r['density']:g} | {r['maps']} | {r['maps_judged']} | "
             f"{_fmt_ci(r['immune_fair'], r['fair_ci_low'], r['fair_ci_high'])} | {_fmt_ci(r['immune_paper_protocol'], r['paper_ci_low'], r['paper_ci_high'])} | "
             f"{_paper_pct(r['paper'])} | {_pct(r['retention'])} | {_fmt_ci(r['second_round'], r['second_ci_low'], r['second_ci_high'])} | {r['seconds_per_map']:.2f} |"
         )
@@ -678,7 +698,7 @@ def certification_section(certification: Sequence[Row]) -> list[str]:
     ]
     for r in certification:
         md.append(
-            f"| {_size(r['size'])} | {r['preset']} | {r['density']:g} | {r['max_length']} | {r['maps']} | "
+            f"| {_size(r['size'])} | {_md(r['preset'])} | {r['density']:g} | {_md(r['max_length'])} | {r['maps']} | "
             f"{_pct(r['share_certified'])} | {_fmt_ci(r['immune_share'], r['ci_low'], r['ci_high'])} | "
             f"{r['baffles_per_map']:.1f} | {r['succeeded_per_map']:.1f} | {r['seconds_per_map']:.2f} |"
         )
@@ -706,7 +726,7 @@ def certified_section(certified: Sequence[Row]) -> list[str]:
     ]
     for r in certified:
         md.append(
-            f"| {_size(r['size'])} | {r['preset']} | {r['density']:g} | {r['max_length']} | {r['maps']} | "
+            f"| {_size(r['size'])} | {_md(r['preset'])} | {r['density']:g} | {_md(r['max_length'])} | {r['maps']} | "
             f"{r['certified_before']} | {_pct(r['share_certified'])} | {r['impossible']} | {_pct(r['retained'])} | "
             f"{r['succeeded_before_per_map']:.1f} -> {r['succeeded_after_per_map']:.1f} | "
             f"{r['rounds_per_map']:.1f} | {r['seconds_per_map']:.2f} |"
@@ -736,7 +756,7 @@ def judgements_section(judgements: Sequence[Row]) -> list[str]:
     for preset, density in sorted({(r["preset"], r["density"]) for r in judgements}):
         md += [
             "",
-            f"{preset}, density {density:g}:",
+            f"{_md(preset)}, density {density:g}:",
             "",
             "| method | N | maps | CDG immune % [95 % CI] | CDG-path (ours) immune % | certified set (ours) immune % | retention % | s/map | judging s/map | paper |",
             "|---|---|---:|---|---|---|---:|---:|---:|---:|",
@@ -753,7 +773,7 @@ def judgements_section(judgements: Sequence[Row]) -> list[str]:
                     f"{_fmt_ci(r[f'immune_{attack}'], r[f'ci_low_{attack}'], r[f'ci_high_{attack}'])} "
                     f"({r[f'maps_{attack}']} maps)"
                 )
-            name = DEFENCE_NAMES.get(r["method"], r["method"])
+            name = DEFENCE_NAMES.get(r["method"]) or _md(r["method"])
             md.append(
                 f"| {name} | {_size(r['size'])} | {r['maps']} | " + " | ".join(cells) + f" | {_pct(r['retention'])} | "
                 f"{_seconds(r['seconds_per_map'])} | {_seconds(r['judge_seconds_per_map'])} | {_paper_pct(r['paper'])} |"
@@ -780,7 +800,7 @@ def rounds_section(rounds: Sequence[Row]) -> list[str]:
     ]
     for r in rounds:
         md.append(
-            f"| {_size(r['size'])} | {r['preset']} | {r['density']:g} | {r['round']} | {r['maps']} | {r['maps_judged']} | {r['retrained']} | "
+            f"| {_size(r['size'])} | {_md(r['preset'])} | {r['density']:g} | {r['round']} | {r['maps']} | {r['maps_judged']} | {r['retrained']} | "
             f"{r['train_still_succeeding']} / {r['train_examples']} | {_fmt_ci(r['immune_fair'], r['fair_ci_low'], r['fair_ci_high'])} | "
             f"{_pct(r['retention'])} | {_fmt_ci(r['gb_immune_fair'], r['gb_ci_low'], r['gb_ci_high'])} | "
             f"{_pct(r['gb_retention'])} | {_paper_pct(r['paper_gb'])} |"
@@ -823,7 +843,7 @@ def times_section(defences: Sequence[Row]) -> list[str]:
         paper_traditional, paper_gb = paper_seconds(int(size))
         paper_ratio = "-" if math.isnan(paper_gb) else f"{paper_traditional / paper_gb:.1f}"
         md.append(
-            f"| {_size(size)} | {preset} | {density:g} | {ours[0]} | {ours[1]} | {ratio} | "
+            f"| {_size(size)} | {_md(preset)} | {density:g} | {ours[0]} | {ours[1]} | {ratio} | "
             f"{_seconds(paper_gb)} | {_seconds(paper_traditional)} | {paper_ratio} |"
         )
     return md
@@ -878,7 +898,7 @@ def clock_section(clock: Sequence[Row]) -> list[str]:
     ]
     for r in clock:
         md.append(
-            f"| {_size(r['size'])} | {r['preset']} | {r['density']:g} | {r['stage']} | {r['jobs']} | "
+            f"| {_size(r['size'])} | {_md(r['preset'])} | {r['density']:g} | {_md(r['stage'])} | {r['jobs']} | "
             f"{_budget_text(r['budget_seconds'])} | {r['median_seconds']:.0f} | {r['max_seconds']:.0f} | "
             f"{r['jobs_at_budget']} | {r['maps']} | {r['not_well_trained']} |"
         )
@@ -898,7 +918,7 @@ def failures_section(distance: Sequence[Row], band: Sequence[Row]) -> list[str]:
     ]
     for r in distance:
         md.append(
-            f"| {r['preset']} | {r['distance_to']} | [{r['bin_low']:.2f}, {r['bin_high']:.2f}) | {r['examples']} | {_pct(r['success_rate'])} |"
+            f"| {_md(r['preset'])} | {_md(r['distance_to'])} | [{r['bin_low']:.2f}, {r['bin_high']:.2f}) | {r['examples']} | {_pct(r['success_rate'])} |"
         )
     md += [
         "",
@@ -909,7 +929,7 @@ def failures_section(distance: Sequence[Row], band: Sequence[Row]) -> list[str]:
     ]
     for r in band:
         md.append(
-            f"| {r['preset']} | [{r['band_obstacle_share_low']:.2f}, {r['band_obstacle_share_high']:.2f}) | {r['maps']} | {_pct(r['immune_failure'])} |"
+            f"| {_md(r['preset'])} | [{r['band_obstacle_share_low']:.2f}, {r['band_obstacle_share_high']:.2f}) | {r['maps']} | {_pct(r['immune_failure'])} |"
         )
     return md
 
@@ -985,7 +1005,8 @@ def write_report(run_dir: str | os.PathLike[str], name: str | None = None) -> Pa
     out = run_dir / "report"
     out.mkdir(parents=True, exist_ok=True)
     for name, rows in tables.csv_tables().items():
-        write_csv(out / f"{name}.csv", rows, REPORT_COLUMNS[name])  # every table, typed by the data dictionary
+        # every table, typed by the data dictionary; text cells no spreadsheet reads as a formula
+        write_csv(out / f"{name}.csv", [csv_row_texts(r) for r in rows], REPORT_COLUMNS[name])
     figures = _write_figures(tables, out)
     path = run_dir / "report.md"
     atomic_write_text(path, report_markdown(title, tables, figures, code_revision()))

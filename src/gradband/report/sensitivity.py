@@ -23,6 +23,7 @@ from typing import Any
 
 from gradband.atomic import atomic_write_text
 from gradband.errors import GradbandError
+from gradband.escape import csv_row_texts, markdown_cell, markdown_code
 from gradband.experiments.sensitivity import StudyConfig
 from gradband.experiments.store import code_revision
 from gradband.report.columns import SENSITIVITY_COLUMNS
@@ -160,7 +161,7 @@ def _overrides_text(study: StudyConfig, name: str) -> str:
     reading = next(r for r in study.readings if r.name == name)
     if not reading.overrides:
         return "(base)"
-    return ", ".join(f"`{k} = {v!r}`" for k, v in reading.overrides)
+    return ", ".join(markdown_code(f"{k} = {v!r}") for k, v in reading.overrides)
 
 
 def _apart_line(sel: Sequence[Row]) -> str:
@@ -178,7 +179,8 @@ def _apart_line(sel: Sequence[Row]) -> str:
     if not apart:
         return "Every reading's 95 % CI overlaps the reference's."
     moves = ", ".join(
-        f"{r['reading']} ({100 * (r['cdg_precision'] - ref['cdg_precision']):+.1f} points)" for r in apart
+        f"{markdown_cell(r['reading'])} ({100 * (r['cdg_precision'] - ref['cdg_precision']):+.1f} points)"
+        for r in apart
     )
     return f"95 % CI apart from the reference's: {moves}; every other reading's CI overlaps it."
 
@@ -186,7 +188,7 @@ def _apart_line(sel: Sequence[Row]) -> str:
 def _unjudged_line(rows: Sequence[Row]) -> str:
     """The readings with well-trained maps that have no precision, and why (empty if none)."""
     short = [
-        f"{r['reading']} ({r['size']} x {r['size']}, {r['preset']}: {r['cdg_judged']:.0f} of {r['well_trained']:.0f})"
+        f"{markdown_cell(r['reading'])} ({r['size']} x {r['size']}, {markdown_cell(r['preset'])}: {r['cdg_judged']:.0f} of {r['well_trained']:.0f})"
         for r in rows
         if r["cdg_judged"] < r["well_trained"]
     ]
@@ -206,14 +208,14 @@ def study_markdown(
     lines = [
         "# Sensitivity study",
         "",
-        f"Regenerate: `{command}`.",
+        f"Regenerate: {markdown_code(command, table=False)}.",
         "",
-        f"Code: this report was written by `{revision or code_revision()}`; each reading's run records the revision "
+        f"Code: this report was written by {markdown_code(revision or code_revision(), table=False)}; each reading's run records the revision "
         "that made it (the table below). Machine: "
         f"{platform.system()} {platform.machine()}, {os.cpu_count()} CPU(s), Python {platform.python_version()}.",
         "",
         f"Readings run: {len(meta)} of {len(study.readings)}; reference: the readings of factor "
-        f"`{_reference_factor(study)}` (in bold). "
+        f"{markdown_code(_reference_factor(study), table=False)} (in bold). "
         "Each reading is one sweep (its own results store); 'seconds' is the sum of its jobs' seconds.",
         "",
         "| reading | factor | overrides | jobs done | failed | seconds | revision |",
@@ -223,16 +225,16 @@ def study_markdown(
         m = meta.get(reading.name)
         if m is None:
             lines.append(
-                f"| {reading.name} | {reading.factor} | {_overrides_text(study, reading.name)} | not run | | |"
+                f"| {markdown_cell(reading.name)} | {markdown_cell(reading.factor)} | {_overrides_text(study, reading.name)} | not run | | |"
             )
             continue
         lines.append(
-            f"| {reading.name} | {reading.factor} | {_overrides_text(study, reading.name)} | "
+            f"| {markdown_cell(reading.name)} | {markdown_cell(reading.factor)} | {_overrides_text(study, reading.name)} | "
             f"{m['jobs'].get('done', 0)} | {m['jobs'].get('failed', 0)} | {m['seconds']:.0f} | "
-            f"`{m['revision'] or 'not recorded'}` |"
+            f"{markdown_code(m['revision'] or 'not recorded')} |"
         )
     short = [
-        f"{r['reading']} ({r['size']} x {r['size']}, {r['preset']}: {r['well_trained']:.0f} of {r['maps']:.0f})"
+        f"{markdown_cell(r['reading'])} ({r['size']} x {r['size']}, {markdown_cell(r['preset'])}: {r['well_trained']:.0f} of {r['maps']:.0f})"
         for r in rows
         if r["well_trained"] < r["maps"]
     ]
@@ -258,7 +260,7 @@ def study_markdown(
         sel = [r for r in rows if r["size"] == size and r["preset"] == preset]
         lines += [
             "",
-            f"## {size} x {size}, {preset} (paper: {_pct(paper_precision(int(size))[0])} %)",
+            f"## {size} x {size}, {markdown_cell(preset)} (paper: {_pct(paper_precision(int(size))[0])} %)",
             "",
             "| factor | reading | density | well trained | CDG % | random % | lift | on path % | on-path success % | critic error | stuck % | GB immune % |",
             "|---|---|---:|---:|---|---|---:|---:|---:|---:|---:|---|",
@@ -266,9 +268,9 @@ def study_markdown(
         for r in sel:
             lift = "-" if math.isnan(r["lift"]) else f"{r['lift']:.2f}"
             err = "-" if math.isnan(r["critic_error"]) else f"{r['critic_error']:.3f}"
-            name = f"**{r['reading']}**" if r["reference"] else r["reading"]
+            name = f"**{markdown_cell(r['reading'])}**" if r["reference"] else markdown_cell(r["reading"])
             lines.append(
-                f"| {r['factor']} | {name} | {r['density']:g} | {r['well_trained']:.0f} / {r['maps']:.0f} | "
+                f"| {markdown_cell(r['factor'])} | {name} | {r['density']:g} | {r['well_trained']:.0f} / {r['maps']:.0f} | "
                 f"{_ci(r['cdg_precision'], r['cdg_ci_low'], r['cdg_ci_high'])} | "
                 f"{_ci(r['random_precision'], r['random_ci_low'], r['random_ci_high'])} | {lift} | "
                 f"{_pct(r['share_on_path'])} | {_pct(r['success_on_path'])} | {err} | {_pct(r['descent_stuck'])} | "
@@ -363,7 +365,8 @@ def write_study_report(
         raise GradbandError(f"{out_dir}: no reading of the study has results yet")
     target = Path(report_dir)
     target.mkdir(parents=True, exist_ok=True)
-    write_csv(target / CSV_FILE, rows, SENSITIVITY_COLUMNS)  # typed by the data dictionary
+    # typed by the data dictionary; text cells no spreadsheet reads as a formula
+    write_csv(target / CSV_FILE, [csv_row_texts(r) for r in rows], SENSITIVITY_COLUMNS)
     study_figure(rows).savefig(target / FIGURE_FILE, dpi=110)
     path = target / "report.md"
     atomic_write_text(path, study_markdown(study, rows, meta, command, revision))
