@@ -164,8 +164,18 @@ def test_attack_with_baselines_and_options(capsys: CapSys, agent: dict[str, Path
 
 
 def test_network_index(capsys: CapSys, agent: dict[str, Path], tmp_path: Path) -> None:
-    code, _, err = run(capsys, "attack", "--agent", agent["two"], "--map", agent["map"], "--out", tmp_path / "x")
-    assert_one_line_error(code, err, "--index")
+    # Without --index: the network trained on --map, named on stderr (issue 30).
+    code, _, err = run(
+        capsys, "attack", "--agent", agent["two"], "--map", agent["map"], "--out", tmp_path / "x", "--no-figures"
+    )
+    assert code == 0, err
+    assert f"network 1 of {agent['two']} was trained on it (of 2; --index picks another)" in err
+    assert json.loads((tmp_path / "x" / "summary.json").read_text())["network"] == 1
+    other = tmp_path / "other.txt"
+    other.write_text("S....\n.....\n....G\n")
+    code, _, err = run(capsys, "attack", "--agent", agent["two"], "--map", other, "--out", tmp_path / "w")
+    assert_one_line_error(code, err, "none of its 2 networks was trained on", "maps holds them")
+    assert not (tmp_path / "w").exists()
     code, _, err = run(
         capsys,
         "attack",

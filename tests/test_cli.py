@@ -309,7 +309,8 @@ def test_map_show_unwritable_png(tmp_path: Path, capsys: CapSys) -> None:
 def test_usage_errors_exit_2(capsys: CapSys, argv: list[str]) -> None:
     code, out, err = run(capsys, *argv)
     assert code == 2
-    assert "usage:" in err and "Traceback" not in err
+    assert len(err.splitlines()) == 1 and err.startswith("gradband: error: "), err
+    assert err.rstrip().endswith("--help)") and "Traceback" not in err
 
 
 def test_help_and_version_exit_0(capsys: CapSys) -> None:

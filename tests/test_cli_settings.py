@@ -15,7 +15,7 @@ from gradband.agents.config import ModelConfig, TrainConfig
 from gradband.attack.config import BaselineConfig, CDGConfig, CertifyConfig
 from gradband.attack.criteria import ValidationConfig
 from gradband.cli.main import build_parser
-from gradband.cli.options import FIELD_ATTRIBUTE, add_field_option, add_option, with_default
+from gradband.cli.options import FIELD_ATTRIBUTE, add_field_option, add_option, is_seed_option, seed_type, with_default
 from gradband.defence.config import CertifiedConfig, DefenceConfig
 from gradband.errors import ConfigError
 from gradband.experiments.sweep_config import Execution
@@ -111,7 +111,9 @@ def parsers() -> dict[str, argparse.ArgumentParser]:
 
 def _expected_type(cls: type, name: str) -> Any:
     """What argparse must convert the option's text with: the field's type, ``X`` of ``X | None``,
-    the type of a Literal's choices."""
+    the type of a Literal's choices; a seed's is the one seed rule, ``seed_type``."""
+    if is_seed_option(name):
+        return seed_type
     tp = type_hints(cls)[name]
     args = [a for a in typing.get_args(tp) if a is not type(None)]
     if typing.get_origin(tp) is Literal:

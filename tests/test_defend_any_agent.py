@@ -240,7 +240,7 @@ def test_cli_defend_refusals(capsys: CapSys, agent: G.GeneralistAgent, tmp_path:
     code, _, err = run(capsys, *base, "--method", "gb", "--size", "1024", "--maps", "100")
     assert_one_line_error(code, err, "cells, more than the limit")
     code, _, err = run(capsys, *base, "--method", "gb", "--size", "8", "--map-seed", "-1")
-    assert_one_line_error(code, err, "--map-seed must be an integer in 0..")
+    assert_one_line_error(code, err, "argument --map-seed: must be an integer in 0..")
     code, _, err = run(capsys, *base, "--method", "gb", "--size", "8", "--algo", "ppo")
     assert_one_line_error(code, err, "--algo", "only for an agent gradband did not train")
     assert not out.exists()

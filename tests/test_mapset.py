@@ -41,6 +41,7 @@ from gradband.report.queries import per_kind_table
 from gradband.world.map_files import load_map, save_map
 from gradband.world.maps import GridMap, bfs_distance, parse_rows
 from gradband.world.movingai import (
+    BENCHMARK_DIR,
     choose_endpoints,
     endpoint_pairs,
     largest_component,
@@ -49,7 +50,7 @@ from gradband.world.movingai import (
     to_movingai_text,
 )
 
-MOVINGAI = Path(__file__).resolve().parents[1].parent / "shared" / "maps" / "movingai"
+MOVINGAI = BENCHMARK_DIR  # shipped inside the package
 
 TXT_ROWS = [
     "S.....",
@@ -417,7 +418,6 @@ def test_cli_maps_option_runs_a_map_set(tmp_path: Path, capsys: pytest.CaptureFi
     assert "zz.map" in capsys.readouterr().err and not run3.exists()
 
 
-@pytest.mark.skipif(not MOVINGAI.is_dir(), reason=f"MovingAI benchmark maps not found at {MOVINGAI}")
 def test_the_shipped_maps_make_one_job_per_shape_and_preset() -> None:
     jobs = expand_jobs(SweepConfig(map_files=(str(MOVINGAI),)))
     assert [j.job_id for j in jobs] == [

@@ -1,9 +1,8 @@
 """Tests of gradband.world.movingai: the MovingAI ``.map`` / ``.scen`` formats and the start /
 destination rules.
 
-The shipped benchmark maps live in ``shared/maps/movingai`` beside the repository (``/work/shared``
-for the checkout ``/work/main``; CI clones the repository with ``shared/`` beside it). Tests that
-need them are skipped, with the reason, when the folder is absent.
+The nine benchmark maps ship inside the package (:data:`gradband.world.movingai.BENCHMARK_DIR`),
+so every test here runs on a clone.
 """
 
 from __future__ import annotations
@@ -19,6 +18,9 @@ from gradband.errors import MapError
 from gradband.world.map_files import load_map, save_map
 from gradband.world.maps import MAX_SIZE, GridMap, generate_random_map
 from gradband.world.movingai import (
+    BENCHMARK_DIR,
+    benchmark_map,
+    benchmark_names,
     choose_endpoints,
     largest_component,
     load_movingai,
@@ -27,10 +29,7 @@ from gradband.world.movingai import (
     to_movingai_text,
 )
 
-MOVINGAI = Path(__file__).resolve().parents[1].parent / "shared" / "maps" / "movingai"
-needs_shipped = pytest.mark.skipif(
-    not MOVINGAI.is_dir(), reason=f"MovingAI benchmark maps not found at {MOVINGAI} (shared/ beside the repo)"
-)
+MOVINGAI = BENCHMARK_DIR  # shipped inside the package
 
 #: file -> (width, height, blocked cells, sha256 prefix from the README, 'farthest' start, goal).
 #: Blocked counts were computed once from the files (@, O, T, W cells) and are hard-coded here.
@@ -75,7 +74,6 @@ CORRIDOR = [
 # ---------------------------------------------------------------------------------------------
 # Shipped maps
 # ---------------------------------------------------------------------------------------------
-@needs_shipped
 @pytest.mark.parametrize("name", sorted(SHIPPED))
 def test_shipped_map_loads_with_documented_size(name: str) -> None:
     width, height, blocked, sha, start, goal = SHIPPED[name]
@@ -93,7 +91,6 @@ def test_shipped_map_loads_with_documented_size(name: str) -> None:
     assert gm.shortest_path_length() > 0
 
 
-@needs_shipped
 def test_den312d_is_65_wide_81_high() -> None:
     text = (MOVINGAI / "den312d.map").read_text().splitlines()
     assert text[1:3] == ["height 81", "width 65"]
@@ -104,7 +101,6 @@ def test_den312d_is_65_wide_81_high() -> None:
     assert int(gm.obstacles.sum()) == body.count("T") + body.count("@")
 
 
-@needs_shipped
 @pytest.mark.parametrize("name", sorted(SHIPPED))
 def test_shipped_map_round_trips(tmp_path: Path, name: str) -> None:
     gm = load_map(MOVINGAI / name)
@@ -119,7 +115,14 @@ def test_shipped_map_round_trips(tmp_path: Path, name: str) -> None:
         assert out.read_text() == original
 
 
-@needs_shipped
+def test_the_package_ships_the_nine_maps_and_their_source() -> None:
+    assert benchmark_names() == sorted(name.removesuffix(".map") for name in SHIPPED)
+    assert "Sturtevant" in (BENCHMARK_DIR / "README.md").read_text()
+    assert benchmark_map("maze-32-32-2", rule="corners") == load_movingai(MOVINGAI / "maze-32-32-2.map", rule="corners")
+    with pytest.raises(MapError, match="not a shipped benchmark map; choose one of den312d"):
+        benchmark_map("maze")
+
+
 def test_shipped_corners_rule() -> None:
     gm = load_movingai(MOVINGAI / "maze-32-32-2.map", rule="corners")
     assert (gm.start, gm.goal) == ((1, 1), (31, 31))

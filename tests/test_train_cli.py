@@ -250,9 +250,9 @@ def _drop_out(result: tuple[int, str, str]) -> tuple[int, str]:
 BAD_TRAIN: dict[str, tuple[list[str], str]] = {
     "no maps": ([], "give --map FILE"),
     "map and size": (["--size", "8", "--map", "{map}"], "not both"),
-    "zero maps": (["--size", "8", "--maps", "0"], "--maps must be at least 1"),
+    "zero maps": (["--size", "8", "--maps", "0"], "--maps must be in 1..100,000"),
     "bad density": (["--size", "8", "--density", "1.5"], "density 1.5"),
-    "bad size": (["--size", "0"], "map size"),
+    "bad size": (["--size", "0"], "--size must be in 2..1024"),
     "missing map file": (["--map", "{tmp}/missing.txt"], "no such file"),
     "bad map file": (["--map", "{tmp}/bad.txt"], "unknown symbol"),
     "bad movingai file": (["--map", "{tmp}/bad.map"], "bad.map:1"),

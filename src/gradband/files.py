@@ -16,15 +16,24 @@ bound on the nesting depth that is checked *before* parsing (so no input reaches
 recursion limit), and refuses ``NaN`` / ``Infinity`` and numbers that overflow to an infinity
 (strict JSON has neither). The error class is the caller's: ``MapError`` for maps,
 ``CheckpointError`` for checkpoints.
+
+A file read line by line (an exported table, plain or gzip'd) is read by :func:`read_lines`,
+opened the same way and streamed: each line is read with ``readline(limit)``, so no line longer
+than ``line_limit`` bytes is ever held whole, and the bytes read in all (decompressed, for a
+gzip'd file) are capped at ``total_limit``, so a small file that decompresses to gigabytes (a
+decompression bomb) is refused once it passes the cap.
 """
 
 from __future__ import annotations
 
+import gzip
 import json
 import math
 import os
 import re
 import stat
+import zlib
+from collections.abc import Iterator
 from itertools import accumulate
 from pathlib import Path
 from typing import Any
@@ -33,6 +42,8 @@ from gradband.errors import GradbandError, MapError
 
 __all__ = [
     "JSON_MAX_DEPTH",
+    "decimal_float",
+    "decimal_int",
     "MAP_TEXT_LIMIT",
     "MiB",
     "json_depth_exceeds",
@@ -40,6 +51,7 @@ __all__ = [
     "read_file_bytes",
     "read_file_text",
     "read_json",
+    "read_lines",
     "read_map_text",
 ]
 
@@ -88,6 +100,39 @@ def _too_big(path: Path, size: str, limit: int, what: str, error: type[GradbandE
     return error(f"{path}: {size}, more than the limit of {_size(limit)} for {what}")
 
 
+def _open_regular(path: Path, what: str, error: type[GradbandError], limit: int | None = None) -> int:
+    """A read-only descriptor of the regular file ``path`` (module docstring: classified with
+    ``stat``, opened with ``O_NONBLOCK``, checked again with ``fstat``), of at most ``limit``
+    bytes where one is given."""
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise error(f"{path}: no such file") from None
+    except OSError as exc:
+        raise error(f"{path}: cannot read ({exc.strerror})") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise _not_regular(path, st.st_mode, what, error)
+    if limit is not None and st.st_size > limit:
+        raise _too_big(path, _size(st.st_size), limit, what, error)
+    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0) | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(path, flags)
+    except FileNotFoundError:
+        raise error(f"{path}: no such file") from None
+    except OSError as exc:
+        raise error(f"{path}: cannot read ({exc.strerror})") from None
+    try:
+        st = os.fstat(fd)  # the file opened may not be the one classified above
+        if not stat.S_ISREG(st.st_mode):
+            raise _not_regular(path, st.st_mode, what, error)
+        if limit is not None and st.st_size > limit:
+            raise _too_big(path, _size(st.st_size), limit, what, error)
+    except BaseException:
+        os.close(fd)
+        raise
+    return fd
+
+
 def read_file_bytes(
     path: str | os.PathLike[str],
     *,
@@ -104,29 +149,8 @@ def read_file_bytes(
         what: what the file is, for the messages (``"a map file"``).
     """
     path = Path(path)
+    fd = _open_regular(path, what, error, limit)
     try:
-        st = os.stat(path)
-    except FileNotFoundError:
-        raise error(f"{path}: no such file") from None
-    except OSError as exc:
-        raise error(f"{path}: cannot read ({exc.strerror})") from None
-    if not stat.S_ISREG(st.st_mode):
-        raise _not_regular(path, st.st_mode, what, error)
-    if st.st_size > limit:
-        raise _too_big(path, _size(st.st_size), limit, what, error)
-    flags = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0) | getattr(os, "O_CLOEXEC", 0)
-    try:
-        fd = os.open(path, flags)
-    except FileNotFoundError:
-        raise error(f"{path}: no such file") from None
-    except OSError as exc:
-        raise error(f"{path}: cannot read ({exc.strerror})") from None
-    try:
-        st = os.fstat(fd)  # the file opened may not be the one classified above
-        if not stat.S_ISREG(st.st_mode):
-            raise _not_regular(path, st.st_mode, what, error)
-        if st.st_size > limit:
-            raise _too_big(path, _size(st.st_size), limit, what, error)
         chunks: list[bytes] = []
         total = 0
         while True:
@@ -221,6 +245,8 @@ def parse_json(
         raise error(f"{source}: invalid JSON at line {exc.lineno} column {exc.colno}: {exc.msg}") from None
     except RecursionError:  # not reached below the depth limit; kept so it can never escape
         raise error(f"{source}: invalid JSON: nested too deeply") from None
+    except GradbandError:  # constant() / finite() above: named already (MapError is a ValueError)
+        raise
     except ValueError as exc:  # e.g. an integer of more digits than int() converts
         raise error(f"{source}: invalid JSON: {' '.join(str(exc).split())}") from None
 
@@ -240,7 +266,82 @@ def read_json(
     return parse_json(data, str(path), error=error, max_depth=max_depth)
 
 
+def read_lines(
+    path: str | os.PathLike[str],
+    *,
+    line_limit: int,
+    total_limit: int,
+    error: type[GradbandError] = MapError,
+    what: str = "a text file",
+    compressed: bool | None = None,
+) -> Iterator[str]:
+    """The lines of the regular file ``path`` as UTF-8 text, each with its line ending, streamed
+    (module docstring); every failure is one ``error`` line naming the file (and the line).
+
+    Args:
+        line_limit: the longest line accepted, in bytes (with its line ending); a longer one is
+            refused after reading ``line_limit + 1`` bytes of it.
+        total_limit: the most bytes read in all (decompressed, for a gzip'd file).
+        error: the GradbandError subclass raised for every failure.
+        what: what the file is, for the messages (``"an exported table"``).
+        compressed: gzip'd (None: when the name ends in ``.gz``).
+    """
+    path = Path(path)
+    if compressed is None:
+        compressed = path.name.endswith(".gz")
+    stream = raw = os.fdopen(_open_regular(path, what, error), "rb")
+    number = total = 0
+    try:
+        if compressed:
+            stream = gzip.GzipFile(fileobj=raw, mode="rb")
+        while True:
+            try:
+                line = stream.readline(line_limit + 1)
+            except (OSError, EOFError, zlib.error) as exc:  # gzip.BadGzipFile is an OSError
+                raise error(f"{path}: cannot read ({' '.join(str(exc).split()) or type(exc).__name__})") from None
+            if not line:
+                return
+            number += 1
+            if len(line) > line_limit:
+                raise error(f"{path}: line {number}: longer than {_size(line_limit)}, the limit for a line of {what}")
+            total += len(line)
+            if total > total_limit:
+                raise error(
+                    f"{path}: more than {_size(total_limit)}{' decompressed' if compressed else ''}, "
+                    f"the limit for {what}"
+                )
+            try:
+                yield line.decode("utf-8")
+            except UnicodeDecodeError as exc:
+                raise error(f"{path}: line {number}: not UTF-8 text ({exc.reason})") from None
+    finally:
+        stream.close()
+        raw.close()
+
+
 def read_map_text(path: Path, limit: int = MAP_TEXT_LIMIT) -> str:
     """The UTF-8 text of a map file of at most ``limit`` bytes; every failure is a one-line
     MapError naming the file."""
     return read_file_text(path, limit=limit, error=MapError, what="a map file")
+
+
+_DECIMAL_INT = re.compile(r"[+-]?[0-9]+\Z")
+_DECIMAL_FLOAT = re.compile(r"[+-]?(([0-9]+(\.[0-9]*)?|\.[0-9]+)([eE][+-]?[0-9]+)?|inf|infinity|nan)\Z", re.IGNORECASE)
+
+
+def decimal_int(text: str) -> int:
+    """``text`` as an integer written in ASCII decimal digits (an optional sign): what a file's
+    number is. Python's ``int()`` also takes ``1_0``, surrounding spaces and other scripts'
+    digits (``'١٠'``); those raise ``ValueError`` here, as any other non-number."""
+    if not _DECIMAL_INT.match(text):
+        raise ValueError(f"not a decimal integer: {text[:40]!r}")
+    return int(text)
+
+
+def decimal_float(text: str) -> float:
+    """``text`` as a decimal real number (``12``, ``-0.5``, ``1e3``, and ``inf`` / ``nan``, which
+    the caller refuses with a message of its own where a finite number is needed; ASCII only, no
+    ``_``, no surrounding spaces); anything else raises ``ValueError``."""
+    if not _DECIMAL_FLOAT.match(text):
+        raise ValueError(f"not a decimal number: {text[:40]!r}")
+    return float(text)

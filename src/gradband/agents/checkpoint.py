@@ -88,6 +88,7 @@ from gradband.agents.config import (
     ModelConfig,
 )
 from gradband.agents.models import ActorCritic, agent_env_config, env_conflict, model_env_mismatch
+from gradband.atomic import naming
 from gradband.errors import CheckpointError, ConfigError, MapError
 from gradband.files import MiB, parse_json, read_file_bytes, read_json
 from gradband.limits import MAX_MAGNITUDE, MAX_STEPS
@@ -326,9 +327,10 @@ def write_checkpoint_dir(
     tmp = _make_temp_dir(target.parent, f".{target.name}.tmp-")
     try:
         weights = tmp / weights_file
-        _write_weights(tensors, weights, metadata=st_meta)
+        with naming(target / weights_file):
+            _write_weights(tensors, weights, metadata=st_meta)
         text = document(hashlib.sha256(weights.read_bytes()).hexdigest())
-        with open(tmp / meta_file, "w", encoding="utf-8") as fh:
+        with naming(target / meta_file), open(tmp / meta_file, "w", encoding="utf-8") as fh:
             fh.write(text)
             fh.flush()
             os.fsync(fh.fileno())

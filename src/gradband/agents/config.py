@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass
 from typing import Literal
 
 from gradband.errors import ConfigError
-from gradband.limits import MAX_MAGNITUDE, MAX_STEPS
+from gradband.limits import MAX_MAGNITUDE, MAX_SEED, MAX_STEPS, seed_problem
 
 __all__ = [
     "MAX_ENVS_PER_MAP",
@@ -25,6 +25,7 @@ __all__ = [
     "Encoding",
     "ModelConfig",
     "TrainConfig",
+    "batched_training_bytes",
 ]
 
 #: Largest hidden width and Fourier frequency count of a network (:class:`ModelConfig`).
@@ -37,7 +38,6 @@ MAX_ROLLOUT_STEPS = 4096
 MAX_ENVS_PER_MAP = 1 << 20
 MAX_UPDATES = 10**9
 #: Largest seed (PyTorch's generators take seeds below 2**63 here, NumPy's any non-negative one).
-MAX_SEED = 2**63 - 1
 
 Encoding = Literal["onehot_xy", "cell", "xy+cell", "fourier"]
 """Position encodings of the first layer (:mod:`gradband.agents.models`, module docstring)."""
@@ -83,8 +83,41 @@ class ModelConfig:
         if not 1 <= self.fourier_features <= MAX_FOURIER_FEATURES:
             raise ConfigError(f"fourier_features must be in 1..{MAX_FOURIER_FEATURES}, got {self.fourier_features}")
 
+    def lookup_tables(self) -> tuple[tuple[str, int, float], ...]:
+        """The first layer's lookup tables of one network, ``(name, rows, fan_in)`` in the order
+        :class:`gradband.agents.models.ActorCritic` stacks them (each row: ``hidden`` weights)."""
+        parts: list[tuple[str, int, float]] = []
+        if self.encoding in ("onehot_xy", "xy+cell"):
+            parts += [("x", self.width, 2.0), ("y", self.height, 2.0)]
+        if self.encoding in ("cell", "xy+cell"):
+            parts.append(("cell", self.height * self.width, 1.0))
+        if self.perceptive:
+            parts.append(("flags", 2**self.n_actions, float(self.n_actions)))
+        return tuple(parts)
+
+    def parameters_per_network(self) -> int:
+        """Trainable parameters of one network (lookup rows, Fourier weights, biases and heads),
+        known before any is allocated."""
+        h = self.hidden
+        rows = sum(n for _, n, _ in self.lookup_tables())
+        fourier = 4 * self.fourier_features * h if self.encoding == "fourier" else 0
+        return rows * h + fourier + h + (h + 1) * (self.n_actions + 1)
+
     def to_dict(self) -> dict[str, object]:
         return asdict(self)
+
+
+def batched_training_bytes(n_maps: int, model: ModelConfig, train: TrainConfig) -> int:
+    """Estimated peak memory of :class:`gradband.agents.a2c.BatchedTrainer` (and of saving its
+    checkpoint) for ``n_maps`` maps of ``model``'s size, known before anything is allocated.
+
+    24 bytes per parameter (the weights, Adam's two moments, the rollout's and the checkpoint's
+    copies: measured peak RSS less the interpreter's, over 4-byte parameters, 5.2-5.5 x at
+    ``--size 300 --maps 8`` and ``--size 100 --maps 200``), 64 bytes per map cell (BFS distances,
+    exploring-start cells, value maps) and 256 bytes per environment and rollout step."""
+    cells = n_maps * model.height * model.width
+    envs = n_maps * train.envs_for(model.height, model.width)
+    return 24 * n_maps * model.parameters_per_network() + 64 * cells + 256 * envs * train.n_steps
 
 
 #: Upper bounds of TrainConfig's integer fields (beside their lower bound 1).
@@ -214,8 +247,8 @@ class TrainConfig:
             raise ConfigError(f"path_ratio must be at least 1, got {self.path_ratio}")
         if not 1.0 <= self.path_ratio <= MAX_MAGNITUDE:  # NaN and inf fail
             raise ConfigError(f"path_ratio must be a finite number in [1, {MAX_MAGNITUDE:,.0f}], got {self.path_ratio}")
-        if not 0 <= self.seed <= MAX_SEED:
-            raise ConfigError(f"seed must be in 0..2**63 - 1, got {self.seed}")
+        if (problem := seed_problem(self.seed)) is not None:
+            raise ConfigError(f"seed {problem}")
         if not self.max_seconds > 0:  # NaN fails too
             raise ConfigError(f"max_seconds must be a positive number of seconds (inf allowed), got {self.max_seconds}")
         if self.kernels not in ("fused", "torch"):

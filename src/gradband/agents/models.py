@@ -143,13 +143,7 @@ class ActorCritic(nn.Module):
         # All lookup tables of one network (column rows, row rows, cell rows, flag-pattern rows)
         # are stacked in one (rows_per_model, hidden) block of the flat table ``emb``, so the
         # whole first layer is one ``embedding_bag`` (sum) over 1-4 indices per observation.
-        parts: list[tuple[str, int, float]] = []
-        if c.encoding in ("onehot_xy", "xy+cell"):
-            parts += [("x", c.width, 2.0), ("y", c.height, 2.0)]
-        if c.encoding in ("cell", "xy+cell"):
-            parts.append(("cell", c.height * c.width, 1.0))
-        if c.perceptive:
-            parts.append(("flags", 2**c.n_actions, float(c.n_actions)))
+        parts = c.lookup_tables()
         self._offsets: dict[str, int] = {}
         rows = 0
         blocks = []

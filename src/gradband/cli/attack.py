@@ -6,8 +6,9 @@
                     [--epsilon STEPS] [--baselines] [--seed S] [--exhaustive-length L]
                     [--method cdg|cdg-path] [--path-fit trajectory|ridge]
 
-Loads the checkpoint (it must hold the map: ``load_checkpoint(..., expect_maps=...)``; a
-checkpoint of several networks needs ``--index I``), reads the critic's value map, runs CDG
+Loads the checkpoint (it must hold the map: ``load_checkpoint(..., expect_maps=...)``; of a
+checkpoint of several networks, the one trained on the map, found by its digest and named on
+stderr, or ``--index I``), reads the critic's value map, runs CDG
 (``--method cdg``, the paper's, default) or CDG-path (``--method cdg-path``, ours, beyond the
 paper: the gradient function fitted to the agent's own greedy path on the clean map,
 :mod:`gradband.attack.cdg_path`; ``--path-fit`` picks its fit points),
@@ -42,6 +43,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -64,6 +66,8 @@ from gradband.cli.options import (
     ensure_writable_dir,
     human_output,
     prepare_out_dir,
+    seed_type,
+    with_default,
 )
 from gradband.errors import CheckpointError, ConfigError
 from gradband.escape import terminal
@@ -118,18 +122,26 @@ def _load_agent(args: argparse.Namespace, gm: Any) -> AgentOnMap:
 
         model = load_agent(agent, width=gm.width, height=gm.height)
         return AgentOnMap(model, agent_config(model), 0)
-    if index is None:
-        try:
-            ckpt = load_checkpoint(agent, expect_maps=gm)
-        except CheckpointError as exc:
-            if "map(s), expected 1" in str(exc):
-                raise CheckpointError(f"{exc}; the agent holds several networks: pick one with --index I") from None
-            raise
-        return AgentOnMap(ckpt.model, ckpt.env_config, 0)
-    if index < 0:
+    if index is not None and index < 0:
         raise ConfigError(f"--index must be non-negative, got {index}")
     ckpt = load_checkpoint(agent)
     n = ckpt.model.n_models
+    if index is None and n == 1:
+        load_checkpoint(agent, expect_maps=gm)  # raises "checkpoint was trained on map X, not Y"
+        return AgentOnMap(ckpt.model, ckpt.env_config, 0)
+    if index is None:  # several networks: the one trained on this map (its digest), said on stderr
+        matches = [i for i, d in enumerate(ckpt.digests) if d == gm.digest()]
+        if not matches:
+            raise CheckpointError(
+                f"{agent}: none of its {n} networks was trained on {args.map}; attack one of the maps it "
+                f"was trained on ({Path(agent) / 'maps'} holds them, with the network's number first)"
+            )
+        index = matches[0]
+        print(
+            terminal(f"{args.map}: network {index} of {agent} was trained on it (of {n}; --index picks another)"),
+            file=sys.stderr,
+        )
+        return AgentOnMap(ckpt.model, ckpt.env_config, index)
     if index >= n:
         raise ConfigError(f"--index {index}: the agent {agent} holds {n} network(s) (0..{n - 1})")
     # Network ``index`` must have been trained on this map: check with load_checkpoint's own
@@ -433,7 +445,10 @@ def add_agent_options(p: argparse.ArgumentParser, suffix: str = "") -> None:
         type=int,
         default=None,
         metavar="I",
-        help="network of a checkpoint holding several (it must have been trained on --map)" + suffix,
+        help=with_default(
+            "network of a checkpoint holding several (it must have been trained on --map)" + suffix,
+            "the one trained on --map",
+        ),
     )
     add_external_agent_options(p, suffix)
     add_field_option(
@@ -489,7 +504,7 @@ def register(subparsers: Subparsers) -> None:
         help="cdg-path only (ours): fit the greedy path's cells or the value ridge along it",
     )
     p.add_argument("--baselines", action="store_true", help="also validate random and exhaustive baffles")
-    add_option(p, "--seed", type=int, default=0, help="seed of the random baffles")
+    add_option(p, "--seed", type=seed_type, default=0, help="seed of the random baffles")
     add_field_option(
         p,
         BaselineConfig,

@@ -42,7 +42,7 @@ from gradband.atomic import atomic_write_text, json_safe
 from gradband.attack.config import CertifyConfig
 from gradband.attack.criteria import ValidationConfig
 from gradband.cli.attack import _load_agent, add_agent_options
-from gradband.cli.options import add_field_option, add_option, ensure_writable_dir
+from gradband.cli.options import add_field_option, add_option, ensure_writable_dir, seed_type
 from gradband.errors import ConfigError
 from gradband.escape import terminal
 
@@ -257,7 +257,7 @@ def register(subparsers: Subparsers) -> None:
         "--sampled",
         help="sampled actions instead of greedy ones (every example rolled out)",
     )
-    add_option(p, "--seed", type=int, default=0, help="seed of the sampled actions")
+    add_option(p, "--seed", type=seed_type, default=0, help="seed of the sampled actions")
     p.add_argument(
         "--oracle-seconds",
         type=float,

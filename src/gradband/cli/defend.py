@@ -74,8 +74,6 @@ from gradband.atomic import atomic_write_text, json_safe
 from gradband.attack.criteria import ValidationConfig
 from gradband.cli.agents import add_external_agent_options
 from gradband.cli.options import (
-    MAX_DEFEND_CELLS,
-    MAX_DEFEND_MAPS,
     add_field_option,
     add_force_option,
     add_json_option,
@@ -85,8 +83,10 @@ from gradband.cli.options import (
     check_tensorboard,
     emit_json,
     ensure_writable_dir,
+    held_out_counts,
     human_output,
     prepare_out_dir,
+    seed_type,
 )
 from gradband.defence.config import DefenceConfig
 from gradband.errors import ConfigError
@@ -495,7 +495,7 @@ def _defend_any_agent(args: argparse.Namespace, out: Path) -> int:
     from gradband.attack.config import CDGConfig
     from gradband.cli.agents import load_retrainable_agent
     from gradband.defence.any_agent import METHODS, defend_agent
-    from gradband.world.maps import MAX_SIZE, generate_maps
+    from gradband.world.maps import generate_maps
 
     if args.examples is not None:
         raise ConfigError(
@@ -505,27 +505,7 @@ def _defend_any_agent(args: argparse.Namespace, out: Path) -> int:
         raise ConfigError(
             f"--method {args.method}: needs gradband's per-map trainer; for this agent use one of {', '.join(METHODS)}"
         )
-    if args.size is None:
-        raise ConfigError("--size N is required: the agent is defended on held-out random N x N maps")
-    if not 2 <= args.size <= MAX_SIZE:
-        raise ConfigError(f"--size must be in 2..{MAX_SIZE}, got {args.size}")
-    maps_n = 16 if args.maps is None else args.maps
-    if not 1 <= maps_n <= MAX_DEFEND_MAPS:
-        raise ConfigError(f"--maps must be in 1..{MAX_DEFEND_MAPS:,}, got {maps_n}")
-    if maps_n * args.size * args.size > MAX_DEFEND_CELLS:
-        raise ConfigError(
-            f"--maps {maps_n} x --size {args.size}: {maps_n * args.size**2:,} cells, more than the limit of "
-            f"{MAX_DEFEND_CELLS:,} (fewer or smaller maps)"
-        )
-    if not 0.0 <= args.density < 1.0:
-        raise ConfigError(f"--density must be in [0, 1), got {args.density}")
-    from gradband.agents.config import MAX_SEED
-
-    if not 0 <= args.map_seed <= MAX_SEED:
-        raise ConfigError(f"--map-seed must be an integer in 0..{MAX_SEED}, got {args.map_seed}")
-    judge = 16 if args.judge_maps is None else args.judge_maps
-    if judge < 0:
-        raise ConfigError(f"--judge-maps must be at least 0, got {judge}")
+    maps_n, judge = held_out_counts(args)
     agent = load_retrainable_agent(args, args.size)
     attack = args.attack or "cdg"
     if not has_values(agent):
@@ -760,7 +740,7 @@ def register(subparsers: Subparsers) -> None:
     )
     g.add_argument(
         "--map-seed",
-        type=int,
+        type=seed_type,
         default=0,
         metavar="S",
         help="seed of the held-out maps, as gradband eval --seed (default: 0)",

@@ -38,10 +38,9 @@ from typing import Any
 from gradband.atomic import atomic_write_text, json_safe
 from gradband.attack.criteria import ValidationConfig
 from gradband.cli.options import (
-    MAX_DEFEND_CELLS,
-    MAX_DEFEND_MAPS,
     emit_json,
     ensure_writable_dir,
+    held_out_counts,
     human_output,
     prepare_out_dir,
 )
@@ -127,7 +126,7 @@ def cmd_defend_certified(args: argparse.Namespace, out: Path) -> int:
     from gradband.agents.generalist import is_generalist_dir
     from gradband.cli.agents import is_external, load_retrainable_agent, refuse_external_options
     from gradband.defence.certified import CERTIFIED_MAP_FIELDS, CERTIFIED_ROUND_FIELDS, certified_training
-    from gradband.world.maps import MAX_SIZE, generate_maps
+    from gradband.world.maps import generate_maps
 
     _refuse_unused(args)
     config = _config(args)
@@ -139,26 +138,7 @@ def cmd_defend_certified(args: argparse.Namespace, out: Path) -> int:
     judge: list[Any] = []
     train_config = None
     if one_for_all:
-        if args.size is None:
-            raise ConfigError("--size N is required: the agent is defended on held-out random N x N maps")
-        if not 2 <= args.size <= MAX_SIZE:
-            raise ConfigError(f"--size must be in 2..{MAX_SIZE}, got {args.size}")
-        n_maps = 16 if args.maps is None else args.maps
-        n_judge = 16 if args.judge_maps is None else args.judge_maps
-        if not 1 <= n_maps <= MAX_DEFEND_MAPS:
-            raise ConfigError(f"--maps must be in 1..{MAX_DEFEND_MAPS:,}, got {n_maps}")
-        if not 0 <= n_judge <= MAX_DEFEND_MAPS:
-            raise ConfigError(f"--judge-maps must be in 0..{MAX_DEFEND_MAPS:,}, got {n_judge}")
-        if (n_maps + n_judge) * args.size**2 > MAX_DEFEND_CELLS:
-            raise ConfigError(
-                f"--maps {n_maps} + --judge-maps {n_judge} at --size {args.size}: more than {MAX_DEFEND_CELLS:,} cells"
-            )
-        if not 0.0 <= args.density < 1.0:
-            raise ConfigError(f"--density must be in [0, 1), got {args.density}")
-        from gradband.agents.config import MAX_SEED
-
-        if not 0 <= args.map_seed <= MAX_SEED:
-            raise ConfigError(f"--map-seed must be an integer in 0..{MAX_SEED}, got {args.map_seed}")
+        n_maps, n_judge = held_out_counts(args)
         agent = load_retrainable_agent(args, args.size)
         stream = generate_maps(args.size, n_maps + n_judge, args.density, seed=args.map_seed)
         maps, judge = stream[:n_maps], stream[n_maps:]

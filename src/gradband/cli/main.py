@@ -25,6 +25,7 @@ check`` stays fast; the settings classes the options are made from import neithe
 from __future__ import annotations
 
 import argparse
+import io
 import os
 import sqlite3
 import sys
@@ -77,7 +78,9 @@ _DATABASE_BUGS = (sqlite3.ProgrammingError, sqlite3.IntegrityError, sqlite3.Inte
 
 def build_parser() -> argparse.ArgumentParser:
     """The full argument parser, with every group of :data:`COMMAND_GROUPS` registered."""
-    parser = argparse.ArgumentParser(
+    from gradband.cli.options import Parser
+
+    parser = Parser(
         prog=PROG,
         description="Dominant adversarial attacks on A3C path finding and gradient-band "
         "adversarial training (Chen et al.).",
@@ -87,6 +90,10 @@ def build_parser() -> argparse.ArgumentParser:
     for register in COMMAND_GROUPS:
         register(subparsers)
     return parser
+
+
+#: What PyTorch's CPU allocator says when the machine has no memory left for a tensor.
+_TORCH_OUT_OF_MEMORY = "DefaultCPUAllocator: can't allocate memory"
 
 
 def _one_line(message: str) -> str:
@@ -113,7 +120,7 @@ def error_message(exc: BaseException) -> str | None:
     - ``sqlite3.OperationalError`` / ``DatabaseError`` raised outside the store (no file known):
       ``database: <problem>``;
     - ``UnicodeDecodeError``: ``input is not valid <encoding> text (<reason> at byte <n>)``;
-    - ``MemoryError``: ``out of memory``;
+    - ``MemoryError``, and PyTorch's CPU allocator failing: ``out of memory``;
     - ``RecursionError``: ``input nested too deeply``.
     """
     if isinstance(exc, GradbandError):
@@ -126,8 +133,47 @@ def error_message(exc: BaseException) -> str | None:
         return f"input is not valid {exc.encoding} text ({exc.reason} at byte {exc.start})"
     if isinstance(exc, MemoryError):
         return "out of memory"
+    if isinstance(exc, RuntimeError) and _TORCH_OUT_OF_MEMORY in str(exc):
+        # PyTorch's CPU allocator raises a RuntimeError, not a MemoryError, when malloc fails.
+        return "out of memory (PyTorch could not allocate a tensor)"
     if isinstance(exc, RecursionError):
         return "input nested too deeply"
+    return None
+
+
+def _printable_everywhere() -> None:
+    """Let stdout and stderr write any text: a character the terminal's encoding lacks (a map
+    named ``käse.txt`` under ``PYTHONIOENCODING=ascii`` or an ASCII locale) is written as a
+    backslash escape instead of raising ``UnicodeEncodeError`` halfway through a command."""
+    for stream in (sys.stdout, sys.stderr):
+        reconfigure = getattr(stream, "reconfigure", None)
+        if reconfigure is not None:
+            try:
+                reconfigure(errors="backslashreplace")
+            except (ValueError, OSError, io.UnsupportedOperation):
+                pass
+
+
+def environment_problem() -> str | None:
+    """What keeps any command from running in this process's environment, checked before the
+    arguments are parsed, or None: standard output closed (``gradband map show m.txt >&-``; a
+    file the command opens could take its descriptor and receive what it prints), or the working
+    directory deleted (``import torch`` would die with a message of its own)."""
+    closed = "standard output is closed; redirect it (>/dev/null) instead of closing it"
+    if sys.stdout is None:
+        return closed
+    try:
+        os.fstat(sys.stdout.fileno())
+    except io.UnsupportedOperation:  # (an OSError) stdout is an in-memory stream (a test, a notebook)
+        pass
+    except (OSError, ValueError):  # no such descriptor, or the stream was closed
+        return closed
+    try:
+        os.getcwd()
+    except FileNotFoundError:
+        return "the working directory no longer exists; change to a directory that exists and run again"
+    except OSError as exc:
+        return f"the working directory cannot be read ({exc.strerror or exc})"
     return None
 
 
@@ -153,6 +199,12 @@ def main(argv: list[str] | None = None) -> int:
     (one ``gradband: error: ...`` line on stderr, never a traceback: :func:`error_message`); 1 on
     a bug (the traceback, then ``gradband: internal error: ...``); 130 after Ctrl-C.
     """
+    if sys.stderr is None:  # nowhere to say anything: fail without a word
+        return EXIT_ERROR
+    _printable_everywhere()
+    problem = environment_problem()
+    if problem is not None:
+        return _error(problem)
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

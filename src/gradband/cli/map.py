@@ -10,7 +10,7 @@ import argparse
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
-from gradband.cli.options import add_field_option, add_option, with_default
+from gradband.cli.options import add_field_option, add_option, seed_type, with_default
 from gradband.escape import terminal
 from gradband.world.env import EnvConfig
 from gradband.world.map_files import load_map, save_map
@@ -109,7 +109,7 @@ def register(subparsers: Subparsers) -> None:
     add_option(
         gen, "--density", type=float, default=0.1, metavar="P", help="probability that a cell is an obstacle, in [0, 1)"
     )
-    add_option(gen, "--seed", type=int, default=0, help="random generator seed; the same seed gives the same map")
+    add_option(gen, "--seed", type=seed_type, default=0, help="random generator seed; the same seed gives the same map")
     gen.add_argument(
         "--start",
         type=int,

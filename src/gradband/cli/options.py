@@ -46,19 +46,25 @@ if TYPE_CHECKING:
 
 __all__ = [
     "FIELD_ATTRIBUTE",
+    "Parser",
     "MAX_DEFEND_CELLS",
     "MAX_DEFEND_MAPS",
+    "MAX_RANDOM_CELLS",
     "add_field_option",
     "add_force_option",
     "add_json_option",
     "add_option",
     "add_quiet_option",
     "add_tensorboard_option",
+    "check_random_maps",
     "check_tensorboard",
     "emit_json",
     "ensure_writable_dir",
+    "held_out_counts",
+    "is_seed_option",
     "human_output",
     "prepare_out_dir",
+    "seed_type",
     "with_default",
 ]
 
@@ -87,6 +93,34 @@ def add_option(
 ) -> argparse.Action:
     """``parser.add_argument(*flags, default=default, ...)`` with ``(default: X)`` in its help."""
     return parser.add_argument(*flags, default=default, help=with_default(help, default), **kwargs)
+
+
+class Parser(argparse.ArgumentParser):
+    """The parser class of every command: a usage error is ONE line on stderr, like every other
+    error of the command line, ``gradband train: error: argument --seed: must be ... (see
+    gradband train --help)``, exit status 2 (argparse prints the whole usage first)."""
+
+    def error(self, message: str) -> typing.NoReturn:
+        from gradband.escape import terminal
+
+        line = " ".join(f"{self.prog.split()[0]}: error: {message} (see {self.prog} --help)".split())
+        self.exit(2, terminal(line) + "\n")
+
+
+def seed_type(text: str) -> int:
+    """The argparse ``type`` of every seed option (``--seed``, ``--map-seed``): the one seed rule
+    of :data:`gradband.limits.MAX_SEED`, an integer in 0..2**63 - 1 written in ASCII digits (no
+    sign, no ``_``, no other script's digits), refused at parse time."""
+    from gradband.limits import MAX_SEED
+
+    if not (text.isascii() and text.isdigit()) or len(text) > len(str(MAX_SEED)) or int(text) > MAX_SEED:
+        raise argparse.ArgumentTypeError(f"must be an integer in 0..{MAX_SEED} (2**63 - 1), got {text!r}")
+    return int(text)
+
+
+def is_seed_option(dest: str) -> bool:
+    """Whether an option's ``dest`` names a seed (it then takes :func:`seed_type`)."""
+    return dest == "seed" or dest.endswith("_seed")
 
 
 def _element_type(tp: Any) -> Any:
@@ -144,7 +178,7 @@ def add_field_option(
             shown = NONE if default is None else default
         action = parser.add_argument(
             *flags,
-            type=_element_type(tp),
+            type=seed_type if is_seed_option(name) else _element_type(tp),
             default=default,
             help=with_default(help, shown) if show_default else help,
             **kwargs,
@@ -327,7 +361,46 @@ def check_tensorboard(args: argparse.Namespace) -> None:
         raise ConfigError(f"--tensorboard needs the tensorboard package: {progress.TENSORBOARD_HINT}")
 
 
+#: Most cells (maps x N^2) of the random maps ``gradband train`` and ``gradband eval`` make
+#: (2^28: 1,000 maps of 500 x 500), checked before any map is made.
+MAX_RANDOM_CELLS = 1 << 28
 #: Most held-out maps ``gradband defend --size N --maps M`` defends (every method, certified too) (one retraining each).
 MAX_DEFEND_MAPS = 4096
 #: Most cells of those maps together (maps x N^2), checked before any map is made.
 MAX_DEFEND_CELLS = 1 << 26
+
+
+def check_random_maps(size: int, counts: Mapping[str, tuple[int, int]], *, most_maps: int, most_cells: int) -> None:
+    """The one check of a request for random maps, before any is made: ``--size N`` in
+    2..:data:`gradband.world.maps.MAX_SIZE`, each count ``{flag: (count, least)}`` in
+    least..``most_maps``, and all the maps together at most ``most_cells`` cells (maps x N^2).
+    Raises :class:`~gradband.errors.ConfigError` naming the flag."""
+    from gradband.world.maps import MAX_SIZE
+
+    if not 2 <= size <= MAX_SIZE:
+        raise ConfigError(f"--size must be in 2..{MAX_SIZE}, got {size}")
+    for flag, (count, least) in counts.items():
+        if not least <= count <= most_maps:
+            raise ConfigError(f"{flag} must be in {least}..{most_maps:,}, got {count}")
+    total = sum(count for count, _ in counts.values())
+    if total * size * size > most_cells:
+        named = " + ".join(f"{flag} {count}" for flag, (count, _) in counts.items())
+        raise ConfigError(
+            f"{named} at --size {size}: {total * size * size:,} cells, more than the limit of {most_cells:,} "
+            "(fewer or smaller maps)"
+        )
+
+
+def held_out_counts(args: argparse.Namespace) -> tuple[int, int]:
+    """``gradband defend --size N [--maps M --judge-maps K]`` of one agent for all maps: the
+    numbers of held-out maps to defend and to judge on (16 and 16 unless given), checked
+    (:func:`check_random_maps`, :data:`MAX_DEFEND_MAPS`, :data:`MAX_DEFEND_CELLS`) before any is made."""
+    if args.size is None:
+        raise ConfigError("--size N is required: the agent is defended on held-out random N x N maps")
+    n_maps = 16 if args.maps is None else args.maps
+    n_judge = 16 if args.judge_maps is None else args.judge_maps
+    counts = {"--maps": (n_maps, 1), "--judge-maps": (n_judge, 0)}
+    check_random_maps(args.size, counts, most_maps=MAX_DEFEND_MAPS, most_cells=MAX_DEFEND_CELLS)
+    if not 0.0 <= args.density < 1.0:
+        raise ConfigError(f"--density must be in [0, 1), got {args.density}")
+    return n_maps, n_judge

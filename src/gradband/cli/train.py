@@ -46,24 +46,28 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from gradband.agents.config import ModelConfig, TrainConfig
+from gradband.agents.config import ModelConfig, TrainConfig, batched_training_bytes
 from gradband.cli.agents import add_external_agent_options
 from gradband.cli.options import (
+    MAX_RANDOM_CELLS,
     add_field_option,
     add_force_option,
     add_json_option,
     add_option,
     add_quiet_option,
     add_tensorboard_option,
+    check_random_maps,
     check_tensorboard,
     emit_json,
     ensure_writable_dir,
     human_output,
     prepare_out_dir,
+    seed_type,
     with_default,
 )
 from gradband.errors import CheckpointError, ConfigError
 from gradband.escape import terminal
+from gradband.limits import available_memory
 from gradband.progress import ScalarLog, TrainerProgress
 from gradband.settings import field_choices, field_default
 from gradband.world.env import EnvConfig
@@ -74,6 +78,11 @@ if TYPE_CHECKING:
     from gradband.cli.options import Subparsers
     from gradband.world.maps import GridMap
 
+#: Most random maps ``gradband train --size N --maps M`` trains together (a sweep splits more
+#: into jobs), and most cells of them together (maps x N^2), checked before any map is made; the
+#: memory the training would need is checked against the free memory then too.
+MAX_TRAIN_MAPS = 100_000
+GiB = 1 << 30
 #: Random maps of ``--size N`` without ``--maps`` / ``--density``.
 DEFAULT_MAPS = 1
 DEFAULT_DENSITY = 0.1
@@ -323,22 +332,53 @@ def summary_line(report: dict[str, Any]) -> str:
     return f"{head}; all maps well trained"
 
 
-def _train_maps(args: argparse.Namespace, connectivity: int) -> list[GridMap]:
+def _train_maps(args: argparse.Namespace, env_config: EnvConfig) -> list[GridMap]:
     from gradband.world.maps import generate_maps
 
     if args.map is not None:
         if args.size is not None or args.maps is not None or args.density is not None:
             raise ConfigError("give either --map FILE or --size N [--maps K --density P], not both")
-        return [_load_one_map(args, connectivity)]
+        gm = _load_one_map(args, env_config.connectivity)
+        check_training_memory(args, 1, *gm.shape, env_config)
+        return [gm]
     if args.size is None:
         raise ConfigError("give --map FILE (one map) or --size N (random maps)")
     if any(v is not None for v in (args.start, args.goal, args.scen, args.endpoints)):
         raise ConfigError("--start, --goal, --scen and --endpoints apply to --map FILE only")
     count = DEFAULT_MAPS if args.maps is None else args.maps
     density = DEFAULT_DENSITY if args.density is None else args.density
-    if count < 1:
-        raise ConfigError(f"--maps must be at least 1, got {count}")
-    return generate_maps(args.size, count, density=density, seed=args.seed, connectivity=connectivity)
+    check_random_maps(args.size, {"--maps": (count, 1)}, most_maps=MAX_TRAIN_MAPS, most_cells=MAX_RANDOM_CELLS)
+    check_training_memory(args, count, args.size, args.size, env_config)
+    return generate_maps(args.size, count, density=density, seed=args.seed, connectivity=env_config.connectivity)
+
+
+def _model_config(args: argparse.Namespace, env_config: EnvConfig, height: int, width: int) -> ModelConfig:
+    """The per-map networks' shape for maps of ``height`` x ``width``."""
+    return ModelConfig(
+        height=height,
+        width=width,
+        n_actions=env_config.n_actions,
+        perceptive=env_config.observation == "perceptive",
+        encoding=args.encoding,
+        hidden=args.hidden,
+    )
+
+
+def check_training_memory(
+    args: argparse.Namespace, n_maps: int, height: int, width: int, env_config: EnvConfig
+) -> None:
+    """Refuse, before a map is generated or a network allocated, a training whose estimated
+    memory (:func:`gradband.agents.config.batched_training_bytes`) exceeds what the machine has
+    free (:func:`gradband.limits.available_memory`)."""
+    free = available_memory()
+    if free is None:
+        return
+    need = batched_training_bytes(n_maps, _model_config(args, env_config, height, width), TrainConfig())
+    if need > free:
+        raise ConfigError(
+            f"--maps {n_maps} of {width} x {height}: training needs about {need / GiB:.1f} GiB of memory, "
+            f"more than the {free / GiB:.1f} GiB free (fewer or smaller maps, or a smaller --hidden)"
+        )
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -360,7 +400,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     _check_out_dir(out)
 
     env_config = EnvConfig(observation=args.observation, collision=args.collision, connectivity=args.connectivity)
-    maps = _train_maps(args, env_config.connectivity)
+    maps = _train_maps(args, env_config)
     prepare_out_dir(out, force=args.force, owned=_train_outputs(), command="gradband train")
     # The checkpoint is staged beside OUT and renamed into place; the maps go into OUT/maps.
     ensure_writable_dir(out, parent_too=True)
@@ -377,14 +417,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.max_seconds is not None:
         train_kwargs["max_seconds"] = float(args.max_seconds)
     train_config = TrainConfig(**train_kwargs)
-    model_config = ModelConfig(
-        height=h,
-        width=w,
-        n_actions=env_config.n_actions,
-        perceptive=env_config.observation == "perceptive",
-        encoding=args.encoding,
-        hidden=args.hidden,
-    )
+    model_config = _model_config(args, env_config, h, w)
     trainer = BatchedTrainer(maps, env_config, train_config, model_config)
     trainer.track_episodes = args.tensorboard is not None  # episodic return / length: for TensorBoard only
     progress = _TrainProgress(len(maps), train_config, args.quiet, args.tensorboard)
@@ -525,14 +558,11 @@ def _eval_held_out(args: argparse.Namespace) -> int:
     from gradband.agents.generalist import is_generalist_dir
     from gradband.agents.interface import n_networks
     from gradband.cli.agents import is_external, load_external_agent, refuse_external_options
-    from gradband.world.maps import MAX_SIZE, generate_maps
+    from gradband.world.maps import generate_maps
 
     if args.map is not None or args.net is not None:
         raise ConfigError("--size evaluates on held-out random maps: leave --map and --net out")
-    if not 2 <= args.size <= MAX_SIZE:
-        raise ConfigError(f"--size must be in 2..{MAX_SIZE}, got {args.size}")
-    if not 1 <= args.maps <= MAX_EVAL_MAPS:
-        raise ConfigError(f"--maps must be in 1..{MAX_EVAL_MAPS:,}, got {args.maps}")
+    check_random_maps(args.size, {"--maps": (args.maps, 1)}, most_maps=MAX_EVAL_MAPS, most_cells=MAX_RANDOM_CELLS)
     if not 0.0 <= args.density < 1.0:
         raise ConfigError(f"--density must be in [0, 1), got {args.density}")
     seed = args.seed if args.seed is not None else 0
@@ -910,7 +940,7 @@ def register(subparsers: Subparsers) -> None:
     ev.add_argument("--sampled", action="store_true", help="sample actions from the policy instead of argmax")
     ev.add_argument(
         "--seed",
-        type=int,
+        type=seed_type,
         default=None,
         help=with_default("seed of the sampled rollouts (with --size: also of the held-out maps)", 0),
     )

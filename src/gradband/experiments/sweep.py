@@ -83,13 +83,14 @@ from gradband.experiments.sweep_config import (
     config_from_dict,
     config_value,
     expand_jobs,
+    format_density,
     parse_sweep_toml,
     to_toml,
 )
 from gradband.progress import ProgressBar
 from gradband.progress import write as write_progress_line
 
-__all__ = ["DEFAULT_JOB_FN", "SweepError", "SweepSummary", "run_sweep", "sweep_summary"]
+__all__ = ["DEFAULT_JOB_FN", "SweepError", "SweepSummary", "check_map_streams", "run_sweep", "sweep_summary"]
 
 log = logging.getLogger("gradband.experiments.sweep")
 
@@ -861,6 +862,31 @@ def _file_log(path: Path) -> Iterator[None]:
 # ---------------------------------------------------------------------------------------------
 # Entry points
 # ---------------------------------------------------------------------------------------------
+def check_map_streams(jobs: Sequence[JobSpec]) -> None:
+    """Refuse, before any job starts, a random-map stream ``(size, density, seed)`` whose first
+    map cannot be generated (``densities = [0.95]``: no solvable map in
+    :data:`gradband.world.maps.MAX_GENERATION_TRIES` draws), which every job of that stream would
+    fail on. The first map of each stream is drawn as the jobs draw it
+    (:func:`gradband.world.maps.stream_map`; milliseconds at the paper's sizes). A stream whose
+    first map is solvable but a later one is not is left to its job (it fails, and says so)."""
+    from gradband.errors import MapError
+    from gradband.world.maps import stream_map
+
+    first: dict[tuple[int, float, int], int] = {}
+    for job in jobs:
+        if job.size and job.map_indices:
+            key = (job.size, job.density, job.seed)
+            first[key] = min(first.get(key, job.map_indices[0]), min(job.map_indices))
+    for (size, density, seed), index in sorted(first.items()):
+        try:
+            stream_map(size, index, density=density, seed=seed)
+        except MapError as exc:
+            raise ConfigError(
+                f"sizes {size}, densities {format_density(density)}, seeds {seed}: map {index} of the stream "
+                f"cannot be generated ({exc}); every job of it would fail"
+            ) from None
+
+
 def run_sweep(
     config: SweepConfig,
     out_dir: str | os.PathLike[str],
@@ -894,6 +920,7 @@ def run_sweep(
     jobs = expand_jobs(config)
     if not jobs:
         raise ConfigError("the configuration gives no jobs")
+    check_map_streams(jobs)
     if config.agents:  # every given agent loads, on every map shape, with a critic: before any work
         from gradband.experiments.pipeline import check_given_agents
 

@@ -14,6 +14,7 @@ each size, say).
 
 from __future__ import annotations
 
+import io
 import math
 import os
 import platform
@@ -21,7 +22,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from gradband.atomic import atomic_write_text
+from gradband.atomic import atomic_write_bytes, atomic_write_text
 from gradband.errors import GradbandError
 from gradband.escape import csv_row_texts, markdown_cell, markdown_code
 from gradband.experiments.sensitivity import StudyConfig
@@ -367,7 +368,9 @@ def write_study_report(
     target.mkdir(parents=True, exist_ok=True)
     # typed by the data dictionary; text cells no spreadsheet reads as a formula
     write_csv(target / CSV_FILE, [csv_row_texts(r) for r in rows], SENSITIVITY_COLUMNS)
-    study_figure(rows).savefig(target / FIGURE_FILE, dpi=110)
+    figure = io.BytesIO()  # written atomically, like every other file of the report
+    study_figure(rows).savefig(figure, format="png", dpi=110)
+    atomic_write_bytes(target / FIGURE_FILE, figure.getvalue())
     path = target / "report.md"
     atomic_write_text(path, study_markdown(study, rows, meta, command, revision))
     return path

@@ -278,6 +278,8 @@ def generate_random_map(
         raise MapError(f"obstacle density {density} outside [0, 1)")
     if max_tries < 1:
         raise MapError(f"max_tries must be at least 1, got {max_tries}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise MapError(f"map seed must be a non-negative integer, got {seed!r}")
     start = (0, 0) if start is None else (int(start[0]), int(start[1]))
     goal = (w - 1, h - 1) if goal is None else (int(goal[0]), int(goal[1]))
     for label, (x, y) in (("start", start), ("goal", goal)):
@@ -302,6 +304,8 @@ def stream_map(
 ) -> GridMap:
     """Map ``index`` of the random stream ``(size, density, seed)``: generated from the seed
     sequence spawned as child ``index`` of ``SeedSequence(seed)``, without the maps before it."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise MapError(f"map seed must be a non-negative integer, got {seed!r}")
     child = np.random.SeedSequence(seed, spawn_key=(int(index),))
     return generate_random_map(size, density, int(child.generate_state(1)[0]), **kwargs)  # type: ignore[arg-type]
 

@@ -61,6 +61,12 @@ Map kinds (:func:`map_kind`, the report's "per map kind"): the file name's stem 
 :func:`to_movingai_text` writes a map back (``.`` free, ``@`` blocked); the passable / blocked
 grid round-trips exactly, start and destination are lost (the format has no place for them).
 
+Nine benchmark maps ship with the toolkit (:data:`BENCHMARK_DIR`, its ``README.md`` gives their
+source and citation): ``random-32-32-10/20``, ``random-64-64-10/20``, ``maze-32-32-2/4``,
+``room-32-32-4``, ``empty-32-32`` and ``den312d``; :func:`benchmark_map` loads one by its stem,
+and a sweep takes the folder as ``map_files`` (``gradband sweep --maps`` with
+``python -c "import gradband.world.movingai as m; print(m.BENCHMARK_DIR)"``).
+
 Every problem raises :class:`~gradband.errors.MapError` with a one-line message naming the file
 and, where it applies, the line.
 """
@@ -76,13 +82,15 @@ from numpy.typing import NDArray
 from scipy import ndimage
 
 from gradband.errors import MapError
-from gradband.files import MiB, read_map_text
+from gradband.files import MiB, decimal_float, decimal_int, read_map_text
 from gradband.world.maps import MAX_SIZE, Cell, GridMap, bfs_distance
 
 #: Cap on a ``.scen`` file: a MovingAI scenario row is about 60 bytes, so this holds some
 #: 250,000 problems (the benchmark's largest files hold a few thousand). ``.map`` files are
 #: capped by :data:`gradband.files.MAP_TEXT_LIMIT` (a 1024 x 1024 map is about 1 MiB).
 SCEN_LIMIT = 16 * MiB
+#: The folder of the nine MovingAI benchmark maps shipped inside the package (package data).
+BENCHMARK_DIR = Path(__file__).resolve().parents[1] / "data" / "movingai"
 
 #: Characters of passable terrain.
 PASSABLE = frozenset(".GS")
@@ -110,9 +118,9 @@ def _header_value(line: str, key: str, source: str, lineno: int) -> str:
 
 def _positive_int(value: str, key: str, source: str, lineno: int) -> int:
     try:
-        n = int(value)
+        n = decimal_int(value)
     except ValueError:
-        raise MapError(f"{source}:{lineno}: {key} must be an integer, got {value!r}") from None
+        raise MapError(f"{source}:{lineno}: {key} must be an integer, got {value[:40]!r}") from None
     if n < 1:
         raise MapError(f"{source}:{lineno}: {key} must be positive, got {n}")
     if n > MAX_SIZE:
@@ -198,7 +206,7 @@ def load_scen(path: str | os.PathLike[str]) -> list[ScenEntry]:
     if len(parts) != 2:
         raise MapError(f"{source}:1: expected 'version <number>', got {lines[0].strip()[:40]!r}")
     try:
-        float(parts[1])
+        decimal_float(parts[1])
     except ValueError:
         raise MapError(f"{source}:1: version must be a number, got {parts[1]!r}") from None
     entries: list[ScenEntry] = []
@@ -212,8 +220,8 @@ def load_scen(path: str | os.PathLike[str]) -> list[ScenEntry]:
                 f"goal_x goal_y optimal), got {len(fields)}"
             )
         try:
-            bucket, width, height, sx, sy, gx, gy = (int(fields[i]) for i in (0, 2, 3, 4, 5, 6, 7))
-            optimal = float(fields[8])
+            bucket, width, height, sx, sy, gx, gy = (decimal_int(fields[i]) for i in (0, 2, 3, 4, 5, 6, 7))
+            optimal = decimal_float(fields[8])
         except ValueError:
             raise MapError(
                 f"{source}:{lineno}: bucket, sizes and coordinates must be integers, optimal a number"
@@ -454,7 +462,23 @@ def to_movingai_text(gm: GridMap) -> str:
     return f"type octile\nheight {gm.height}\nwidth {gm.width}\nmap\n" + "\n".join(rows) + "\n"
 
 
+def benchmark_names() -> list[str]:
+    """The stems of the shipped benchmark maps (:data:`BENCHMARK_DIR`), sorted."""
+    return sorted(p.stem for p in BENCHMARK_DIR.glob("*.map"))
+
+
+def benchmark_map(name: str, **kwargs: object) -> GridMap:
+    """The shipped benchmark map ``name`` (a stem of :func:`benchmark_names`, e.g.
+    ``"maze-32-32-2"``), loaded by :func:`load_movingai` (``kwargs``: its start / destination
+    choice)."""
+    names = benchmark_names()
+    if name not in names:
+        raise MapError(f"{name!r}: not a shipped benchmark map; choose one of {', '.join(names)}")
+    return load_movingai(BENCHMARK_DIR / f"{name}.map", **kwargs)  # type: ignore[arg-type]
+
+
 __all__ = [
+    "BENCHMARK_DIR",
     "BLOCKED",
     "MAP_KINDS",
     "PASSABLE",
@@ -462,6 +486,8 @@ __all__ = [
     "SCEN_LIMIT",
     "STRUCTURED_KINDS",
     "ScenEntry",
+    "benchmark_map",
+    "benchmark_names",
     "choose_endpoints",
     "endpoint_pairs",
     "farthest_cell",
