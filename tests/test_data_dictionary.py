@@ -81,14 +81,25 @@ def test_csv_cell_refuses_a_value_of_another_type(value: object, type: str) -> N
 
 
 def _rows() -> dict[str, list[dict[str, object]]]:
+    """Rows with every column the dictionary says is never NULL (a store read back is checked)."""
+    agent = {"preset": "blind", "shortest": 14, "updates": 10}
     agents = [
-        {"map_uid": "m0", "preset": "blind", "well_trained": True, "path_length": 14, "path_ratio": 1.0},
+        {**agent, "map_uid": "m0", "well_trained": True, "path_length": 14, "path_ratio": 1.0},
         # a NULL in an integer column next to an integer: still written as an integer
-        {"map_uid": "m1", "preset": "blind", "well_trained": False, "path_length": -1, "first_success_update": None},
+        {**agent, "map_uid": "m1", "well_trained": False, "path_length": -1, "first_success_update": None},
     ]
+    example = {"map_uid": "m0", "preset": "blind", "source": "cdg", "kind": "row", "n_cells": 3}
     examples = [
-        {"map_uid": "m0", "source": "cdg", "kind": "row", "idx": 1, "t_total": 56, "success": True, "f_attack": 4.5},
-        {"map_uid": "m0", "source": "cdg", "kind": "row", "idx": 2, "category": "blocking", "success": False},
+        {
+            **example,
+            "example_id": "row_01",
+            "idx": 1,
+            "category": "valid",
+            "t_total": 56,
+            "success": True,
+            "f_attack": 4.5,
+        },
+        {**example, "example_id": "row_02", "idx": 2, "category": "blocking", "success": False},
     ]
     return {"agents": agents, "examples": examples}
 

@@ -49,6 +49,7 @@ from gradband.world.movingai import (
     map_pair,
     to_movingai_text,
 )
+from store_rows import AGENT, MAP
 
 MOVINGAI = BENCHMARK_DIR  # shipped inside the package
 
@@ -205,8 +206,8 @@ def test_a_random_map_run_has_no_per_map_section(tmp_path: Path) -> None:
             spec,
             1.0,
             {
-                "maps": [{"map_uid": "m", "size": 8, "height": 8, "width": 8}],
-                "agents": [{"map_uid": "m", "preset": "blind", "well_trained": 1}],
+                "maps": [{**MAP, "map_uid": "m"}],
+                "agents": [{**AGENT, "map_uid": "m", "well_trained": 1}],
             },
         )
     con = _connect(tmp_path)

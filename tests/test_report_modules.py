@@ -31,6 +31,7 @@ from gradband.report.figures import (
 )
 from gradband.report.markdown import budget_section, clock_section, maps_run_section, revision_line, write_report
 from gradband.report.queries import RunRevision, clock_table, connect, index_ranges, maps_run_table, run_revision
+from store_rows import AGENT, DEFENCE, MAP
 
 
 def test_the_paper_tables_cover_the_same_sizes_as_fractions() -> None:
@@ -126,11 +127,9 @@ def _store_without_revision(run_dir: Path) -> None:
             spec,
             1.0,
             {
-                "maps": [{"map_uid": "m", "size": 8, "height": 8, "width": 8}],
-                "agents": [
-                    {"map_uid": "m", "preset": "blind", "well_trained": 1, "path_ratio": 1.0, "train_seconds": 1.0}
-                ],
-                "defences": [{"map_uid": "m", "method": "gb", "preset": "blind", "immune_fair": 1.0}],
+                "maps": [{**MAP, "map_uid": "m"}],
+                "agents": [{**AGENT, "map_uid": "m", "well_trained": 1, "path_ratio": 1.0, "train_seconds": 1.0}],
+                "defences": [{**DEFENCE, "map_uid": "m", "method": "gb", "immune_fair": 1.0}],
             },
         )
 
@@ -241,17 +240,17 @@ def _store_with_clock(run_dir: Path, config: SweepConfig | None) -> None:
                 spec,
                 20.0,
                 {
-                    "maps": [{"map_uid": u, "size": 8, "height": 8, "width": 8} for u in uids],
+                    "maps": [{**MAP, "map_uid": u} for u in uids],
                     "agents": [
-                        {"map_uid": u, "preset": "blind", "well_trained": int(not (c == 0 and i == 0))}
+                        {**AGENT, "map_uid": u, "well_trained": int(not (c == 0 and i == 0))}
                         for i, u in enumerate(uids)
                     ],
                     "defences": [
                         # gb's agents keep to their training maps but lose the clean one (retention 0)
                         {
+                            **DEFENCE,
                             "map_uid": u,
                             "method": m,
-                            "preset": "blind",
                             "well_trained": ok,
                             "retention": 0 if m == "gb" else ok,
                         }
@@ -347,8 +346,8 @@ def test_maps_run_table_says_which_maps_and_which_jobs_failed(tmp_path: Path) ->
                 spec,
                 1.0,
                 {
-                    "maps": [{"map_uid": u, "size": 8, "height": 8, "width": 8} for u in uids],
-                    "agents": [{"map_uid": u, "preset": "blind", "well_trained": 1} for u in uids],
+                    "maps": [{**MAP, "map_uid": u} for u in uids],
+                    "agents": [{**AGENT, "map_uid": u, "well_trained": 1} for u in uids],
                 },
             )
         failed = JobSpec("n8-blind-d0.1-s0-c001", 8, "blind", 0.1, 0, 1, (2, 3))

@@ -2,8 +2,11 @@
 the typed CSV cell of an exported value.
 
 :data:`STORE_COLUMNS` documents every column of every table of
-:data:`gradband.experiments.store.SCHEMA`, in its order: name, type, unit, meaning and what NULL
-means (``tests/test_data_dictionary.py`` checks both lists against each other). ``gradband
+:data:`gradband.experiments.store.SCHEMA`, in its order: name, type, unit, meaning, what NULL
+means and its valid values (``low`` / ``high``: those of its unit, :data:`UNIT_RANGES`, unless
+its declaration gives its own) (``tests/test_data_dictionary.py`` checks both lists against each
+other). A store or an export read back is checked against them
+(:data:`gradband.experiments.store.VALUE_RULES`): NULL only where ``null`` says what it means. ``gradband
 export`` writes these descriptions into the Parquet field metadata, and
 ``docs/data-dictionary.md`` is generated from them (:mod:`gradband.report.columns`).
 
@@ -25,6 +28,7 @@ __all__ = [
     "COMPACT_DROP",
     "COMPACT_ONLY_SOURCE",
     "STORE_COLUMNS",
+    "UNIT_RANGES",
     "ColumnDoc",
     "column",
     "csv_cell",
@@ -52,11 +56,69 @@ class ColumnDoc:
     """The unit (``steps``, ``cells``, ``s``, ``share 0-1``, ...); empty: none."""
     null: str = NEVER_NULL
     """What an empty cell (NULL) means."""
+    low: float | None = None
+    """The smallest valid value (None: no lower bound); a boolean's is 0."""
+    high: float | None = None
+    """The largest valid value (None: no upper bound); a boolean's is 1."""
+
+    @property
+    def nullable(self) -> bool:
+        """Whether the column may hold NULL (its :attr:`null` says what that means)."""
+        return self.null != NEVER_NULL
+
+    @property
+    def recorded_later(self) -> bool:
+        """Whether stores made before the column was recorded lack it (its :attr:`null` says so)."""
+        return _OLD in self.null
+
+    @property
+    def values(self) -> str:
+        """The valid values in words: ``0 - 1``, ``>= 0``, ``<= 5``; empty: any value of the type."""
+        if self.type == "boolean":
+            return ""
+        low, high = (None if b is None else f"{b:g}" for b in (self.low, self.high))
+        if low is not None and high is not None:
+            return f"{low} - {high}"
+        return f">= {low}" if low is not None else f"<= {high}" if high is not None else ""
 
 
-def column(name: str, type: ColumnType, meaning: str, unit: str = "", null: str = NEVER_NULL) -> ColumnDoc:
-    """A :class:`ColumnDoc`, positionally (the tables below are one line per column)."""
-    return ColumnDoc(name, type, meaning, unit, null)
+#: The valid values a column's unit gives it, (low, high) (None: unbounded): counts, lengths,
+#: times and ratios are >= 0, a share is in [0, 1], a round is counted from 1. A column whose
+#: meaning bounds it otherwise says so in its own declaration (:func:`column`'s ``low`` / ``high``).
+UNIT_RANGES: dict[str, tuple[float | None, float | None]] = {
+    "share 0-1": (0, 1),
+    "ratio": (0, None),
+    "s": (0, None),
+    "steps": (0, None),
+    "cells": (0, None),
+    "maps": (0, None),
+    "examples": (0, None),
+    "baffles": (0, None),
+    "updates": (0, None),
+    "rounds": (0, None),
+    "round": (1, None),
+    "points": (0, None),
+}
+
+
+def column(
+    name: str,
+    type: ColumnType,
+    meaning: str,
+    unit: str = "",
+    null: str = NEVER_NULL,
+    *,
+    low: float | None = None,
+    high: float | None = None,
+) -> ColumnDoc:
+    """A :class:`ColumnDoc`, positionally (the tables below are one line per column). Its valid
+    values are ``low`` .. ``high`` where given, else those of its unit (:data:`UNIT_RANGES`); a
+    boolean's are 0 and 1."""
+    if type == "boolean":
+        low, high = 0, 1
+    elif low is None and high is None:
+        low, high = UNIT_RANGES.get(unit, (None, None))
+    return ColumnDoc(name, type, meaning, unit, null, low, high)
 
 
 _c = column
@@ -79,8 +141,8 @@ STORE_COLUMNS: dict[str, tuple[ColumnDoc, ...]] = {
         _c("size", "integer", "map size N of the job's random maps; 0 for a map-set job", "cells"),
         _PRESET,
         _c("density", "real", "obstacle probability of the random maps; 0.0 for a map-set job", "share 0-1"),
-        _c("seed", "integer", "the sweep seed of the job's maps and training"),
-        _c("chunk", "integer", "the chunk of the size's maps the job holds, from 0"),
+        _c("seed", "integer", "the sweep seed of the job's maps and training", low=0),
+        _c("chunk", "integer", "the chunk of the size's maps the job holds, from 0", low=0),
         _c("n_maps", "integer", "maps in the job", "maps"),
         _c("status", "text", "done or failed"),
         _c("seconds", "real", "wall time the job took in its worker", "s", "not measured"),
@@ -100,8 +162,8 @@ STORE_COLUMNS: dict[str, tuple[ColumnDoc, ...]] = {
             "share 0-1",
             "not recorded (a map file, or a random map's row)",
         ),
-        _c("seed", "integer", "the job's seed"),
-        _c("map_index", "integer", "index of the map in its job's size and seed"),
+        _c("seed", "integer", "the job's seed", low=0),
+        _c("map_index", "integer", "index of the map in its job's size and seed", low=0),
         _c("digest", "text", "SHA-256 of the map's grid, start and destination (GridMap.digest)"),
         _c("shortest", "integer", "BFS shortest path from start to destination with the agent's moves", "steps"),
         _c("obstacle_share", "real", "share of the map's cells that are obstacles", "share 0-1"),
@@ -114,6 +176,7 @@ STORE_COLUMNS: dict[str, tuple[ColumnDoc, ...]] = {
             "start/destination pair of the map file, from 0 (its own pair)",
             "",
             "a random map, or " + _OLD,
+            low=0,
         ),
         _c("start_x", "integer", "start column (x, from the left)", "cells", _OLD),
         _c("start_y", "integer", "start row (y, from the top)", "cells", _OLD),
@@ -129,11 +192,17 @@ STORE_COLUMNS: dict[str, tuple[ColumnDoc, ...]] = {
             "boolean",
             "the clean agent's greedy path reaches the destination within path_ratio x shortest (the paper's 'well trained')",
         ),
-        _c("path_length", "integer", "the clean agent's greedy path to the destination; -1: not reached", "steps"),
+        _c(
+            "path_length",
+            "integer",
+            "the clean agent's greedy path to the destination; -1: not reached",
+            "steps",
+            low=-1,
+        ),
         _c("shortest", "integer", "BFS shortest path", "steps"),
-        _c("path_ratio", "real", "path_length / shortest", "ratio", "the destination is not reached"),
+        _c("path_ratio", "real", "path_length / shortest", "ratio", "the destination is not reached", low=1),
         _c("updates", "integer", "update of the returned snapshot (the budget's end if never well trained)", "updates"),
-        _c("train_seconds", "real", "training wall time of the job divided by its maps", "s"),
+        _c("train_seconds", "real", "training wall time of the job divided by its maps", "s", "not recorded"),
         _c(
             "first_success_update",
             "integer",
@@ -154,6 +223,7 @@ STORE_COLUMNS: dict[str, tuple[ColumnDoc, ...]] = {
             "mean |critic - exact value of the agent's own greedy policy| over free cells (ours)",
             "return",
             "not computed, or " + _OLD,
+            low=0,
         ),
         _c(
             "critic_start_error",
@@ -161,6 +231,7 @@ STORE_COLUMNS: dict[str, tuple[ColumnDoc, ...]] = {
             "the same error at the start cell (ours)",
             "return",
             "not computed, or " + _OLD,
+            low=0,
         ),
         _c(
             "value_step",
@@ -168,6 +239,7 @@ STORE_COLUMNS: dict[str, tuple[ColumnDoc, ...]] = {
             "mean change per step of the true value (the error's scale, ours)",
             "return",
             "not computed, or " + _OLD,
+            low=0,
         ),
         _c(
             "spurious_maxima",
@@ -223,6 +295,7 @@ STORE_COLUMNS: dict[str, tuple[ColumnDoc, ...]] = {
             "F_attack = w1 ReLU(T_total - eps) + w2 ||A_actual - D||_2 (paper Algorithm 2)",
             "",
             "not rolled out",
+            low=0,
         ),
         _c("success", "boolean", "F_attack > 0: the attack succeeded"),
         _c(
@@ -390,7 +463,7 @@ STORE_COLUMNS: dict[str, tuple[ColumnDoc, ...]] = {
         _c("succeeded", "integer", "examples with F_attack > 0 against the clean agent", "baffles"),
         _c("immune_share", "real", "1 - succeeded / examples", "share 0-1", "no example"),
         _c("certified", "boolean", "no example succeeds"),
-        _c("worst_f_attack", "real", "largest F_attack over the examples", "", "no example"),
+        _c("worst_f_attack", "real", "largest F_attack over the examples", "", "no example", low=0),
         _c("simulated", "integer", "examples rolled out (the others took the clean run's outcome, exactly)", "baffles"),
         _c("seconds", "real", "wall time of the certification of this map", "s"),
     ),

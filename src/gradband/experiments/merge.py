@@ -32,22 +32,29 @@ file and line where there is one):
   another is taken from the one where it is done, one failed in both is kept once (also said).
   Duplicates are compared on the columns both sources record, so a compact or older export of a
   job matches the job's store;
-- a table file that cannot be read or parsed: not a regular file, bad gzip, not UTF-8, an unknown
-  column, a row of the wrong length, a cell that does not fit its column's type (named by file
-  and line), a result row whose job is not in the source's ``jobs`` table.
+- a table file that cannot be read or parsed: not a regular file, bad gzip, not UTF-8, a line
+  (or a CSV record) longer than :data:`TABLE_LINE_LIMIT` bytes, more than
+  :data:`TABLE_FILE_LIMIT` bytes in all (decompressed), an unknown column, a row of the wrong
+  length, a cell that does not fit its column's type or valid values
+  (:data:`gradband.experiments.store.VALUE_RULES`; named by file, line and column), a result row
+  whose job is not in the source's ``jobs`` table;
+- a run directory's store that is not what gradband writes: every table and value is checked as
+  the report checks it (:func:`gradband.experiments.store.open_reader`), and every query on it is
+  bounded in time.
+
+Every exported table is read by one reader, :func:`gradband.files.read_lines` (streamed, each
+line read with a byte cap before the csv module sees it, the total capped), whether the export
+was gzip'd or not.
 """
 
 from __future__ import annotations
 
 import csv
-import gzip
 import json
 import math
 import os
 import sqlite3
-import stat
 import tomllib
-import zlib
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -55,12 +62,14 @@ from typing import Any
 
 from gradband.errors import GradbandError
 from gradband.experiments.columns import COMPACT_ONLY_SOURCE, STORE_COLUMNS
-from gradband.experiments.store import RESULT_TABLES, SCHEMA, TIMING_COLUMNS, ResultStore
+from gradband.experiments.store import RESULT_TABLES, SCHEMA, TIMING_COLUMNS, VALUE_RULES, ResultStore, open_reader
+from gradband.files import read_lines
 
 __all__ = [
     "CLOCK_KEYS",
     "SETTINGS_SECTIONS",
     "TABLE_FILE_LIMIT",
+    "TABLE_LINE_LIMIT",
     "MergeError",
     "MergeResult",
     "SourceInfo",
@@ -77,11 +86,15 @@ SETTINGS_SECTIONS: tuple[str, ...] = ("env", "train", "model", "cdg", "validatio
 CLOCK_KEYS: tuple[tuple[str, str], ...] = (("train", "max_seconds"), ("defence", "max_seconds"))
 
 #: Cap on one exported table file, decompressed (bytes): it bounds what one file can make the
-#: reader read (rows are streamed into the store, never held all at once).
+#: reader read (rows are streamed into the store, never held all at once), a decompression bomb
+#: included.
 TABLE_FILE_LIMIT = 16 << 30
 
-#: The largest CSV cell accepted (the ``runs`` table holds the run's job list as one JSON cell).
-_FIELD_LIMIT = 256 << 20
+#: Cap on one line of an exported table, and on one CSV record (a quoted cell may span lines),
+#: in bytes: the longest a gradband export writes is the ``runs`` table's job list, one JSON
+#: cell of some 40 MB at the sweep's limits (100,000 jobs, 2,000,000 map indices). A longer line
+#: is refused after ``TABLE_LINE_LIMIT + 1`` bytes of it are read, so no line is held whole.
+TABLE_LINE_LIMIT = 128 << 20
 
 _DB_FILE = "results.sqlite"
 
@@ -150,18 +163,8 @@ class _RunSource:
         self.path = path
         self.compact = False  # a run's store has every column
         self.db = path / _DB_FILE
-        try:
-            self.con = sqlite3.connect(f"file:{self.db}?mode=rw", uri=True)
-            self.con.execute("PRAGMA query_only = ON")
-            self.have = {
-                r[0]: {c[1] for c in self.con.execute(f'PRAGMA table_info("{r[0]}")')}
-                for r in self.con.execute("SELECT name FROM sqlite_master WHERE type='table'")
-            }
-        except sqlite3.Error as exc:
-            raise MergeError(f"{self.db}: not a readable results database ({exc})") from None
-        if "jobs" not in self.have:
-            self.con.close()
-            raise MergeError(f"{self.db}: not a gradband results database (no jobs table)")
+        # Its tables and every value checked, its queries bounded in time (as the report's).
+        self.con, self.have = open_reader(self.db)
 
     def columns(self, table: str) -> set[str]:
         """The columns of ``table`` this source records (empty: it has no such table)."""
@@ -187,29 +190,48 @@ class _RunSource:
 
 def _parse_cell(text: str, doc_type: str, sql_type: str) -> Any:
     """One CSV cell as written by :func:`gradband.experiments.columns.csv_cell`; ValueError if it
-    does not fit."""
+    does not fit its type (its valid values are checked by the caller)."""
     if text == "":
         return None
     if doc_type == "boolean":
         if text not in ("true", "false"):
-            raise ValueError(f"not a boolean (true / false): {text!r}")
+            raise ValueError(f"not a boolean (true / false): {text[:60]!r}")
         flag = int(text == "true")
         return float(flag) if sql_type == "REAL" else flag
-    if doc_type == "integer":
-        return int(text)
-    if doc_type == "real":
-        return float(text)
+    try:
+        if doc_type == "integer":
+            return int(text)
+        if doc_type == "real":
+            return float(text)
+    except ValueError:
+        raise ValueError(f"not {'an integer' if doc_type == 'integer' else 'a real'}: {text[:60]!r}") from None
     return text
 
 
-def _counted(lines: Iterator[str], path: Path) -> Iterator[str]:
-    """``lines``, refusing more than :data:`TABLE_FILE_LIMIT` characters in all."""
-    total = 0
-    for line in lines:
-        total += len(line)
-        if total > TABLE_FILE_LIMIT:
-            raise MergeError(f"{path}: larger than {TABLE_FILE_LIMIT >> 30} GiB decompressed")
-        yield line
+class _Records:
+    """The lines of an exported table (:func:`gradband.files.read_lines`) for the csv module,
+    refusing a CSV record (lines since :meth:`next_record`) of more than :data:`TABLE_LINE_LIMIT`
+    characters, so that no quoted cell spanning lines grows without bound."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.lines = read_lines(
+            path, line_limit=TABLE_LINE_LIMIT, total_limit=TABLE_FILE_LIMIT, error=MergeError, what="an exported table"
+        )
+        self.pending = 0
+
+    def __iter__(self) -> Iterator[str]:
+        for line in self.lines:
+            self.pending += len(line)
+            if self.pending > TABLE_LINE_LIMIT:
+                raise MergeError(f"{self.path}: a CSV record longer than {TABLE_LINE_LIMIT:,} bytes")
+            yield line
+
+    def next_record(self) -> None:
+        self.pending = 0
+
+    def close(self) -> None:
+        self.lines.close()
 
 
 class _ExportSource:
@@ -234,64 +256,59 @@ class _ExportSource:
         path = self._file(table)
         if path is None:  # an older export: the table did not exist yet
             return
-        try:
-            st = os.stat(path)
-        except OSError as exc:
-            raise MergeError(f"{path}: cannot read ({exc.strerror})") from None
-        if not stat.S_ISREG(st.st_mode):
-            raise MergeError(f"{path}: not a regular file")
         yield from self._parse(table, path)
 
     def _parse(self, table: str, path: Path) -> Iterator[tuple[Row, str]]:
         columns = SCHEMA[table]
         docs = {c.name: c.type for c in STORE_COLUMNS[table]}
+        rules = VALUE_RULES[table]
         sql_types = dict(columns)
         line = 0
+        records = _Records(path)
         try:
-            with (
-                gzip.open(path, "rt", encoding="utf-8", newline="")
-                if path.name.endswith(".gz")
-                else open(path, encoding="utf-8", newline="")
-            ) as raw:
-                csv.field_size_limit(max(csv.field_size_limit(), _FIELD_LIMIT))
-                reader = csv.reader(_counted(iter(raw), path), strict=True)
-                header = next(reader, None)
-                line = 1
-                if header is None:
-                    raise MergeError(f"{path}: line 1: no header row")
-                unknown = [n for n in header if n not in sql_types]
-                if unknown:
-                    raise MergeError(
-                        f"{path}: line 1: unknown column '{unknown[0]}' for table {table} "
-                        f"(columns: {', '.join(n for n, _ in columns)})"
-                    )
-                if len(set(header)) != len(header):
-                    raise MergeError(f"{path}: line 1: a column is named twice")
-                if "job_id" not in header and table != "runs":
-                    raise MergeError(f"{path}: line 1: no job_id column")
-                self.headers[table] = set(header)
-                where = {n: i for i, n in enumerate(header)}
-                for cells in reader:
-                    line = reader.line_num
-                    if len(cells) != len(header):
-                        raise MergeError(f"{path}: line {line}: {len(cells)} cells, the header has {len(header)}")
-                    values = []
-                    for name, sql_type in columns:
-                        i = where.get(name)
-                        if i is None:
-                            values.append(None)
-                            continue
-                        try:
-                            values.append(_parse_cell(cells[i], docs[name], sql_type))
-                        except ValueError as exc:
-                            raise MergeError(f"{path}: line {line}: column {name}: {exc}") from None
-                    yield tuple(values), f"{path}: line {line}"
-        except (OSError, EOFError, zlib.error) as exc:  # gzip.BadGzipFile is an OSError
-            raise MergeError(f"{path}: cannot read ({' '.join(str(exc).split()) or type(exc).__name__})") from None
-        except UnicodeDecodeError as exc:
-            raise MergeError(f"{path}: after line {line}: not UTF-8 text ({exc.reason})") from None
+            csv.field_size_limit(max(csv.field_size_limit(), TABLE_LINE_LIMIT))  # a cell is within its record
+            reader = csv.reader(records, strict=True)
+            header = next(reader, None)
+            records.next_record()
+            line = 1
+            if header is None:
+                raise MergeError(f"{path}: line 1: no header row")
+            unknown = [n for n in header if n not in sql_types]
+            if unknown:
+                raise MergeError(
+                    f"{path}: line 1: unknown column '{unknown[0][:60]}' for table {table} "
+                    f"(columns: {', '.join(n for n, _ in columns)})"
+                )
+            if len(set(header)) != len(header):
+                raise MergeError(f"{path}: line 1: a column is named twice")
+            if "job_id" not in header and table != "runs":
+                raise MergeError(f"{path}: line 1: no job_id column")
+            self.headers[table] = set(header)
+            where = {n: i for i, n in enumerate(header)}
+            for cells in reader:
+                records.next_record()
+                line = reader.line_num
+                if len(cells) != len(header):
+                    raise MergeError(f"{path}: line {line}: {len(cells)} cells, the header has {len(header)}")
+                values = []
+                for name, sql_type in columns:
+                    i = where.get(name)
+                    if i is None:
+                        values.append(None)
+                        continue
+                    try:
+                        value = _parse_cell(cells[i], docs[name], sql_type)
+                    except ValueError as exc:
+                        raise MergeError(f"{path}: line {line}: column {name}: {exc}") from None
+                    problem = rules[name].problem(value)
+                    if problem is not None:
+                        raise MergeError(f"{path}: line {line}: column {name}: {problem}")
+                    values.append(value)
+                yield tuple(values), f"{path}: line {line}"
         except csv.Error as exc:
             raise MergeError(f"{path}: line {line + 1}: malformed CSV ({exc})") from None
+        finally:
+            records.close()
 
     def close(self) -> None:
         pass

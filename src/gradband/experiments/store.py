@@ -32,6 +32,24 @@ full, not a database, corrupted, moved or deleted while open -- and what the sto
 (``runs/x/results.sqlite: the database is read-only (attempt to write a readonly database) while
 writing job n10-perceptive-d0.1-s0-c000``). :meth:`ResultStore.query` runs the caller's SQL and
 leaves its errors as they are.
+
+A store is input too (a run directory may come from anywhere): whoever reads one -- this store,
+the report (:func:`gradband.report.queries.connect`), a merge (:mod:`gradband.experiments.merge`)
+-- opens it through :class:`BoundedConnection` and checks it before use, each refusal one
+StoreError naming the file:
+
+- its layout (:func:`check_layout`): every table of :data:`SCHEMA` that it holds is a plain table
+  (not a view, a virtual or WITHOUT ROWID table, an index's name), with no generated column and
+  the declared types of :data:`SCHEMA`; it has no trigger; a reader also requires every table and
+  column but those that older stores lack (:data:`LATER_TABLES`, the columns whose data
+  dictionary entry says so);
+- its values (:func:`check_values`, one SQL scan per table, :data:`VALUE_RULES`): a REAL column
+  holds finite reals, INTEGER integers, TEXT text, each within the valid values of the data
+  dictionary (:class:`gradband.experiments.columns.ColumnDoc` ``low`` / ``high``; a boolean 0 or
+  1), NULL only where the dictionary says what NULL means (or a compact export leaves the column
+  out); the message names the table, column, row and job;
+- its time: every statement is stopped after :data:`QUERY_TIMEOUT` seconds (an SQLite progress
+  handler), so that no view, trigger or query can run forever.
 """
 
 from __future__ import annotations
@@ -42,30 +60,44 @@ import gzip
 import io
 import math
 import os
+import re
 import sqlite3
 import subprocess
+import time
+import urllib.parse
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Any
 
 from gradband.atomic import atomic_write_bytes, atomic_write_text
 from gradband.errors import GradbandError
-from gradband.experiments.columns import COMPACT_DROP, COMPACT_ONLY_SOURCE, STORE_COLUMNS, csv_cell
+from gradband.experiments.columns import COMPACT_DROP, COMPACT_ONLY_SOURCE, STORE_COLUMNS, ColumnDoc, csv_cell
 
 if TYPE_CHECKING:
     from gradband.experiments.sweep_config import JobSpec
 
 __all__ = [
     "BUSY_TIMEOUT",
+    "LATER_TABLES",
     "PRIMARY_KEYS",
+    "QUERY_TIMEOUT",
     "RESULT_TABLES",
     "SCHEMA",
     "TIMING_COLUMNS",
+    "VALUE_RULES",
+    "BoundedConnection",
     "ResultStore",
     "StoreError",
+    "ValueRule",
+    "check_layout",
+    "check_store",
+    "check_values",
     "code_revision",
+    "connect_bounded",
+    "open_reader",
 ]
 
 Column = tuple[str, str]
@@ -253,6 +285,12 @@ SCHEMA: dict[str, tuple[Column, ...]] = {
     ),
 }
 
+#: The tables that stores made before they were recorded lack (SCHEMA's comments: "Absent in
+#: stores made before it was recorded"); a reader takes a missing one as empty.
+LATER_TABLES: frozenset[str] = frozenset(
+    {"defence_rounds", "certification", "certified_defences", "defence_judgements"}
+)
+
 #: Primary keys (other tables have none; they are indexed on ``job_id``).
 PRIMARY_KEYS: dict[str, str] = {"runs": "key", "jobs": "job_id"}
 
@@ -275,6 +313,14 @@ _SQL_TYPES = ("INTEGER", "REAL", "TEXT", "BLOB")
 
 #: Seconds a store waits for another process's lock on the database before it gives up.
 BUSY_TIMEOUT = 60.0
+
+#: Seconds one SQL statement on a store may run (its rows read included) before it is stopped
+#: with a StoreError: far above what any query of a full-scale store takes (seconds), so that only
+#: a hostile store reaches it (a table replaced by a view that never ends, module docstring).
+QUERY_TIMEOUT = 600.0
+
+#: SQLite virtual-machine instructions between two looks at the clock (microseconds apart).
+_PROGRESS_STEPS = 10_000
 
 
 class StoreError(GradbandError):
@@ -309,6 +355,315 @@ def _store_error(path: Path, exc: sqlite3.Error, doing: str) -> StoreError:
     if detail.lower() in problem.lower():
         return StoreError(f"{path}: {problem} while {doing}")
     return StoreError(f"{path}: {problem} ({detail}) while {doing}")
+
+
+def _shown(value: Any, width: int = 60) -> str:
+    """``repr(value)``, cut to about ``width`` characters (a hostile value may be any size)."""
+    text = repr(value)
+    return text if len(text) <= width else text[:width] + "..."
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading a store: every statement bounded in time
+# ---------------------------------------------------------------------------------------------
+def _bounded(method: Any, *, starts: bool = False) -> Any:
+    """``method`` of :class:`sqlite3.Cursor`, raising the StoreError of a statement the clock of
+    its :class:`BoundedConnection` stopped; ``starts``: it starts a statement (restarts the clock)."""
+
+    def bounded(self: _BoundedCursor, *args: Any) -> Any:
+        if starts:
+            self.connection._restart()
+        try:
+            return method(self, *args)
+        except sqlite3.OperationalError:
+            self.connection._raise_if_stopped()
+            raise
+
+    bounded.__name__ = method.__name__
+    return bounded
+
+
+class _BoundedCursor(sqlite3.Cursor):
+    """A cursor of a :class:`BoundedConnection`: its statements restart the connection's clock,
+    and a statement the clock stopped (while it starts or while its rows are read) raises the
+    StoreError that says so."""
+
+    connection: BoundedConnection
+
+    execute = _bounded(sqlite3.Cursor.execute, starts=True)
+    executemany = _bounded(sqlite3.Cursor.executemany, starts=True)
+    fetchone = _bounded(sqlite3.Cursor.fetchone)
+    fetchmany = _bounded(sqlite3.Cursor.fetchmany)
+    fetchall = _bounded(sqlite3.Cursor.fetchall)
+    __next__ = _bounded(sqlite3.Cursor.__next__)
+
+
+class BoundedConnection(sqlite3.Connection):
+    """An SQLite connection on which every statement -- its execution and the reading of its
+    rows -- is stopped once it has run :data:`QUERY_TIMEOUT` seconds (read when the statement
+    starts), with a StoreError naming the database file (:attr:`path`). Open one with
+    :func:`connect_bounded`."""
+
+    path: Path
+    """The database file, for the messages."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.path = Path(str(args[0] if args else kwargs.get("database", "")))
+        self._limit = QUERY_TIMEOUT
+        self._deadline = math.inf
+        self._stopped = False
+        self.set_progress_handler(self._progress, _PROGRESS_STEPS)
+
+    def _restart(self) -> None:
+        self._limit = QUERY_TIMEOUT
+        self._deadline = time.monotonic() + self._limit
+        self._stopped = False
+
+    def _progress(self) -> int:
+        if time.monotonic() <= self._deadline:
+            return 0
+        self._stopped = True
+        return 1  # SQLite interrupts the statement
+
+    def _raise_if_stopped(self) -> None:
+        if self._stopped:
+            self._stopped = False
+            raise StoreError(
+                f"{self.path}: a query exceeded {self._limit:g} seconds and was stopped "
+                "(a results database's queries take seconds)"
+            )
+
+    def cursor(self, factory: Any = None) -> _BoundedCursor:  # type: ignore[override]
+        return super().cursor(factory or _BoundedCursor)  # type: ignore[no-any-return]
+
+    def execute(self, sql: str, parameters: Any = (), /) -> _BoundedCursor:  # type: ignore[override]
+        return self.cursor().execute(sql, parameters)
+
+    def executemany(self, sql: str, parameters: Iterable[Any], /) -> _BoundedCursor:  # type: ignore[override]
+        return self.cursor().executemany(sql, parameters)
+
+    def commit(self) -> None:
+        self._restart()
+        super().commit()
+
+    def rollback(self) -> None:
+        self._restart()
+        super().rollback()
+
+
+def connect_bounded(db: Path, *, query_only: bool = False, **kwargs: Any) -> BoundedConnection:
+    """A :class:`BoundedConnection` to the database file ``db`` (``kwargs``: those of
+    :func:`sqlite3.connect`). ``query_only``: an existing file, opened read-write with ``PRAGMA
+    query_only`` (it writes nothing, and its close checkpoints and removes a WAL store's ``-wal``
+    and ``-shm`` files; :func:`gradband.report.queries.connect`)."""
+    if query_only:
+        con = sqlite3.connect(
+            f"file:{urllib.parse.quote(str(db))}?mode=rw", uri=True, factory=BoundedConnection, **kwargs
+        )
+    else:
+        con = sqlite3.connect(db, factory=BoundedConnection, **kwargs)
+    assert isinstance(con, BoundedConnection)
+    con.path = Path(db)
+    if query_only:
+        try:
+            con.execute("PRAGMA query_only = ON")
+        except BaseException:
+            con.close()
+            raise
+    return con
+
+
+# ---------------------------------------------------------------------------------------------
+# Checking a store: its layout and its values (module docstring)
+# ---------------------------------------------------------------------------------------------
+_TYPEOF = {"INTEGER": ("integer",), "REAL": ("real", "integer"), "TEXT": ("text",), "BLOB": ("blob",)}
+_REAL_MAX = "1.7976931348623157e308"
+
+
+@dataclass(frozen=True)
+class ValueRule:
+    """What one column of a store may hold: its SQLite type, its valid values (the data
+    dictionary's ``low`` / ``high``; a boolean's 0 and 1) and whether NULL. One rule, checked in
+    SQL on a store (:meth:`sql_bad`) and in Python on an exported cell (:meth:`problem`)."""
+
+    column: str
+    sql_type: str
+    doc: ColumnDoc
+    nullable: bool
+
+    @property
+    def expected(self) -> str:
+        """The valid values in words (``a finite real >= 1``, ``0 or 1 (a boolean)``)."""
+        if self.doc.type == "boolean":
+            what = "0 or 1 (a boolean)"
+        else:
+            kind = {"INTEGER": "an integer", "REAL": "a finite real", "TEXT": "text", "BLOB": "bytes"}[self.sql_type]
+            values = self.doc.values
+            what = f"{kind} {'in ' if ' - ' in values else ''}{values}".strip()
+        return what + (", or NULL" if self.nullable else "")
+
+    def sql_bad(self) -> str:
+        """An SQL condition true where the column's value breaks the rule."""
+        c = _quote(self.column)
+        typeof = ", ".join(f"'{t}'" for t in _TYPEOF[self.sql_type])
+        bad = [f"typeof({c}) NOT IN ({typeof})"]
+        if self.sql_type == "REAL":
+            bad.append(f"{c} > {_REAL_MAX} OR {c} < -{_REAL_MAX}")
+        if self.doc.low is not None:
+            bad.append(f"{c} < {float(self.doc.low)!r}")
+        if self.doc.high is not None:
+            bad.append(f"{c} > {float(self.doc.high)!r}")
+        if self.doc.type == "boolean":
+            bad.append(f"{c} NOT IN (0, 1)")
+        value_bad = f"({c} IS NOT NULL AND ({' OR '.join(bad)}))"
+        return value_bad if self.nullable else f"({c} IS NULL OR {value_bad})"
+
+    def problem(self, value: Any) -> str | None:
+        """None when ``value`` (a Python scalar as SQLite returns it) keeps the rule, else what is wrong."""
+        if value is None:
+            return None if self.nullable else f"NULL (empty), expected {self.expected}"
+        if self.sql_type == "INTEGER":  # SQLite's integers are 64-bit
+            ok = isinstance(value, int) and not isinstance(value, bool) and -(1 << 63) <= value < 1 << 63
+        elif self.sql_type == "REAL":
+            ok = isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+        elif self.sql_type == "TEXT":
+            ok = isinstance(value, str)
+        else:
+            ok = isinstance(value, bytes)
+        if ok and isinstance(value, int | float):
+            low, high = self.doc.low, self.doc.high
+            ok = (low is None or value >= low) and (high is None or value <= high)
+            ok = ok and (self.doc.type != "boolean" or value in (0, 1))
+        return None if ok else f"{_shown(value)}, expected {self.expected}"
+
+
+def _rules(table: str) -> dict[str, ValueRule]:
+    docs = {c.name: c for c in STORE_COLUMNS[table]}
+    compact = set(COMPACT_DROP.get(table, ()))  # a merged store of a compact export has none of them
+    return {
+        name: ValueRule(name, sql_type, docs[name], docs[name].nullable or name in compact)
+        for name, sql_type in SCHEMA[table]
+    }
+
+
+#: Every column's :class:`ValueRule`, by table and column.
+VALUE_RULES: dict[str, dict[str, ValueRule]] = {table: _rules(table) for table in SCHEMA}
+
+_CANONICAL = {t.lower(): t for t in SCHEMA}
+
+
+def check_layout(con: sqlite3.Connection, path: Path, *, complete: bool) -> dict[str, set[str]]:
+    """Check the layout of the store on ``con`` (module docstring) and return the columns of
+    :data:`SCHEMA` each of its tables has, by table. ``complete``: a reader's check, refusing a
+    missing table or column that every store has (a writer adds them instead).
+
+    Raises StoreError naming ``path`` (and the table, column or trigger)."""
+    try:
+        entries = con.execute("SELECT type, name, tbl_name, sql FROM sqlite_master").fetchall()
+        tables: dict[str, str] = {}
+        for kind, name, on, sql in entries:
+            if kind == "trigger":
+                raise StoreError(
+                    f"{path}: holds the trigger {_shown(name)} on {_shown(on)}: a results database has no triggers"
+                )
+            table = _CANONICAL.get(str(name).lower())
+            if table is None:
+                continue
+            if kind != "table":
+                raise StoreError(f"{path}: {table} is {'an' if str(kind)[:1] in 'aeiou' else 'a'} {kind}, not a table")
+            if re.match(r"\s*CREATE\s+VIRTUAL\b", str(sql or ""), re.IGNORECASE):
+                raise StoreError(f"{path}: {table} is a virtual table, not a plain table")
+            tables[table] = str(name)
+        have: dict[str, set[str]] = {}
+        for table, name in tables.items():
+            try:
+                con.execute(f"SELECT rowid FROM {_quote(name)} LIMIT 0").fetchall()
+            except sqlite3.OperationalError:
+                raise StoreError(f"{path}: {table} is a WITHOUT ROWID table, not a plain table") from None
+            declared = {c: t for c, t in SCHEMA[table]}
+            have[table] = set()
+            for info in con.execute(f"PRAGMA table_xinfo({_quote(name)})").fetchall():
+                column, sql_type, hidden = str(info[1]), str(info[2] or ""), info[6]
+                canonical = next((c for c in declared if c.lower() == column.lower()), None)
+                if canonical is None:
+                    continue  # a column of a newer version: never read
+                if hidden:
+                    raise StoreError(
+                        f"{path}: table {table} column {canonical} is a generated column, not a stored one"
+                    )
+                if sql_type.upper() != declared[canonical]:
+                    raise StoreError(
+                        f"{path}: table {table} column {canonical} is declared {_shown(sql_type)}, "
+                        f"not {declared[canonical]}"
+                    )
+                have[table].add(canonical)
+    except sqlite3.DatabaseError as exc:
+        raise _store_error(path, exc, "checking its tables") from None
+    if complete:
+        for table in SCHEMA:
+            if table not in have:
+                if table not in LATER_TABLES:
+                    raise StoreError(f"{path}: no table {table} (not a gradband results database)")
+                continue
+            for doc in STORE_COLUMNS[table]:
+                if doc.name not in have[table] and not doc.recorded_later:
+                    raise StoreError(f"{path}: table {table} has no column {doc.name}")
+    return have
+
+
+def check_values(con: sqlite3.Connection, path: Path, table: str, columns: Sequence[str]) -> None:
+    """Check every value of ``columns`` of ``table`` against its :class:`ValueRule`, in one SQL
+    scan; raises StoreError naming ``path``, the table, the column, the row and its job (or key)."""
+    rules = [VALUE_RULES[table][c] for c in columns]
+    if not rules:
+        return
+    which = " ".join(f"WHEN {r.sql_bad()} THEN {i}" for i, r in enumerate(rules))
+    key = "key" if table == "runs" else "job_id"
+    try:
+        found = con.execute(
+            f"SELECT rowid, CASE {which} END FROM {_quote(table)} WHERE {' OR '.join(r.sql_bad() for r in rules)} LIMIT 1"
+        ).fetchone()
+        if found is None:
+            return
+        rowid, i = found[0], found[1]
+        rule = rules[i]
+        value, ident = con.execute(
+            f"SELECT {_quote(rule.column)}, {_quote(key) if key in columns else 'NULL'} FROM {_quote(table)} WHERE rowid = ?",
+            (rowid,),
+        ).fetchone()
+    except sqlite3.DatabaseError as exc:
+        raise _store_error(path, exc, f"checking table {table}") from None
+    row = f"row {rowid}" + (f" ({'key' if key == 'key' else 'job'} {_shown(ident)})" if isinstance(ident, str) else "")
+    raise StoreError(f"{path}: table {table}, column {rule.column}, {row}: {rule.problem(value) or _shown(value)}")
+
+
+def check_store(con: sqlite3.Connection, path: Path) -> dict[str, set[str]]:
+    """A reader's check of the whole store on ``con``: its layout (:func:`check_layout`, complete)
+    and every value of every table (:func:`check_values`); returns the columns each table has."""
+    have = check_layout(con, path, complete=True)
+    for table, columns in have.items():
+        check_values(con, path, table, [c for c, _ in SCHEMA[table] if c in columns])
+    return have
+
+
+def open_reader(db: Path) -> tuple[BoundedConnection, dict[str, set[str]]]:
+    """A query-only :class:`BoundedConnection` to the existing store ``db`` (:func:`connect_bounded`),
+    checked (:func:`check_store`), and the columns each of its tables has. A file SQLite cannot
+    read is a StoreError ``<db>: not a gradband results database (<SQLite's words>)``."""
+    try:
+        con = connect_bounded(db, query_only=True)
+    except sqlite3.DatabaseError as exc:
+        raise StoreError(f"{db}: not a gradband results database ({' '.join(str(exc).split())})") from None
+    try:
+        try:
+            con.execute("SELECT 1 FROM sqlite_master LIMIT 1").fetchall()
+        except sqlite3.DatabaseError as exc:
+            raise StoreError(f"{db}: not a gradband results database ({' '.join(str(exc).split())})") from None
+        return con, check_store(con, db)
+    except BaseException:
+        con.close()
+        raise
 
 
 def code_revision() -> str:
@@ -374,18 +729,28 @@ class ResultStore:
     def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = Path(path)
         with self._sql("opening it"):
-            self._con = sqlite3.connect(self.path, isolation_level=None, timeout=BUSY_TIMEOUT)
+            self._con = connect_bounded(self.path, isolation_level=None, timeout=BUSY_TIMEOUT)
         self._con.row_factory = sqlite3.Row
+        self._checked: set[str] = set()  # tables whose values were checked (module docstring)
         try:
             with self._sql("opening it"):
                 mode = self._con.execute("PRAGMA journal_mode=WAL").fetchone()[0]
                 if str(mode).lower() != "wal":
                     raise StoreError(f"{self.path}: cannot switch the database to WAL mode (got {mode})")
                 self._con.execute("PRAGMA synchronous=FULL")
+                check_layout(self._con, self.path, complete=False)  # before the schema is completed
                 self._create_schema()
         except BaseException:
             self._con.close()
             raise
+
+    def _check(self, *tables: str) -> None:
+        """Check the values of ``tables`` before they are read (once per table and connection;
+        the rows this store writes meanwhile are its own)."""
+        for table in tables:
+            if table not in self._checked:
+                check_values(self._con, self.path, table, [n for n, _ in SCHEMA[table]])
+                self._checked.add(table)
 
     @contextmanager
     def _sql(self, doing: str) -> Iterator[None]:
@@ -464,6 +829,7 @@ class ResultStore:
 
     def run_info(self) -> dict[str, str]:
         """The ``runs`` table as a dict."""
+        self._check("runs")
         with self._sql("reading the run's information"):
             return {r["key"]: r["value"] for r in self._con.execute("SELECT key, value FROM runs")}
 
@@ -548,11 +914,13 @@ class ResultStore:
 
     def done_jobs(self) -> set[str]:
         """Ids of the jobs whose rows are in the store."""
+        self._check("jobs")
         with self._sql("reading the jobs done"):
             return {r[0] for r in self._con.execute("SELECT job_id FROM jobs WHERE status = 'done'")}
 
     def job_status(self) -> dict[str, str]:
         """job_id -> status, for every job recorded (done or failed)."""
+        self._check("jobs")
         with self._sql("reading the jobs' status"):
             return {r[0]: r[1] for r in self._con.execute("SELECT job_id, status FROM jobs")}
 
@@ -567,6 +935,7 @@ class ResultStore:
             raise ValueError(f"unknown table '{table}'")
         order = "key" if table == "runs" else "job_id, rowid"
         names = [n for n, _ in SCHEMA[table]]
+        self._check(table)
         with self._sql(f"reading table {table}"):
             rows = self._con.execute(f"SELECT * FROM {_quote(table)} ORDER BY {order}")
             return [{n: r[n] for n in names} for r in rows]
@@ -585,6 +954,7 @@ class ResultStore:
         :data:`~gradband.experiments.columns.COMPACT_ONLY_SOURCE` on other attacks' rows) and record that
         in ``runs`` (key ``export_compact``: the columns left out); ``gradband report`` on such an
         export writes the same report as on the store."""
+        self._check(*SCHEMA)  # a bad value refuses the export before any file is written
         out = Path(directory)
         out.mkdir(parents=True, exist_ok=True)
         paths = []
@@ -629,6 +999,7 @@ class ResultStore:
         except ImportError:
             raise StoreError("Parquet export needs pyarrow: pip install 'gradband[parquet]'") from None
         types = {"integer": pa.int64(), "real": pa.float64(), "text": pa.string(), "boolean": pa.bool_()}
+        self._check(*SCHEMA)  # a bad value refuses the export before any file is written
         out = Path(directory)
         out.mkdir(parents=True, exist_ok=True)
         paths = []

@@ -517,10 +517,14 @@ def _escape(text: str) -> str:
     return text.replace("|", "\\|")
 
 
-def _table_markdown(title: str, columns: tuple[ColumnDoc, ...]) -> list[str]:
-    lines = [f"### `{title}`", "", "| column | type | unit | meaning | empty (NULL) means |", "|---|---|---|---|---|"]
+def _table_markdown(title: str, columns: tuple[ColumnDoc, ...], values: bool = False) -> list[str]:
+    """A table's columns as a Markdown table; ``values``: with each column's valid values (the
+    store's tables, whose values are checked when read: :mod:`gradband.experiments.store`)."""
+    head = "| column | type | unit | meaning | empty (NULL) means |" + (" valid values |" if values else "")
+    lines = [f"### `{title}`", "", head, "|---|---|---|---|---|" + ("---|" if values else "")]
     for c in columns:
-        lines.append(f"| `{c.name}` | {c.type} | {c.unit or '-'} | {_escape(c.meaning)} | {_escape(c.null)} |")
+        line = f"| `{c.name}` | {c.type} | {c.unit or '-'} | {_escape(c.meaning)} | {_escape(c.null)} |"
+        lines.append(line + (f" {c.values or '-'} |" if values else ""))
     return [*lines, ""]
 
 
@@ -548,9 +552,14 @@ def data_dictionary_markdown() -> str:
         "",
         "## The result store (`gradband export RUN_DIR`: `RUN_DIR/<format>/<table>.<format>`)",
         "",
+        "A store or an export read back (`gradband report`, `gradband export`, a merge) is checked",
+        "first: every value must be of its column's type (a `real` finite) and within its valid",
+        "values (a `boolean` is 0 or 1), and NULL only where this page says what NULL means; a",
+        "value that is not is refused, naming the file, table, column and row.",
+        "",
     ]
     for table, columns in STORE_COLUMNS.items():
-        lines += _table_markdown(table, columns)
+        lines += _table_markdown(table, columns, values=True)
     lines += ["## The report's tables (`gradband report RUN_DIR`: `RUN_DIR/report/<table>.csv`)", ""]
     lines += [
         "Every table is written, with its header only when it has no row (`per_map` and `per_kind`:",

@@ -26,6 +26,7 @@ import numpy as np
 from gradband.atomic import atomic_write_text
 from gradband.errors import GradbandError
 from gradband.experiments.columns import ColumnDoc, csv_cell
+from gradband.experiments.store import open_reader
 from gradband.report.paper import DEFENCE_IMMUNE_PRECISION, paper_precision
 from gradband.stats import clustered_wilson_interval, mean_defined, t_interval
 
@@ -96,27 +97,26 @@ def connect(run_dir: Path) -> sqlite3.Connection:
     its close checkpoints and removes both files, as the sweep's own close does. A sweep writing
     meanwhile is read consistently (WAL snapshot) and removes them itself when it ends.
 
+    The store is input (:mod:`gradband.experiments.store`, "A store is input too"): its tables
+    are checked to be the store's plain tables, every value is checked for its type and valid
+    values before any query reads it, and every query on the connection is stopped after
+    :data:`~gradband.experiments.store.QUERY_TIMEOUT` seconds
+    (:func:`gradband.experiments.store.open_reader`).
+
     Raises :class:`~gradband.errors.GradbandError` when there is no database or it is not a
-    gradband results database.
+    gradband results database (a :class:`~gradband.experiments.store.StoreError` naming the
+    file, and the table, column and row of a bad value).
     """
     db = run_dir / "results.sqlite"
     if not db.is_file():
         raise GradbandError(f"{db}: no results database (run 'gradband sweep' first)")
-    con = None
-    try:
-        con = sqlite3.connect(f"file:{db}?mode=rw", uri=True)
-        con.row_factory = sqlite3.Row
-        con.execute("PRAGMA query_only = ON")
-        con.execute("SELECT 1 FROM jobs LIMIT 1")
-    except sqlite3.DatabaseError as exc:
-        if con is not None:
-            con.close()
-        raise GradbandError(f"{db}: not a gradband results database ({exc})") from None
+    con, _ = open_reader(db)
+    con.row_factory = sqlite3.Row
     return con
 
 
 def _rows(con: sqlite3.Connection, sql: str, params: Sequence[Any] = ()) -> list[sqlite3.Row]:
-    return list(con.execute(sql, params))
+    return con.execute(sql, params).fetchall()
 
 
 def _ci(values: Iterable[float | None]) -> tuple[float, float, float, int]:
