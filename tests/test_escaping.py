@@ -36,6 +36,7 @@ from gradband.world.maps import parse_rows
 IMG = "<img src=x onerror=alert(1)>|x.txt"
 FORMULA = "=1+2@evil.txt"
 HOSTILE_ERROR = "\x1b[31mred <img src=x onerror=alert(1)>| boom"
+STORED_ERROR = 'Traceback (most recent call last):\r\n  File "x.py", line 1\rin job\n' + HOSTILE_ERROR
 ROWS = ["S.....", "..#...", "..#.#.", "....#.", ".#....", ".....G"]
 #: The characters that must never reach a terminal raw.
 BIDI = set("\u061c\u200e\u200f\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069\u2028\u2029")
@@ -216,10 +217,11 @@ def hostile_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
         mp.setattr("sys.stderr", err)
         run_sweep(config, run, job_fn=f"{__name__}:hostile_job", progress=False)
     (run / "stderr.txt").write_text(err.getvalue(), encoding="utf-8", errors="backslashreplace")
-    # The report shows a failed job's first error line: make it the hostile text itself.
+    # The report shows a failed job's last error line (a traceback's exception): make it the
+    # hostile text, after a carriage return that must survive an export.
     con = sqlite3.connect(run / "results.sqlite")
     with con:
-        con.execute("UPDATE jobs SET error = ? WHERE status = 'failed'", (HOSTILE_ERROR + "\nsecond line",))
+        con.execute("UPDATE jobs SET error = ? WHERE status = 'failed'", (STORED_ERROR,))
     con.close()
     return run
 
@@ -290,7 +292,7 @@ def test_export_keeps_the_values_and_its_merged_report_matches(hostile_run: Path
     assert files == sorted([IMG, FORMULA])  # byte for byte, no quote added
     with open(tmp_path / "export" / "jobs.csv", newline="", encoding="utf-8") as fh:
         errors = [r["error"] for r in csv.DictReader(fh) if r["status"] == "failed"]
-    assert errors == [HOSTILE_ERROR + "\nsecond line"]
+    assert errors == [STORED_ERROR]  # the CR and LF inside the cell too
     merged = tmp_path / "merged"
     write_merged_report([str(tmp_path / "export")], merged)
     for name in ("per_map.csv", "per_kind.csv", "maps_run.csv"):

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import gzip
 import math
+import re
 import sqlite3
 import time
 from pathlib import Path
@@ -28,6 +29,7 @@ from cli_helpers import CapSys, assert_one_line_error, run
 from gradband.experiments import merge as merge_module
 from gradband.experiments import store as store_module
 from gradband.experiments.store import (
+    MATCH_FUNCTION,
     QUERY_TIMEOUT,
     SCHEMA,
     VALUE_RULES,
@@ -333,6 +335,9 @@ VALUE_CASES: dict[str, str] = {
     "examples SET category = X'00ff'": "b'\\x00\\xff', expected text",
     "attacks SET n_valid = NULL": "NULL (empty), expected an integer >= 0",
     "timings SET job_id = NULL": "NULL (empty), expected text",
+    # a preset names figure files: no path in it (report/summary-<preset>-d<density>.png)
+    "agents SET preset = '../../../../tmp/x'": "'../../../../tmp/x', expected text matches [A-Za-z0-9._-]{1,200}",
+    "jobs SET status = 'maybe'": "'maybe', expected text matches done|failed",
 }
 
 
@@ -383,13 +388,17 @@ def test_a_tampered_cell_in_an_export_is_refused(
 
 
 #: Values of every SQLite type and beyond each column's valid values.
-PROBES: list[Any] = [None, 0, 1, -1, 2, 0.5, 1.5, -0.25, 1e300, math.inf, -math.inf, 2**62, "x", "NaN", "", b"\x00"]
+PROBES: list[Any] = [
+    *(None, 0, 1, -1, 2, 0.5, 1.5, -0.25, 1e300, math.inf, -math.inf, 2**62),
+    *("x", "NaN", "", "done", "a/b", b"\x00"),
+]
 
 
 def test_the_sql_and_python_checks_agree_on_every_column() -> None:
     """One rule, two checks (SQL on a store, Python on an export's cells): for every column of every
     table and a value of every kind, they refuse the same values."""
     con = sqlite3.connect(":memory:")
+    con.create_function(MATCH_FUNCTION, 2, lambda p, v: isinstance(v, str) and re.fullmatch(p, v) is not None)
     try:
         for table, rules in VALUE_RULES.items():
             for name, rule in rules.items():

@@ -61,15 +61,32 @@ are not UTF-8 (``os.fsdecode``'s ``surrogateescape``) -- shows as the byte it st
 CJK, emoji) and backslashes are kept as they are: this is for people to read, not an encoding
 to decode.
 
-Every function takes and returns ``str``; this module imports nothing but :mod:`re`.
+:func:`csv_writer` -- the one CSV writer of every CSV gradband writes (export, report, attack,
+defend, certify): records end in ``\n`` as before, and a field holding a carriage return is
+quoted like one holding a line feed. (Python's ``csv.writer`` quotes a field only for the
+characters of its own line terminator, so with ``lineterminator="\n"`` a lone ``\r`` in an
+error text was written bare and split the record when it was read back.)
+
+Every function takes and returns ``str``; this module imports nothing but :mod:`csv` and :mod:`re`.
 """
 
 from __future__ import annotations
 
+import csv
 import re
+import typing
 from collections.abc import Mapping
 
-__all__ = ["csv_row_texts", "csv_text", "csv_untext", "markdown_cell", "markdown_code", "terminal"]
+__all__ = [
+    "csv_dict_writer",
+    "csv_row_texts",
+    "csv_text",
+    "csv_untext",
+    "csv_writer",
+    "markdown_cell",
+    "markdown_code",
+    "terminal",
+]
 
 #: Characters :func:`terminal` shows as escapes (see the module docstring).
 _UNSAFE = re.compile("[\x00-\x1f\x7f-\x9f\u061c\u200e\u200f\u2028-\u202e\u2066-\u2069\ud800-\udfff]")
@@ -144,3 +161,29 @@ def csv_untext(cell: str) -> str:
 def csv_row_texts(row: Mapping[str, object]) -> dict[str, object]:
     """``row`` with :func:`csv_text` applied to each string value (numbers, None and the rest as they are)."""
     return {k: csv_text(v) if isinstance(v, str) else v for k, v in row.items()}
+
+
+class _LineFeedRecords:
+    """A text sink for a ``csv`` writer whose line terminator is ``\r\n`` (so that it quotes every
+    field holding ``\r`` or ``\n``): each record it is given (one ``write`` per record) goes to
+    ``out`` ending in ``\n``."""
+
+    def __init__(self, out: _TextSink) -> None:
+        self._out = out
+
+    def write(self, record: str) -> int:
+        return self._out.write(record[:-2] + "\n" if record.endswith("\r\n") else record)
+
+
+class _TextSink(typing.Protocol):
+    def write(self, text: str, /) -> int: ...
+
+
+def csv_writer(out: _TextSink) -> typing.Any:
+    """A ``csv.writer`` on ``out`` (records end in ``\n``; fields holding ``\r`` or ``\n`` quoted)."""
+    return csv.writer(_LineFeedRecords(out), lineterminator="\r\n")
+
+
+def csv_dict_writer(out: _TextSink, fieldnames: list[str]) -> csv.DictWriter[str]:
+    """A ``csv.DictWriter`` on ``out`` as :func:`csv_writer` writes (a key not in ``fieldnames`` raises)."""
+    return csv.DictWriter(_LineFeedRecords(out), fieldnames=fieldnames, extrasaction="raise", lineterminator="\r\n")

@@ -43,7 +43,8 @@ class Interval:
 def t_interval(
     values: Iterable[float], confidence: float = 0.95, clip: tuple[float, float] | None = (0.0, 1.0)
 ) -> Interval:
-    """Mean of ``values`` with the Student-t interval ``mean +- t_{n-1, (1+c)/2} s / sqrt(n)``.
+    """Mean of ``values`` with the Student-t interval ``mean +- t_{n-1, (1+c)/2} s / sqrt(n)``
+    (``scipy.stats.t.interval`` at the standard error ``scipy.stats.sem``).
 
     NaN values are dropped. Fewer than two values: the bounds are NaN (the mean is NaN for none).
     ``clip`` bounds the interval (a precision lies in [0, 1]); None leaves it as computed.
@@ -57,16 +58,19 @@ def t_interval(
     mean = float(v.mean())
     if n < 2:
         return Interval(mean, math.nan, math.nan, n, "t", confidence)
-    half = float(stats.t.ppf(0.5 + confidence / 2.0, n - 1) * v.std(ddof=1) / math.sqrt(n))
-    low, high = mean - half, mean + half
+    sem = float(stats.sem(v))
+    if sem == 0.0:  # all values equal: an interval of no width (scipy would warn on scale 0)
+        low = high = mean
+    else:
+        low, high = (float(b) for b in stats.t.interval(confidence, n - 1, loc=mean, scale=sem))
     if clip is not None:
         low, high = max(low, clip[0]), min(high, clip[1])
     return Interval(mean, low, high, n, "t", confidence)
 
 
 def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> Interval:
-    """Proportion ``successes / n`` with the Wilson score interval (NaN for ``n = 0``).
-
+    """Proportion ``successes / n`` with the Wilson score interval (NaN for ``n = 0``):
+    ``scipy.stats.binomtest(successes, n).proportion_ci(method="wilson")``,
     ``(p + z^2 / 2n +- z sqrt(p (1 - p) / n + z^2 / 4n^2)) / (1 + z^2 / n)``, ``z`` the
     ``(1 + c) / 2`` normal quantile.
     """
@@ -76,15 +80,15 @@ def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> Interva
         raise ConfigError(f"need 0 <= successes <= n, got {successes} of {n}")
     if n == 0:
         return Interval(math.nan, math.nan, math.nan, 0, "wilson", confidence)
-    z = float(stats.norm.ppf(0.5 + confidence / 2.0))
-    p = successes / n
-    low, high = _wilson_bounds(p, n, z)
+    ci = stats.binomtest(successes, n).proportion_ci(confidence_level=confidence, method="wilson")
     # the exact limits at the edges (the formula gives them up to rounding)
-    low, high = (0.0 if successes == 0 else low), (1.0 if successes == n else high)
-    return Interval(p, low, high, n, "wilson", confidence)
+    low, high = (0.0 if successes == 0 else float(ci.low)), (1.0 if successes == n else float(ci.high))
+    return Interval(successes / n, low, high, n, "wilson", confidence)
 
 
 def _wilson_bounds(p: float, n: float, z: float) -> tuple[float, float]:
+    # Written out, not scipy.stats.binomtest: the clustered interval's effective sample size
+    # n / deff is not an integer, and binomtest takes integer counts only.
     denom = 1.0 + z * z / n
     centre = (p + z * z / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom

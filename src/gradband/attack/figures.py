@@ -52,7 +52,13 @@ ATTACKED_PATH_LABEL = "attacked agent's path"
 #: Colour-bar label of the value map.
 VALUE_LABEL = "V(x, y), critic's value"
 #: Legend labels of :func:`plot_band`'s curves and of the points the bounds pass through, by source.
-BAND_LABELS = {"curve": "gradient function y = p(x)", "upper": "band bound p + U", "lower": "band bound p + L"}
+#: The map's y axis grows downwards (row 0 at the top, as every map figure draws it), so the
+#: bound of the larger y, p + U, is drawn BELOW p + L: the labels say so.
+BAND_LABELS = {
+    "curve": "gradient function y = p(x)",
+    "upper": "band bound p + U (larger y: drawn lower)",
+    "lower": "band bound p + L (smaller y: drawn higher)",
+}
 BOUND_POINT_LABELS = {
     "obstacle": "nearest obstacle edge point (fixes a bound)",
     "corner": "map corner (fixes a bound, paper case 2)",
@@ -239,6 +245,7 @@ def plot_band(
             seen.add(label)
             handles.append(marker)
     _map_axes(ax, h, w)
+    ax.set_ylabel("y (cell; grows downwards)")
     if legend:
         _outside_legend(ax, handles)
     return ax

@@ -47,7 +47,6 @@ Per-size summary and confidence intervals
 
 from __future__ import annotations
 
-import csv
 import io
 import math
 import os
@@ -66,7 +65,7 @@ from gradband.attack.cdg import CDGResult
 from gradband.attack.criteria import ValidationConfig, f_attack_batch
 from gradband.attack.obstacle_set import AdversarialExample
 from gradband.errors import ConfigError
-from gradband.escape import csv_text
+from gradband.escape import csv_dict_writer, csv_text
 from gradband.stats import Interval, t_interval, wilson_interval
 from gradband.world.env import EnvConfig
 from gradband.world.maps import Cell, GridMap
@@ -571,7 +570,7 @@ def write_csv(
             raise ConfigError("write_csv needs fields= when there are no rows")
         fields = list(rows[0].keys())
     buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=list(fields), extrasaction="raise", lineterminator="\n")
+    writer = csv_dict_writer(buf, list(fields))
     writer.writeheader()
     for row in rows:
         writer.writerow({k: _csv_value(v) for k, v in row.items()})

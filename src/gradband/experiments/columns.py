@@ -60,6 +60,9 @@ class ColumnDoc:
     """The smallest valid value (None: no lower bound); a boolean's is 0."""
     high: float | None = None
     """The largest valid value (None: no upper bound); a boolean's is 1."""
+    pattern: str | None = None
+    """A text column's valid values as a regular expression the whole text must match (None:
+    any text): a preset names figure files, so it holds no path separator."""
 
     @property
     def nullable(self) -> bool:
@@ -76,6 +79,8 @@ class ColumnDoc:
         """The valid values in words: ``0 - 1``, ``>= 0``, ``<= 5``; empty: any value of the type."""
         if self.type == "boolean":
             return ""
+        if self.pattern is not None:
+            return f"matches {self.pattern}"
         low, high = (None if b is None else f"{b:g}" for b in (self.low, self.high))
         if low is not None and high is not None:
             return f"{low} - {high}"
@@ -110,6 +115,7 @@ def column(
     *,
     low: float | None = None,
     high: float | None = None,
+    pattern: str | None = None,
 ) -> ColumnDoc:
     """A :class:`ColumnDoc`, positionally (the tables below are one line per column). Its valid
     values are ``low`` .. ``high`` where given, else those of its unit (:data:`UNIT_RANGES`); a
@@ -118,7 +124,7 @@ def column(
         low, high = 0, 1
     elif low is None and high is None:
         low, high = UNIT_RANGES.get(unit, (None, None))
-    return ColumnDoc(name, type, meaning, unit, null, low, high)
+    return ColumnDoc(name, type, meaning, unit, null, low, high, pattern)
 
 
 _c = column
@@ -126,7 +132,13 @@ _c = column
 
 _JOB = _c("job_id", "text", "the job that computed the row (jobs.job_id)")
 _UID = _c("map_uid", "text", "the map entry, unique in the run (maps.map_uid)")
-_PRESET = _c("preset", "text", "observation preset of the agent: perceptive or blind (EnvConfig.observation)")
+#: A preset or an agent's label (gradband.agents.loading.agent_label): it names figure files.
+_PRESET = _c(
+    "preset",
+    "text",
+    "observation preset of the agent: perceptive or blind (EnvConfig.observation)",
+    pattern=r"[A-Za-z0-9._-]{1,200}",
+)
 _SOURCE = _c("source", "text", "the attack: cdg (the paper's), random or exhaustive (baselines, ours)")
 _OLD = "the store was written before this column was recorded"
 
@@ -144,7 +156,7 @@ STORE_COLUMNS: dict[str, tuple[ColumnDoc, ...]] = {
         _c("seed", "integer", "the sweep seed of the job's maps and training", low=0),
         _c("chunk", "integer", "the chunk of the size's maps the job holds, from 0", low=0),
         _c("n_maps", "integer", "maps in the job", "maps"),
-        _c("status", "text", "done or failed"),
+        _c("status", "text", "done or failed", pattern="done|failed"),
         _c("seconds", "real", "wall time the job took in its worker", "s", "not measured"),
         _c("finished_at", "text", "when the job was recorded (ISO 8601, UTC)"),
         _c("error", "text", "the failed job's error text", "", "the job is done"),

@@ -54,7 +54,6 @@ StoreError naming the file:
 
 from __future__ import annotations
 
-import csv
 import datetime as _dt
 import gzip
 import io
@@ -74,6 +73,7 @@ from typing import TYPE_CHECKING, Any
 
 from gradband.atomic import atomic_write_bytes, atomic_write_text
 from gradband.errors import GradbandError
+from gradband.escape import csv_writer
 from gradband.experiments.columns import COMPACT_DROP, COMPACT_ONLY_SOURCE, STORE_COLUMNS, ColumnDoc, csv_cell
 
 if TYPE_CHECKING:
@@ -465,6 +465,7 @@ def connect_bounded(db: Path, *, query_only: bool = False, **kwargs: Any) -> Bou
         con = sqlite3.connect(db, factory=BoundedConnection, **kwargs)
     assert isinstance(con, BoundedConnection)
     con.path = Path(db)
+    con.create_function(MATCH_FUNCTION, 2, _matches, deterministic=True)
     if query_only:
         try:
             con.execute("PRAGMA query_only = ON")
@@ -477,6 +478,16 @@ def connect_bounded(db: Path, *, query_only: bool = False, **kwargs: Any) -> Bou
 # ---------------------------------------------------------------------------------------------
 # Checking a store: its layout and its values (module docstring)
 # ---------------------------------------------------------------------------------------------
+#: The SQL function :meth:`ValueRule.sql_bad` matches a text column's pattern with (every
+#: :func:`connect_bounded` connection has it).
+MATCH_FUNCTION = "gradband_matches"
+
+
+def _matches(pattern: str, value: object) -> bool:
+    """Whether ``value`` is a text that ``pattern`` matches whole."""
+    return isinstance(value, str) and re.fullmatch(pattern, value) is not None
+
+
 _TYPEOF = {"INTEGER": ("integer",), "REAL": ("real", "integer"), "TEXT": ("text",), "BLOB": ("blob",)}
 _REAL_MAX = "1.7976931348623157e308"
 
@@ -516,6 +527,9 @@ class ValueRule:
             bad.append(f"{c} > {float(self.doc.high)!r}")
         if self.doc.type == "boolean":
             bad.append(f"{c} NOT IN (0, 1)")
+        if self.doc.pattern is not None:
+            literal = self.doc.pattern.replace("'", "''")
+            bad.append(f"NOT {MATCH_FUNCTION}('{literal}', {c})")
         value_bad = f"({c} IS NOT NULL AND ({' OR '.join(bad)}))"
         return value_bad if self.nullable else f"({c} IS NULL OR {value_bad})"
 
@@ -531,6 +545,8 @@ class ValueRule:
             ok = isinstance(value, str)
         else:
             ok = isinstance(value, bytes)
+        if ok and isinstance(value, str) and self.doc.pattern is not None:
+            ok = _matches(self.doc.pattern, value)
         if ok and isinstance(value, int | float):
             low, high = self.doc.low, self.doc.high
             ok = (low is None or value >= low) and (high is None or value <= high)
@@ -964,7 +980,7 @@ class ResultStore:
             types = {c.name: c.type for c in STORE_COLUMNS[table]}
             path = out / (f"{table}.csv.gz" if compress else f"{table}.csv")
             buf = io.StringIO()
-            writer = csv.writer(buf, lineterminator="\n")
+            writer = csv_writer(buf)
             writer.writerow(names)
             source, blanked = COMPACT_ONLY_SOURCE.get(table, ("", ())) if compact else ("", ())
             for row in self.table_rows(table):

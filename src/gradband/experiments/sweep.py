@@ -484,8 +484,12 @@ def _probe_ray(ray: Any, address: str) -> None:
 
     if address.startswith("ray://"):
         return
+    # Ray's private API, on purpose: Ray has no public function that resolves ``auto`` (the
+    # RAY_ADDRESS variable, then the address file of the newest local cluster) without connecting,
+    # and copying that resolution would drift from Ray's. Only this pre-flight probe uses it: if
+    # Ray moves or changes it, the probe is skipped and ray.init resolves the address itself.
     try:
-        from ray._private.services import canonicalize_bootstrap_address  # Ray's own resolution
+        from ray._private.services import canonicalize_bootstrap_address
     except ImportError:  # another Ray layout: ray.init resolves it (and waits on a dead one)
         return
     try:

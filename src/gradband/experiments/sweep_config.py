@@ -987,7 +987,15 @@ def _toml_value(v: Any) -> str:
 
 
 def to_toml(config: SweepConfig) -> str:
-    """The configuration as TOML text that :func:`load_sweep_config` reads back to an equal one."""
+    """The configuration as TOML text that :func:`load_sweep_config` reads back to an equal one.
+
+    Written here, not by ``tomli-w`` (the well-kept TOML writer; measured with 1.2.0): it puts
+    every array element on a line of its own (``sizes = [10, ..., 100]`` becomes twelve lines, a
+    whole configuration four times as long), with no option to keep short arrays inline, and every
+    run directory's ``config.toml`` -- committed beside each study in ``results/`` and compared
+    with this function's output by the tests -- would change. The writer is small: scalars, flat
+    arrays and one level of tables, each value in the one form ``tomllib`` reads back exactly
+    (``tests/test_sweep.py`` round-trips every field)."""
     data = config_to_dict(config)
     if not config.agents:  # a sweep of per-map agents only reads as it did before 'agents' existed
         data.pop("agents", None)

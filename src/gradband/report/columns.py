@@ -183,7 +183,7 @@ REPORT_COLUMNS: dict[str, tuple[ColumnDoc, ...]] = {
         _c(
             "failed_jobs",
             "text",
-            "each failed job as '<job_id>: <first line of its error>', separated by '; '",
+            "each failed job as '<job_id>: <its error: a traceback's last line>', separated by '; '",
             null="no job failed",
         ),
     ),

@@ -79,9 +79,32 @@ def _errorbars(
     ax.errorbar(x, y, yerr=[np.nan_to_num(y - low), np.nan_to_num(high - y)], capsize=3, **kw)
 
 
+#: Font size of the legends of the summary panels (7 was unreadable at the report's width).
+LEGEND_SIZE = 9
+#: A budget point backed by fewer valid examples than this is drawn hollow and labelled ``n=``.
+FEW_EXAMPLES = 10
+
+
 def _legend_below(ax: Axes) -> None:
     """The axis' legend under its x label, in two columns (inside, it would hide points)."""
-    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncols=2)
+    ax.legend(fontsize=LEGEND_SIZE, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncols=2)
+
+
+def _with_gaps(sel: Sequence[Row], key: str, grid: Sequence[Any]) -> list[Row]:
+    """``sel`` (sorted by ``key``) with an empty row (``key`` only) at each value of ``grid``
+    between its first and last that it lacks, so that its line breaks there instead of joining
+    two points across a size (or a k) with no data."""
+    have = {r[key] for r in sel}
+    if not have:
+        return []
+    lo, hi = min(have), max(have)
+    by = {r[key]: r for r in sel}
+    return [by.get(g, {key: g}) for g in sorted(set(grid) | have) if lo <= g <= hi]
+
+
+def _get(rows: Sequence[Row], name: str) -> list[float]:
+    """Column ``name`` of ``rows``, NaN where a row lacks it (a gap of :func:`_with_gaps`)."""
+    return [r.get(name, np.nan) for r in rows]
 
 
 def plot_precision(ax: Axes, rows: Sequence[Row], preset: str, density: float) -> Axes:
@@ -91,8 +114,9 @@ def plot_precision(ax: Axes, rows: Sequence[Row], preset: str, density: float) -
     sizes = [r["size"] for sel in series.values() for r in sel]
     for i, (source, sel) in enumerate(series.items()):
         style, name = ATTACK_STYLES[source]
+        sel = _with_gaps(sel, "size", sizes)
         x = [r["size"] + dodge(sizes, i, len(series)) for r in sel]
-        est, lo, hi = ([r[k] for r in sel] for k in ("precision", "ci_low", "ci_high"))
+        est, lo, hi = (_get(sel, k) for k in ("precision", "ci_low", "ci_high"))
         _errorbars(ax, x, est, lo, hi, fmt=style, label=f"{name} (95 % CI)")
     ps = sorted(GENERATION_PRECISION)
     ax.plot(ps, [100 * GENERATION_PRECISION[s] for s in ps], "kD-", ms=4, alpha=0.4, label="paper (CDG)")
@@ -113,10 +137,9 @@ def plot_defences(ax: Axes, rows: Sequence[Row], preset: str, density: float) ->
     series = {m: sel for m, sel in series.items() if sel}
     sizes = [r["size"] for sel in series.values() for r in sel]
     for i, (method, sel) in enumerate(series.items()):
+        sel = _with_gaps(sel, "size", sizes)
         x = [r["size"] + dodge(sizes, i, len(series)) for r in sel]
-        est = [r["immune_fair"] for r in sel]
-        lo = [r.get("fair_ci_low", np.nan) for r in sel]
-        hi = [r.get("fair_ci_high", np.nan) for r in sel]
+        est, lo, hi = (_get(sel, k) for k in ("immune_fair", "fair_ci_low", "fair_ci_high"))
         color = METHOD_COLORS[method]
         _errorbars(
             ax, x, est, lo, hi, fmt=DEFENCE_STYLES[method], color=color, label=f"{DEFENCE_NAMES[method]} (95 % CI)"
@@ -131,14 +154,18 @@ def plot_defences(ax: Axes, rows: Sequence[Row], preset: str, density: float) ->
         alpha=0.5,
         label="paper: gradient band",
     )
+    # The paper's overall figures (gb 95.5 %, traditional 96.5 %) lie one point apart: each its
+    # own dash pattern, and its value in the legend, so that neither hides the other.
+    dashes = iter([(0, (1, 2)), (0, (6, 3)), (0, (3, 2, 1, 2))])
     for method in (m for m in DEFENCE_STYLES if m in DEFENCE_IMMUNE_PRECISION):  # none for ours (gb-iterated)
+        value = 100 * DEFENCE_IMMUNE_PRECISION[method]
         ax.axhline(
-            100 * DEFENCE_IMMUNE_PRECISION[method],
+            value,
             color=METHOD_COLORS[method],
-            ls=":",
-            alpha=0.6,
-            lw=1.2,
-            label=f"paper overall: {DEFENCE_NAMES[method]}",
+            ls=next(dashes),
+            alpha=0.7,
+            lw=1.4,
+            label=f"paper overall: {DEFENCE_NAMES[method]} ({value:.1f} %)",
         )
     size_axis(ax, sizes)
     ax.set_ylabel("immune precision (%), held-out examples")
@@ -174,7 +201,7 @@ def plot_times(ax: Axes, rows: Sequence[Row], preset: str, density: float) -> Ax
     size_axis(ax, sizes)
     if sizes:
         ax.set_yscale("log")
-        ax.legend(fontsize=7, loc="upper left")
+        ax.legend(fontsize=LEGEND_SIZE, loc="upper left")
     ax.set_ylabel("ours: retraining seconds per map (this machine)")
     ax.set_title(f"our training time: {preset}, density {density:g}")
     ax.grid(True, alpha=0.3)
@@ -191,7 +218,7 @@ def summary_figure(precision: Sequence[Row], defences: Sequence[Row], preset: st
     plot_times(axes[1, 0], defences, preset, density)
     paper = plot_paper_times(axes[1, 1])
     paper.set_title("the paper's training time (other machine and unit of work: not comparable)", fontsize="medium")
-    paper.legend(fontsize=7, loc="upper left")
+    paper.legend(fontsize=LEGEND_SIZE, loc="upper left")
     return fig
 
 
@@ -210,14 +237,39 @@ def plot_budget(ax: Axes, rows: Sequence[Row], preset: str, density: float, size
         )
         if not sel:
             continue
-        est, lo, hi = ([r[k] for r in sel] for k in ("success_rate", "ci_low", "ci_high"))
-        _errorbars(ax, [r["n_cells"] for r in sel], est, lo, hi, fmt=style, label=name)
+        ks = [r["n_cells"] for r in sel]
+        sel = _with_gaps(sel, "n_cells", range(min(ks), max(ks) + 1))  # no line across a k without examples
+        x = [r["n_cells"] for r in sel]
+        est, lo, hi = (_get(sel, k) for k in ("success_rate", "ci_low", "ci_high"))
+        _errorbars(ax, x, est, lo, hi, fmt=style, label=name)
+        few = [r for r in sel if "valid" in r and r["valid"] < FEW_EXAMPLES]
+        if few:  # hollow over the filled marker, and how many examples are behind it
+            color = ax.get_lines()[-1].get_color()
+            ax.plot(
+                [r["n_cells"] for r in few],
+                [100 * r["success_rate"] for r in few],
+                linestyle="none",
+                marker=style[0],
+                markerfacecolor="white",
+                markeredgecolor=color,
+                zorder=3,
+            )
+            for r in few:
+                ax.annotate(
+                    f"n={r['valid']}",
+                    (r["n_cells"], 100 * r["success_rate"]),
+                    textcoords="offset points",
+                    xytext=(0, 6),
+                    ha="center",
+                    fontsize=6,
+                    color=color,
+                )
     ax.set_xlabel("cells added k")
     ax.set_ylabel("success rate of valid examples (%)")
     ax.set_ylim(0, 105)
     where = "sizes pooled" if size == "all" else f"N = {size}"
     ax.set_title(f"attack budget (ours): {preset}, density {density:g}, {where}")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, title=f"hollow: fewer than {FEW_EXAMPLES} valid examples (n)", title_fontsize=7)
     return ax
 
 

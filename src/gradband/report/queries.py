@@ -11,7 +11,6 @@ the paper averages per-map precisions.
 
 from __future__ import annotations
 
-import csv
 import io
 import json
 import math
@@ -25,6 +24,7 @@ import numpy as np
 
 from gradband.atomic import atomic_write_text
 from gradband.errors import GradbandError
+from gradband.escape import csv_writer
 from gradband.experiments.columns import ColumnDoc, csv_cell
 from gradband.experiments.store import open_reader
 from gradband.report.paper import DEFENCE_IMMUNE_PRECISION, paper_precision
@@ -753,7 +753,7 @@ def write_csv(path: Path, rows: Sequence[Row], columns: Sequence[ColumnDoc] | No
         names = [c.name for c in columns]
         types = {c.name: c.type for c in columns}
     buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
+    w = csv_writer(buf)
     w.writerow(names)
     for row in rows:
         if columns is not None and list(row.keys()) != names:
@@ -941,10 +941,19 @@ def index_ranges(indices: Iterable[int]) -> str:
     return ", ".join(f"{a}" if a == b else f"{a}-{b}" for a, b in runs)
 
 
+def error_summary(error: str | None) -> str:
+    """The line of a failed job's error text that says what went wrong: of a traceback (what a
+    sweep records), its last line, the exception; of any other text, its first line."""
+    lines = [line.strip() for line in (error or "").splitlines() if line.strip()]
+    if not lines:
+        return "no error recorded"
+    return lines[-1] if lines[0].startswith("Traceback (most recent call last)") else lines[0]
+
+
 def maps_run_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
     """Which maps the run holds (ours): per size, preset and density, the jobs done and failed,
     the maps of the done jobs and their indices in the map stream (per seed, as ranges), and each
-    failed job with the first line of its error. A report merged from pieces of a sweep says here
+    failed job with the line of its error that names it (:func:`error_summary`). A report merged from pieces of a sweep says here
     which maps each group covers, and which jobs failed and why."""
     from gradband.experiments.sweep_config import map_index
 
@@ -963,8 +972,7 @@ def maps_run_table(con: sqlite3.Connection) -> list[dict[str, Any]]:
         if r["status"] == "done":
             g["done"] += 1
         elif r["status"] == "failed":
-            first = (r["error"] or "").strip().splitlines()
-            g["failed"].append(f"{r['job_id']}: {first[0] if first else 'no error recorded'}")
+            g["failed"].append(f"{r['job_id']}: {error_summary(r['error'])}")
     out = []
     for key in sorted(jobs, key=lambda k: (k[1], k[2], k[0])):
         size, preset, density = key
