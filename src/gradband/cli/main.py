@@ -42,6 +42,7 @@ from gradband.cli import report as _report_cli
 from gradband.cli import sensitivity as _sensitivity_cli
 from gradband.cli import sweep as _sweep_cli
 from gradband.cli import train as _train_cli
+from gradband.cli import view as _view_cli
 from gradband.errors import GradbandError
 from gradband.escape import terminal
 
@@ -68,6 +69,7 @@ COMMAND_GROUPS: list[Callable[[Subparsers], None]] = [
     _defend_cli.register,
     _report_cli.register,
     _sensitivity_cli.register,
+    _view_cli.register,
 ]
 
 #: sqlite3 errors that are the database file's or the machine's doing (locked, read-only, disk
