@@ -171,6 +171,10 @@ def test_network_index(capsys: CapSys, agent: dict[str, Path], tmp_path: Path) -
     assert code == 0, err
     assert f"network 1 of {agent['two']} was trained on it (of 2; --index picks another)" in err
     assert json.loads((tmp_path / "x" / "summary.json").read_text())["network"] == 1
+    code, _, err = run(
+        capsys, "attack", "--agent", agent["two"], "--map", agent["map"], "--out", tmp_path / "q", "--no-figures", "-q"
+    )
+    assert code == 0 and err == ""  # --quiet: no word on the network picked
     other = tmp_path / "other.txt"
     other.write_text("S....\n.....\n....G\n")
     code, _, err = run(capsys, "attack", "--agent", agent["two"], "--map", other, "--out", tmp_path / "w")

@@ -256,9 +256,17 @@ def test_cli_writes_summary_and_csv(capsys: CapSys, files: dict[str, Path], tmp_
         ("cell", "3", "0", "1", "3:0", "2")
     ]
     code, stdout, err = run(capsys, *argv, "--json", "--epsilon", "8")
+    assert_one_line_error(code, err, str(out), "not empty", "--force")  # as train, attack and defend
+    (out / "stale.txt").write_text("mine")
+    code, stdout, err = run(capsys, *argv, "--json", "--epsilon", "8", "--force")
+    assert_one_line_error(code, err, "stale.txt", "does not write")  # --force clears only its own files
+    (out / "stale.txt").unlink()
+    code, stdout, err = run(capsys, *argv, "--json", "--epsilon", "8", "--force")
     assert code == 0, err
     printed = json.loads(stdout)  # exactly one JSON object
     assert printed == json.loads((out / "summary.json").read_text()) and printed["epsilon"] == 8.0
+    assert "NOT certified: 1 baffle(s)" in err  # with --json, the text goes to stderr
+    assert sorted(p.name for p in out.iterdir()) == ["succeeded.csv", "summary.json"]
 
 
 @pytest.mark.parametrize(

@@ -58,14 +58,15 @@ def test_demo_runs_then_resumes(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
     assert "1/1 jobs done, 0 failed" in first.out
     assert first.out.rstrip().endswith(f"report: {out / 'report.md'}")
     assert (out / "report.md").is_file()
-    assert "sizes [6], 2 maps each" in first.err and "(resuming)" not in first.err
+    assert first.err == ""  # --quiet: no progress bars and no opening line on stderr
     jobs_before = finished(out)
     assert [(j, s) for j, s, _ in jobs_before] == [("n6-blind-d0.1-s0-c000", "done")]
 
     # Again, into the same directory (--workers only changes [execution]): a resume, no job reruns.
-    assert main(["demo", "--out", str(out), "--quiet", "--workers", "1"]) == 0
+    assert main(["demo", "--out", str(out), "--workers", "1"]) == 0
     second = capsys.readouterr()
-    assert "(resuming)" in second.err
+    assert "sizes [6], 2 maps each" in second.err and "(resuming)" in second.err
+    assert "\r" not in second.err and "\x1b" not in second.err  # stderr is no terminal: plain lines
     assert headline_block(second.out) == table
     assert "1/1 jobs done, 0 failed" in second.out
     assert finished(out) == jobs_before  # same rows, same finish times: nothing re-ran

@@ -102,8 +102,11 @@ def test_merge_two_runs_reports_both_sizes(pieces: tuple[Path, Path], tmp_path: 
         merged = _scalar(out / "results.sqlite", f"SELECT COUNT(*) FROM {table}")
         parts = [_scalar(src / "results.sqlite", f"SELECT COUNT(*) FROM {table}") for src in (a, b)]
         assert merged == sum(parts) and min(parts) > 0, table  # type: ignore[operator,type-var]
-    # a second merge into the same --out replaces the first; nothing is left beside it
-    assert main(["report", str(b), str(a), "--out", str(out)]) == 0
+    # a second merge into the same --out is refused without --force (as every command's --out) ...
+    assert main(["report", str(b), str(a), "--out", str(out)]) == 2
+    assert "not empty; give --force" in _one_line_error(capsys)
+    # ... and with it replaces the first; nothing is left beside it
+    assert main(["report", str(b), str(a), "--out", str(out), "--force"]) == 0
     capsys.readouterr()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["merged"]
     assert sorted(p.name for p in out.iterdir()) == ["report", "report.md", "results.sqlite"]
@@ -299,7 +302,9 @@ def test_report_cli_refusals(pieces: tuple[Path, Path], tmp_path: Path, capsys: 
     busy.mkdir()
     (busy / "notes.txt").write_text("mine")
     assert main(["report", str(a), "--out", str(busy)]) == 2
-    assert "holds notes.txt" in _one_line_error(capsys)
+    assert "not empty; give --force" in _one_line_error(capsys)
+    assert main(["report", str(a), "--out", str(busy), "--force"]) == 2
+    assert "holds 'notes.txt', which gradband report does not write" in _one_line_error(capsys)
     assert (busy / "notes.txt").read_text() == "mine"
     assert main(["export", str(a), "--format", "parquet", "--compact", "--out", str(tmp_path / "pq")]) == 2
     assert "--compact" in _one_line_error(capsys)

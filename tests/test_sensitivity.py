@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import json
 from pathlib import Path
 from typing import Any
 
@@ -113,7 +114,14 @@ def test_resume_skips_finished_readings(tiny_run: tuple[Path, Path, int, str], c
     config, out, _, _ = tiny_run
     before = (out / "base" / "results.sqlite").stat().st_mtime_ns
     assert main(["sensitivity", "--config", str(config), "--out", str(out), "--resume", "--quiet"]) == 0
-    assert "report:" in capsys.readouterr().out
+    printed = capsys.readouterr()
+    assert "report:" in printed.out and printed.err == ""  # --quiet: no line per reading
+    argv = ["sensitivity", "--config", str(config), "--out", str(out), "--resume", "--report-only", "--json"]
+    assert main(argv) == 0
+    printed = capsys.readouterr()
+    doc = json.loads(printed.out)  # one JSON object; the text on stderr
+    assert doc["command"] == "sensitivity" and doc["report"] == str(out / "report" / "report.md")
+    assert doc["failed"] == 0 and doc["readings"] == [] and "report:" in printed.err
     assert (out / "base" / "results.sqlite").stat().st_mtime_ns >= before
     # without --resume a finished reading's directory is refused, as a sweep's is
     assert main(["sensitivity", "--config", str(config), "--out", str(out), "--quiet"]) == 2

@@ -1,17 +1,23 @@
-"""Progress bars on stderr (tqdm), shared by the commands and the sweep driver.
+"""Progress on stderr, shared by the commands and the sweep driver: every bar is a
+:class:`ProgressBar` (nothing else imports tqdm).
 
 - :class:`ProgressBar`: one bar; it counts up to a total, shows a postfix text and, with
-  ``enabled=False`` (``--quiet``), draws nothing;
+  ``enabled=False`` (``--quiet``), draws nothing. Only where stderr is a terminal is it a tqdm
+  bar redrawn in place; where stderr is a file or a pipe it writes plain, complete lines (no
+  ``\\r``, no escape sequence): one at the first change, then at most one per
+  :data:`PLAIN_SECONDS` (10 s) while the count or the text changes, and the last state when it
+  closes;
 - :class:`TrainerProgress`: the progress callback of the batched trainer
   (:meth:`gradband.agents.a2c.BatchedTrainer.train`): a bar of the agents well trained so far,
   read from the records' ``charts/solved_share`` (and ``agents``, the number of agents, where the
   caller adds it), with a postfix made from each record;
-- :func:`write`: a line on stderr that does not break the bars;
+- :func:`write`: a line on stderr that does not break the bars (:func:`stderr_is_terminal`: whether
+  there are bars to break);
 - :class:`ScalarLog`: TensorBoard scalars (``--tensorboard DIR`` of ``train``, ``defend`` and
   ``sweep``, ours), through ``torch.utils.tensorboard`` (``pip install 'gradband[tensorboard]'``).
 
-tqdm is imported when the first bar is made, TensorBoard's writer when the first log is made, so
-importing this module costs nothing.
+tqdm is imported when the first bar is drawn on a terminal, TensorBoard's writer when the first
+log is made, so importing this module costs nothing.
 """
 
 from __future__ import annotations
@@ -24,18 +30,60 @@ from collections.abc import Mapping
 from types import TracebackType
 from typing import Any
 
-__all__ = ["TENSORBOARD_HINT", "ProgressBar", "ScalarLog", "TrainerProgress", "tensorboard_available", "write"]
+__all__ = [
+    "PLAIN_SECONDS",
+    "TENSORBOARD_HINT",
+    "ProgressBar",
+    "ScalarLog",
+    "TrainerProgress",
+    "stderr_is_terminal",
+    "tensorboard_available",
+    "write",
+]
 
 #: How to install what ``--tensorboard`` needs.
 TENSORBOARD_HINT = "pip install 'gradband[tensorboard]'"
 
 
+#: Seconds between two lines of one bar where stderr is not a terminal (:class:`ProgressBar`).
+PLAIN_SECONDS = 10.0
+
+
+def _monotonic() -> float:
+    """The clock of the plain lines' interval (a test replaces it)."""
+    return time.monotonic()
+
+
+def stderr_is_terminal() -> bool:
+    """Whether stderr is a terminal: where a bar is drawn (tqdm) rather than written as lines."""
+    isatty = getattr(sys.stderr, "isatty", None)
+    try:
+        return bool(isatty is not None and isatty())
+    except (ValueError, OSError):  # a closed or detached stream
+        return False
+
+
+def _clock(seconds: float) -> str:
+    """``MM:SS``, or ``H:MM:SS`` from an hour on (as tqdm writes the elapsed time)."""
+    minutes, secs = divmod(int(seconds), 60)
+    hours, minutes = divmod(minutes, 60)
+    return f"{hours}:{minutes:02d}:{secs:02d}" if hours else f"{minutes:02d}:{secs:02d}"
+
+
 class ProgressBar:
-    """One tqdm bar on stderr.
+    """One progress bar on stderr: the one place every command and the sweep show progress.
+
+    Where stderr is a terminal, a tqdm bar, redrawn in place. Elsewhere (redirected to a file, a
+    pipe, a CI log) no cursor movement at all: plain, complete lines ``desc: n/total counting
+    (P %), MM:SS elapsed, postfix``, with no carriage return and no escape sequence (the text
+    goes through :func:`gradband.escape.terminal`): one when the count first changes, then at most
+    one every :data:`PLAIN_SECONDS` seconds while it changes, and the last state at
+    :meth:`close`. ``enabled=False`` (``--quiet``) shows nothing either way.
 
     ``counting``: the text after ``n/total`` (e.g. ``"maps solved"``), which gives the bar the
     layout ``desc: n/total counting |bar| elapsed, postfix``; None: tqdm's own layout (rate and
-    time left). ``position``: the row of the bar when several are shown at once.
+    time left) and, in lines, the plural of ``unit``. ``position``: the row of the bar when
+    several are shown at once in a terminal.
     """
 
     def __init__(
@@ -49,6 +97,22 @@ class ProgressBar:
         initial: int = 0,
         position: int | None = None,
     ) -> None:
+        self.enabled = enabled
+        self.plain = enabled and not stderr_is_terminal()
+        """Whether the bar is written as lines (stderr is not a terminal)."""
+        self.count = initial
+        """What the bar counts so far."""
+        self._total = total
+        self._desc = desc
+        self._counting = counting if counting is not None else f"{unit}s"
+        self._postfix = ""
+        self._start = _monotonic()
+        self._line_at = -math.inf
+        self._shown: tuple[int, int, str] | None = None
+        self._closed = False
+        self._bar: Any = None
+        if not enabled or self.plain:
+            return
         from tqdm import tqdm
 
         options: dict[str, Any] = {
@@ -57,7 +121,6 @@ class ProgressBar:
             "desc": desc,
             "unit": unit,
             "file": sys.stderr,
-            "disable": not enabled,
             "dynamic_ncols": True,
             "leave": True,
         }
@@ -66,40 +129,75 @@ class ProgressBar:
         if position is not None:
             options["position"] = position
         self._bar = tqdm(**options)
-        self.enabled = enabled
-        self.count = initial
-        """What the bar counts so far."""
 
     @property
     def total(self) -> int:
         """The count the bar fills up to."""
-        return int(self._bar.total or 0)
+        return self._total
+
+    def line(self) -> str:
+        """The bar's state as one plain line (what a non-terminal stderr gets)."""
+        share = f" ({100 * self.count / self._total:.0f} %)" if self._total > 0 else ""
+        text = f"{self._desc}: {self.count}/{self._total} {self._counting}{share}, "
+        text += f"{_clock(_monotonic() - self._start)} elapsed"
+        return text + (f", {self._postfix}" if self._postfix else "")
+
+    def _show(self, final: bool = False) -> None:
+        """Write :meth:`line` (plain mode) when the count, the total or the postfix differs from
+        what the last line said, and :data:`PLAIN_SECONDS` have passed since it (``final``: at
+        once)."""
+        now = _monotonic()
+        if not final and now - self._line_at < PLAIN_SECONDS:
+            return
+        state = (self.count, self._total, self._postfix)
+        if state == self._shown:
+            return  # nothing new since the last line but the elapsed time
+        self._line_at, self._shown = now, state
+        write(self.line(), bars_shown=False)
 
     def set_total(self, total: int) -> None:
         """Change the total (redrawn at once)."""
-        if total != self._bar.total:
+        if total == self._total:
+            return
+        self._total = total
+        if self._bar is not None:
             self._bar.total = total
             self._bar.refresh()
+        elif self.plain:
+            self._show()
 
     def set_postfix(self, text: str) -> None:
         """The text after the bar (shown at the next redraw)."""
-        self._bar.set_postfix_str(text, refresh=False)
+        self._postfix = text
+        if self._bar is not None:
+            self._bar.set_postfix_str(text, refresh=False)
 
     def advance(self, n: int = 1) -> None:
         """Count ``n`` more."""
-        self._bar.update(n)
         self.count += n
+        if self._bar is not None:
+            self._bar.update(n)
+        elif self.plain:
+            self._show()
 
     def set_count(self, count: int) -> None:
         """Count ``count`` in all (redrawn even when unchanged, to show a new postfix)."""
         if count != self.count:
             self.advance(count - self.count)
-        else:
+        elif self._bar is not None:
             self._bar.refresh()
+        elif self.plain:
+            self._show()
 
     def close(self) -> None:
-        """Leave the bar as it is on the screen (idempotent)."""
-        self._bar.close()
+        """Leave the bar as it is on the screen, or write its last line (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        if self._bar is not None:
+            self._bar.close()
+        elif self.plain:
+            self._show(final=True)
 
     def __enter__(self) -> ProgressBar:
         return self
@@ -209,12 +307,13 @@ class ScalarLog:
 
 
 def write(message: str, bars_shown: bool = True) -> None:
-    """``message`` as one line on stderr: above the bars while ``bars_shown``, else plainly; its
-    control characters (a file name's ESC, say) as visible escapes (:func:`gradband.escape.terminal`)."""
+    """``message`` as one line on stderr: above the bars while ``bars_shown`` and stderr is a
+    terminal (where bars are drawn), else plainly; its control characters (a file name's ESC,
+    say) as visible escapes (:func:`gradband.escape.terminal`)."""
     from gradband.escape import terminal
 
     message = terminal(message)
-    if bars_shown:
+    if bars_shown and stderr_is_terminal():
         from tqdm import tqdm
 
         tqdm.write(message, file=sys.stderr)

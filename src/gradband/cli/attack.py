@@ -4,11 +4,11 @@
 
     gradband attack --agent CKPT --map m.txt --out DIR [--index I] [--epsilon-factor F]
                     [--epsilon STEPS] [--baselines] [--seed S] [--exhaustive-length L]
-                    [--method cdg|cdg-path] [--path-fit trajectory|ridge]
+                    [--method cdg|cdg-path] [--path-fit trajectory|ridge] [--json] [--quiet] [--force]
 
 Loads the checkpoint (it must hold the map: ``load_checkpoint(..., expect_maps=...)``; of a
 checkpoint of several networks, the one trained on the map, found by its digest and named on
-stderr, or ``--index I``), reads the critic's value map, runs CDG
+stderr unless ``--quiet``, or ``--index I``), reads the critic's value map, runs CDG
 (``--method cdg``, the paper's, default) or CDG-path (``--method cdg-path``, ours, beyond the
 paper: the gradient function fitted to the agent's own greedy path on the clean map,
 :mod:`gradband.attack.cdg_path`; ``--path-fit`` picks its fit points),
@@ -62,6 +62,7 @@ from gradband.cli.options import (
     add_force_option,
     add_json_option,
     add_option,
+    add_quiet_option,
     emit_json,
     ensure_writable_dir,
     human_output,
@@ -137,10 +138,11 @@ def _load_agent(args: argparse.Namespace, gm: Any) -> AgentOnMap:
                 f"was trained on ({Path(agent) / 'maps'} holds them, with the network's number first)"
             )
         index = matches[0]
-        print(
-            terminal(f"{args.map}: network {index} of {agent} was trained on it (of {n}; --index picks another)"),
-            file=sys.stderr,
-        )
+        if not args.quiet:
+            print(
+                terminal(f"{args.map}: network {index} of {agent} was trained on it (of {n}; --index picks another)"),
+                file=sys.stderr,
+            )
         return AgentOnMap(ckpt.model, ckpt.env_config, index)
     if index >= n:
         raise ConfigError(f"--index {index}: the agent {agent} holds {n} network(s) (0..{n - 1})")
@@ -525,4 +527,5 @@ def register(subparsers: Subparsers) -> None:
     p.add_argument("--no-figures", action="store_true", help="do not draw the PNG figures")
     add_force_option(p, "an attack's output (examples, CSV, summary, figures, baselines/)")
     add_json_option(p, "summary.json")
+    add_quiet_option(p, help="no word on stderr on the network picked of several (the attack shows no progress bar)")
     p.set_defaults(func=cmd_attack)

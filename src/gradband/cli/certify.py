@@ -4,7 +4,7 @@
 
     gradband certify --agent DIR --map FILE --max-length L --out DIR [--index I]
                      [--epsilon-factor F] [--epsilon STEPS] [--sampled] [--seed S] [--oracle-seconds S]
-                     [--json] [--quiet]
+                     [--json] [--quiet] [--force]
 
 Loads the checkpoint as ``gradband attack`` does (it must hold the map; ``--index I`` picks one
 network of several), enumerates every horizontal and vertical segment of 1 .. L free cells (not
@@ -27,8 +27,9 @@ decides within S seconds whether ANY memoryless policy of the agent's observatio
 L: ``oracle`` in ``summary.json`` (status, seconds, the core of an infeasible answer), and the
 summary says so, so that no one retrains in vain.
 
-Prints a summary of one screen on stdout, or with ``--json`` exactly one JSON object, the
-summary. A progress bar of the rollouts is shown on stderr unless ``--quiet``.
+Prints a summary of one screen on stdout; with ``--json`` exactly one JSON object on stdout, the
+summary, and the text on stderr. A progress bar of the rollouts is shown on stderr unless
+``--quiet``. A non-empty ``--out`` is refused unless ``--force`` (:data:`CERTIFY_OUTPUTS`).
 """
 
 from __future__ import annotations
@@ -42,17 +43,31 @@ from gradband.atomic import atomic_write_text, json_safe
 from gradband.attack.config import CertifyConfig
 from gradband.attack.criteria import ValidationConfig
 from gradband.cli.attack import _load_agent, add_agent_options
-from gradband.cli.options import add_field_option, add_option, ensure_writable_dir, seed_type
+from gradband.cli.options import (
+    add_field_option,
+    add_force_option,
+    add_json_option,
+    add_option,
+    add_quiet_option,
+    emit_json,
+    ensure_writable_dir,
+    human_output,
+    prepare_out_dir,
+    seed_type,
+)
 from gradband.errors import ConfigError
 from gradband.escape import terminal
 
 if TYPE_CHECKING:
     from gradband.cli.options import Subparsers
 
-__all__ = ["NOT_IN_PAPER", "cmd_certify", "register"]
+__all__ = ["CERTIFY_OUTPUTS", "NOT_IN_PAPER", "cmd_certify", "register"]
 
 #: How the command, its summary and its help label the certification (it is beyond the paper).
 NOT_IN_PAPER = "ours, not in the paper: every straight baffle of 1..L free cells, validated as in Algorithm 2"
+
+#: What ``gradband certify`` writes at the top of ``--out`` (what ``--force`` may clear).
+CERTIFY_OUTPUTS = ("succeeded.csv", "summary.json")
 
 
 def _print_summary(doc: dict[str, Any]) -> None:
@@ -187,6 +202,7 @@ def cmd_certify(args: argparse.Namespace) -> int:
         )
     ckpt = _load_agent(args, gm)
     index = ckpt.index
+    prepare_out_dir(args.out, force=args.force, owned=CERTIFY_OUTPUTS, command="gradband certify")
     out = ensure_writable_dir(args.out)
 
     bars: list[ProgressBar] = []  # made when the number of rollouts is known
@@ -222,10 +238,9 @@ def cmd_certify(args: argparse.Namespace) -> int:
         "files": {"succeeded": str(csv_path), "summary": str(summary_path)},
     }
     atomic_write_text(summary_path, json.dumps(json_safe(doc), indent=1) + "\n")
-    if args.json:
-        print(json.dumps(json_safe(doc)))
-    else:
+    with human_output(args):  # stderr with --json
         _print_summary(doc)
+    emit_json(args, doc)
     return 0
 
 
@@ -265,6 +280,7 @@ def register(subparsers: Subparsers) -> None:
         help="also decide, within S seconds, whether any memoryless policy of this observation is immune "
         "at L (ours; the immunity oracle, extra 'oracle')",
     )
-    p.add_argument("--json", action="store_true", help="print the summary as one JSON object instead of text")
-    p.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
+    add_json_option(p, "the certification's summary.json")
+    add_quiet_option(p, help="no progress bar of the rollouts, and no word on the network picked, on stderr")
+    add_force_option(p, "a certification's output (succeeded.csv, summary.json)")
     p.set_defaults(func=cmd_certify)

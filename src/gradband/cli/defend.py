@@ -49,11 +49,12 @@ in one batched job (:func:`gradband.defence.defend.defend`). Written to OUT:
   round of iterated gradient-band training (:mod:`gradband.defence.iterated`): immune precision on
   the held-out split, retention, train-split examples still succeeding.
 
-A progress bar (tqdm, stderr) shows the maps well trained during the retraining. Bad input: one
-``gradband: error: ...`` line and exit status 2. A non-empty ``--out`` is refused unless
-``--force`` (:data:`DEFEND_OUTPUTS`). Ours: ``--json`` prints ``summary.json``'s object (plus
-``command`` and ``out``) on stdout and the summary on stderr; ``--tensorboard DIR`` logs the
-retraining's records and the results under ``defence/<method>/``.
+A progress bar on stderr (:class:`gradband.progress.ProgressBar`) shows the maps well trained
+during the retraining. Bad input: one ``gradband: error: ...`` line and exit status 2. A
+non-empty ``--out`` is refused unless ``--force`` (:data:`DEFEND_OUTPUTS`). Ours: ``--json``
+prints ``summary.json``'s object (plus ``command`` and ``out``) on stdout and the summary on
+stderr; ``--tensorboard DIR`` logs the retraining's records and the results under
+``defence/<method>/``.
 """
 
 from __future__ import annotations
@@ -64,7 +65,6 @@ import io
 import json
 import math
 import re
-import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -542,21 +542,12 @@ def _defend_any_agent(args: argparse.Namespace, out: Path) -> int:
             generate_path_examples(gm, values[i], clean.trajectory(i), cdg_cfg, connectivity=env.connectivity)
             for i, gm in enumerate(maps)
         ]
-    bar = None
-    if not args.quiet:
-        from tqdm import tqdm
+    from gradband.progress import ProgressBar
 
-        bar = tqdm(total=maps_n, desc="maps defended", unit="map", file=sys.stderr, leave=False)
-
-    def progress(_m: int, _rec: Any) -> None:
-        if bar is not None:
-            bar.update(1)
-
-    try:
-        result = defend_agent(agent, maps, attacks, config, budget, judge_maps=judge, progress=progress)
-    finally:
-        if bar is not None:
-            bar.close()
+    with ProgressBar(maps_n, desc="maps defended", unit="map", enabled=not args.quiet) as bar:
+        result = defend_agent(
+            agent, maps, attacks, config, budget, judge_maps=judge, progress=lambda _m, _rec: bar.advance()
+        )
     rows = [r.to_row() for r in result.per_map]
     fields = list(rows[0]) if rows else []
     buf = io.StringIO()

@@ -1,6 +1,24 @@
 """Pieces every command group uses: the parser types, options made from settings fields, the
 ``(default: X)`` of a help text and the check of an output directory.
 
+The one rule of every command's flags (``tests/test_cli_conventions.py`` walks every command's
+parser and lists each exception with its reason):
+
+- ``--out DIR``: a command that writes an output directory refuses a non-empty one unless
+  ``--force``, which clears it first, and only when it holds nothing but what the command writes
+  (:func:`add_force_option`, :func:`prepare_out_dir`; :func:`check_out_dir` where the command
+  builds the new directory aside, :func:`staged_dir`, so that an error leaves the old one). Run
+  directories are the exception: ``sweep`` and ``sensitivity`` continue one with ``--resume``
+  (``demo`` always does) and never clear hours of results;
+- ``--quiet`` on every command: no progress bars and no human chatter on stderr (which network
+  was picked, what is about to run); what it prints on stdout, its warnings (jobs failed) and its
+  errors stay (:func:`add_quiet_option`);
+- ``--json`` on every command that prints a summary: exactly one JSON object on stdout, the
+  summary, and the human text on stderr (:func:`add_json_option`, :func:`human_output`,
+  :func:`emit_json`);
+- a seed is :func:`seed_type`, a list of seeds (``sweep --seeds 0,1``) :func:`seed_list_type`,
+  the same rule for each.
+
 This module sits below every command module and :mod:`gradband.cli.main` (it imports none of
 them), and imports nothing heavy: building the parser stays cheap.
 
@@ -13,13 +31,15 @@ them), and imports nothing heavy: building the parser stays cheap.
   any work starts;
 - :func:`add_quiet_option`: the one quiet flag, ``--quiet`` (``--no-progress``: its hidden,
   deprecated alias, kept for one release);
+- :func:`seed_type`, :func:`seed_list_type`: the one seed rule, for one seed and for a list;
 - :func:`add_json_option`, :func:`human_output`, :func:`emit_json`: ``--json`` (ours, not the
   paper's): exactly one JSON object on stdout, the command's summary; its human text goes to
   stderr;
 - :func:`add_tensorboard_option`, :func:`check_tensorboard`: ``--tensorboard DIR`` (ours);
 - :func:`add_force_option`, :func:`prepare_out_dir`: a non-empty ``--out`` is refused unless
   ``--force``, which clears it first (only entries the command itself writes; symbolic links are
-  removed, never followed).
+  removed, never followed); :func:`check_out_dir` checks the same without clearing, for a
+  command that builds its output in :func:`staged_dir` and swaps it in at the end.
 """
 
 from __future__ import annotations
@@ -56,6 +76,7 @@ __all__ = [
     "add_option",
     "add_quiet_option",
     "add_tensorboard_option",
+    "check_out_dir",
     "check_random_maps",
     "check_tensorboard",
     "emit_json",
@@ -64,7 +85,9 @@ __all__ = [
     "is_seed_option",
     "human_output",
     "prepare_out_dir",
+    "seed_list_type",
     "seed_type",
+    "staged_dir",
     "with_default",
 ]
 
@@ -116,6 +139,18 @@ def seed_type(text: str) -> int:
     if not (text.isascii() and text.isdigit()) or len(text) > len(str(MAX_SEED)) or int(text) > MAX_SEED:
         raise argparse.ArgumentTypeError(f"must be an integer in 0..{MAX_SEED} (2**63 - 1), got {text!r}")
     return int(text)
+
+
+def seed_list_type(text: str) -> list[int]:
+    """The argparse ``type`` of a list of seeds (``sweep --seeds 0,1,2``): comma-separated, each
+    by :func:`seed_type`'s rule, refused at parse time."""
+    items = [t.strip() for t in text.split(",")]
+    if not text.strip() or any(not t for t in items):
+        raise argparse.ArgumentTypeError(f"expected comma-separated seeds, e.g. 0,1,2, got {text!r}")
+    try:
+        return [seed_type(t) for t in items]
+    except argparse.ArgumentTypeError as exc:
+        raise argparse.ArgumentTypeError(f"each seed {exc}") from None
 
 
 def is_seed_option(dest: str) -> bool:
@@ -226,9 +261,10 @@ def ensure_writable_dir(path: str | os.PathLike[str], *, parent_too: bool = Fals
 def add_quiet_option(
     parser: argparse.ArgumentParser | argparse._ArgumentGroup, help: str = "no progress bars on stderr"
 ) -> None:
-    """Add ``--quiet`` (dest ``quiet``), every command's one name for "no progress bars", and
-    ``--no-progress``, its hidden alias: the name ``sweep`` and ``sensitivity`` used before,
-    deprecated, kept for one release."""
+    """Add ``--quiet`` (dest ``quiet``), every command's one name for "no progress bars and no
+    human chatter on stderr" (stdout, warnings and errors stay), and ``--no-progress``, its hidden
+    alias: the name ``sweep`` and ``sensitivity`` used before, deprecated, kept for one release.
+    ``help``: the command's own words (each help text is unique across the command line)."""
     parser.add_argument("--quiet", "-q", dest="quiet", action="store_true", help=help)
     parser.add_argument("--no-progress", dest="quiet", action="store_true", help=argparse.SUPPRESS)
 
@@ -293,6 +329,41 @@ def _is_ours(name: str, owned: Collection[str]) -> bool:
     return name.startswith(".") and any(name.startswith(f".{o}.") for o in owned)
 
 
+def _entries_to_clear(path: Path, *, force: bool, owned: Collection[str], command: str) -> list[os.DirEntry[str]]:
+    """The entries of ``path`` that ``--force`` clears (none: absent or empty), after the checks of
+    :func:`prepare_out_dir`."""
+    if path.is_symlink() and path.is_dir() and force:
+        raise ConfigError(f"{path}: is a symbolic link; --force does not clear a directory through a link")
+    if not path.is_dir():
+        return []  # absent (created later), or not a directory (ensure_writable_dir says so)
+    try:
+        entries = sorted(os.scandir(path), key=lambda e: e.name)
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the output directory ({exc.strerror or exc})") from None
+    if not entries:
+        return []
+    if not force:
+        raise ConfigError(
+            f"{path}: the output directory is not empty; give --force to clear it, or choose another --out"
+        )
+    foreign = [e.name for e in entries if not _is_ours(e.name, owned)]
+    if foreign:
+        raise ConfigError(
+            f"{path}: holds {foreign[0]!r}, which {command} does not write; --force clears only a "
+            f"directory of {command}'s own output (remove it yourself)"
+        )
+    return entries
+
+
+def check_out_dir(out: str | os.PathLike[str], *, force: bool, owned: Collection[str], command: str) -> Path:
+    """:func:`prepare_out_dir`'s checks without the clearing: for a command that builds its new
+    output aside and swaps it in at the end (:func:`staged_dir`), so that an error leaves the old
+    one as it was. Returns the path."""
+    path = Path(out)
+    _entries_to_clear(path, force=force, owned=owned, command=command)
+    return path
+
+
 def prepare_out_dir(out: str | os.PathLike[str], *, force: bool, owned: Collection[str], command: str) -> Path:
     """Refuse a non-empty output directory ``out`` unless ``force``; with ``force``, clear it.
 
@@ -304,27 +375,7 @@ def prepare_out_dir(out: str | os.PathLike[str], *, force: bool, owned: Collecti
     naming the directory. Call it after the input is checked, before the work starts. Returns
     the path."""
     path = Path(out)
-    if path.is_symlink() and path.is_dir() and force:
-        raise ConfigError(f"{path}: is a symbolic link; --force does not clear a directory through a link")
-    if not path.is_dir():
-        return path  # absent (created later), or not a directory (ensure_writable_dir says so)
-    try:
-        entries = sorted(os.scandir(path), key=lambda e: e.name)
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read the output directory ({exc.strerror or exc})") from None
-    if not entries:
-        return path
-    if not force:
-        raise ConfigError(
-            f"{path}: the output directory is not empty; give --force to clear it, or choose another --out"
-        )
-    foreign = [e.name for e in entries if not _is_ours(e.name, owned)]
-    if foreign:
-        raise ConfigError(
-            f"{path}: holds {foreign[0]!r}, which {command} does not write; --force clears only a "
-            f"directory of {command}'s own output (remove it yourself)"
-        )
-    for entry in entries:
+    for entry in _entries_to_clear(path, force=force, owned=owned, command=command):
         target = Path(entry.path)
         try:
             if entry.is_dir(follow_symlinks=False):
@@ -334,6 +385,40 @@ def prepare_out_dir(out: str | os.PathLike[str], *, force: bool, owned: Collecti
         except OSError as exc:
             raise ConfigError(f"{target}: cannot remove it to clear --out ({exc.strerror or exc})") from None
     return path
+
+
+def _replace_dir(built: Path, out: Path) -> None:
+    """Move the directory ``built`` (made beside ``out``) to ``out``, replacing the directory
+    there, if any, as a whole: the old one is moved aside first and removed once the new one is
+    in place."""
+    if not out.exists():
+        os.replace(built, out)
+        return
+    aside = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+    os.replace(out, aside / out.name)
+    os.replace(built, out)
+    shutil.rmtree(aside)
+
+
+@contextlib.contextmanager
+def staged_dir(out: Path) -> Iterator[Path]:
+    """A new directory beside ``out`` to build a command's whole output in: moved to ``out``
+    (replacing the directory there) when the block ends, removed when it raises, so that an error
+    leaves ``out`` as it was. Check ``out`` first (:func:`check_out_dir`); a link or a file there
+    is refused."""
+    if out.is_symlink() or (out.exists() and not out.is_dir()):
+        raise ConfigError(f"--out {out}: not a directory")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        built = Path(tempfile.mkdtemp(prefix=f".{out.name}.new-", dir=out.parent))
+    except OSError as exc:
+        raise ConfigError(f"--out {out}: cannot write ({exc.strerror or exc})") from None
+    try:
+        yield built
+        _replace_dir(built, out)
+    finally:
+        if built.exists():
+            shutil.rmtree(built)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,18 +1,33 @@
 """``gradband report RUN_DIR`` (or ``SOURCE ... --out DIR``, ours: several pieces of a run merged)
-and ``gradband demo`` (the README's main job)."""
+and ``gradband demo`` (the README's main job).
+
+Both print the headline table (:func:`gradband.report.markdown.headline_rows_for`) and the
+report's path; ``--json``: one JSON object on stdout instead (:func:`run_summary`'s, with the
+headline's rows), the text on stderr. A merged report's non-empty ``--out DIR`` is refused unless
+``--force``; it is rebuilt aside and swapped in, so that an error leaves the old one.
+"""
 
 from __future__ import annotations
 
 import argparse
 import os
-import shutil
+import shlex
 import sys
-import tempfile
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
-from gradband.cli.options import add_option, add_quiet_option, with_default
+from gradband.cli.options import (
+    add_force_option,
+    add_json_option,
+    add_option,
+    add_quiet_option,
+    check_out_dir,
+    emit_json,
+    human_output,
+    staged_dir,
+    with_default,
+)
 from gradband.escape import terminal
 
 if TYPE_CHECKING:
@@ -20,50 +35,53 @@ if TYPE_CHECKING:
 
 
 #: What a merged report directory holds (``gradband report SOURCE ... --out DIR``); a DIR holding
-#: anything else is refused rather than replaced.
+#: anything else is refused rather than replaced, and one holding these only unless ``--force``.
 MERGED_FILES = frozenset({"results.sqlite", "report.md", "report"})
 
 
-def _replace_dir(built: Path, out: Path) -> None:
-    """Move the directory ``built`` to ``out``, replacing a previous merged report there."""
-    if not out.exists():
-        os.replace(built, out)
-        return
-    aside = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
-    os.replace(out, aside / out.name)
-    os.replace(built, out)
-    shutil.rmtree(aside)
+def report_command(run_dir: str | os.PathLike[str]) -> str:
+    """The command that writes the report of the run in ``run_dir`` (quoted for a shell)."""
+    return f"gradband report {shlex.quote(str(run_dir))}"
 
 
-def write_merged_report(sources: list[str], out: Path) -> Path:
+def run_summary(run_dir: Path, command: str, *, swept: bool = False) -> dict[str, Any]:
+    """What ``--json`` of ``sweep``, ``demo`` and ``report`` says of the run in ``run_dir``:
+    ``command``, ``out``, ``results`` (the store), ``jobs`` (done, failed; ``swept``: the run's
+    own directory, so also total and pending, of its saved job list) and ``headline``
+    (:func:`gradband.report.markdown.headline_summary`: one row per size, preset and density;
+    fractions, null where there are none)."""
+    from gradband.report.markdown import headline_summary
+
+    summary: dict[str, Any] = {"command": command, "out": str(run_dir), "results": str(run_dir / "results.sqlite")}
+    summary.update(headline_summary(run_dir))
+    if swept:
+        from gradband.experiments.sweep import sweep_summary
+
+        jobs = sweep_summary(run_dir)
+        summary["jobs"] = {"total": jobs.total, "done": jobs.done, "failed": jobs.failed, "pending": jobs.pending}
+    return summary
+
+
+def print_headline(summary: dict[str, Any]) -> None:
+    """The headline table of a :func:`run_summary`, as Markdown on stdout."""
+    from gradband.report.markdown import headline_markdown
+
+    print(headline_markdown(summary["headline"]))
+
+
+def write_merged_report(sources: list[str], out: Path, force: bool = False) -> Path:
     """Merge ``sources`` (run directories or exported tables) into ``out/results.sqlite`` and
-    write the report there (ours: :mod:`gradband.experiments.merge`). Everything is built in a
-    temporary directory beside ``out`` and moved into place at the end, so an error leaves ``out``
-    as it was."""
-    from gradband.errors import GradbandError
+    write the report there (ours: :mod:`gradband.experiments.merge`). A non-empty ``out`` is
+    refused unless ``force`` (:func:`gradband.cli.options.check_out_dir`). Everything is built in
+    a temporary directory beside ``out`` and moved into place at the end, so an error leaves
+    ``out`` as it was."""
     from gradband.experiments.merge import merge_sources
     from gradband.report.markdown import write_report
 
-    if out.is_symlink() or (out.exists() and not out.is_dir()):
-        raise GradbandError(f"--out {out}: not a directory")
-    if out.is_dir():
-        other = sorted(p.name for p in out.iterdir() if p.name not in MERGED_FILES)
-        if other:
-            raise GradbandError(
-                f"--out {out}: holds {other[0]}, which a merged report does not write (use a new directory)"
-            )
-    try:
-        out.parent.mkdir(parents=True, exist_ok=True)
-        built = Path(tempfile.mkdtemp(prefix=f".{out.name}.new-", dir=out.parent))
-    except OSError as exc:
-        raise GradbandError(f"--out {out}: cannot write ({exc.strerror})") from None
-    try:
+    check_out_dir(out, force=force, owned=MERGED_FILES, command="gradband report")
+    with staged_dir(out) as built:
         merge_sources(sources, built / "results.sqlite")
         write_report(built, name=out.name)
-        _replace_dir(built, out)
-    finally:
-        if built.exists():
-            shutil.rmtree(built)
     return out / "report.md"
 
 
@@ -72,46 +90,56 @@ def cmd_report(args: argparse.Namespace) -> int:
     several sources merged into ``--out`` (ours)."""
     from gradband.errors import GradbandError
     from gradband.experiments.merge import source_kind
-    from gradband.report.markdown import headline_for, write_report
+    from gradband.report.markdown import write_report
 
     sources: list[str] = args.sources
     if args.out is None:
         if len(sources) > 1 or source_kind(Path(sources[0])) != "run":
             raise GradbandError("--out DIR is required to report several sources or exported tables")
+        if args.force:
+            raise GradbandError("--force applies to a merged report's --out DIR only")
         run_dir = Path(sources[0])
         path = write_report(run_dir)
     else:
         run_dir = Path(args.out)
-        path = write_merged_report(sources, run_dir)
-    print(headline_for(run_dir))
-    print(f"\nreport: {terminal(str(path))}")
+        path = write_merged_report(sources, run_dir, force=args.force)
+    summary = {**run_summary(run_dir, "report"), "sources": sources, "report": str(path)}
+    with human_output(args):  # stderr with --json
+        print_headline(summary)
+        print(f"\nreport: {terminal(str(path))}")
+    emit_json(args, summary)
     return 0
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """A complete small run on embedded defaults: sweep (train, attack, validate, defend) and
     report, then the headline table and the report's path."""
-    from gradband.experiments.sweep import run_sweep, sweep_summary
+    from gradband.experiments.sweep import run_sweep
     from gradband.experiments.sweep_config import DEMO, load_sweep_config
-    from gradband.report.markdown import headline_for, write_report
+    from gradband.report.markdown import write_report
 
     out = Path(args.out)
     config = DEMO if args.workers is None else load_sweep_config(None, {"workers": args.workers}, base=DEMO)
     resume = (out / "results.sqlite").is_file()
     t0 = time.perf_counter()
-    print(
-        f"gradband demo: sizes {list(config.sizes)}, {config.maps_per_size} maps each, presets "
-        f"{list(config.presets)}: train -> CDG attack -> validate -> defences -> report, into {terminal(str(out))}"
-        + (" (resuming)" if resume else ""),
-        file=sys.stderr,
-    )
-    run_sweep(config, out, resume=resume, progress=not args.quiet)
-    summary = sweep_summary(out)
+    if not args.quiet:
+        print(
+            f"gradband demo: sizes {list(config.sizes)}, {config.maps_per_size} maps each, presets "
+            f"{list(config.presets)}: train -> CDG attack -> validate -> defences -> report, into "
+            f"{terminal(str(out))}" + (" (resuming)" if resume else ""),
+            file=sys.stderr,
+        )
+    with human_output(args):
+        run_sweep(config, out, resume=resume, progress=not args.quiet)
     path = write_report(out)
-    print(headline_for(out))
-    print(f"\n{summary.done}/{summary.total} jobs done, {summary.failed} failed, in {time.perf_counter() - t0:.0f} s")
-    print(f"report: {terminal(str(path))}")
-    return 0 if summary.failed == 0 else 1
+    summary = {**run_summary(out, "demo", swept=True), "report": str(path), "seconds": time.perf_counter() - t0}
+    jobs = summary["jobs"]
+    with human_output(args):  # stderr with --json
+        print_headline(summary)
+        print(f"\n{jobs['done']}/{jobs['total']} jobs done, {jobs['failed']} failed, in {summary['seconds']:.0f} s")
+        print(f"report: {terminal(str(path))}")
+    emit_json(args, summary)
+    return 0 if jobs["failed"] == 0 else 1
 
 
 def register(subparsers: Subparsers) -> None:
@@ -139,6 +167,9 @@ def register(subparsers: Subparsers) -> None:
         help="merge the SOURCEs into DIR and report there (ours; required with several SOURCEs or "
         "exported tables; default: write into the one RUN_DIR)",
     )
+    add_force_option(rep, "a merged report (results.sqlite, report.md, report/), which is rebuilt")
+    add_json_option(rep, "the run's jobs, the headline table's rows and the report's path")
+    add_quiet_option(rep, help="nothing on stderr but errors (the report shows no progress)")
     rep.set_defaults(func=cmd_report)
 
     demo = subparsers.add_parser(
@@ -158,5 +189,6 @@ def register(subparsers: Subparsers) -> None:
         metavar="K",
         help=with_default("worker processes of the demo sweep", "CPU count"),
     )
-    add_quiet_option(demo, help="hide the demo's progress bars")
+    add_quiet_option(demo, help="hide the demo's progress bars and its opening line on stderr")
+    add_json_option(demo, "the demo's jobs, seconds, headline table's rows and report path")
     demo.set_defaults(func=cmd_demo)

@@ -3,7 +3,7 @@
 ::
 
     gradband sensitivity --config study.toml --out RUN_DIR [--resume] [--only NAME,NAME]
-                         [--report DIR] [--report-only] [--quiet]
+                         [--report DIR] [--report-only] [--quiet] [--json]
 
 The study configuration is :mod:`gradband.experiments.sensitivity`'s (a ``[base]`` sweep
 configuration and ``[[readings]]``, each a name, a factor and overrides). Every reading is
@@ -12,6 +12,8 @@ as a sweep into ``RUN_DIR/<name>/``; ``--resume`` skips the finished readings an
 ``report.md``, ``sensitivity.csv`` and ``precision.png`` are written into ``--report`` (default
 ``RUN_DIR/report/``) over the readings that have results (:mod:`gradband.report.sensitivity`).
 Exit status: 0 when every job of the readings run is done, 1 when some failed, 2 on bad input.
+``--quiet``: no progress bars and no line per reading on stderr; ``--json``: one JSON object on
+stdout (the readings run, the jobs failed or not run, the report's path).
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from gradband.cli.options import add_quiet_option, with_default
+from gradband.cli.options import add_json_option, add_quiet_option, emit_json, human_output, with_default
 from gradband.escape import terminal
 
 if TYPE_CHECKING:
@@ -41,16 +43,18 @@ def cmd_sensitivity(args: argparse.Namespace) -> int:
     out = Path(args.out)
     only = [t.strip() for t in args.only.split(",") if t.strip()] if args.only is not None else None
     failed = 0
+    seconds: dict[str, float] = {}
     if not args.report_only:
-        seconds = run_study(
-            study,
-            out,
-            resume=args.resume,
-            only=only,
-            progress=not args.quiet,
-            log=lambda line: print(line, file=sys.stderr),
-            job_fn=args.job_fn,
-        )
+        with human_output(args):
+            seconds = run_study(
+                study,
+                out,
+                resume=args.resume,
+                only=only,
+                progress=not args.quiet,
+                log=None if args.quiet else lambda line: print(line, file=sys.stderr),
+                job_fn=args.job_fn,
+            )
         for name in seconds:
             summary = sweep_summary(out / name)
             failed += summary.failed + summary.pending
@@ -59,7 +63,11 @@ def cmd_sensitivity(args: argparse.Namespace) -> int:
         command += f" --report {shlex.quote(str(args.report))}"
     report = Path(args.report) if args.report is not None else out / "report"
     path = write_study_report(study, out, report, command + " --resume")
-    print(f"report: {terminal(str(path))}")
+    with human_output(args):  # stderr with --json
+        print(f"report: {terminal(str(path))}")
+    emit_json(
+        args, {"command": "sensitivity", "out": str(out), "readings": list(seconds), "failed": failed, "report": path}
+    )
     if failed:
         print(f"gradband sensitivity: {failed} job(s) failed or not run; --resume reruns them", file=sys.stderr)
         return 1
@@ -86,6 +94,7 @@ def register(subparsers: Subparsers) -> None:
         "--report", default=None, metavar="DIR", help=with_default("where the aggregate is written", "RUN_DIR/report")
     )
     p.add_argument("--report-only", action="store_true", help="run nothing; write the aggregate of what has run")
-    add_quiet_option(p, help="no progress bars of the readings' sweeps on stderr")
+    add_quiet_option(p, help="no progress bars of the readings' sweeps, and no line per reading, on stderr")
+    add_json_option(p, "the readings run, the jobs failed or not run and the report's path")
     p.add_argument("--job-fn", default=None, metavar="MODULE:FUNC", help="per-job function (advanced, tests)")
     p.set_defaults(func=cmd_sensitivity)

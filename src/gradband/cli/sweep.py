@@ -5,9 +5,17 @@
     gradband sweep --out RUN_DIR [--config sweep.toml] [--quick | --demo] [--resume]
                    [--backend local|ray] [--address ADDR] [--workers K]
                    [--sizes 10,20] [--maps-per-size N] [--first-map I] [--presets perceptive,blind]
-                   [--densities 0.1,0.2] [--maps DIR_OR_GLOB ...] [--pairs-per-map K]
-                   [--quiet] [--tensorboard DIR]
-    gradband export RUN_DIR --format csv|csv.gz|parquet [--compact] [--out DIR]
+                   [--densities 0.1,0.2] [--seeds 0,1] [--maps DIR_OR_GLOB ...] [--pairs-per-map K]
+                   [--quiet] [--json] [--tensorboard DIR]
+    gradband export RUN_DIR --format csv|csv.gz|parquet [--compact] [--out DIR] [--force] [--quiet] [--json]
+
+At its end ``sweep`` prints the job counts, the headline table of ``gradband report`` (per size,
+preset and density: CDG's generation precision and GB's immune precision beside the paper's;
+:func:`gradband.report.markdown.headline_rows`) and the ``gradband report RUN_DIR`` command to
+run next; ``--json``: one JSON object on stdout instead (:func:`gradband.cli.report.run_summary`
+plus ``report_command``), the text on stderr. ``--seeds 0,1`` sets the ``seeds`` key (each seed
+by the one seed rule, :func:`gradband.cli.options.seed_list_type`). ``export`` refuses a non-empty
+``--out`` unless ``--force``; it writes the tables aside and swaps them in at the end.
 
 ``--maps DIR_OR_GLOB`` (repeatable; ``--maps-glob`` is the same option) runs the whole study on a
 map set instead of random maps: a directory stands for every ``.txt`` / ``.json`` / ``.npz`` /
@@ -37,10 +45,17 @@ from typing import TYPE_CHECKING, Any
 
 from gradband.cli.options import (
     add_field_option,
+    add_force_option,
+    add_json_option,
     add_option,
     add_quiet_option,
     add_tensorboard_option,
+    check_out_dir,
     check_tensorboard,
+    emit_json,
+    human_output,
+    seed_list_type,
+    staged_dir,
     with_default,
 )
 from gradband.errors import ConfigError
@@ -82,6 +97,8 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
         out["presets"] = _split(args.presets, "--presets", str, "preset names")
     if args.densities is not None:
         out["densities"] = _split(args.densities, "--densities", float, "numbers")
+    if args.seeds is not None:
+        out["seeds"] = args.seeds  # parsed by seed_list_type
     if args.maps is not None:
         for value in args.maps:
             if value.strip().isdigit() and not Path(value).exists():
@@ -105,7 +122,8 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     """``gradband sweep``: run or resume a sweep; the exit status says how it ended."""
-    from gradband.experiments.sweep import CONFIG_FILE, run_sweep, sweep_summary
+    from gradband.cli.report import print_headline, report_command, run_summary
+    from gradband.experiments.sweep import CONFIG_FILE, DB_FILE, run_sweep
     from gradband.experiments.sweep_config import DEMO, QUICK, SweepConfig, load_sweep_config
 
     out = Path(args.out)
@@ -117,26 +135,35 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     check_tensorboard(args)
     log = None if args.tensorboard is None else _SweepLog(args.tensorboard)
     try:
-        run_sweep(config, out, resume=args.resume, job_fn=args.job_fn, progress=not args.quiet, on_job=log)
+        with human_output(args):
+            run_sweep(config, out, resume=args.resume, job_fn=args.job_fn, progress=not args.quiet, on_job=log)
     finally:
         if log is not None:
             log.close()
-    summary = sweep_summary(out)
-    print(
-        terminal(
-            f"sweep {out}: {summary.done} of {summary.total} job(s) done, {summary.failed} failed, "
-            f"{summary.pending} not run; results in {out / 'results.sqlite'}"
-        )
-    )
-    if summary.failed:
+    summary = {**run_summary(out, "sweep", swept=True), "report_command": report_command(out)}
+    jobs = summary["jobs"]
+    with human_output(args):  # stderr with --json
         print(
             terminal(
-                f"gradband sweep: {summary.failed} job(s) failed (tracebacks in {out / 'sweep.log'}); --resume reruns them"
+                f"sweep {out}: {jobs['done']} of {jobs['total']} job(s) done, {jobs['failed']} failed, "
+                f"{jobs['pending']} not run; results in {out / DB_FILE}"
+            )
+        )
+        if jobs["done"]:
+            print()
+            print_headline(summary)
+            print()
+            print(terminal(f"next, the full report (figures, every table): {summary['report_command']}"))
+    emit_json(args, summary)
+    if jobs["failed"]:
+        print(
+            terminal(
+                f"gradband sweep: {jobs['failed']} job(s) failed (tracebacks in {out / 'sweep.log'}); --resume reruns them"
             ),
             file=sys.stderr,
         )
         return EXIT_FAILED
-    if summary.pending:
+    if jobs["pending"]:
         print("gradband sweep: stopped before the end; --resume continues", file=sys.stderr)
         return EXIT_INTERRUPTED
     return 0
@@ -180,8 +207,17 @@ class _SweepLog:
         self.log.close()
 
 
+def _export_outputs() -> frozenset[str]:
+    """What ``gradband export`` writes at the top of ``--out``: one file per table, in any of
+    the formats (what ``--force`` may replace)."""
+    from gradband.experiments.store import SCHEMA
+
+    return frozenset(f"{table}.{suffix}" for table in SCHEMA for suffix in ("csv", "csv.gz", "parquet"))
+
+
 def cmd_export(args: argparse.Namespace) -> int:
-    """``gradband export``: every table of a run's store as CSV or Parquet files."""
+    """``gradband export``: every table of a run's store as CSV or Parquet files, written aside
+    and swapped into ``--out`` at the end (a non-empty one is refused unless ``--force``)."""
     from gradband.experiments.store import ResultStore
     from gradband.experiments.sweep import DB_FILE, SweepError
 
@@ -189,15 +225,20 @@ def cmd_export(args: argparse.Namespace) -> int:
     db = run / DB_FILE
     if not db.is_file():
         raise SweepError(f"{run}: not a sweep run directory (no {DB_FILE})")
+    if args.format == "parquet" and args.compact:
+        raise SweepError("--compact: only with --format csv or csv.gz")
     target = Path(args.out) if args.out is not None else run / args.format
-    with ResultStore(db) as store:
+    check_out_dir(target, force=args.force, owned=_export_outputs(), command="gradband export")
+    with staged_dir(target) as built, ResultStore(db) as store:
         if args.format == "parquet":
-            if args.compact:
-                raise SweepError("--compact: only with --format csv or csv.gz")
-            paths = store.export_parquet(target)
+            paths = store.export_parquet(built)
         else:
-            paths = store.export_csv(target, compress=args.format == "csv.gz", compact=args.compact)
-    print(terminal(f"wrote {len(paths)} {args.format} file(s) to {target}: {', '.join(p.name for p in paths)}"))
+            paths = store.export_csv(built, compress=args.format == "csv.gz", compact=args.compact)
+    files = [target / p.name for p in paths]
+    with human_output(args):  # stderr with --json
+        print(terminal(f"wrote {len(files)} {args.format} file(s) to {target}: {', '.join(p.name for p in files)}"))
+    summary = {"command": "export", "run": str(run), "format": args.format, "compact": args.compact}
+    emit_json(args, {**summary, "out": str(target), "files": files})
     return 0
 
 
@@ -230,6 +271,7 @@ def _add_execution_options(parser: argparse.ArgumentParser) -> None:
         help="jobs at once",
     )
     add_quiet_option(run, help="no progress bars on stderr")
+    add_json_option(run, "the jobs' counts, the headline table's rows and the report command")
     add_tensorboard_option(run, "jobs done and failed, and each job's precisions (sweep/...)")
     run.add_argument(
         "--job-fn",
@@ -271,6 +313,13 @@ def register(subparsers: Subparsers) -> None:
     )
     what.add_argument("--presets", default=None, metavar="P,P", help="observation presets: perceptive,blind")
     what.add_argument("--densities", default=None, metavar="D,D", help="obstacle densities, e.g. 0.1,0.2")
+    what.add_argument(
+        "--seeds",
+        type=seed_list_type,
+        default=None,
+        metavar="S,S",
+        help="seeds of the maps, the training and the defences, e.g. 0,1 (one run of the study per seed)",
+    )
     what.add_argument(
         "--maps",
         "--maps-glob",
@@ -314,4 +363,7 @@ def register(subparsers: Subparsers) -> None:
         "stays small; 'gradband report' on it writes the same report",
     )
     e.add_argument("--out", default=None, metavar="DIR", help=with_default("output directory", "RUN_DIR/<format>"))
+    add_force_option(e, "exported tables (<table>.csv, .csv.gz, .parquet), which are replaced as a whole")
+    add_quiet_option(e, help="nothing on stderr but errors (the export shows no progress)")
+    add_json_option(e, "the exported files")
     e.set_defaults(func=cmd_export)

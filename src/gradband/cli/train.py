@@ -16,8 +16,9 @@
 
 Training runs until every map is *well trained* (greedy path within ``path_ratio`` x the BFS
 shortest path, :mod:`gradband.agents.a2c`) or a budget (``--max-seconds``, ``--max-updates``) ends.
-A progress bar on stderr (tqdm) shows maps solved / total, samples per second and the time
-left on the budget (an upper bound: training stops early once all maps are solved).
+A progress bar on stderr (:class:`gradband.progress.ProgressBar`) shows maps solved / total,
+samples per second and the time left on the budget (an upper bound: training stops early once
+all maps are solved).
 
 Output: the checkpoint (:func:`gradband.agents.checkpoint.save_checkpoint`, its ``report`` holding
 per-map solved / path length / shortest / solved_at_update and totals), the maps as text files
@@ -952,6 +953,7 @@ def register(subparsers: Subparsers) -> None:
         help=with_default("step limit", "the environment's T_max"),
     )
     add_json_option(ev, "the rollouts per map")
+    add_quiet_option(ev, help="nothing on stderr but errors (eval shows no progress bar)")
     _map_options(ev, "evaluated on")
     ev.set_defaults(func=cmd_eval)
 

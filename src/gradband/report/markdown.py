@@ -68,6 +68,7 @@ from gradband.report.queries import (
     collect_tables,
     connect,
     defence_table,
+    job_counts,
     mean_defined,
     precision_table,
     training_table,
@@ -88,6 +89,9 @@ __all__ = [
     "figures_section",
     "headline",
     "headline_for",
+    "headline_markdown",
+    "headline_rows",
+    "headline_summary",
     "headline_section",
     "headline_table",
     "judgements_section",
@@ -278,28 +282,61 @@ def headline(con: sqlite3.Connection) -> str:
     return headline_table(precision_table(con, "cdg"), defence_table(con), training_table(con))
 
 
-def headline_table(precision: Sequence[Row], defences: Sequence[Row], training: Sequence[Row]) -> str:
-    """:func:`headline` from the rows of the CDG precision, defence and training tables."""
+def headline_rows(precision: Sequence[Row], defences: Sequence[Row], training: Sequence[Row]) -> list[Row]:
+    """The headline's numbers as data, one row per size, preset and density (fractions, NaN where
+    there are none): maps and how many were well trained, CDG's mean generation precision and its
+    95 % interval, GB's immune precision (fair protocol) and its interval over the maps judged, and
+    the paper's two figures. :func:`headline_markdown` prints them; ``--json`` of ``gradband
+    sweep``, ``demo`` and ``report`` gives them (:func:`headline_summary`)."""
     prec = {(r["size"], r["preset"], r["density"]): r for r in precision if r["source"] == "cdg"}
     imm = {(r["size"], r["preset"], r["density"]): r for r in defences if r["method"] == "gb"}
     train = {(r["size"], r["preset"], r["density"]): r for r in training}
+    rows = []
+    for key in sorted(train):
+        size, preset, density = key
+        p, g, t = prec.get(key), imm.get(key), train[key]
+        paper_gen, paper_imm = paper_precision(size)
+        rows.append(
+            {
+                "size": size,
+                "preset": preset,
+                "density": density,
+                "maps": t["maps"],
+                "well_trained": t["well_trained"],
+                "precision": p["precision"] if p else math.nan,
+                "precision_ci_low": p["ci_low"] if p else math.nan,
+                "precision_ci_high": p["ci_high"] if p else math.nan,
+                "paper_precision": paper_gen,
+                "immune_precision": g["immune_fair"] if g else math.nan,
+                "immune_ci_low": g["fair_ci_low"] if g else math.nan,
+                "immune_ci_high": g["fair_ci_high"] if g else math.nan,
+                "maps_judged": g["maps_judged"] if g else 0,
+                "paper_immune_precision": paper_imm,
+            }
+        )
+    return rows
+
+
+def headline_markdown(rows: Sequence[Row]) -> str:
+    """The headline table of :func:`headline_rows`' rows, as Markdown."""
     lines = [
         "| N | preset | density | well trained | CDG mean generation precision % [95 % CI] | paper | GB immune precision % [95 % CI] | maps judged | paper |",
         "|---:|---|---:|---:|---|---:|---|---:|---:|",
     ]
-    for key in sorted(train):
-        size, preset, density = key
-        p = prec.get(key)
-        g = imm.get(key)
-        t = train[key]
-        paper_gen, paper_imm = paper_precision(size)
+    for r in rows:
         lines.append(
-            f"| {_size(size)} | {_md(preset)} | {density:g} | {t['well_trained']}/{t['maps']} | "
-            f"{_fmt_ci(p['precision'], p['ci_low'], p['ci_high']) if p else 'n/a'} | {_paper_pct(paper_gen)} | "
-            f"{_fmt_ci(g['immune_fair'], g['fair_ci_low'], g['fair_ci_high']) if g else 'n/a'} | "
-            f"{g['maps_judged'] if g else 0} | {_paper_pct(paper_imm)} |"
+            f"| {_size(r['size'])} | {_md(r['preset'])} | {r['density']:g} | {r['well_trained']}/{r['maps']} | "
+            f"{_fmt_ci(r['precision'], r['precision_ci_low'], r['precision_ci_high'])} | "
+            f"{_paper_pct(r['paper_precision'])} | "
+            f"{_fmt_ci(r['immune_precision'], r['immune_ci_low'], r['immune_ci_high'])} | "
+            f"{r['maps_judged']} | {_paper_pct(r['paper_immune_precision'])} |"
         )
     return "\n".join(lines)
+
+
+def headline_table(precision: Sequence[Row], defences: Sequence[Row], training: Sequence[Row]) -> str:
+    """:func:`headline` from the rows of the CDG precision, defence and training tables."""
+    return headline_markdown(headline_rows(precision, defences, training))
 
 
 def _made_by(revision: str | None, version: str | None, resumed: str | None) -> str:
@@ -1013,10 +1050,19 @@ def write_report(run_dir: str | os.PathLike[str], name: str | None = None) -> Pa
     return path
 
 
-def headline_for(run_dir: str | os.PathLike[str]) -> str:
-    """:func:`headline` of the run in ``run_dir``."""
+def headline_summary(run_dir: str | os.PathLike[str]) -> Row:
+    """What ``--json`` of ``sweep``, ``demo`` and ``report`` says of the run in ``run_dir``, read
+    through one connection: ``jobs`` (done and failed, :func:`~gradband.report.queries.job_counts`)
+    and ``headline`` (:func:`headline_rows`)."""
     con = connect(Path(run_dir))
     try:
-        return headline(con)
+        counts = job_counts(con)
+        rows = headline_rows(precision_table(con, "cdg"), defence_table(con), training_table(con))
     finally:
         con.close()
+    return {"jobs": {"done": counts.get("done", 0), "failed": counts.get("failed", 0)}, "headline": rows}
+
+
+def headline_for(run_dir: str | os.PathLike[str]) -> str:
+    """:func:`headline` of the run in ``run_dir``."""
+    return headline_markdown(headline_summary(run_dir)["headline"])
