@@ -220,7 +220,7 @@ def test_cli_defend_a_generalist(capsys: CapSys, agent: G.GeneralistAgent, tmp_p
     with open(out / "maps.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert [int(r["map_index"]) for r in rows] == [0, 1, 2]
-    assert doc["defended"] == sum(r["defended"] == "True" for r in rows)
+    assert doc["defended"] == sum(r["defended"] == "true" for r in rows)
     assert sorted(p.name for p in out.iterdir()) == ["maps.csv", "summary.json"]
 
 

@@ -189,17 +189,24 @@ def test_budget_curves_render_one_curve_per_attack() -> None:
         _budget_row("cdg", 1, 0.3),
         _budget_row("cdg-path", 1, 0.8),
         _budget_row("cdg-path", 3, 0.6),
-        _budget_row("random", 1, 0.2),
+        {**_budget_row("random", 1, 0.2), "valid": 3},  # few examples: hollow, n written
         _budget_row("cdg", 1, 0.9, size=10),  # another size: not in the pooled curves
         {**_budget_row("cdg", 5, 0.5), "preset": "perceptive"},
     ]
     ax = plot_budget(Figure().add_subplot(1, 1, 1), rows, "blind", 0.1)
-    curves = {str(c.get_label()): (list(c.lines[0].get_xdata()), list(c.lines[0].get_ydata())) for c in ax.containers}
-    assert curves == {
-        "CDG": ([1, 2], [30.0, 10.0]),
-        "CDG-path (ours)": ([1, 3], [80.0, 60.0]),
-        "random baffles": ([1], [20.0]),
+    curves = {
+        str(c.get_label()): (list(c.lines[0].get_xdata()), [round(float(y), 6) for y in c.lines[0].get_ydata()])
+        for c in ax.containers
     }
+    assert str(curves) == str(
+        {
+            "CDG": ([1, 2], [30.0, 10.0]),
+            "CDG-path (ours)": ([1, 2, 3], [80.0, float("nan"), 60.0]),  # no line across k = 2: no examples there
+            "random baffles": ([1], [20.0]),
+        }
+    )
+    # the one point that rests on fewer than ten valid examples: hollow, its n written above it
+    assert [t.get_text() for t in ax.texts] == ["n=3"]
     assert "ours" in ax.get_title() and ax.get_xlabel() == "cells added k"
     fig = budget_figure(rows, "blind", 0.1)
     from io import BytesIO
@@ -337,7 +344,7 @@ def test_index_ranges_joins_consecutive_indices() -> None:
 
 def test_maps_run_table_says_which_maps_and_which_jobs_failed(tmp_path: Path) -> None:
     """Two pieces' worth of jobs with a gap (maps 0-1 and 4-5 done, 2-3 failed), a second seed,
-    and a map-file job: the table gives the index ranges and the failed job's first error line."""
+    and a map-file job: the table gives the index ranges and the line of the failed job's error that names it."""
     with ResultStore(tmp_path / "results.sqlite") as store:
         for seed, chunk, indices in ((0, 0, (0, 1)), (0, 2, (4, 5)), (1, 0, (0, 1))):
             spec = JobSpec(f"n8-blind-d0.1-s{seed}-c00{chunk}", 8, "blind", 0.1, seed, chunk, indices)
@@ -366,7 +373,10 @@ def test_maps_run_table_says_which_maps_and_which_jobs_failed(tmp_path: Path) ->
     assert (perc["jobs_done"], perc["maps"], perc["map_indices"]) == (0, 0, None)
     assert perc["failed_jobs"] == "n8-perceptive-d0.1-s0-c000: no error recorded"
     lines = maps_run_section(rows)
-    assert "2 job(s) failed; each is listed with the first line of its error, and its maps are in no table." in lines[2]
+    assert (
+        "2 job(s) failed; each is listed with its error (a traceback's last line), and its maps are in no table."
+        in lines[2]
+    )
     assert (
         "| 8 | blind | 0.1 | 3 | 1 | 6 | s0: 0-1, 4-5; s1: 0-1 | n8-blind-d0.1-s0-c001: MemoryError: out of memory |"
         in lines

@@ -24,9 +24,11 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import os
 import sys
 import time
 from collections.abc import Mapping
+from pathlib import Path
 from types import TracebackType
 from typing import Any
 
@@ -269,20 +271,31 @@ def tensorboard_available() -> bool:
     return importlib.util.find_spec("tensorboard") is not None
 
 
+def run_name() -> str:
+    """A new run's subdirectory name: its UTC start time and the process id
+    (``20261224-231702-4242``), unique on a machine and sorted by time."""
+    return f"{time.strftime('%Y%m%d-%H%M%S', time.gmtime())}-{os.getpid()}"
+
+
 class ScalarLog:
     """TensorBoard scalars in ``log_dir`` (ours; needs :data:`TENSORBOARD_HINT`).
 
-    :meth:`record` logs a trainer record (:class:`TrainerProgress`): every key with a ``/``
+    Each run writes into a subdirectory of its own, ``log_dir/<run_name()>``. :meth:`record`
+    logs a trainer record (:class:`TrainerProgress`): every key with a ``/``
     (``losses/...``, ``charts/...``, CleanRL's names: ``charts/episodic_return``,
     ``charts/episodic_length``) plus ``charts/samples_per_second`` and ``charts/updates``, at
     step ``samples``, under ``prefix`` (``"defence/gb/"``: one series per defence);
     :meth:`scalars` logs any values at a given step.
     """
 
-    def __init__(self, log_dir: str, prefix: str = "") -> None:
+    def __init__(self, log_dir: str, prefix: str = "", run: str | None = None) -> None:
         from torch.utils.tensorboard import SummaryWriter
 
-        self.writer = SummaryWriter(log_dir=log_dir)
+        self.run_dir = Path(log_dir) / (run or run_name())
+        """Where this run's events go: one subdirectory of ``log_dir`` per run, so that a rerun
+        into the same ``log_dir`` is a run of its own in TensorBoard, not a second series mixed
+        into the first's steps."""
+        self.writer = SummaryWriter(log_dir=str(self.run_dir))
         self.prefix = prefix
         """Put before every tag."""
 

@@ -61,7 +61,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import io
 import json
 import math
 import re
@@ -548,13 +547,10 @@ def _defend_any_agent(args: argparse.Namespace, out: Path) -> int:
         result = defend_agent(
             agent, maps, attacks, config, budget, judge_maps=judge, progress=lambda _m, _rec: bar.advance()
         )
+    from gradband.attack.validation import write_csv
+
     rows = [r.to_row() for r in result.per_map]
-    fields = list(rows[0]) if rows else []
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=fields, lineterminator="\n")
-    w.writeheader()
-    w.writerows(rows)
-    atomic_write_text(out / "maps.csv", buf.getvalue())
+    write_csv(out / "maps.csv", rows, list(rows[0]) if rows else [])  # text escaped for spreadsheets
     before, after = result.other_clean()
     d = result.defended()
     summary = {

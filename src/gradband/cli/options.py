@@ -424,16 +424,20 @@ def staged_dir(out: Path) -> Iterator[Path]:
 # ---------------------------------------------------------------------------------------------
 # --tensorboard
 # ---------------------------------------------------------------------------------------------
-def add_tensorboard_option(parser: argparse.ArgumentParser | argparse._ArgumentGroup, what: str) -> None:
+def add_tensorboard_option(
+    parser: argparse.ArgumentParser | argparse._ArgumentGroup, what: str, step: str = "environment samples"
+) -> None:
     """Add ``--tensorboard DIR`` (dest ``tensorboard``; ours): also log ``what`` as TensorBoard
-    scalars in DIR (:class:`gradband.progress.ScalarLog`)."""
+    scalars in a new subdirectory of DIR per run (:class:`gradband.progress.ScalarLog`); the help
+    says what the step axis counts (``step``)."""
     from gradband.progress import TENSORBOARD_HINT
 
     parser.add_argument(
         "--tensorboard",
         default=None,
         metavar="DIR",
-        help=f"also log {what} as TensorBoard scalars in DIR (ours; needs: {TENSORBOARD_HINT})",
+        help=f"also log {what} as TensorBoard scalars in a new subdirectory of DIR per run, the step axis "
+        f"counting {step} (ours; needs: {TENSORBOARD_HINT})",
     )
 
 

@@ -272,7 +272,7 @@ def _add_execution_options(parser: argparse.ArgumentParser) -> None:
     )
     add_quiet_option(run, help="no progress bars on stderr")
     add_json_option(run, "the jobs' counts, the headline table's rows and the report command")
-    add_tensorboard_option(run, "jobs done and failed, and each job's precisions (sweep/...)")
+    add_tensorboard_option(run, "jobs done and failed, and each job's precisions (sweep/...)", "jobs recorded")
     run.add_argument(
         "--job-fn",
         default=None,

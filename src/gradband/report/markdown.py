@@ -424,7 +424,7 @@ def maps_run_section(maps_run: Sequence[Row]) -> list[str]:
         "ranges of map indices; the figures above are over these maps (and, for precision, their well-trained "
         "agents). "
         + (
-            f"{failed} job(s) failed; each is listed with the first line of its error, and its maps are in no table."
+            f"{failed} job(s) failed; each is listed with its error (a traceback's last line), and its maps are in no table."
             if failed
             else "No job failed."
         ),
@@ -979,7 +979,32 @@ def figures_section(figures: Sequence[str]) -> list[str]:
         "retraining seconds per map, and, on a panel of its own, the paper's seconds per map (an i5-6400 "
         "running a paced Python 2.7 maze: not comparable with ours)."
     )
-    return ["", "## Figures", "", legend, ""] + [f"![{f}]({f})" for f in figures] + [""]
+    lines = ["", "## Figures", "", legend, ""]
+    for f in figures:
+        lines += [f"![{f}]({f})", "", f"*{_figure_caption(f)}*", ""]
+    return lines
+
+
+#: The caption under each kind of figure (the file name's first word).
+FIGURE_CAPTIONS = {
+    "summary": "Summary of {group}: generation precision and immune precision (held-out examples, fair protocol) "
+    "against map size with 95 % intervals, the paper's figures beside; our and the paper's training seconds "
+    "per map. A line breaks at a size without data.",
+    "budget": "Attack budget of {group} (ours): success rate of the valid examples against the cells k a baffle "
+    "adds, sizes pooled, 95 % clustered Wilson intervals; hollow points rest on fewer than ten valid examples "
+    "(their n is written above them); a line breaks at a k without examples.",
+    "distribution": "Per-map distributions of {group} (ours): for each map size, the share of maps at or below "
+    "each per-map value, with the paper's one-map figures as vertical lines.",
+}
+
+
+def _figure_caption(path: str) -> str:
+    """The caption of the figure file ``path`` (``report/summary-blind-d0.1.png``)."""
+    stem = Path(path).stem
+    kind, _, group = stem.partition("-")
+    preset, _, density = group.rpartition("-d")
+    words = f"{_md(preset)}, density {_md(density)}" if preset else _md(group)
+    return FIGURE_CAPTIONS.get(kind, "{group}").format(group=words)
 
 
 # ---------------------------------------------------------------------------------------------
