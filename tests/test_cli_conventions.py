@@ -34,14 +34,13 @@ NO_QUIET = {
     "map generate": "writes one map file; prints one line on stdout and nothing on stderr",
     "map show": "prints the map itself on stdout and nothing on stderr",
     "map check": "prints one line per map file on stdout and nothing on stderr",
-    "view": "new beside this rule (issue 30, item 1), written by others: to be brought under it",
+    "view": "prints its summary on stdout and nothing on stderr (no progress bar: seconds per thousand maps)",
 }
 #: Commands without --json: what they print is not a summary.
 NO_JSON = {
     "map show": "prints a map (the .json map format is the machine-readable one)",
     "map generate": "its output is the map file (.json is a format of its own); it prints one line",
     "map check": "prints OK per file or one error line; the exit status is the answer",
-    "view": "new beside this rule (issue 30, item 1), written by others: to be brought under it",
 }
 
 

@@ -478,3 +478,11 @@ def test_browser_screenshot_is_not_blank(real_run: Path, tmp_path: Path, capsys:
     rgb = (image[..., :3] * 255).round().astype(int) if image.dtype.kind == "f" else image[..., :3].astype(int)
     assert ((rgb == (0x2E, 0x7D, 0x32)).all(axis=-1)).sum() > 50
     assert ((rgb == (0xC6, 0x28, 0x28)).all(axis=-1)).sum() > 50
+
+
+def test_json_is_one_object_on_stdout(real_run: Path, tmp_path: Path, capsys: CapSys) -> None:
+    code, stdout, err = run(capsys, "view", real_run, "--out", tmp_path / "page", "--json")
+    assert code == 0, err
+    doc = json.loads(stdout)
+    assert doc["command"] == "view" and doc["page"] == str(tmp_path / "page" / "index.html")
+    assert doc["maps"] >= 1 and doc["bytes"] > 0 and "open" in err

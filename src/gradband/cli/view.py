@@ -13,7 +13,15 @@ from __future__ import annotations
 import argparse
 from typing import TYPE_CHECKING
 
-from gradband.cli.options import add_force_option, add_option, ensure_writable_dir, prepare_out_dir
+from gradband.cli.options import (
+    add_force_option,
+    add_json_option,
+    add_option,
+    emit_json,
+    ensure_writable_dir,
+    human_output,
+    prepare_out_dir,
+)
 from gradband.escape import terminal
 
 if TYPE_CHECKING:
@@ -36,15 +44,18 @@ def cmd_view(args: argparse.Namespace) -> int:
         prepare_out_dir(args.out, force=args.force, owned=VIEW_OUTPUTS, command="gradband view")
         out = ensure_writable_dir(args.out)
         result = source.write(entries, out, max_maps=args.max_maps)
-    print(
-        terminal(
-            f"gradband view: {result.maps} map{'' if result.maps == 1 else 's'} ({result.drawn} drawn), "
-            f"{result.bytes / 1e6:.1f} MB: "
-            f"open {result.page} in a browser (file://, offline)"
+    with human_output(args):
+        print(
+            terminal(
+                f"gradband view: {result.maps} map{'' if result.maps == 1 else 's'} ({result.drawn} drawn), "
+                f"{result.bytes / 1e6:.1f} MB: "
+                f"open {result.page} in a browser (file://, offline)"
+            )
         )
-    )
-    for note in result.notes:
-        print(terminal(f"note: {note}"))
+        for note in result.notes:
+            print(terminal(f"note: {note}"))
+    summary = {"maps": result.maps, "drawn": result.drawn, "bytes": result.bytes, "page": str(result.page)}
+    emit_json(args, {"command": "view", **summary, "notes": list(result.notes)})
     return 0
 
 
@@ -91,4 +102,5 @@ def register(subparsers: Subparsers) -> None:
         help="only the K lowest map indices of each size, density and seed (default: all)",
     )
     add_force_option(p, "an earlier page (index.html, maps/)")
+    add_json_option(p, "the page written (maps, maps drawn, bytes, its path, notes)")
     p.set_defaults(func=cmd_view)
