@@ -1,4 +1,5 @@
-"""The README's "Where things are" list names exactly the modules under ``src/gradband``."""
+"""``docs/layout.md`` ("Where things are") names exactly the modules under ``src/gradband``; the
+README keeps its two commands, its quick-start, its findings and a map of the docs that exist."""
 
 from __future__ import annotations
 
@@ -10,11 +11,10 @@ PACKAGE = ROOT / "src" / "gradband"
 
 
 def listed_layout() -> dict[str, set[str]]:
-    """Package (``""`` for the core) -> module names, from the README's ``text`` block."""
-    text = (ROOT / "README.md").read_text(encoding="utf-8")
-    section = text.split("## Where things are", 1)[1]
+    """Package (``""`` for the core) -> module names, from docs/layout.md's ``text`` block."""
+    section = (ROOT / "docs" / "layout.md").read_text(encoding="utf-8")
     block = re.search(r"```text\n(.*?)```", section, re.S)
-    assert block, "README: no ```text block under 'Where things are'"
+    assert block, "docs/layout.md: no ```text block"
     layout: dict[str, set[str]] = {}
     for line in block.group(1).splitlines():
         head, _, names = line.partition(" ")
@@ -59,3 +59,16 @@ def test_readme_test_command_is_what_ci_runs() -> None:
     ci = (ROOT / ".ci" / "run").read_text(encoding="utf-8").splitlines()
     marker = next(i for i, line in enumerate(ci) if "the README's test command, verbatim" in line)
     assert ci[marker + 1] == block.group(1).strip()
+
+
+def test_readme_is_the_front_door_and_its_doc_links_exist() -> None:
+    """The README holds the two commands, the quick-start, the findings and the map of the docs;
+    the reference lives in docs/ (issue 30), and every file the README links to exists."""
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    sections = re.findall(r"(?m)^## (.+)$", text)
+    assert sections == ["Two commands for a fresh machine", "Python quick-start", "Documentation", "What we find"]
+    links = re.findall(r"\]\(([^)#]+)\)", text)
+    assert {"docs/cli.md", "docs/choices.md", "docs/layout.md", "docs/paper.md"} <= set(links)
+    for link in links:
+        if "://" not in link:
+            assert (ROOT / link).exists(), link
