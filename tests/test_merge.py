@@ -368,3 +368,102 @@ def test_differing_clock_budgets_merge_and_are_kept_per_job(
 def test_equal_clock_budgets_give_no_note(pieces: tuple[Path, Path], tmp_path: Path) -> None:
     result = merge_sources(list(pieces), tmp_path / "m.sqlite")
     assert not any("Wall-clock budgets" in n for n in result.notes)
+
+
+# ---------------------------------------------------------------------------------------------
+# The spatial data (ours: record_spatial = true): exported, merged, and an old store without it
+# ---------------------------------------------------------------------------------------------
+#: A tiny sweep that records the spatial data: PIECE's settings, CDG and the random baseline, no defence.
+SPATIAL_PIECE = dataclasses.replace(
+    PIECE,
+    record_spatial=True,
+    attacks=("cdg",),
+    defences=(),
+    baselines=("random",),
+)
+
+
+@pytest.fixture(scope="module")
+def spatial_piece(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("merge-spatial") / "run"
+    run_sweep(SPATIAL_PIECE, out, progress=False)
+    return out
+
+
+def altered_copy(run: Path, dest: Path, *statements: str) -> Path:
+    """A copy of the run directory ``run`` at ``dest``, ``statements`` run on its store."""
+    shutil.copytree(run, dest)
+    con = sqlite3.connect(dest / "results.sqlite")
+    try:
+        with con:
+            for sql in statements:
+                con.execute(sql)
+    finally:
+        con.close()
+    return dest
+
+
+def _rows(db: Path, sql: str) -> list[tuple[object, ...]]:
+    con = sqlite3.connect(db)
+    try:
+        return con.execute(sql).fetchall()
+    finally:
+        con.close()
+
+
+SPATIAL_SQL = "SELECT * FROM spatial ORDER BY map_uid"
+CELLS_SQL = "SELECT example_id, source, map_uid, cells, trajectory FROM examples ORDER BY map_uid, source, example_id"
+
+
+@pytest.mark.parametrize("options", [("--format", "csv"), ("--format", "csv.gz", "--compact")])
+def test_spatial_table_exports_and_merges(
+    spatial_piece: Path, pieces: tuple[Path, Path], tmp_path: Path, capsys: CapSys, options: tuple[str, ...]
+) -> None:
+    exported = _export(spatial_piece, tmp_path / "tables", *options, capsys=capsys)
+    suffix = ".csv.gz" if "csv.gz" in options else ".csv"
+    assert (exported / f"spatial{suffix}").is_file()
+    # merged with a piece that recorded nothing: the settings agree (record_spatial is the sweep's own key)
+    out = tmp_path / "merged"
+    assert main(["report", str(exported), str(pieces[1]), "--out", str(out)]) == 0
+    capsys.readouterr()
+    db = out / "results.sqlite"
+    assert _rows(db, SPATIAL_SQL) == _rows(spatial_piece / "results.sqlite", SPATIAL_SQL)  # every value, exactly
+    assert len(_rows(db, SPATIAL_SQL)) == 2
+    store_cells = _rows(spatial_piece / "results.sqlite", CELLS_SQL)
+    assert all(isinstance(r[3], str) for r in store_cells)
+    if "--compact" in options:  # the report reads no cells: a compact export leaves them out
+        assert _scalar(db, "SELECT COUNT(*) FROM examples WHERE cells IS NOT NULL") == 0
+    else:
+        keys = {r[0:3] for r in store_cells}
+        assert [r for r in _rows(db, CELLS_SQL) if r[0:3] in keys] == store_cells
+    # the other piece's examples are "not recorded"
+    assert (
+        _scalar(
+            db, "SELECT COUNT(*) FROM examples e JOIN maps m USING(job_id) WHERE m.size = 8 AND e.cells IS NOT NULL"
+        )
+        == 0
+    )
+
+
+def test_store_without_spatial_data_still_reports(spatial_piece: Path, tmp_path: Path, capsys: CapSys) -> None:
+    """A store made before the spatial data was recorded: no table spatial, no examples.cells / trajectory."""
+    old = altered_copy(
+        spatial_piece,
+        tmp_path / "old",
+        "DROP TABLE spatial",
+        "ALTER TABLE examples DROP COLUMN trajectory",
+        "ALTER TABLE examples DROP COLUMN cells",
+    )
+    assert main(["report", str(old)]) == 0
+    capsys.readouterr()
+    assert (old / "report.md").is_file()
+    reader = connect(old)
+    try:
+        assert reader.execute("SELECT COUNT(*) FROM examples").fetchone()[0] > 0
+    finally:
+        reader.close()
+    # merged with the same job as recorded: the rows agree on the columns both hold (one job, copied once)
+    out = tmp_path / "merged"
+    assert main(["report", str(old), str(spatial_piece), "--out", str(out)]) == 0
+    capsys.readouterr()
+    assert _scalar(out / "results.sqlite", "SELECT COUNT(*) FROM jobs") == 1

@@ -677,6 +677,7 @@ def test_sections_are_exactly_the_dataclass_fields() -> None:
 
 def test_every_field_round_trips_including_none(tmp_path: Path) -> None:
     config = SweepConfig(
+        record_spatial=True,
         env=EnvConfig(connectivity=8, collision="terminate", shaping=False, max_steps=77),
         train=TrainConfig(n_envs=3, area_per_env_block=None, episode_horizon=None, tail_max_envs=64, kernels="torch"),
         model=dataclasses.replace(SweepConfig().model, encoding="fourier", hidden=17, value_scale=2.5),
@@ -799,3 +800,15 @@ def test_sweep_tensorboard(tmp_path: Path, capsys: CapSys) -> None:
     assert [int(v) for _, v in scalars["sweep/jobs_done"]] == list(range(1, 9))
     assert len(scalars["sweep/precision_cdg"]) == 8 and all(0 <= v <= 1 for _, v in scalars["sweep/precision_cdg"])
     assert len(scalars["sweep/immune_fair_gb"]) == 8
+
+
+def test_record_spatial_is_written_only_when_on(tmp_path: Path) -> None:
+    """record_spatial (ours) is off by default and then absent from to_toml's text (a committed
+    config.toml reads as before the key existed); on, it round-trips; a non-boolean is refused."""
+    assert SweepConfig().record_spatial is False
+    assert "record_spatial" not in to_toml(SweepConfig())
+    assert "record_spatial = true" in to_toml(SweepConfig(record_spatial=True))
+    path = tmp_path / "sweep.toml"
+    path.write_text("record_spatial = 1\n", encoding="utf-8")
+    with pytest.raises(ConfigError, match="key 'record_spatial': expected true or false, got 1"):
+        load_sweep_config(path)

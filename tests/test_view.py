@@ -486,3 +486,111 @@ def test_json_is_one_object_on_stdout(real_run: Path, tmp_path: Path, capsys: Ca
     doc = json.loads(stdout)
     assert doc["command"] == "view" and doc["page"] == str(tmp_path / "page" / "index.html")
     assert doc["maps"] >= 1 and doc["bytes"] > 0 and "open" in err
+
+
+# ---------------------------------------------------------------------------------------------
+# The spatial data (ours: record_spatial = true)
+# ---------------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def spatial_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A tiny real sweep that records the spatial data (test_merge's SPATIAL_PIECE: 2 maps of 6 x 6)."""
+    from gradband.experiments.sweep import run_sweep
+    from test_merge import SPATIAL_PIECE
+
+    out = tmp_path_factory.mktemp("view-spatial") / "run"
+    run_sweep(SPATIAL_PIECE, out, progress=False)
+    return out
+
+
+def test_spatial_rows_decode_and_reach_the_page(spatial_run: Path, tmp_path: Path, capsys: CapSys) -> None:
+    from gradband.experiments.spatial import decode_cells, decode_mask, decode_points, decode_values
+
+    con = sqlite3.connect(spatial_run / "results.sqlite")
+    con.row_factory = sqlite3.Row
+    spatial = {r["map_uid"]: dict(r) for r in con.execute("SELECT * FROM spatial")}
+    examples = [dict(r) for r in con.execute("SELECT * FROM examples ORDER BY rowid")]
+    maps = {r["map_uid"]: dict(r) for r in con.execute("SELECT * FROM maps")}
+    con.close()
+    assert len(spatial) == 2 and set(spatial) == set(maps)
+    for uid, row in spatial.items():
+        gm = stream_map(6, maps[uid]["map_index"], maps[uid]["density"], maps[uid]["seed"])
+        assert (row["height"], row["width"]) == (6, 6) and row["preset"] == "blind"
+        values = decode_values(row["value_map"], 6, 6)
+        assert values.shape == (6, 6) and values.dtype == np.float32 and np.isfinite(values).all()
+        assert decode_mask(row["band_cells"], 6, 6).shape == (6, 6)
+        descent = decode_points(row["descent"])
+        assert descent and descent[0] == (float(gm.start[0]), float(gm.start[1]))  # the descent starts at S
+        assert len(decode_points(row["curve"])) == len(decode_points(row["band_upper"])) == 64
+        path = decode_cells(row["clean_path"])
+        assert path[0] == gm.start and all(not gm.obstacles[y, x] for x, y in path)
+        assert row["band_case"] in ("both_sides", "one_side", "no_obstacles")
+    assert {e["source"] for e in examples} == {"cdg", "random"}
+    for e in examples:
+        cells = decode_cells(e["cells"])
+        assert len(cells) == e["n_cells"]
+        assert (e["trajectory"] is None) == (e["t_total"] is None)  # recorded where rolled out
+        if e["trajectory"] is not None:
+            run_cells = decode_cells(e["trajectory"])
+            assert run_cells[-1] == (e["final_x"], e["final_y"]) and not set(run_cells) & set(cells)
+
+    out = tmp_path / "page"
+    view(capsys, spatial_run, out)
+    for entry in page_data(out)["maps"]:
+        (run_data,) = map_data(out, entry)["runs"]
+        sp, row = run_data["spatial"], spatial[entry["uid"]]
+        assert run_data["spatial_note"].startswith("recorded")
+        want = decode_values(row["value_map"], 6, 6)
+        assert np.allclose(np.array(sp["values"], dtype=np.float64), want, rtol=1e-3, atol=1e-6)
+        assert sp["band"] == ["".join("1" if c else "0" for c in line) for line in decode_mask(row["band_cells"], 6, 6)]
+        assert [tuple(c) for c in sp["clean_path"]] == decode_cells(row["clean_path"])
+        assert [tuple(p) for p in sp["descent"]] == decode_points(row["descent"])
+        ex = rows_of(run_data["tables"]["examples"])
+        assert [r["cells"] for r in ex] == [e["cells"] for e in examples if e["map_uid"] == entry["uid"]]
+
+
+def test_view_without_spatial_data_says_not_recorded(real_run: Path, tmp_path: Path, capsys: CapSys) -> None:
+    from gradband.report.view import NOT_RECORDED
+
+    out = tmp_path / "page"
+    view(capsys, real_run, out)
+    for entry in page_data(out)["maps"]:
+        for run_data in map_data(out, entry)["runs"]:
+            assert run_data["spatial"] is None and run_data["spatial_note"] == NOT_RECORDED
+            assert all(r["cells"] is None and r["trajectory"] is None for r in rows_of(run_data["tables"]["examples"]))
+    assert "record_spatial = true" in NOT_RECORDED
+
+
+def test_browser_draws_the_recorded_band(spatial_run: Path, tmp_path: Path, capsys: CapSys) -> None:
+    out = tmp_path / "page"
+    view(capsys, spatial_run, out)
+    entry = page_data(out)["maps"][0]
+    data = map_data(out, entry)
+    (run_data,) = data["runs"]
+    example = next(r for r in rows_of(run_data["tables"]["examples"]) if r["trajectory"] is not None)
+    fragment = urlencode({"map": entry["uid"], "source": example["source"], "example": example["example_id"]})
+    dom, console = dump_dom(out / "index.html", fragment)
+    assert errors_box(dom) == "" and console == ""
+    tags = StartTags(dom)
+    svg = tags.by_id("map-svg")
+    assert svg["data-drawn"] == entry["uid"] and svg["data-spatial"] == "recorded"
+    for id_ in ("value-map", "band", "band-upper", "band-lower", "gradient-curve", "descent", "clean-path"):
+        tags.by_id(id_)
+    classes = [a.get("class") for _, a in tags.tags]
+    assert classes.count("value-cell") == 36
+    assert classes.count("band-cell") == sum(line.count("1") for line in run_data["spatial"]["band"])
+    assert classes.count("baffle") == example["n_cells"]
+    if example["n_cells"]:
+        tags.by_id("baffle")
+    tags.by_id("attacked-path")
+    assert not [a for _, a in tags.tags if a.get("id") == "spatial-missing"]
+    # the page of a run without the spatial data draws none of it, and says why
+    from test_merge import altered_copy
+
+    plain = tmp_path / "plain"
+    view(capsys, altered_copy(spatial_run, tmp_path / "copy", "DROP TABLE spatial"), plain)
+    dom, console = dump_dom(plain / "index.html", urlencode({"map": entry["uid"]}))
+    assert errors_box(dom) == "" and console == ""
+    tags = StartTags(dom)
+    assert tags.by_id("map-svg")["data-spatial"] == "none" and not [a for _, a in tags.tags if a.get("id") == "band"]
+    tags.by_id("spatial-missing")
+    assert "trajectories: not recorded \u2014 run the sweep with record_spatial = true." in dom

@@ -141,6 +141,14 @@ _PRESET = _c(
 )
 _SOURCE = _c("source", "text", "the attack: cdg (the paper's), random or exhaustive (baselines, ours)")
 _OLD = "the store was written before this column was recorded"
+#: What NULL means in a spatial column: the sweep did not record it.
+_NOT_RECORDED = "not recorded (the sweep's record_spatial is false), or " + _OLD
+_NUM = r"-?[0-9]+(?:\.[0-9]+)?"
+#: Cells "x:y;x:y" (integers; "none": no cell, gradband.experiments.spatial).
+_CELLS = r"none|-?[0-9]+:-?[0-9]+(?:;-?[0-9]+:-?[0-9]+)*"
+#: Map points "x:y;x:y" (decimals; "none": no point).
+_POINTS = f"none|{_NUM}:{_NUM}(?:;{_NUM}:{_NUM})*"
+_BASE64 = r"[A-Za-z0-9+/]*={0,2}"
 
 #: Every column of every table of the result store, in :data:`~gradband.experiments.store.SCHEMA`'s order.
 STORE_COLUMNS: dict[str, tuple[ColumnDoc, ...]] = {
@@ -326,6 +334,22 @@ STORE_COLUMNS: dict[str, tuple[ColumnDoc, ...]] = {
             "no band",
         ),
         _c("on_clean_path", "boolean", "the baffle covers a cell of the clean agent's greedy path (ours)", "", _OLD),
+        _c(
+            "cells",
+            "text",
+            "the baffle's cells as x:y pairs joined by ; (none: no cell; ours)",
+            "",
+            _NOT_RECORDED,
+            pattern=_CELLS,
+        ),
+        _c(
+            "trajectory",
+            "text",
+            "the attacked greedy run's cells, start first, as x:y pairs joined by ; (ours)",
+            "",
+            "not rolled out (blocking, empty), or " + _NOT_RECORDED,
+            pattern=_CELLS,
+        ),
     ),
     "attacks": (
         _JOB,
@@ -519,6 +543,47 @@ STORE_COLUMNS: dict[str, tuple[ColumnDoc, ...]] = {
         _c("n_immune", "integer", "of them, F_attack = 0 against the defended agent", "examples"),
         _c("immune", "real", "n_immune / n_examples", "share 0-1", "no example"),
     ),
+    "spatial": (
+        _JOB,
+        _UID,
+        _PRESET,
+        _c("height", "integer", "rows of the map (of value_map and band_cells)", "cells", low=1),
+        _c("width", "integer", "columns of the map", "cells", low=1),
+        _c(
+            "value_map",
+            "text",
+            "the value map V(x, y) CDG read: base64 of height x width float32 little-endian, row-major (V[y, x])",
+            pattern=_BASE64,
+        ),
+        _c(
+            "descent",
+            "text",
+            "CDG's steepest-descent points (x, y), start first, as x:y pairs joined by ;",
+            pattern=_POINTS,
+        ),
+        _c(
+            "curve",
+            "text",
+            "the fitted gradient function v = p(u) over the band's u range, sampled: x:y;x:y",
+            pattern=_POINTS,
+        ),
+        _c("band_upper", "text", "the band's upper bound v = p(u) + U, sampled: x:y;x:y", pattern=_POINTS),
+        _c("band_lower", "text", "the band's lower bound v = p(u) + L, sampled: x:y;x:y", pattern=_POINTS),
+        _c("band_case", "text", "both_sides, one_side or no_obstacles (GradientBand.case)"),
+        _c(
+            "band_cells",
+            "text",
+            "the cells whose centre lies in the band: base64 of numpy.packbits of the row-major height x width mask",
+            pattern=_BASE64,
+        ),
+        _c(
+            "coefficients",
+            "text",
+            "p's coefficients a_0 .. a_k in the working frame, joined by ;",
+            pattern=r"(?:[-+0-9.eE]+(?:;[-+0-9.eE]+)*)?",
+        ),
+        _c("clean_path", "text", "the clean greedy run's cells, start first, as x:y pairs joined by ;", pattern=_CELLS),
+    ),
 }
 
 
@@ -558,7 +623,7 @@ def csv_cell(value: Any, type: str) -> str:
 #: attack and baseline). ``tests/test_merge.py`` checks that the report from a compact export
 #: equals the report from the store.
 COMPACT_DROP: dict[str, tuple[str, ...]] = {
-    "examples": ("example_id", "kind", "idx", "t_total", "final_x", "final_y", "f_attack"),
+    "examples": ("example_id", "kind", "idx", "t_total", "final_x", "final_y", "f_attack", "cells", "trajectory"),
 }
 
 #: The columns ``gradband export --compact`` keeps only on the rows of one attack (ours): the

@@ -32,6 +32,12 @@ Certification (ours, when ``attacks`` lists ``"certify"``): after validation, ev
 clean agent against every straight baffle of at most ``[certify] max_length`` cells
 (:mod:`gradband.attack.certify`; one ``certification`` row per map).
 
+With the sweep's ``record_spatial`` (ours, off by default) a job also returns the spatial data
+of every map (table ``spatial``: the value map CDG read, its descent, the gradient function and
+the band, the clean greedy path; :func:`gradband.experiments.spatial.spatial_row`) and of every
+example (``examples.cells``, ``examples.trajectory``: the attacked greedy run, recorded by the
+validation's own rollouts), for ``gradband view`` to draw.
+
 Every setting comes from the sweep's configuration
 (:class:`gradband.experiments.sweep_config.SweepConfig`: its sections are the settings
 dataclasses of the steps); :func:`job_settings` fills in what a job derives (observation preset,
@@ -147,16 +153,27 @@ def example_rows(
     clean_paths: Sequence[set[tuple[int, int]]],
 ) -> list[dict[str, Any]]:
     """One row per example; ``on_clean_path`` says whether the baffle covers a cell of the clean
-    agent's greedy path (a diagnostic the paper does not report)."""
+    agent's greedy path (a diagnostic the paper does not report). When ``val`` recorded its
+    trajectories (the sweep's ``record_spatial``), each row also holds its baffle's ``cells`` and
+    the attacked run's ``trajectory`` (None: not rolled out)."""
+    from gradband.experiments.spatial import encode_cells
+
+    spatial = val.rollouts.trajectories is not None
     rows = []
     counter: dict[int, int] = {}
     for o in val.examples:
         eid = counter.get(o.map_id, 0)
         counter[o.map_id] = eid + 1
         on_path = bool(clean_paths[o.map_id] & set(o.cells))
-        rows.append(
-            _example_row(job_id, uids[o.map_id], preset, source, eid, o, maps[o.map_id], band_share[o.map_id], on_path)
+        row = _example_row(
+            job_id, uids[o.map_id], preset, source, eid, o, maps[o.map_id], band_share[o.map_id], on_path
         )
+        if spatial:
+            row["cells"] = encode_cells(o.cells)
+            row["trajectory"] = (
+                None if o.rollout_index is None else encode_cells(val.rollouts.trajectory(o.rollout_index))
+            )
+        rows.append(row)
     return rows
 
 
@@ -270,6 +287,7 @@ def run_pipeline(
             "certification",
             "defence_judgements",
             "certified_defences",
+            "spatial",
         )
     }
     n = len(maps)
@@ -346,11 +364,22 @@ def run_pipeline(
     clean = rollout(model, maps, env_config, record_trajectories=True)
     trajectories = [clean.trajectory(i) for i in range(n)]
     paths = [set(t) for t in trajectories]
+    spatial = config.record_spatial  # ours: the spatial data too (table spatial, examples.cells / trajectory)
+    if spatial:
+        from gradband.experiments.spatial import spatial_row
+
+        rows["spatial"] = [
+            spatial_row(job_id, uids[i], preset, gm, values[i], cdg[i], trajectories[i]) for i, gm in enumerate(maps)
+        ]
     timed("cdg", t0)
 
     # 4. Validation module, CDG and baselines (greedy, or sampled with the job's seed).
     t0 = time.perf_counter()
-    sampling = {"greedy": config.validation.greedy, "seed": None if config.validation.greedy else seed}
+    sampling: dict[str, Any] = {
+        "greedy": config.validation.greedy,
+        "seed": None if config.validation.greedy else seed,
+        "record_trajectories": spatial,
+    }
     val = validate(model, maps, cdg, env_config, config=config.validation, **sampling)
     timed("validate", t0)
     rows["examples"] += example_rows(job_id, uids, preset, "cdg", val, maps, shares, paths)

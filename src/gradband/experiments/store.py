@@ -10,9 +10,10 @@ since the database was made (``ALTER TABLE ... ADD COLUMN``), so extending a tab
 - ``jobs``: one row per job with its status (``done`` / ``failed``), seconds and finish time;
 - the *result tables* (:data:`RESULT_TABLES`: ``maps``, ``agents``, ``examples``, ``attacks``,
   ``defences``, ``timings``, and, ours, ``defence_rounds`` (the per-round rows of iterated
-  gradient-band training), ``certification`` (straight-baffle certification of the clean agents)
-  and ``defence_judgements`` (every defended agent judged on every attack's example set)): what a
-  job computed, each row carrying its ``job_id``.
+  gradient-band training), ``certification`` (straight-baffle certification of the clean agents),
+  ``defence_judgements`` (every defended agent judged on every attack's example set) and
+  ``spatial`` (the value map, descent, gradient function, band and clean path of each map, when
+  the sweep's ``record_spatial`` is true)): what a job computed, each row carrying its ``job_id``.
 
 Durability: the database is in WAL mode with ``synchronous=FULL``. A job's rows and its ``jobs``
 row are written by :meth:`ResultStore.write_job` in ONE transaction, so a job is either wholly
@@ -180,6 +181,9 @@ SCHEMA: dict[str, tuple[Column, ...]] = {
         ("dist_goal", "REAL"),
         ("band_obstacle_density", "REAL"),
         ("on_clean_path", "INTEGER"),
+        # Spatial data (ours; sweep key record_spatial; NULL when off or in stores made before it).
+        ("cells", "TEXT"),  # the baffle's cells, "x:y;x:y"
+        ("trajectory", "TEXT"),  # the attacked greedy run's cells, start first, "x:y;x:y"
     ),
     "attacks": (
         ("job_id", "TEXT"),
@@ -283,12 +287,30 @@ SCHEMA: dict[str, tuple[Column, ...]] = {
         ("n_immune", "INTEGER"),  # of them, F_attack = 0 against the defended agent
         ("immune", "REAL"),  # n_immune / n_examples (NULL without examples)
     ),
+    # The spatial data CDG read and made (ours; sweep key record_spatial = true): one row per map
+    # and job. Absent in stores made before it was recorded.
+    "spatial": (
+        ("job_id", "TEXT"),
+        ("map_uid", "TEXT"),
+        ("preset", "TEXT"),
+        ("height", "INTEGER"),
+        ("width", "INTEGER"),
+        ("value_map", "TEXT"),  # base64 of float32 little-endian, row-major (height, width)
+        ("descent", "TEXT"),  # the steepest-descent points, "x:y;x:y"
+        ("curve", "TEXT"),  # the fitted gradient function v = p(u), sampled, "x:y;x:y"
+        ("band_upper", "TEXT"),  # the band's upper bound p(u) + U, sampled
+        ("band_lower", "TEXT"),  # the band's lower bound p(u) + L, sampled
+        ("band_case", "TEXT"),
+        ("band_cells", "TEXT"),  # base64 of the band's centre mask, numpy packbits, row-major
+        ("coefficients", "TEXT"),  # p's coefficients a_0 .. a_k, ";"-separated
+        ("clean_path", "TEXT"),  # the clean greedy run's cells, start first
+    ),
 }
 
 #: The tables that stores made before they were recorded lack (SCHEMA's comments: "Absent in
 #: stores made before it was recorded"); a reader takes a missing one as empty.
 LATER_TABLES: frozenset[str] = frozenset(
-    {"defence_rounds", "certification", "certified_defences", "defence_judgements"}
+    {"defence_rounds", "certification", "certified_defences", "defence_judgements", "spatial"}
 )
 
 #: Primary keys (other tables have none; they are indexed on ``job_id``).

@@ -25,6 +25,7 @@ fields, and its defaults that dataclass's (the one place a default lives)::
                                   # "certify" (ours): certify every well-trained clean agent ([certify])
     map_files = []                # globs or directories; non-empty: run on these files, not on random maps
     pairs_per_map = 1             # start/destination pairs per map file (gradband.world.movingai.endpoint_pairs)
+    record_spatial = false        # ours: also store value maps, descent, band, baffle cells, trajectories
 
     [env]                         # gradband.world.env.EnvConfig (observation: from presets)
     connectivity = 4              # 4 or 8 moves; CDG's blocking check uses the same
@@ -499,6 +500,8 @@ class SweepConfig(_Validated):
     densities, maps_per_size unused). See "Map sets" in the module docstring."""
     pairs_per_map: int = _opt(1, expect="an integer >= 1", check=lambda v: v >= 1, most=MAX_PAIRS)
     """Start/destination pairs per map file, each its own map entry (map files only)."""
+    record_spatial: bool = _opt(False, expect="true or false")
+    """Also store the spatial data of CDG and validation (ours): table ``spatial`` and ``examples.cells`` / ``trajectory``."""
     env: EnvConfig = field(default_factory=EnvConfig)
     """The environment (``[env]``); ``observation`` is each job's preset."""
     train: TrainConfig = field(default_factory=TrainConfig)
@@ -1000,6 +1003,8 @@ def to_toml(config: SweepConfig) -> str:
     if not config.agents:  # a sweep of per-map agents only reads as it did before 'agents' existed
         data.pop("agents", None)
         data.pop("agent", None)
+    if not config.record_spatial:  # off (the default): the text reads as it did before the key existed
+        data.pop("record_spatial", None)
     lines = ["# gradband sweep configuration"]
     tables = []
     for key, value in data.items():

@@ -34,6 +34,7 @@
   const svg = document.getElementById("map-svg");
   const SVG_NS = svg.namespaceURI; // the inline <svg>'s own namespace: no URL written here
   const LIST_LIMIT = 300;
+  const NOT_RECORDED = "not recorded \u2014 run the sweep with record_spatial = true";
   const state = { map: null, run: null, source: null, example: null };
   const loaded = new Map();
   const requested = new Set();
@@ -307,12 +308,67 @@
     });
     if (!data.runs.length) tabs.append(el("span", { class: "note" }, "no done job holds this map"));
 
-    drawMap(data, examples, chosen);
+    drawMap(data, run, examples, chosen);
     renderTerms(run, chosen);
     renderPanels(data, run, sources, examples);
   }
 
-  function drawMap(data, examples, chosen) {
+  // The value map's colour: light yellow (lowest) to blue (highest) by the value's rank among the
+  // map's values (a critic's few outliers would otherwise paint the rest of the map one colour).
+  function valueColour(t) {
+    const a = [255, 247, 188], b = [65, 105, 200];
+    return "rgb(" + a.map(function (c, i) { return Math.round(c + t * (b[i] - c)); }).join(",") + ")";
+  }
+  function polyline(points, cls, id) {
+    const attrs = { class: cls, points: points.map(function (p) { return (p[0] + 0.5) + "," + (p[1] + 0.5); }).join(" ") };
+    if (id) attrs.id = id;
+    return svgEl("polyline", attrs);
+  }
+  function parseCells(text) {
+    if (typeof text !== "string" || !text || text === "none") return [];
+    return text.split(";").map(function (p) { const q = p.split(":"); return [Number(q[0]), Number(q[1])]; });
+  }
+  // The spatial data under the grid: the value map, the band's cells.
+  function drawSpatialUnder(sp) {
+    const sorted = [];
+    sp.values.forEach(function (line) { line.forEach(function (v) { if (v !== null) sorted.push(v); }); });
+    sorted.sort(function (a, b) { return a - b; });
+    function rank(v) { // share of the map's values below v, 0 .. 1 (binary search)
+      let lo = 0, hi = sorted.length;
+      while (lo < hi) { const mid = (lo + hi) >> 1; if (sorted[mid] < v) lo = mid + 1; else hi = mid; }
+      return sorted.length > 1 ? lo / (sorted.length - 1) : 0.5;
+    }
+    const g = svgEl("g", { id: "value-map", "data-low": sorted.length ? sorted[0] : "", "data-high": sorted.length ? sorted[sorted.length - 1] : "" });
+    sp.values.forEach(function (line, y) {
+      line.forEach(function (v, x) {
+        if (v === null) return;
+        const r = svgEl("rect", { class: "value-cell", x: x, y: y, width: 1, height: 1, fill: valueColour(Math.min(1, rank(v))) });
+        r.append(svgEl("title", {}));
+        r.firstChild.textContent = "V(" + x + ", " + y + ") = " + number(v);
+        g.append(r);
+      });
+    });
+    svg.append(g);
+    const band = svgEl("g", { id: "band-cells" });
+    sp.band.forEach(function (line, y) {
+      for (let x = 0; x < line.length; x++) {
+        if (line.charAt(x) === "1") band.append(svgEl("rect", { class: "band-cell", x: x, y: y, width: 1, height: 1 }));
+      }
+    });
+    svg.append(band);
+  }
+  // Over the grid: the band's bounds, the gradient function, the descent, the clean path.
+  function drawSpatialOver(sp) {
+    const g = svgEl("g", { id: "band" });
+    if (sp.upper.length) g.append(polyline(sp.upper, "band-bound", "band-upper"));
+    if (sp.lower.length) g.append(polyline(sp.lower, "band-bound", "band-lower"));
+    if (sp.curve.length) g.append(polyline(sp.curve, "curve", "gradient-curve"));
+    svg.append(g);
+    if (sp.clean_path.length) svg.append(polyline(sp.clean_path, "clean-path", "clean-path"));
+    if (sp.descent.length) svg.append(polyline(sp.descent, "descent", "descent"));
+  }
+
+  function drawMap(data, run, examples, chosen) {
     clear(svg);
     const legend = document.getElementById("legend");
     clear(legend);
@@ -331,6 +387,8 @@
     svg.setAttribute("width", String(W * px));
     svg.setAttribute("height", String(H * px));
     svg.append(svgEl("rect", { class: "free", x: 0, y: 0, width: W, height: H }));
+    const sp = run && run.spatial && run.spatial.width === W && run.spatial.height === H ? run.spatial : null;
+    if (sp) drawSpatialUnder(sp);
     if (px >= 8) {
       let d = "";
       for (let x = 1; x < W; x++) d += "M" + x + " 0V" + H;
@@ -356,6 +414,15 @@
       r.class = "section";
       svg.append(svgEl("rect", r));
     }
+    if (sp) drawSpatialOver(sp);
+    const baffle = chosen ? parseCells(chosen.cells) : [];
+    const attacked = chosen ? parseCells(chosen.trajectory) : [];
+    if (attacked.length) svg.append(polyline(attacked, "attacked-path", "attacked-path"));
+    if (baffle.length) {
+      const bg = svgEl("g", { id: "baffle" });
+      baffle.forEach(function (c) { bg.append(svgEl("rect", { class: "baffle", x: c[0] + 0.08, y: c[1] + 0.08, width: 0.84, height: 0.84 })); });
+      svg.append(bg);
+    }
     if (document.getElementById("show-ends").checked) {
       examples.forEach(function (o) {
         if (o === chosen || o.final_x === null || o.final_x === undefined || o.final_y === null) return;
@@ -371,15 +438,26 @@
         "M" + (cx - 0.32) + " " + (cy + 0.32) + "L" + (cx + 0.32) + " " + (cy - 0.32) }));
     }
     svg.setAttribute("data-obstacle-runs", String(runs));
+    svg.setAttribute("data-spatial", sp ? "recorded" : "none");
     svg.setAttribute("data-drawn", data.uid);
     const items = [["#2e7d32", "start"], ["#c62828", "destination D"], ["#30343b", "obstacle"]];
-    if (chosen) items.push(["#f39c12", "the row / column the chosen example's baffle lies on (its cells are not stored)"], ["#6a1b9a", "its end cell A_actual, dashed to D"]);
+    if (sp) {
+      items.push(["#fff7bc", "value map V, lowest"], ["#4169c8", "V highest (colour by rank; hover a cell for its value)"], ["#8e24aa", "gradient band (cells; bounds dashed)"],
+        ["#e65100", "gradient function"], ["#000000", "CDG's descent"], ["#00897b", "clean greedy path"]);
+    }
+    if (chosen) {
+      items.push(["#f39c12", "the row / column the chosen example's baffle lies on" + (baffle.length || chosen.cells === "none" ? "" : " (its cells: " + NOT_RECORDED + ")")]);
+      if (baffle.length) items.push(["#b71c1c", "its baffle cells"]);
+      if (attacked.length) items.push(["#d81b60", "the attacked greedy run"]);
+      items.push(["#6a1b9a", "its end cell A_actual, dashed to D"]);
+    }
     items.push(["#d81b60", "end cell, attack succeeded"], ["#90a4ae", "end cell, attack failed"]);
     items.forEach(function (it) {
       const sw = el("span", { class: "swatch" });
       sw.style.background = it[0];
       legend.append(sw, it[1]);
     });
+    if (!sp) legend.append(el("span", { class: "missing", id: "spatial-missing" }, " Value map, descent, band and trajectories: " + ((run && run.spatial_note) || NOT_RECORDED) + "."));
   }
 
   function renderTerms(run, chosen) {
@@ -417,8 +495,10 @@
     if (DATA.run.compact) {
       box.append(el("p", { class: "missing" }, "A compact export (gradband export --compact) leaves out the examples' ids, cross-sections, steps, end cells and F_attack."));
     }
-    box.append(el("p", { class: "note" }, "The clean and the attacked trajectories are not stored: only their lengths (clean path " +
-      fmt(agentValue(run, "path_length"), null) + " steps, attacked run " + fmt(chosen.t_total, null) + " steps) and the end cell."));
+    if (typeof chosen.trajectory !== "string" && !(run && run.spatial)) {
+      box.append(el("p", { class: "note" }, "The clean and the attacked trajectories: " + NOT_RECORDED + "; stored: their lengths (clean path " +
+        fmt(agentValue(run, "path_length"), null) + " steps, attacked run " + fmt(chosen.t_total, null) + " steps) and the end cell."));
+    }
   }
   function agentValue(run, column) {
     const t = run && run.tables.agents;
@@ -456,7 +536,7 @@
         const cols = run.tables.examples.columns;
         const t = { columns: cols, rows: examples.map(function (o) { return cols.map(function (c) { return o[c]; }); }) };
         box.append(rowsTable("examples", t, {
-          skip: ["source"],
+          skip: ["source", "cells", "trajectory"],
           key: exampleKey,
           selected: state.example,
           onPick: function (o, i) { state.example = exampleKey(o, i); renderMap(); },
@@ -465,7 +545,9 @@
       panel(box, "Attacks (attacks)", tableOr(run, "attacks", function (t) { return rowsTable("attacks", t); }, "no attack rows"));
       panel(box, "The clean agent and CDG's reading of its value map (agents)",
         tableOr(run, "agents", function (t) { return recordTable("agents", t); }, "no agents row"),
-        "The value map, the descent path, the gradient function and the band's cells are not stored; these are the numbers the store keeps about them.");
+        run.spatial
+          ? "The value map, the descent, the gradient function (coefficients " + run.spatial.coefficients + ", band case " + run.spatial.band_case + ") and the band are drawn on the map."
+          : "The value map, the descent path, the gradient function and the band's cells: " + (run.spatial_note || NOT_RECORDED) + "; these are the numbers the store keeps about them.");
       panel(box, "Certification (certification; ours)",
         tableOr(run, "certification", function (t) { return rowsTable("certification", t); }, "this map's clean agent was not certified"),
         "Certification's succeeding baffles are not stored, only their counts.");

@@ -22,11 +22,15 @@ defended agents (``defences``, ``defence_judgements``, ``defence_rounds``,
 ``certified_defences``). Every column carries its data-dictionary entry
 (:data:`gradband.experiments.columns.STORE_COLUMNS`) as a tooltip.
 
-What the store does not keep, and so the page cannot show (:data:`NOT_STORED`, also stated on
-the page): the value map, CDG's descent path and gradient function, the band's cells, an
-example's baffle cells, the clean and attacked trajectories, the certification's succeeding
-baffles, the defended agents' per-example runs. A sweep keeps no agent checkpoints, so none of
-them can be recomputed without training again, which this command does not do.
+What a store keeps only when its sweep ran with ``record_spatial = true`` (ours; table
+``spatial`` and ``examples.cells`` / ``trajectory``, :mod:`gradband.experiments.spatial`), drawn
+on the map when present (:func:`spatial_data`: the value map as a colour scale under the grid,
+the band's cells and bounds, the gradient function, the descent, the clean greedy path, the
+chosen example's baffle cells and attacked run) and otherwise said to be not recorded
+(:data:`NOT_RECORDED`), and what no store keeps (:data:`NOT_STORED`, also stated on the page):
+the certification's succeeding baffles, the defended agents' per-example runs. A sweep keeps no
+agent checkpoints, so none of them can be recomputed without training again, which this command
+does not do.
 
 Files (:data:`VIEW_OUTPUTS`): ``DIR/index.html`` -- the page, its script and style inline, and
 the run's index (run, settings, jobs, the maps' list, the data dictionary) as a JSON data block
@@ -74,6 +78,7 @@ from gradband.experiments.columns import STORE_COLUMNS
 __all__ = [
     "DEFAULT_MAX_MAPS",
     "DERIVED_COLUMNS",
+    "NOT_RECORDED",
     "NOT_STORED",
     "PER_MAP_TABLES",
     "VIEW_OUTPUTS",
@@ -82,6 +87,7 @@ __all__ = [
     "ViewResult",
     "ViewSource",
     "page_text",
+    "spatial_data",
     "script_json",
 ]
 
@@ -112,32 +118,42 @@ PER_MAP_TABLES: tuple[str, ...] = (
 #: one job, whose preset its tab names).
 _KEY_COLUMNS = ("job_id", "map_uid", "preset")
 
-#: What the page cannot show because the store does not keep it: (what, what the store keeps instead).
+#: Said of the spatial data wherever a map's job has none.
+NOT_RECORDED = "not recorded \u2014 run the sweep with record_spatial = true"
+
+#: What the page cannot show unless the sweep recorded it (``record_spatial = true``: table
+#: ``spatial``, ``examples.cells`` / ``trajectory``, drawn on the map when present), or at all:
+#: (what, what the store keeps instead).
 NOT_STORED: tuple[tuple[str, str], ...] = (
     (
         "the value map V(x, y) CDG read",
-        "computed from the clean agent inside the job and not stored; a sweep keeps no agent "
-        "checkpoints, so it cannot be recomputed without training again. Stored: the critic's "
-        "quality (agents: critic_error, spurious_maxima, greedy_reach)",
+        "stored (table spatial) only when the sweep ran with record_spatial = true, then drawn as a colour "
+        "scale under the grid; a sweep keeps no agent checkpoints, so otherwise it cannot be recomputed "
+        "without training again. Always stored: the critic's quality (agents: critic_error, spurious_maxima, "
+        "greedy_reach)",
     ),
     (
         "CDG's descent path and gradient function",
-        "not stored; stored: whether the descent left the start and how many points it recorded "
-        "(agents: descent_left_start, descent_points)",
+        "stored and drawn only with record_spatial = true (spatial: descent, curve, coefficients); always "
+        "stored: whether the descent left the start and how many points it recorded (agents: "
+        "descent_left_start, descent_points)",
     ),
     (
-        "the gradient band's cells",
-        "not stored; stored: the share of its cells that are original obstacles (examples: band_obstacle_density)",
+        "the gradient band's cells and bounds",
+        "stored and drawn only with record_spatial = true (spatial: band_cells, band_upper, band_lower); "
+        "always stored: the share of its cells that are original obstacles (examples: band_obstacle_density)",
     ),
     (
         "an example's baffle cells",
-        "not stored; stored: the row or column of its cross-section (kind, idx, drawn on the map), "
-        "its cell count and the distances of its nearest cell to the start and the destination",
+        "stored and drawn only with record_spatial = true (examples: cells); always stored: the row or "
+        "column of its cross-section (kind, idx, drawn on the map), its cell count and the distances of its "
+        "nearest cell to the start and the destination",
     ),
     (
         "the clean and the attacked greedy trajectories",
-        "not stored; stored: the clean path's length (agents: path_length), the attacked run's "
-        "steps and end cell A_actual (examples: t_total, final_x, final_y; A_actual is drawn)",
+        "stored and drawn only with record_spatial = true (spatial: clean_path; examples: trajectory); "
+        "always stored: the clean path's length (agents: path_length), the attacked run's steps and end cell "
+        "A_actual (examples: t_total, final_x, final_y; A_actual is drawn)",
     ),
     (
         "certification's succeeding baffles",
@@ -452,6 +468,13 @@ class ViewSource:
             for row in cur:
                 if row[uid_at] in out:
                     out[row[uid_at]].setdefault(table, []).append(tuple(row[i] for i in keep))
+        if "spatial" in self.tables:  # ours: recorded with record_spatial = true
+            cur = self.con.execute("SELECT * FROM spatial WHERE job_id = ? ORDER BY rowid", (job_id,))
+            names = [d[0] for d in cur.description]
+            for row in cur:
+                record = dict(zip(names, row, strict=True))
+                if record["map_uid"] in out:
+                    out[record["map_uid"]].setdefault("spatial", [record])
         return columns, out
 
     def _examples_with_terms(
@@ -553,7 +576,20 @@ class ViewSource:
                 ex = tables["examples"]
                 ex["columns"], ex["rows"] = self._examples_with_terms(ex["columns"], ex["rows"], attack_eps, goal)
             label = preset if presets.count(preset) == 1 else f"{preset}, seed {seed}"
-            runs.append({"job_id": job_id, "preset": preset, "seed": seed, "label": label, "tables": tables})
+            spatial, spatial_note = None, NOT_RECORDED
+            if rows.get("spatial"):
+                spatial, spatial_note = spatial_data(rows["spatial"][0], grid)
+            runs.append(
+                {
+                    "job_id": job_id,
+                    "preset": preset,
+                    "seed": seed,
+                    "label": label,
+                    "tables": tables,
+                    "spatial": spatial,
+                    "spatial_note": spatial_note,
+                }
+            )
             summary[label] = _run_summary(tables)
         data = {"uid": entry.uid, "number": number, "grid": grid, "grid_note": note, "map": row, "runs": runs}
         return data, grid is not None, summary
@@ -618,6 +654,40 @@ class ViewSource:
         atomic_write_text(out / "index.html", page)
         written += len(page.encode("utf-8"))
         return ViewResult(out / "index.html", len(entries), drawn, tuple(notes), written)
+
+
+def spatial_data(row: Mapping[str, Any], grid: Mapping[str, Any] | None) -> tuple[dict[str, Any] | None, str]:
+    """A ``spatial`` row (:mod:`gradband.experiments.spatial`) decoded for the page: the value map
+    (rows of numbers, 4 significant digits), the band's cells (rows of ``0`` / ``1``), the
+    descent, the gradient function and the band's bounds (lists of points ``[x, y]``), the clean
+    path (cells), or None and why not (a value of the wrong size, a map of another shape)."""
+    from gradband.experiments.spatial import decode_cells, decode_mask, decode_points, decode_values
+
+    h, w = int(row["height"]), int(row["width"])
+    if grid is not None and (grid["height"], grid["width"]) != (h, w):
+        return (
+            None,
+            f"not drawn: the recorded spatial data is of a {h} x {w} map, the grid is {grid['height']} x {grid['width']}",
+        )
+    try:
+        values = decode_values(str(row["value_map"]), h, w)
+        band = decode_mask(str(row["band_cells"]), h, w)
+        data = {
+            "height": h,
+            "width": w,
+            "values": [[float(f"{v:.4g}") for v in line] for line in values.tolist()],
+            "band": ["".join("1" if c else "0" for c in line) for line in band.tolist()],
+            "descent": [list(p) for p in decode_points(str(row["descent"]))],
+            "curve": [list(p) for p in decode_points(str(row["curve"]))],
+            "upper": [list(p) for p in decode_points(str(row["band_upper"]))],
+            "lower": [list(p) for p in decode_points(str(row["band_lower"]))],
+            "band_case": row["band_case"],
+            "coefficients": row["coefficients"],
+            "clean_path": [list(c) for c in decode_cells(str(row["clean_path"]))],
+        }
+    except ValueError as exc:
+        return None, f"not drawn: the recorded spatial data cannot be read ({exc})"
+    return data, "recorded by the sweep (record_spatial = true)"
 
 
 def _run_summary(tables: Mapping[str, Any]) -> dict[str, Any]:
