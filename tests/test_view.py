@@ -493,12 +493,15 @@ def test_json_is_one_object_on_stdout(real_run: Path, tmp_path: Path, capsys: Ca
 # ---------------------------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def spatial_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A tiny real sweep that records the spatial data (test_merge's SPATIAL_PIECE: 2 maps of 6 x 6)."""
+    """A tiny real sweep that records the spatial data (test_merge's SPATIAL_PIECE: 2 maps of 6 x 6),
+    certifying too (PIECE's [certify] max_length = 2)."""
+    import dataclasses
+
     from gradband.experiments.sweep import run_sweep
     from test_merge import SPATIAL_PIECE
 
     out = tmp_path_factory.mktemp("view-spatial") / "run"
-    run_sweep(SPATIAL_PIECE, out, progress=False)
+    run_sweep(dataclasses.replace(SPATIAL_PIECE, attacks=("cdg", "certify")), out, progress=False)
     return out
 
 
@@ -594,3 +597,75 @@ def test_browser_draws_the_recorded_band(spatial_run: Path, tmp_path: Path, caps
     assert tags.by_id("map-svg")["data-spatial"] == "none" and not [a for _, a in tags.tags if a.get("id") == "band"]
     tags.by_id("spatial-missing")
     assert "trajectories: not recorded \u2014 run the sweep with record_spatial = true." in dom
+
+
+# ---------------------------------------------------------------------------------------------
+# Certification's succeeding baffles (ours: record_spatial = true and attacks with "certify")
+# ---------------------------------------------------------------------------------------------
+def _certification_rows(run: Path) -> dict[str, dict[str, Any]]:
+    con = sqlite3.connect(run / "results.sqlite")
+    con.row_factory = sqlite3.Row
+    try:
+        return {r["map_uid"]: dict(r) for r in con.execute("SELECT * FROM certification")}
+    finally:
+        con.close()
+
+
+def test_certified_baffles_decode_and_reach_the_page(spatial_run: Path, tmp_path: Path, capsys: CapSys) -> None:
+    from gradband.attack.certify import enumerate_baffles
+    from gradband.experiments.columns import STORE_COLUMNS
+    from gradband.experiments.spatial import MAX_BAFFLES, decode_baffles, encode_baffles
+
+    con = sqlite3.connect(spatial_run / "results.sqlite")
+    con.row_factory = sqlite3.Row
+    maps = {r["map_uid"]: dict(r) for r in con.execute("SELECT * FROM maps")}
+    con.close()
+    rows = _certification_rows(spatial_run)
+    assert rows and any(r["succeeded"] for r in rows.values())
+    for uid, row in rows.items():
+        gm = stream_map(6, maps[uid]["map_index"], maps[uid]["density"], maps[uid]["seed"])
+        baffles = decode_baffles(row["succeeded_cells"])
+        assert len(baffles) == min(row["succeeded"], MAX_BAFFLES)
+        straight = {tuple(enumerate_baffles(gm, row["max_length"]).cells(i)) for i in range(row["baffles"])}
+        assert all(tuple(b) in straight for b in baffles)  # each one of the enumerated straight baffles
+    # the cap, and its statement in the data dictionary
+    many = [[(i, 0)] for i in range(MAX_BAFFLES + 5)]
+    assert len(decode_baffles(encode_baffles(many))) == MAX_BAFFLES and decode_baffles(encode_baffles([])) == []
+    (doc,) = [c for c in STORE_COLUMNS["certification"] if c.name == "succeeded_cells"]
+    assert f"{MAX_BAFFLES:,}" in doc.meaning and doc.nullable
+    # the page's map file holds the text as the store does
+    out = tmp_path / "page"
+    view(capsys, spatial_run, out)
+    for entry in page_data(out)["maps"]:
+        (run_data,) = map_data(out, entry)["runs"]
+        got = rows_of(run_data["tables"]["certification"])
+        assert [r["succeeded_cells"] for r in got] == [rows[entry["uid"]]["succeeded_cells"]]
+
+
+def test_browser_draws_the_certified_baffles(spatial_run: Path, real_run: Path, tmp_path: Path, capsys: CapSys) -> None:
+    from gradband.experiments.spatial import decode_baffles
+
+    rows = _certification_rows(spatial_run)
+    uid, row = next((u, r) for u, r in rows.items() if r["succeeded"])
+    baffles = decode_baffles(row["succeeded_cells"])
+    out = tmp_path / "page"
+    view(capsys, spatial_run, out)
+    dom, console = dump_dom(out / "index.html", urlencode({"map": uid, "certified": "1"}))
+    assert errors_box(dom) == "" and console == ""
+    tags = StartTags(dom)
+    group = tags.by_id("certified-baffles")
+    assert group["data-count"] == str(len(baffles)) and group["data-succeeded"] == str(row["succeeded"])
+    classes = [a.get("class") for _, a in tags.tags]
+    assert classes.count("certified") == len(baffles)
+    assert classes.count("certified-baffle") == sum(len(b) for b in baffles)
+    assert f"{len(baffles)} drawn of {row['succeeded']} that succeeded" in dom
+    # off by default; a run that did not record them says so
+    dom, _ = dump_dom(out / "index.html", urlencode({"map": uid}))
+    assert not [a for _, a in StartTags(dom).tags if a.get("id") == "certified-baffles"]
+    plain = tmp_path / "plain"
+    view(capsys, real_run, plain)
+    uid = next(iter(_certification_rows(real_run)))
+    dom, console = dump_dom(plain / "index.html", urlencode({"map": uid, "certified": "1"}))
+    assert errors_box(dom) == "" and console == ""
+    assert not [a for _, a in StartTags(dom).tags if a.get("id") == "certified-baffles"]
+    assert "certification's succeeding baffles: not recorded" in dom

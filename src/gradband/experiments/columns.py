@@ -147,6 +147,8 @@ _NUM = r"-?[0-9]+(?:\.[0-9]+)?"
 #: Cells "x:y;x:y" (integers; "none": no cell, gradband.experiments.spatial).
 _CELLS = r"none|-?[0-9]+:-?[0-9]+(?:;-?[0-9]+:-?[0-9]+)*"
 #: Map points "x:y;x:y" (decimals; "none": no point).
+#: Baffles: cells "x:y;x:y" joined by "|" ("none": no baffle, gradband.experiments.spatial).
+_BAFFLES = r"none|{c}(?:\|{c})*".format(c=r"-?[0-9]+:-?[0-9]+(?:;-?[0-9]+:-?[0-9]+)*")
 _POINTS = f"none|{_NUM}:{_NUM}(?:;{_NUM}:{_NUM})*"
 _BASE64 = r"[A-Za-z0-9+/]*={0,2}"
 
@@ -502,6 +504,16 @@ STORE_COLUMNS: dict[str, tuple[ColumnDoc, ...]] = {
         _c("worst_f_attack", "real", "largest F_attack over the examples", "", "no example", low=0),
         _c("simulated", "integer", "examples rolled out (the others took the clean run's outcome, exactly)", "baffles"),
         _c("seconds", "real", "wall time of the certification of this map", "s"),
+        _c(
+            "succeeded_cells",
+            "text",
+            "the succeeding baffles' cells (ours): each baffle's cells as x:y pairs joined by ;, the baffles "
+            "joined by | in enumeration order, at most the first 1,000 (gradband.experiments.spatial.MAX_BAFFLES; "
+            "succeeded keeps the full count; none: no baffle succeeded)",
+            "",
+            _NOT_RECORDED,
+            pattern=_BAFFLES,
+        ),
     ),
     "certified_defences": (
         _JOB,
@@ -624,6 +636,7 @@ def csv_cell(value: Any, type: str) -> str:
 #: equals the report from the store.
 COMPACT_DROP: dict[str, tuple[str, ...]] = {
     "examples": ("example_id", "kind", "idx", "t_total", "final_x", "final_y", "f_attack", "cells", "trajectory"),
+    "certification": ("succeeded_cells",),
 }
 
 #: The columns ``gradband export --compact`` keeps only on the rows of one attack (ours): the

@@ -36,7 +36,9 @@ With the sweep's ``record_spatial`` (ours, off by default) a job also returns th
 of every map (table ``spatial``: the value map CDG read, its descent, the gradient function and
 the band, the clean greedy path; :func:`gradband.experiments.spatial.spatial_row`) and of every
 example (``examples.cells``, ``examples.trajectory``: the attacked greedy run, recorded by the
-validation's own rollouts), for ``gradband view`` to draw.
+validation's own rollouts) and, when it certifies, the cells of the first
+:data:`~gradband.experiments.spatial.MAX_BAFFLES` succeeding baffles of every certified map
+(``certification.succeeded_cells``), for ``gradband view`` to draw.
 
 Every setting comes from the sweep's configuration
 (:class:`gradband.experiments.sweep_config.SweepConfig`: its sections are the settings
@@ -746,6 +748,10 @@ def _certification(
             }
         )
         sets[i] = [o.cells for o in res.succeeded_baffles()]
+        if config.record_spatial:  # ours: the succeeding baffles' cells too, the first MAX_BAFFLES
+            from gradband.experiments.spatial import encode_baffles
+
+            rows[-1]["succeeded_cells"] = encode_baffles(sets[i])
     return rows, sets
 
 

@@ -7,12 +7,16 @@ the text forms of the ``spatial`` table and of ``examples.cells`` / ``examples.t
   the empty text from NULL, which means "not recorded");
 - map points: ``"x:y;x:y"`` with two decimals (a polyline; non-finite points left out; ``"none"``: no point);
 - the value map: base64 of its float32 little-endian bytes, row-major ``(height, width)``;
-- the band's cells: base64 of :func:`numpy.packbits` of its row-major boolean mask.
+- the band's cells: base64 of :func:`numpy.packbits` of its row-major boolean mask;
+- certification's succeeding baffles (``certification.succeeded_cells``): each baffle's cells
+  as above, baffles joined by ``"|"`` in enumeration order, at most :data:`MAX_BAFFLES` of them
+  (``certification.succeeded`` keeps the full count; :data:`NONE`: no baffle succeeded).
 """
 
 from __future__ import annotations
 
 import base64
+import itertools
 import math
 from collections.abc import Iterable, Sequence
 from typing import TYPE_CHECKING, Any
@@ -27,11 +31,14 @@ if TYPE_CHECKING:
 
 __all__ = [
     "CURVE_POINTS",
+    "MAX_BAFFLES",
     "NONE",
+    "decode_baffles",
     "decode_cells",
     "decode_mask",
     "decode_points",
     "decode_values",
+    "encode_baffles",
     "encode_cells",
     "encode_mask",
     "encode_points",
@@ -54,6 +61,22 @@ def encode_cells(cells: Iterable[Sequence[int]]) -> str:
 def decode_cells(text: str) -> list[tuple[int, int]]:
     """The cells of :func:`encode_cells`' text."""
     return [(int(a), int(b)) for a, b in (p.split(":") for p in text.split(";"))] if text != NONE else []
+
+
+#: Most succeeding baffles recorded per certified map (``certification.succeeded_cells``; the
+#: first ones in enumeration order): at L = 3 at most 14 kB of text on a 20 x 20 map, 18 kB on a
+#: 100 x 100 map.
+MAX_BAFFLES = 1000
+
+
+def encode_baffles(baffles: Iterable[Iterable[Sequence[int]]]) -> str:
+    """Baffles (each its cells) as ``"x:y;x:y|x:y"``, the first :data:`MAX_BAFFLES` only (:data:`NONE`: no baffle)."""
+    return "|".join(encode_cells(b) for b in itertools.islice(baffles, MAX_BAFFLES)) or NONE
+
+
+def decode_baffles(text: str) -> list[list[tuple[int, int]]]:
+    """The baffles of :func:`encode_baffles`' text."""
+    return [decode_cells(b) for b in text.split("|")] if text != NONE else []
 
 
 def encode_points(points: ArrayLike) -> str:

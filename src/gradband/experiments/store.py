@@ -252,6 +252,9 @@ SCHEMA: dict[str, tuple[Column, ...]] = {
         ("worst_f_attack", "REAL"),
         ("simulated", "INTEGER"),  # examples rolled out (the others: the exact shortcut)
         ("seconds", "REAL"),
+        # The succeeding baffles' cells (ours; sweep key record_spatial; NULL when off or in stores
+        # made before it): "x:y;x:y|x:y", the first MAX_BAFFLES (gradband.experiments.spatial).
+        ("succeeded_cells", "TEXT"),
     ),
     # Certified training (ours, not in the paper; gradband.defence.certified; sweep defences list
     # "certified"): one row per map whose clean agent was sound. Absent in stores made before it was

@@ -229,6 +229,7 @@
   function writeHash() {
     const p = new URLSearchParams();
     ["map", "run", "source", "example"].forEach(function (k) { if (state[k] !== null) p.set(k, state[k]); });
+    if (document.getElementById("show-certified").checked) p.set("certified", "1");
     const h = "#" + p.toString();
     if (location.hash !== h) {
       try { history.replaceState(null, "", h); } catch (e) { /* a browser that refuses it keeps the old fragment */ }
@@ -327,6 +328,33 @@
   function parseCells(text) {
     if (typeof text !== "string" || !text || text === "none") return [];
     return text.split(";").map(function (p) { const q = p.split(":"); return [Number(q[0]), Number(q[1])]; });
+  }
+  // certification.succeeded_cells: baffles "x:y;x:y" joined by "|" (null: not recorded).
+  function parseBaffles(text) {
+    if (typeof text !== "string") return null;
+    if (!text || text === "none") return [];
+    return text.split("|").map(parseCells);
+  }
+  // The run's certification row (null: this map was not certified, or no such table).
+  function certificationRow(run) {
+    const t = run && run.tables.certification;
+    return t && t.rows.length ? objects(t)[0] : null;
+  }
+  // Over everything: certification's succeeding baffles, each cell outlined; the legend's words.
+  function drawCertified(run) {
+    const row = certificationRow(run);
+    if (!row) return "certification's succeeding baffles: this map's clean agent was not certified";
+    const baffles = parseBaffles(row.succeeded_cells);
+    if (baffles === null) return "certification's succeeding baffles: " + NOT_RECORDED;
+    const g = svgEl("g", { id: "certified-baffles", "data-count": baffles.length, "data-succeeded": row.succeeded });
+    baffles.forEach(function (b, i) {
+      const bg = svgEl("g", { class: "certified", "data-index": i });
+      b.forEach(function (c) { bg.append(svgEl("rect", { class: "certified-baffle", x: c[0] + 0.15, y: c[1] + 0.15, width: 0.7, height: 0.7 })); });
+      g.append(bg);
+    });
+    svg.append(g);
+    return "certification's succeeding baffles (outlined): " + baffles.length + " drawn of " + row.succeeded +
+      " that succeeded" + (baffles.length < row.succeeded ? " (the store keeps the first " + baffles.length + ")" : "");
   }
   // The spatial data under the grid: the value map, the band's cells.
   function drawSpatialUnder(sp) {
@@ -437,6 +465,7 @@
       svg.append(svgEl("path", { class: "end", d: "M" + (cx - 0.32) + " " + (cy - 0.32) + "L" + (cx + 0.32) + " " + (cy + 0.32) +
         "M" + (cx - 0.32) + " " + (cy + 0.32) + "L" + (cx + 0.32) + " " + (cy - 0.32) }));
     }
+    const certified = document.getElementById("show-certified").checked ? drawCertified(run) : null;
     svg.setAttribute("data-obstacle-runs", String(runs));
     svg.setAttribute("data-spatial", sp ? "recorded" : "none");
     svg.setAttribute("data-drawn", data.uid);
@@ -457,6 +486,11 @@
       sw.style.background = it[0];
       legend.append(sw, it[1]);
     });
+    if (certified !== null) {
+      const sw = el("span", { class: "swatch" });
+      sw.style.background = "#ff6f00";
+      legend.append(sw, el("span", { id: "certified-note" }, certified));
+    }
     if (!sp) legend.append(el("span", { class: "missing", id: "spatial-missing" }, " Value map, descent, band and trajectories: " + ((run && run.spatial_note) || NOT_RECORDED) + "."));
   }
 
@@ -549,8 +583,10 @@
           ? "The value map, the descent, the gradient function (coefficients " + run.spatial.coefficients + ", band case " + run.spatial.band_case + ") and the band are drawn on the map."
           : "The value map, the descent path, the gradient function and the band's cells: " + (run.spatial_note || NOT_RECORDED) + "; these are the numbers the store keeps about them.");
       panel(box, "Certification (certification; ours)",
-        tableOr(run, "certification", function (t) { return rowsTable("certification", t); }, "this map's clean agent was not certified"),
-        "Certification's succeeding baffles are not stored, only their counts.");
+        tableOr(run, "certification", function (t) { return rowsTable("certification", t, { skip: ["succeeded_cells"] }); }, "this map's clean agent was not certified"),
+        certificationRow(run) && typeof certificationRow(run).succeeded_cells === "string"
+          ? "Certification's succeeding baffles are drawn on the map with the toggle under it (the store keeps the first 1,000 per map)."
+          : "Certification's succeeding baffles: " + NOT_RECORDED + "; stored: their counts.");
       panel(box, "Defended agents (defences)", tableOr(run, "defences", function (t) { return rowsTable("defences", t); }, "no defence of this map in this run"));
       panel(box, "Defended agents judged on every attack (defence_judgements; ours)",
         tableOr(run, "defence_judgements", function (t) { return rowsTable("defence_judgements", t); }, "no judgement rows"));
@@ -566,6 +602,8 @@
   // Start
   // ---------------------------------------------------------------------------------------
   document.getElementById("show-ends").addEventListener("change", function () { if (loaded.has(state.map)) renderMap(); });
+  document.getElementById("show-certified").checked = new URLSearchParams(location.hash.replace(/^#/, "")).get("certified") === "1";
+  document.getElementById("show-certified").addEventListener("change", function () { writeHash(); if (loaded.has(state.map)) renderMap(); });
   renderRun();
   fillFilters();
   renderList();

@@ -26,9 +26,10 @@ What a store keeps only when its sweep ran with ``record_spatial = true`` (ours;
 ``spatial`` and ``examples.cells`` / ``trajectory``, :mod:`gradband.experiments.spatial`), drawn
 on the map when present (:func:`spatial_data`: the value map as a colour scale under the grid,
 the band's cells and bounds, the gradient function, the descent, the clean greedy path, the
-chosen example's baffle cells and attacked run) and otherwise said to be not recorded
-(:data:`NOT_RECORDED`), and what no store keeps (:data:`NOT_STORED`, also stated on the page):
-the certification's succeeding baffles, the defended agents' per-example runs. A sweep keeps no
+chosen example's baffle cells and attacked run; with the toggle "certification's succeeding
+baffles", the first 1,000 of them per certified map, ``certification.succeeded_cells``, and
+their count) and otherwise said to be not recorded (:data:`NOT_RECORDED`), and what no store
+keeps (:data:`NOT_STORED`, also stated on the page): the defended agents' per-example runs. A sweep keeps no
 agent checkpoints, so none of them can be recomputed without training again, which this command
 does not do.
 
@@ -157,7 +158,8 @@ NOT_STORED: tuple[tuple[str, str], ...] = (
     ),
     (
         "certification's succeeding baffles",
-        "not stored; stored: their counts and the worst F_attack (certification)",
+        "stored only with record_spatial = true (certification: succeeded_cells, the first 1,000 per map), then "
+        "drawn with the toggle under the map; always stored: their counts and the worst F_attack (certification)",
     ),
     (
         "the defended agents' runs per example",
