@@ -8,13 +8,12 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-from cli_helpers import CapSys, assert_one_line_error, run
-from gradband.cli.main import build_parser, main
+from cli_helpers import CapSys, assert_one_line_error, leaf_parsers, run
+from gradband.cli.main import main
 from gradband.cli.options import is_seed_option, seed_list_type, seed_type
 from gradband.experiments.sweep_config import load_sweep_config
 from gradband.report.markdown import headline_for
@@ -44,23 +43,11 @@ NO_JSON = {
 }
 
 
-def _leaves(
-    parser: argparse.ArgumentParser, path: tuple[str, ...] = ()
-) -> Iterator[tuple[str, argparse.ArgumentParser]]:
-    """Every leaf command, as ``("map generate", parser)`` (as ``_parsers`` in test_cli.py walks them)."""
-    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
-    if not subs:
-        yield " ".join(path), parser
-    for action in subs:
-        for name, sub in action.choices.items():
-            yield from _leaves(sub, (*path, name))
-
-
 def _options(parser: argparse.ArgumentParser) -> dict[str, argparse.Action]:
     return {flag: action for action in parser._actions for flag in action.option_strings}
 
 
-COMMANDS = dict(_leaves(build_parser()))
+COMMANDS = {" ".join(path): parser for path, parser in leaf_parsers().items()}
 
 
 def test_the_walk_sees_every_command() -> None:

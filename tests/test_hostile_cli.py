@@ -12,14 +12,13 @@ import os
 import resource
 import subprocess
 import sys
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-from cli_helpers import CapSys, assert_one_line_error, run
+from cli_helpers import CapSys, assert_one_line_error, leaf_parsers, run
 from gradband.atomic import atomic_write_bytes, naming
-from gradband.cli.main import build_parser, error_message
+from gradband.cli.main import error_message
 from gradband.cli.options import is_seed_option, seed_type
 from gradband.files import decimal_float, decimal_int
 from gradband.limits import MAX_SEED, seed_problem
@@ -28,21 +27,10 @@ from limited_run import subprocess_env
 GiB = 1 << 30
 
 
-def _leaves(
-    parser: argparse.ArgumentParser, path: tuple[str, ...] = ()
-) -> Iterator[tuple[tuple[str, ...], argparse.ArgumentParser]]:
-    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
-    if not subs:
-        yield path, parser
-    for action in subs:
-        for name, sub in action.choices.items():
-            yield from _leaves(sub, (*path, name))
-
-
 def _seed_options() -> list[tuple[tuple[str, ...], str]]:
     return [
         (path, action.option_strings[0])
-        for path, parser in _leaves(build_parser())
+        for path, parser in leaf_parsers().items()
         for action in parser._actions
         if action.option_strings and is_seed_option(action.dest)
     ]
@@ -55,7 +43,7 @@ def test_every_seed_option_takes_the_one_seed_rule() -> None:
     found = _seed_options()
     # map generate, train, eval, attack, certify, defend (--seed, --map-seed), at least
     assert len(found) >= 7, found
-    for path, parser in _leaves(build_parser()):
+    for path, parser in leaf_parsers().items():
         for action in parser._actions:
             if action.option_strings and is_seed_option(action.dest):
                 assert action.type is seed_type, (path, action.option_strings)

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import gzip
 import math
-import re
 import sqlite3
 import time
 from pathlib import Path
@@ -29,7 +28,6 @@ from cli_helpers import CapSys, assert_one_line_error, run
 from gradband.experiments import merge as merge_module
 from gradband.experiments import store as store_module
 from gradband.experiments.store import (
-    MATCH_FUNCTION,
     QUERY_TIMEOUT,
     SCHEMA,
     VALUE_RULES,
@@ -397,8 +395,7 @@ PROBES: list[Any] = [
 def test_the_sql_and_python_checks_agree_on_every_column() -> None:
     """One rule, two checks (SQL on a store, Python on an export's cells): for every column of every
     table and a value of every kind, they refuse the same values."""
-    con = sqlite3.connect(":memory:")
-    con.create_function(MATCH_FUNCTION, 2, lambda p, v: isinstance(v, str) and re.fullmatch(p, v) is not None)
+    con = connect_bounded(Path(":memory:"))  # the store's own connection: its pattern function too
     try:
         for table, rules in VALUE_RULES.items():
             for name, rule in rules.items():

@@ -11,6 +11,7 @@ import csv
 import math
 import statistics
 from collections import defaultdict
+from collections.abc import Iterator
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
@@ -81,6 +82,16 @@ def sound(rows: list[dict[str, str]], method: str, length: int) -> list[dict[str
     return [r for r in rows if r["method"] == method and int(r["max_length"]) == length and true(r["sound"])]
 
 
+def pieces(prefix: str) -> Iterator[tuple[int, str, list[dict[str, str]]]]:
+    """``(N, view, rows)`` of each piece ``<prefix>-n<N>-<view>.csv`` that ran, N over the study's
+    sizes and 20."""
+    for n in (*SIZES, 20):
+        for obs in OBSERVATIONS:
+            rows = read(f"{prefix}-n{n}-{obs}.csv")
+            if rows is not None:
+                yield n, obs, rows
+
+
 def pct(a: int, b: int) -> str:
     return f"{a}/{b} ({100 * a / b:.0f} %)" if b else "n/a"
 
@@ -121,23 +132,19 @@ def defence_table() -> list[str]:
         "| N | view | L | " + " | ".join(NAMES[m] for m in METHODS) + " |",
         "|---:|---|---:|" + "---:|" * len(METHODS),
     ]
-    for n in (*SIZES, 20):
-        for obs in OBSERVATIONS:
-            rows = read(f"defend-n{n}-{obs}.csv")
-            if rows is None:
-                continue
-            rows = rows + (distilled(n, obs) or [])
-            for k in LENGTHS:
-                cells = []
-                for m in METHODS:
-                    rs = sound(rows, m, k)
-                    if not rs:
-                        cells.append("-")
-                        continue
-                    c = sum(true(r["certified"]) for r in rs)
-                    cells.append(f"{c}/{len(rs)}")
-                if any(c != "-" for c in cells):
-                    md.append(f"| {n} | {obs} | {k} | " + " | ".join(cells) + " |")
+    for n, obs, rows in pieces("defend"):
+        rows = rows + (distilled(n, obs) or [])
+        for k in LENGTHS:
+            cells = []
+            for m in METHODS:
+                rs = sound(rows, m, k)
+                if not rs:
+                    cells.append("-")
+                    continue
+                c = sum(true(r["certified"]) for r in rs)
+                cells.append(f"{c}/{len(rs)}")
+            if any(c != "-" for c in cells):
+                md.append(f"| {n} | {obs} | {k} | " + " | ".join(cells) + " |")
     return md
 
 
@@ -147,21 +154,17 @@ def baffle_table() -> list[str]:
         "| N | view | L | " + " | ".join(NAMES[m] for m in METHODS[:-1]) + " | retention, certified training |",
         "|---:|---|---:|" + "---:|" * len(METHODS),
     ]
-    for n in (*SIZES, 20):
-        for obs in OBSERVATIONS:
-            rows = read(f"defend-n{n}-{obs}.csv")
-            if rows is None:
+    for n, obs, rows in pieces("defend"):
+        for k in LENGTHS:
+            cells = []
+            for m in METHODS[:-1]:
+                rs = sound(rows, m, k)
+                cells.append(f"{statistics.mean(int(r['succeeded']) for r in rs):.1f}" if rs else "-")
+            cert = sound(rows, "certified", k)
+            if not cert:
                 continue
-            for k in LENGTHS:
-                cells = []
-                for m in METHODS[:-1]:
-                    rs = sound(rows, m, k)
-                    cells.append(f"{statistics.mean(int(r['succeeded']) for r in rs):.1f}" if rs else "-")
-                cert = sound(rows, "certified", k)
-                if not cert:
-                    continue
-                ret = sum(true(r["retained"]) for r in cert)
-                md.append(f"| {n} | {obs} | {k} | " + " | ".join(cells) + f" | {pct(ret, len(cert))} |")
+            ret = sum(true(r["retained"]) for r in cert)
+            md.append(f"| {n} | {obs} | {k} | " + " | ".join(cells) + f" | {pct(ret, len(cert))} |")
     return md
 
 
@@ -176,39 +179,35 @@ def target_table() -> list[str]:
         "others | either / possible |",
         "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for n in (*SIZES, 20):
-        for obs in OBSERVATIONS:
-            drows = read(f"defend-n{n}-{obs}.csv")
-            if drows is None:
+    for n, obs, drows in pieces("defend"):
+        orows = read(f"oracle-n{n}-{obs}.csv")
+        first = oracle_status(orows) if orows else {}
+        for k in LENGTHS:
+            cert = {int(r["map_index"]): r for r in sound(drows, "certified", k)}
+            if not cert:
                 continue
-            orows = read(f"oracle-n{n}-{obs}.csv")
-            first = oracle_status(orows) if orows else {}
-            for k in LENGTHS:
-                cert = {int(r["map_index"]): r for r in sound(drows, "certified", k)}
-                if not cert:
-                    continue
-                done = {m for m, r in cert.items() if true(r["certified"])}
-                others = sorted(set(cert) - done)
-                rest = {int(r["map_index"]): r["status"] for r in read(f"rest-n{n}-{obs}-L{k}.csv") or []}
-                status = {}
-                for m in others:
-                    st = rest.get(m, "unknown")
-                    if st == "unknown" and m in first:
-                        st = first[m][k][0]
-                    status[m] = st
-                feas = [m for m in others if status[m] == "feasible"]
-                inf = [m for m in others if status[m] == "infeasible"]
-                unk = [m for m in others if status[m] == "unknown"]
-                possible = len(done) + len(feas)
-                dist = {int(r["map_index"]): r for r in distilled(n, obs) or [] if int(r["max_length"]) == k}
-                rescued = [m for m in feas if m in dist and true(dist[m]["certified"])]
-                ran_d = read(f"distil-n{n}-{obs}-L{k}.csv") is not None
-                md.append(
-                    f"| {n} | {obs} | {k} | {len(cert)} | {len(done)} | {len(feas)} | {len(inf)} | {len(unk)} | "
-                    f"{possible} | {pct(len(done), possible)} | "
-                    f"{pct(len(rescued), len(feas)) if ran_d else 'not run'} | "
-                    f"{pct(len(done) + len(rescued), possible) if ran_d else 'n/a'} |"
-                )
+            done = {m for m, r in cert.items() if true(r["certified"])}
+            others = sorted(set(cert) - done)
+            rest = {int(r["map_index"]): r["status"] for r in read(f"rest-n{n}-{obs}-L{k}.csv") or []}
+            status = {}
+            for m in others:
+                st = rest.get(m, "unknown")
+                if st == "unknown" and m in first:
+                    st = first[m][k][0]
+                status[m] = st
+            feas = [m for m in others if status[m] == "feasible"]
+            inf = [m for m in others if status[m] == "infeasible"]
+            unk = [m for m in others if status[m] == "unknown"]
+            possible = len(done) + len(feas)
+            dist = {int(r["map_index"]): r for r in distilled(n, obs) or [] if int(r["max_length"]) == k}
+            rescued = [m for m in feas if m in dist and true(dist[m]["certified"])]
+            ran_d = read(f"distil-n{n}-{obs}-L{k}.csv") is not None
+            md.append(
+                f"| {n} | {obs} | {k} | {len(cert)} | {len(done)} | {len(feas)} | {len(inf)} | {len(unk)} | "
+                f"{possible} | {pct(len(done), possible)} | "
+                f"{pct(len(rescued), len(feas)) if ran_d else 'not run'} | "
+                f"{pct(len(done) + len(rescued), possible) if ran_d else 'n/a'} |"
+            )
     return md
 
 
@@ -241,20 +240,16 @@ def cost_table() -> list[str]:
         "| N | view | L | method | s / map (maps retrained) | updates / map |",
         "|---:|---|---:|---|---:|---:|",
     ]
-    for n in (*SIZES, 20):
-        for obs in OBSERVATIONS:
-            rows = read(f"defend-n{n}-{obs}.csv")
-            if rows is None:
-                continue
-            for m in METHODS[1:-1]:
-                for k in LENGTHS:
-                    rs = [r for r in rows if r["method"] == m and int(r["max_length"]) == k and r["seconds"]]
-                    if not rs or (m != "certified" and k != 3):
-                        continue
-                    finite = [float(r["seconds"]) for r in rs if math.isfinite(float(r["seconds"]))]
-                    s = statistics.mean(finite) if finite else math.nan
-                    u = statistics.mean(float(r["updates"]) for r in rs if r["updates"])
-                    md.append(f"| {n} | {obs} | {k if m == 'certified' else '-'} | {NAMES[m]} | {s:.2f} | {u:.0f} |")
+    for n, obs, rows in pieces("defend"):
+        for m in METHODS[1:-1]:
+            for k in LENGTHS:
+                rs = [r for r in rows if r["method"] == m and int(r["max_length"]) == k and r["seconds"]]
+                if not rs or (m != "certified" and k != 3):
+                    continue
+                finite = [float(r["seconds"]) for r in rs if math.isfinite(float(r["seconds"]))]
+                s = statistics.mean(finite) if finite else math.nan
+                u = statistics.mean(float(r["updates"]) for r in rs if r["updates"])
+                md.append(f"| {n} | {obs} | {k if m == 'certified' else '-'} | {NAMES[m]} | {s:.2f} | {u:.0f} |")
     return md
 
 

@@ -44,16 +44,19 @@ def report_command(run_dir: str | os.PathLike[str]) -> str:
     return f"gradband report {shlex.quote(str(run_dir))}"
 
 
-def run_summary(run_dir: Path, command: str, *, swept: bool = False) -> dict[str, Any]:
+def run_summary(
+    run_dir: Path, command: str, *, swept: bool = False, headline: dict[str, Any] | None = None
+) -> dict[str, Any]:
     """What ``--json`` of ``sweep``, ``demo`` and ``report`` says of the run in ``run_dir``:
     ``command``, ``out``, ``results`` (the store), ``jobs`` (done, failed; ``swept``: the run's
     own directory, so also total and pending, of its saved job list) and ``headline``
     (:func:`gradband.report.markdown.headline_summary`: one row per size, preset and density;
-    fractions, null where there are none)."""
+    fractions, null where there are none; ``headline``: that summary already made, by
+    :func:`gradband.report.markdown.write_report_with_headline`)."""
     from gradband.report.markdown import headline_summary
 
     summary: dict[str, Any] = {"command": command, "out": str(run_dir), "results": str(run_dir / "results.sqlite")}
-    summary.update(headline_summary(run_dir))
+    summary.update(headline_summary(run_dir) if headline is None else headline)
     if swept:
         from gradband.experiments.sweep import sweep_summary
 
@@ -70,19 +73,26 @@ def print_headline(summary: dict[str, Any]) -> None:
 
 
 def write_merged_report(sources: list[str], out: Path, force: bool = False) -> Path:
+    """:func:`write_merged_report_with_headline`'s report path."""
+    return write_merged_report_with_headline(sources, out, force)[0]
+
+
+def write_merged_report_with_headline(
+    sources: list[str], out: Path, force: bool = False
+) -> tuple[Path, dict[str, Any]]:
     """Merge ``sources`` (run directories or exported tables) into ``out/results.sqlite`` and
     write the report there (ours: :mod:`gradband.experiments.merge`). A non-empty ``out`` is
     refused unless ``force`` (:func:`gradband.cli.options.check_out_dir`). Everything is built in
     a temporary directory beside ``out`` and moved into place at the end, so an error leaves
     ``out`` as it was."""
     from gradband.experiments.merge import merge_sources
-    from gradband.report.markdown import write_report
+    from gradband.report.markdown import write_report_with_headline
 
     check_out_dir(out, force=force, owned=MERGED_FILES, command="gradband report")
     with staged_dir(out) as built:
         merge_sources(sources, built / "results.sqlite")
-        write_report(built, name=out.name)
-    return out / "report.md"
+        _, headline = write_report_with_headline(built, name=out.name)
+    return out / "report.md", headline
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -90,7 +100,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     several sources merged into ``--out`` (ours)."""
     from gradband.errors import GradbandError
     from gradband.experiments.merge import source_kind
-    from gradband.report.markdown import write_report
+    from gradband.report.markdown import write_report_with_headline
 
     sources: list[str] = args.sources
     if args.out is None:
@@ -99,11 +109,11 @@ def cmd_report(args: argparse.Namespace) -> int:
         if args.force:
             raise GradbandError("--force applies to a merged report's --out DIR only")
         run_dir = Path(sources[0])
-        path = write_report(run_dir)
+        path, headline = write_report_with_headline(run_dir)
     else:
         run_dir = Path(args.out)
-        path = write_merged_report(sources, run_dir, force=args.force)
-    summary = {**run_summary(run_dir, "report"), "sources": sources, "report": str(path)}
+        path, headline = write_merged_report_with_headline(sources, run_dir, force=args.force)
+    summary = {**run_summary(run_dir, "report", headline=headline), "sources": sources, "report": str(path)}
     with human_output(args):  # stderr with --json
         print_headline(summary)
         print(f"\nreport: {terminal(str(path))}")
@@ -116,7 +126,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     report, then the headline table and the report's path."""
     from gradband.experiments.sweep import run_sweep
     from gradband.experiments.sweep_config import DEMO, load_sweep_config
-    from gradband.report.markdown import write_report
+    from gradband.report.markdown import write_report_with_headline
 
     out = Path(args.out)
     config = DEMO if args.workers is None else load_sweep_config(None, {"workers": args.workers}, base=DEMO)
@@ -131,8 +141,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
         )
     with human_output(args):
         run_sweep(config, out, resume=resume, progress=not args.quiet)
-    path = write_report(out)
-    summary = {**run_summary(out, "demo", swept=True), "report": str(path), "seconds": time.perf_counter() - t0}
+    path, headline = write_report_with_headline(out)
+    summary = {
+        **run_summary(out, "demo", swept=True, headline=headline),
+        "report": str(path),
+        "seconds": time.perf_counter() - t0,
+    }
     jobs = summary["jobs"]
     with human_output(args):  # stderr with --json
         print_headline(summary)

@@ -879,8 +879,8 @@ def check_map_streams(jobs: Sequence[JobSpec]) -> None:
     first: dict[tuple[int, float, int], int] = {}
     for job in jobs:
         if job.size and job.map_indices:
-            key = (job.size, job.density, job.seed)
-            first[key] = min(first.get(key, job.map_indices[0]), min(job.map_indices))
+            key, index = (job.size, job.density, job.seed), min(job.map_indices)
+            first[key] = min(first.get(key, index), index)
     for (size, density, seed), index in sorted(first.items()):
         try:
             stream_map(size, index, density=density, seed=seed)

@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 from matplotlib.axes import Axes
+from matplotlib.container import ErrorbarContainer
 from matplotlib.figure import Figure
 
 from gradband.report.defence_figures import (
@@ -71,12 +72,12 @@ def _select(rows: Sequence[Row], key: str, value: str, preset: str, density: flo
 
 def _errorbars(
     ax: Axes, x: Sequence[float], est: Sequence[float], lo: Sequence[float], hi: Sequence[float], **kw: Any
-) -> None:
+) -> ErrorbarContainer:
     """Percent error bars of fractions ``est`` in ``[lo, hi]`` (no bar where the interval is NaN)."""
     y = 100 * np.asarray(est, dtype=np.float64)
     low = 100 * np.asarray(lo, dtype=np.float64)
     high = 100 * np.asarray(hi, dtype=np.float64)
-    ax.errorbar(x, y, yerr=[np.nan_to_num(y - low), np.nan_to_num(high - y)], capsize=3, **kw)
+    return ax.errorbar(x, y, yerr=[np.nan_to_num(y - low), np.nan_to_num(high - y)], capsize=3, **kw)
 
 
 #: Font size of the legends of the summary panels (7 was unreadable at the report's width).
@@ -241,10 +242,10 @@ def plot_budget(ax: Axes, rows: Sequence[Row], preset: str, density: float, size
         sel = _with_gaps(sel, "n_cells", range(min(ks), max(ks) + 1))  # no line across a k without examples
         x = [r["n_cells"] for r in sel]
         est, lo, hi = (_get(sel, k) for k in ("success_rate", "ci_low", "ci_high"))
-        _errorbars(ax, x, est, lo, hi, fmt=style, label=name)
+        bars = _errorbars(ax, x, est, lo, hi, fmt=style, label=name)
         few = [r for r in sel if "valid" in r and r["valid"] < FEW_EXAMPLES]
         if few:  # hollow over the filled marker, and how many examples are behind it
-            color = ax.get_lines()[-1].get_color()
+            color = bars.lines[0].get_color()
             ax.plot(
                 [r["n_cells"] for r in few],
                 [100 * r["success_rate"] for r in few],

@@ -45,7 +45,7 @@ import math
 import os
 import re
 import sqlite3
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -92,6 +92,7 @@ __all__ = [
     "headline_markdown",
     "headline_rows",
     "headline_summary",
+    "write_report_with_headline",
     "headline_section",
     "headline_table",
     "judgements_section",
@@ -971,8 +972,9 @@ def failures_section(distance: Sequence[Row], band: Sequence[Row]) -> list[str]:
     return md
 
 
-def figures_section(figures: Sequence[str]) -> list[str]:
-    """Links to the figures (paths relative to the run directory), after a line on what they show."""
+def figures_section(figures: Sequence[tuple[str, str]]) -> list[str]:
+    """Links to the figures (paths relative to the run directory), each with its caption, after a
+    line on what they show."""
     legend = (
         "One summary figure per preset and density: generation precision and immune precision against map "
         "size (ours with 95 % intervals as error bars, the paper's figures as grey / faint lines), our "
@@ -980,12 +982,12 @@ def figures_section(figures: Sequence[str]) -> list[str]:
         "running a paced Python 2.7 maze: not comparable with ours)."
     )
     lines = ["", "## Figures", "", legend, ""]
-    for f in figures:
-        lines += [f"![{f}]({f})", "", f"*{_figure_caption(f)}*", ""]
+    for f, caption in figures:
+        lines += [f"![{f}]({f})", "", f"*{caption}*", ""]
     return lines
 
 
-#: The caption under each kind of figure (the file name's first word).
+#: The caption under each kind of figure (its file name's first word), of one preset and density.
 FIGURE_CAPTIONS = {
     "summary": "Summary of {group}: generation precision and immune precision (held-out examples, fair protocol) "
     "against map size with 95 % intervals, the paper's figures beside; our and the paper's training seconds "
@@ -998,33 +1000,26 @@ FIGURE_CAPTIONS = {
 }
 
 
-def _figure_caption(path: str) -> str:
-    """The caption of the figure file ``path`` (``report/summary-blind-d0.1.png``)."""
-    stem = Path(path).stem
-    kind, _, group = stem.partition("-")
-    preset, _, density = group.rpartition("-d")
-    words = f"{_md(preset)}, density {_md(density)}" if preset else _md(group)
-    return FIGURE_CAPTIONS.get(kind, "{group}").format(group=words)
-
-
 # ---------------------------------------------------------------------------------------------
 # The report
 # ---------------------------------------------------------------------------------------------
-def _write_figures(tables: ReportTables, out: Path) -> list[str]:
-    """Draw one summary figure per preset and density into ``out``; their paths relative to the run."""
+def _write_figures(tables: ReportTables, out: Path) -> list[tuple[str, str]]:
+    """Draw the figures of each preset and density into ``out``: their paths relative to the run,
+    each with its caption (:data:`FIGURE_CAPTIONS`)."""
     from gradband.world.render import save_png
 
     figs = []
     for preset, density in tables.groups:
         tag = f"{preset}-d{density:g}"
-        save_png(summary_figure(tables.precision, tables.defences, preset, density), out / f"summary-{tag}.png")
-        figs.append(f"{out.name}/summary-{tag}.png")
+        drawn = [("summary", summary_figure(tables.precision, tables.defences, preset, density))]
         if any(r["preset"] == preset and r["density"] == density for r in tables.budget):
-            save_png(budget_figure(tables.budget, preset, density), out / f"budget-{tag}.png")
-            figs.append(f"{out.name}/budget-{tag}.png")
+            drawn.append(("budget", budget_figure(tables.budget, preset, density)))
         if any(k[0] == preset and k[1] == density for k in tables.distribution_values):
-            save_png(distribution_figure(tables.distribution_values, preset, density), out / f"distribution-{tag}.png")
-            figs.append(f"{out.name}/distribution-{tag}.png")
+            drawn.append(("distribution", distribution_figure(tables.distribution_values, preset, density)))
+        group = f"{_md(preset)}, density {density:g}"
+        for kind, fig in drawn:
+            save_png(fig, out / f"{kind}-{tag}.png")
+            figs.append((f"{out.name}/{kind}-{tag}.png", FIGURE_CAPTIONS[kind].format(group=group)))
     return figs
 
 
@@ -1057,6 +1052,12 @@ def report_markdown(name: str, tables: ReportTables, figures: Sequence[str], rev
 def write_report(run_dir: str | os.PathLike[str], name: str | None = None) -> Path:
     """Write ``report.md``, figures and CSV tables for a run; returns the report's path. ``name``:
     the run's name in the title (default: the directory's name)."""
+    return write_report_with_headline(run_dir, name)[0]
+
+
+def write_report_with_headline(run_dir: str | os.PathLike[str], name: str | None = None) -> tuple[Path, Row]:
+    """:func:`write_report`, and the run's :func:`headline_summary` from the tables the report
+    read (not a second pass over the store)."""
     run_dir = Path(run_dir)
     title = name or run_dir.name
     con = connect(run_dir)
@@ -1072,7 +1073,16 @@ def write_report(run_dir: str | os.PathLike[str], name: str | None = None) -> Pa
     figures = _write_figures(tables, out)
     path = run_dir / "report.md"
     atomic_write_text(path, report_markdown(title, tables, figures, code_revision()))
-    return path
+    return path, _headline(tables.jobs, tables.precision, tables.defences, tables.training)
+
+
+def _headline(
+    counts: Mapping[str, int], precision: Sequence[Row], defences: Sequence[Row], training: Sequence[Row]
+) -> Row:
+    return {
+        "jobs": {"done": counts.get("done", 0), "failed": counts.get("failed", 0)},
+        "headline": headline_rows(precision, defences, training),
+    }
 
 
 def headline_summary(run_dir: str | os.PathLike[str]) -> Row:
@@ -1081,11 +1091,9 @@ def headline_summary(run_dir: str | os.PathLike[str]) -> Row:
     and ``headline`` (:func:`headline_rows`)."""
     con = connect(Path(run_dir))
     try:
-        counts = job_counts(con)
-        rows = headline_rows(precision_table(con, "cdg"), defence_table(con), training_table(con))
+        return _headline(job_counts(con), precision_table(con, "cdg"), defence_table(con), training_table(con))
     finally:
         con.close()
-    return {"jobs": {"done": counts.get("done", 0), "failed": counts.get("failed", 0)}, "headline": rows}
 
 
 def headline_for(run_dir: str | os.PathLike[str]) -> str:

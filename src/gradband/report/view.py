@@ -286,12 +286,6 @@ class ViewResult:
     """Bytes written in all."""
 
 
-def _last_line(text: str | None) -> str:
-    """The last non-empty line of a failed job's error (a traceback's exception), stripped."""
-    lines = [ln.strip() for ln in (text or "").splitlines() if ln.strip()]
-    return lines[-1] if lines else ""
-
-
 def _finite(value: Any) -> float | None:
     return float(value) if isinstance(value, int | float) and math.isfinite(value) else None
 
@@ -376,6 +370,8 @@ class ViewSource:
         return out
 
     def _jobs(self) -> dict[str, Any]:
+        from gradband.report.queries import error_summary  # the report's rule: a traceback's last line
+
         counts = dict(self.con.execute("SELECT status, COUNT(*) FROM jobs GROUP BY status").fetchall())
         failed = self.con.execute(
             "SELECT job_id, error FROM jobs WHERE status='failed' ORDER BY job_id LIMIT ?", (MAX_FAILED_SHOWN,)
@@ -383,7 +379,7 @@ class ViewSource:
         return {
             "done": int(counts.get("done", 0)),
             "failed": int(counts.get("failed", 0)),
-            "failed_shown": [[r["job_id"], _last_line(r["error"])] for r in failed],
+            "failed_shown": [[r["job_id"], error_summary(r["error"])] for r in failed],
         }
 
     # -- the maps --------------------------------------------------------------------------------
